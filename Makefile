@@ -1,0 +1,48 @@
+# Two commands do all set-up on a fresh machine (python3, gcc and make are all they need):
+#   make demo   - create the venv, install, and run the main job
+#   make test   - create the venv, install, and run the whole test suite (what .ci/run calls)
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+# Every ROS process stays on loopback and logs inside the tree.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_LOG_DIR := $(CURDIR)/out/ros_log
+export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
+
+SOURCES := $(shell find orca_estimator msg_adapters -name '*.py' -o -name '*.json' -o -name '*.dbc') \
+	setup.py setup.cfg package.xml $(wildcard config/*.yaml) $(wildcard scripts/*)
+
+.PHONY: demo test lint bench accuracy clean
+
+$(VENV)/.deps: requirements.txt requirements-dev.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade "pip>=23"
+	$(BIN)/pip install --quiet -r requirements-dev.txt
+	touch $@
+
+# Not editable: data_files (ament index, package.xml, config) must land in the venv.
+$(VENV)/.installed: $(VENV)/.deps $(SOURCES)
+	rm -rf build/lib build/bdist.* *.egg-info
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation --force-reinstall .
+	touch $@
+
+demo: $(VENV)/.installed
+	$(BIN)/orca_demo
+
+test: $(VENV)/.installed
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest
+
+lint: $(VENV)/.deps
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+bench: $(VENV)/.installed
+	$(BIN)/python bench/bench_ekf_step.py
+
+accuracy: $(VENV)/.installed
+	$(BIN)/python bench/accuracy.py
+
+clean:
+	rm -rf $(VENV) build out *.egg-info

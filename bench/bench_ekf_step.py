@@ -1,0 +1,140 @@
+"""Time one EKF step (predict + update) with the car model, against filterpy's
+ExtendedKalmanFilter running the same model, in the same run.
+
+    python bench/bench_ekf_step.py [--steps 20000] [--repeats 3]
+
+Both filters see the same camera frames and inputs of a simulated nominal lap. Each step is
+timed alone with perf_counter_ns; the table gives the median and p99 over all steps of all
+repeats, and the ratio of the medians. filterpy runs twice: with this package's fused
+Euler-step-and-Jacobian function (isolates the filter code), and with the model's plain
+f(x, u) and A(x, u) functions, as a filterpy user would wire it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from orca_estimator.angles import wrap
+from orca_estimator.ekf import ThesisEKF
+from orca_estimator.model import NX, SingleTrackModel
+from orca_estimator.params import default_params_path, load_params
+from orca_estimator.scenarios import make_scenario
+
+H = np.zeros((3, NX))
+H[0, 0] = H[1, 2] = H[2, 4] = 1.0
+
+
+class FilterpyModelEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the same model: f(x, u) and F from SingleTrackModel."""
+
+    def __init__(self, model: SingleTrackModel, dt: float, Q: np.ndarray, R: np.ndarray) -> None:
+        super().__init__(dim_x=NX, dim_z=3, dim_u=2)
+        self.model, self.dt = model, dt
+        self.Q, self.R = Q.copy(), R.copy()
+        self._F = np.eye(NX)
+
+    def predict_x(self, u=0):
+        self.x = self.model.step_jacobian_into(self.x, u, self.dt, 1, self._F)
+        self.F = self._F
+
+
+class FilterpyTextbookEKF(FilterpyModelEKF):
+    """The same model as a filterpy user would wire it: f(x, u) and F = I + dt A(x, u) from
+    the model's array-returning functions."""
+
+    def predict_x(self, u=0):
+        a, _ = self.model.jacobians(self.x, u)
+        self.F = np.eye(NX) + self.dt * a
+        self.x = self.model.step(self.x, u, self.dt)
+
+
+def _h_jacobian(x):
+    return H
+
+
+def _hx(x):
+    return x[::2]
+
+
+def _residual(a, b):
+    r = a - b
+    r[2] = wrap(r[2])
+    return r
+
+
+def frames(steps: int):
+    run = make_scenario("nominal", 0, duration_s=steps / 100.0 + 1.0).run(0)
+    z = run.cam_z[:steps]
+    u = np.array([run.cmd_u[max(0, k - 1)] for k in range(steps)])
+    return z, u
+
+
+def time_ours(params, z, u) -> np.ndarray:
+    ekf = ThesisEKF(params)
+    ekf.initialize(z[0])
+    out = np.empty(len(z) - 1)
+    clock = time.perf_counter_ns
+    for k in range(1, len(z)):
+        t0 = clock()
+        ekf.predict(u[k], 0.01)
+        ekf.update(z[k])
+        out[k - 1] = clock() - t0
+    return out, ekf.x
+
+
+def time_filterpy(params, z, u, cls=FilterpyModelEKF) -> np.ndarray:
+    ref = ThesisEKF(params)
+    ekf = cls(ref.model, 0.01, ref._q, ref.R)
+    ref.initialize(z[0])
+    ekf.x, ekf.P = ref.x.copy(), ref.P.copy()
+    out = np.empty(len(z) - 1)
+    clock = time.perf_counter_ns
+    for k in range(1, len(z)):
+        t0 = clock()
+        ekf.predict(u[k])
+        ekf.update(z[k], _h_jacobian, _hx, residual=_residual)
+        out[k - 1] = clock() - t0
+    return out, ekf.x
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--params", default=None)
+    args = ap.parse_args()
+    params = load_params(args.params or default_params_path())
+    z, u = frames(args.steps + 1)
+    ours, theirs, textbook = [], [], []
+    for _ in range(args.repeats):  # interleaved, so machine load hits all alike
+        t, x_ours = time_ours(params, z, u)
+        ours.append(t)
+        t, x_fp = time_filterpy(params, z, u)
+        theirs.append(t)
+        t, x_tb = time_filterpy(params, z, u, FilterpyTextbookEKF)
+        textbook.append(t)
+    diff = max(float(np.max(np.abs(x_ours - x_fp))), float(np.max(np.abs(x_ours - x_tb))))
+    ours, theirs, textbook = (np.concatenate(a) / 1e3 for a in (ours, theirs, textbook))
+    print(f"EKF step (predict + update), {args.steps} steps x {args.repeats} repeats; "
+          f"{platform.python_implementation()} {platform.python_version()}, "
+          f"{platform.machine()}")  # fmt: skip
+    print("| filter | median [us] | p99 [us] | median / ours |")
+    print("|---|---:|---:|---:|")
+    rows = (
+        ("orca_estimator ThesisEKF", ours),
+        ("filterpy ExtendedKalmanFilter, our fused model step", theirs),
+        ("filterpy ExtendedKalmanFilter, textbook f and F functions", textbook),
+    )
+    for name, t in rows:
+        ratio = np.median(t) / np.median(ours)
+        print(f"| {name} | {np.median(t):.1f} | {np.percentile(t, 99):.1f} | {ratio:.2f}x |")
+    print(f"largest state difference between the filters at the end: {diff:.2e}")
+
+
+if __name__ == "__main__":
+    main()

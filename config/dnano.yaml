@@ -1,0 +1,55 @@
+# Kyosho dNano on the ORCA track: the default parameters of orca_estimator.
+# ROS 2 params-file layout, so that `--ros-args --params-file config/dnano.yaml` and the offline
+# tools read the same file. Units are SI and in each key's name. docs/parameters.md says where
+# every number comes from. Car figures: alexliniger/MPCC model.json (Apache-2.0,
+# (C) 2018 ETH Zurich, K. Kuchera, A. Liniger), see orca_estimator/data/orca_mpcc/README.md.
+/**:
+  ros__parameters:
+    vehicle:
+      mass_kg: 0.041
+      inertia_z_kg_m2: 27.8e-6
+      lf_m: 0.029
+      lr_m: 0.033
+    tyres:
+      # Pacejka slope at zero slip B*C*D; saturation: best level for that slope, |alpha| <= 0.6
+      cornering_stiffness_front_n_per_rad: 0.5942
+      cornering_stiffness_rear_n_per_rad: 0.7462
+      saturation_force_front_n: 0.1595
+      saturation_force_rear_n: 0.1570
+      rear_force_degradation: true
+      friction_ellipse_ratio_max: 0.99
+    motor:
+      # ORCA drivetrain expanded to first order about steady driving at 1.5 m/s
+      cm0_n: 0.2052
+      c0_n: 0.0301
+      c1_n_s_per_m: 0.0150
+      frx_max_n: 0.1833   # E_eps * Dr / E_long: the rear friction ellipse at zero lateral force
+      c0_ramp_speed_mps: 0.05
+    limits:
+      duty_min: -0.1
+      duty_max: 1.0
+      steering_max_rad: 0.35
+    noise:
+      # Q: covariance of the model's one-step error on simulated truth (tools/tune_noise.py,
+      # tuning seeds 100-104, not the benchmark's). The thesis' eq. 3.11 is config/thesis.yaml.
+      q_px_m2: 1.488e-08
+      q_vx_m2_s2: 3.483e-06
+      q_py_m2: 1.511e-08
+      q_vy_m2_s2: 2.291e-05
+      q_yaw_rad2: 1.223e-06
+      q_yaw_rate_rad2_s2: 1.162e-02
+      # R: thesis eqs. 3.12, 3.13; yaw chosen (eq. 3.14 is cut off in the scan)
+      r_px_m2: 2.05e-8
+      r_py_m2: 5.3e-8
+      r_yaw_rad2: 4.1e-5
+      baseline_sigma_accel_mps2: 3.0
+      baseline_sigma_yaw_accel_rad_s2: 30.0
+    filter:
+      ts_s: 0.01
+      substeps: 1
+      max_predict_dt_s: 1.0
+      low_speed_vx_min_mps: 0.3
+      init_std_vx_mps: 1.0
+      init_std_vy_mps: 0.3
+      init_std_yaw_rate_rad_s: 2.0
+      gate_chi2: 0.0

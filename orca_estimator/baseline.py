@@ -1,0 +1,101 @@
+"""The estimator the thesis replaced (Appendix A): three decoupled constant-velocity filters.
+
+State [X, Xdot, Y, Ydot, phi, phi_dot] in the track frame (eq. A.1); process noise is the
+discrete white-noise-acceleration block per axis (eq. A.2, whose last entry the scan prints
+as Ts sigma^2; the standard form Ts^2 sigma^2 is used). The measurement is the camera pose
+(eqs. A.3, A.4). Car-frame velocities, slip angles and tyre forces are derived from the
+estimate with the same single-track formulas as the EKF, so both share one interface.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+from scipy.linalg import block_diag
+
+from .angles import wrap
+from .estimate import Estimate, UpdateStatus
+from .model import SingleTrackModel
+from .params import EstimatorParams
+
+
+class AppendixAFilter:
+    name = "appendix_a"
+
+    def __init__(self, params: EstimatorParams) -> None:
+        self.params = params
+        self.model = SingleTrackModel(params)
+        n = params.noise
+        self._sigmas = (n.baseline_sigma_accel_mps2, n.baseline_sigma_accel_mps2,
+                        n.baseline_sigma_yaw_accel_rad_s2)  # fmt: skip
+        kf = KalmanFilter(dim_x=6, dim_z=3)
+        kf.H = np.zeros((3, 6))
+        kf.H[0, 0] = kf.H[1, 2] = kf.H[2, 4] = 1.0
+        kf.R = np.diag([n.r_px_m2, n.r_py_m2, n.r_yaw_rad2])
+        self.kf = kf
+        self._dt = math.nan
+        self.initialized = False
+        self._f = params.filter
+
+    def reset(self) -> None:
+        self.initialized = False
+
+    def initialize(self, z: np.ndarray) -> None:
+        f = self._f
+        self.kf.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0], dtype=float)
+        self.kf.P = np.diag([self.kf.R[0, 0], f.init_std_vx_mps**2, self.kf.R[1, 1],
+                             f.init_std_vx_mps**2, self.kf.R[2, 2], f.init_std_yaw_rate_rad_s**2])
+        self.initialized = True
+
+    def _set_dt(self, dt: float) -> None:
+        if dt == self._dt:
+            return
+        block = np.array([[1.0, dt], [0.0, 1.0]])
+        self.kf.F = block_diag(block, block, block)
+        self.kf.Q = block_diag(*(Q_discrete_white_noise(2, dt, s * s) for s in self._sigmas))
+        self._dt = dt
+
+    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
+        nis, eps = math.nan, np.zeros(3)
+        if not self.initialized:
+            if z is None or not np.all(np.isfinite(z)):
+                return self.estimate(u, UpdateStatus.PREDICTED if z is None
+                                     else UpdateStatus.REJECTED_NONFINITE, nis, eps)
+            self.initialize(z)
+            return self.estimate(u, UpdateStatus.INITIALISED, nis, eps)
+        if dt > 0.0:
+            self._set_dt(dt)
+            self.kf.predict()
+        if z is None:
+            status = UpdateStatus.PREDICTED
+        elif not np.all(np.isfinite(z)):
+            status = UpdateStatus.REJECTED_NONFINITE
+        else:
+            kf = self.kf
+            # Unwrap the measured yaw next to the prediction (Appendix B's phase jump).
+            zu = np.array([z[0], z[1], kf.x[4] + wrap(z[2] - kf.x[4])])
+            kf.update(zu)
+            eps = kf.y.copy()
+            nis = float(eps @ kf.SI @ eps)
+            status = UpdateStatus.ACCEPTED
+        return self.estimate(u, status, nis, eps)
+
+    def state_car_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """The estimate as the EKF's state [Px, vx, Py, vy, psi, psi_dot] and its covariance."""
+        g = self.kf.x
+        c, s = math.cos(g[4]), math.sin(g[4])
+        x = np.array([g[0], c * g[1] + s * g[3], g[2], -s * g[1] + c * g[3], g[4], g[5]])
+        # Linearised map from [X, Xd, Y, Yd, phi, phid] to the car-frame state.
+        J = np.eye(6)
+        J[1] = [0.0, c, 0.0, s, x[3], 0.0]
+        J[3] = [0.0, -s, 0.0, c, -x[1], 0.0]
+        return x, J @ self.kf.P @ J.T
+
+    def estimate(self, u: np.ndarray, status: UpdateStatus, nis: float,
+                 eps: np.ndarray) -> Estimate:
+        x, P = self.state_car_frame() if self.initialized else (np.zeros(6), np.eye(6))
+        return Estimate(x=x, P=P, tyres=self.model.tyre_forces(x, u), status=status, nis=nis,
+                        innovation=eps)

@@ -1,0 +1,35 @@
+"""What every estimator returns each step."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from .angles import wrap
+from .model import TyreForces
+
+
+class UpdateStatus(enum.Enum):
+    ACCEPTED = "accepted"  # measurement fused
+    PREDICTED = "predicted"  # no measurement this step (dropout): prediction only
+    REJECTED_NONFINITE = "rejected_nonfinite"  # NaN / Inf in the measurement: state unchanged
+    GATED = "gated"  # Mahalanobis gate refused it (outlier)
+    INITIALISED = "initialised"  # first frame: state set from the measurement
+    DIVERGED = "diverged"  # covariance no longer positive definite: the caller must reset
+
+
+@dataclass(frozen=True)
+class Estimate:
+    x: np.ndarray  # [Px, vx, Py, vy, psi (continuous), psi_dot]
+    P: np.ndarray  # 6x6 covariance of x
+    tyres: TyreForces
+    status: UpdateStatus
+    nis: float  # normalised innovation squared of this update (nan when none)
+    innovation: np.ndarray  # [dx, dy, dyaw] of this update (zeros when none)
+
+    @property
+    def yaw(self) -> float:
+        """Yaw wrapped to [-pi, pi); x[4] stays continuous across laps."""
+        return wrap(float(self.x[4]))

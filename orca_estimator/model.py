@@ -1,0 +1,205 @@
+"""Single-track (bicycle) model of the thesis, chapter 3, with analytic Jacobians (chapter 4.2).
+
+State x = [Px, vx, Py, vy, psi, psi_dot] (thesis table 1.1): position in the track frame [m],
+velocity in the car frame [m/s], yaw [rad], yaw rate [rad/s]. Input u = [D, delta]: motor duty
+[-] and front steering angle [rad]. Axes follow REP-103 (x forward, y left, z up, yaw CCW).
+
+Departures from the printed text (the scan has slips; the physics decides):
+- eq. 3.1: the global y velocity is sin(psi) vx + cos(psi) vy (printed: - cos(psi) vy).
+- eq. 4.2: Euler steps of eq. 3.1 itself, i.e. vy += Ts (Fry + Ffy cos d)/m - Ts vx psi_dot and
+  psi_dot += Ts (l1 Ffy cos d - l2 Fry)/Iz (printed: a sign slip on vy and Iz dropped on the right).
+- Low speed: slip angles (eqs. 3.2, 3.3) use v = max(|vx|, vx_min) as the speed, so
+  arctan(../vx) is finite at standstill and when reversing; below vx_min the tyres act as
+  lateral dampers, which is what a rolling tyre does at walking pace.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .motor import motor_force
+from .params import EstimatorParams
+from .tyres import friction_ellipse_factor, linear_saturated
+
+PX, VX, PY, VY, PSI, PSI_DOT = range(6)
+STATE_NAMES = ("Px", "vx", "Py", "vy", "psi", "psi_dot")
+NX, NU = 6, 2
+
+
+@dataclass(frozen=True)
+class TyreForces:
+    slip_angle_front: float  # [rad]
+    slip_angle_rear: float  # [rad]
+    Ffy: float  # front lateral force [N]
+    Fry: float  # rear lateral force [N]
+    Frx: float  # rear longitudinal force [N]
+
+
+class SingleTrackModel:
+    """Continuous-time model f(x, u), its Jacobians, and the Euler discretisation (eq. 4.2)."""
+
+    def __init__(self, params: EstimatorParams) -> None:
+        v, t, mo = params.vehicle, params.tyres, params.motor
+        self.params = params
+        self.m = v.mass_kg
+        self.iz = v.inertia_z_kg_m2
+        self.lf = v.lf_m
+        self.lr = v.lr_m
+        self.cf = t.cornering_stiffness_front_n_per_rad
+        self.cr = t.cornering_stiffness_rear_n_per_rad
+        self.ff_max = t.saturation_force_front_n
+        self.fr_max = t.saturation_force_rear_n
+        self.degradation = t.rear_force_degradation
+        self.ratio_max = t.friction_ellipse_ratio_max
+        self.cm0, self.c0, self.c1 = mo.cm0_n, mo.c0_n, mo.c1_n_s_per_m
+        self.frx_max = mo.frx_max_n
+        self.c0_ramp = mo.c0_ramp_speed_mps
+        self.vx_min = params.filter.low_speed_vx_min_mps
+
+    # -- forces --------------------------------------------------------------------------------
+    def _forces(self, vx: float, vy: float, r: float, duty: float, delta: float):
+        """Slip angles, tyre forces and their partial derivatives (all floats)."""
+        if vx > self.vx_min:
+            s, ds = vx, 1.0
+        elif vx < -self.vx_min:
+            s, ds = -vx, -1.0
+        else:
+            s, ds = self.vx_min, 0.0
+        nf = vy + self.lf * r
+        nr = self.lr * r - vy
+        alpha_f = delta - math.atan2(nf, s)  # thesis eq. 3.2
+        alpha_r = math.atan2(nr, s)  # thesis eq. 3.3
+        df = 1.0 / (s * s + nf * nf)
+        dr = 1.0 / (s * s + nr * nr)
+        # d alpha / d(vx, vy, r)
+        af_vx, af_vy, af_r = nf * df * ds, -s * df, -self.lf * s * df
+        ar_vx, ar_vy, ar_r = -nr * dr * ds, -s * dr, self.lr * s * dr
+
+        frx, frx_d, frx_vx = motor_force(
+            duty, vx, self.cm0, self.c0, self.c1, self.frx_max, self.c0_ramp
+        )
+        ffy, kf = linear_saturated(alpha_f, self.cf, self.ff_max)
+        fry0, kr = linear_saturated(alpha_r, self.cr, self.fr_max)
+        if self.degradation:  # thesis eq. 3.10
+            eta, deta = friction_ellipse_factor(frx, self.frx_max, self.ratio_max)
+        else:
+            eta, deta = 1.0, 0.0
+        fry = eta * fry0
+        g = deta * fry0  # dFry/dFrx
+        kr *= eta
+        return (
+            alpha_f, alpha_r, ffy, fry, frx,
+            kf * af_vx, kf * af_vy, kf * af_r, kf,  # dFfy/d(vx, vy, r, delta)
+            kr * ar_vx + g * frx_vx, kr * ar_vy, kr * ar_r, g * frx_d,  # dFry/d(vx, vy, r, D)
+            frx_vx, frx_d,
+        )  # fmt: skip
+
+    def tyre_forces(self, x: np.ndarray, u: np.ndarray) -> TyreForces:
+        f = self._forces(float(x[VX]), float(x[VY]), float(x[PSI_DOT]), float(u[0]), float(u[1]))
+        return TyreForces(f[0], f[1], f[2], f[3], f[4])
+
+    # -- dynamics ------------------------------------------------------------------------------
+    def derivatives(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """dx/dt of eq. 3.1 (with the sign of the vy term in the global y velocity corrected)."""
+        xdot, _ = self._eval(np.asarray(x, float).tolist(), np.asarray(u, float).tolist(), False)
+        return np.array(xdot)
+
+    def _eval(self, x, u, jacobian: bool):
+        """x, u: sequences of floats (lists are fastest). Returns (xdot, partials or None)."""
+        _, vx, _, vy, psi, r = x
+        duty, delta = u
+        (_, _, ffy, fry, frx, ff_vx, ff_vy, ff_r, ff_d, fr_vx, fr_vy, fr_r, fr_dd, frx_vx,
+         frx_d) = self._forces(vx, vy, r, duty, delta)  # fmt: skip
+        m, iz, lf, lr = self.m, self.iz, self.lf, self.lr
+        c, s = math.cos(psi), math.sin(psi)
+        cd, sd = math.cos(delta), math.sin(delta)
+        xdot = (
+            vx * c - vy * s,
+            (frx - ffy * sd) / m + vy * r,
+            vx * s + vy * c,
+            (fry + ffy * cd) / m - vx * r,
+            r,
+            (lf * ffy * cd - lr * fry) / iz,
+        )
+        if not jacobian:
+            return xdot, None
+        jac = (
+            # d(Px')/d(vx, vy, psi)
+            c, -s, -vx * s - vy * c,
+            # d(Py')/d(vx, vy, psi)
+            s, c, vx * c - vy * s,
+            # d(vx')/d(vx, vy, r)
+            (frx_vx - sd * ff_vx) / m, -sd * ff_vy / m + r, -sd * ff_r / m + vy,
+            # d(vy')/d(vx, vy, r)
+            (fr_vx + cd * ff_vx) / m - r, (fr_vy + cd * ff_vy) / m, (fr_r + cd * ff_r) / m - vx,
+            # d(psi_dot')/d(vx, vy, r)
+            (lf * cd * ff_vx - lr * fr_vx) / iz, (lf * cd * ff_vy - lr * fr_vy) / iz,
+            (lf * cd * ff_r - lr * fr_r) / iz,
+            # input partials: d(vx', vy', psi_dot')/dD and /d delta
+            frx_d / m, fr_dd / m, -lr * fr_dd / iz,
+            (-cd * ffy - sd * ff_d) / m, (-sd * ffy + cd * ff_d) / m,
+            lf * (-sd * ffy + cd * ff_d) / iz,
+        )  # fmt: skip
+        return xdot, jac
+
+    def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous-time A = df/dx (6x6) and B = df/du (6x2)."""
+        _, j = self._eval(np.asarray(x, float).tolist(), np.asarray(u, float).tolist(), True)
+        a = np.zeros((NX, NX))
+        a[PX, [VX, VY, PSI]] = j[0:3]
+        a[PY, [VX, VY, PSI]] = j[3:6]
+        a[VX, [VX, VY, PSI_DOT]] = j[6:9]
+        a[VY, [VX, VY, PSI_DOT]] = j[9:12]
+        a[PSI, PSI_DOT] = 1.0
+        a[PSI_DOT, [VX, VY, PSI_DOT]] = j[12:15]
+        b = np.zeros((NX, NU))
+        b[[VX, VY, PSI_DOT], 0] = j[15:18]
+        b[[VX, VY, PSI_DOT], 1] = j[18:21]
+        return a, b
+
+    # -- discretisation ------------------------------------------------------------------------
+    def step(self, x: np.ndarray, u: np.ndarray, dt: float, substeps: int = 1) -> np.ndarray:
+        """Euler discretisation of eq. 3.1 over dt in `substeps` equal steps (thesis eq. 4.2)."""
+        xs = np.asarray(x, float).tolist()
+        us = np.asarray(u, float).tolist()
+        h = dt / substeps
+        for _ in range(substeps):
+            xdot, _ = self._eval(xs, us, jacobian=False)
+            xs = [a + h * b for a, b in zip(xs, xdot)]
+        return np.array(xs)
+
+    def step_jacobian_into(
+        self, x: np.ndarray, u: np.ndarray, dt: float, substeps: int, f_out: np.ndarray
+    ) -> np.ndarray:
+        """Euler step of x (returned as a new array) and its state-transition Jacobian
+        F = prod(I + h A_k), written into f_out, which must hold the identity outside the
+        entries written here (the EKF keeps one such array). The hot path of the EKF."""
+        h = dt / substeps
+        xs, us = x.tolist(), u.tolist()
+        for k in range(substeps):
+            xdot, j = self._eval(xs, us, jacobian=True)
+            fk = f_out if k == 0 else _IDENTITY.copy()
+            fk.ravel()[_F_FLAT] = (
+                h * j[0], h * j[1], h * j[2], h * j[3], h * j[4], h * j[5],
+                1.0 + h * j[6], h * j[7], h * j[8], h * j[9], 1.0 + h * j[10], h * j[11], h,
+                h * j[12], h * j[13], 1.0 + h * j[14],
+            )  # fmt: skip
+            if k > 0:
+                f_out[:] = fk @ f_out
+            xs = [a + h * b for a, b in zip(xs, xdot)]
+        return np.array(xs)
+
+
+_IDENTITY = np.eye(NX)
+# Flat indices of the entries of F = I + h A that the model changes, in the order written above.
+_F_FLAT = np.array([
+    r * NX + c
+    for r, c in (
+        (PX, VX), (PX, VY), (PX, PSI), (PY, VX), (PY, VY), (PY, PSI),
+        (VX, VX), (VX, VY), (VX, PSI_DOT), (VY, VX), (VY, VY), (VY, PSI_DOT), (PSI, PSI_DOT),
+        (PSI_DOT, VX), (PSI_DOT, VY), (PSI_DOT, PSI_DOT),
+    )
+])  # fmt: skip

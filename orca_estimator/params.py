@@ -1,0 +1,257 @@
+"""Typed, validated parameters for the model and the filters (SI units throughout).
+
+One YAML file serves the ROS node and the offline tools. It uses the ROS 2 parameter-file layout
+(``/**: ros__parameters: {...}``) so that ``--ros-args --params-file`` accepts it unchanged; the
+offline loader reads the same section. Every field carries its unit and valid range in its metadata,
+which the node turns into parameter descriptors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+def _f(default: float, lo: float, hi: float, doc: str) -> Any:
+    return field(default=default, metadata={"min": lo, "max": hi, "doc": doc})
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Kyosho dNano / ORCA car. Figures from orca_estimator/data/orca_mpcc/model.json
+    (alexliniger/MPCC, Apache-2.0, (C) 2018 ETH Zurich, K. Kuchera, A. Liniger)."""
+
+    mass_kg: float = _f(0.041, 1e-3, 10.0, "vehicle mass m [kg]")
+    inertia_z_kg_m2: float = _f(27.8e-6, 1e-8, 1.0, "yaw moment of inertia Iz [kg m^2]")
+    lf_m: float = _f(0.029, 1e-3, 1.0, "CoG to front axle l1 [m]")
+    lr_m: float = _f(0.033, 1e-3, 1.0, "CoG to rear axle l2 [m]")
+
+
+@dataclass(frozen=True)
+class TyreParams:
+    """Linear-saturated lateral tyres (thesis eq. 3.6), rear friction ellipse (eqs. 3.8-3.10).
+
+    Derived from the ORCA Pacejka fit (see docs/parameters.md): cornering stiffness is the
+    Pacejka slope at zero slip, B*C*D; the saturation force is the least-squares best level for
+    that slope over |alpha| <= 0.6 rad (tools/derive_params.py).
+    """
+
+    cornering_stiffness_front_n_per_rad: float = _f(0.5942, 1e-3, 100.0, "front C_alpha [N/rad]")
+    cornering_stiffness_rear_n_per_rad: float = _f(0.7462, 1e-3, 100.0, "rear C_alpha [N/rad]")
+    saturation_force_front_n: float = _f(0.1595, 1e-3, 100.0, "front Ffy_max [N]")
+    saturation_force_rear_n: float = _f(0.1570, 1e-3, 100.0, "rear Fry_max [N]")
+    rear_force_degradation: bool = field(
+        default=True, metadata={"doc": "friction-ellipse degradation of Fry by Frx (eq. 3.10)"}
+    )
+    friction_ellipse_ratio_max: float = _f(
+        0.99, 0.5, 0.9999, "guard: |Frx|/Fx_max is clipped here so eta stays > 0 and smooth"
+    )
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """Frx = CM0*D - C0 - C1*vx (thesis eq. 3.4), saturated at +-frx_max (Appendix B).
+
+    Defaults: first-order expansion of the ORCA drivetrain about steady driving at 1.5 m/s
+    (docs/parameters.md). The thesis' own table 3.1 (0.1298, 0.0096, 0.0193) belongs to a car
+    of unknown mass; docs/parameters.md keeps it.
+    """
+
+    cm0_n: float = _f(0.2052, 0.0, 100.0, "motor force per unit duty CM0 [N]")
+    c0_n: float = _f(0.0301, 0.0, 100.0, "constant driveline resistance C0 [N]")
+    c1_n_s_per_m: float = _f(0.0150, 0.0, 100.0, "speed-proportional resistance C1 [N s/m]")
+    frx_max_n: float = _f(0.1833, 1e-3, 100.0, "Fx_max: Frx saturation and ellipse limit [N]")
+    c0_ramp_speed_mps: float = _f(
+        0.05, 1e-4, 1.0, "C0 opposes motion: it ramps linearly to zero below this |vx| [m/s]"
+    )
+
+
+@dataclass(frozen=True)
+class InputLimits:
+    """Command bounds (ORCA bounds.json). Commands outside are clamped and counted."""
+
+    duty_min: float = _f(-0.1, -1.0, 0.0, "lowest motor duty D [-]")
+    duty_max: float = _f(1.0, 0.0, 1.0, "highest motor duty D [-]")
+    steering_max_rad: float = _f(0.35, 0.01, 1.0, "steering bound |delta| [rad]")
+
+
+@dataclass(frozen=True)
+class NoiseParams:
+    """Process noise per thesis eq. 3.11 (variances per Ts = 0.01 s step, scaled by dt/Ts for other
+    steps) and camera noise per eqs. 3.12-3.14. The yaw variance is cut off in the scan; see
+    docs/parameters.md for the chosen value."""
+
+    q_px_m2: float = _f(0.0008e-3, 0.0, 1.0, "Q Px [m^2]")
+    q_vx_m2_s2: float = _f(0.0800e-3, 0.0, 1.0, "Q vx [(m/s)^2]")
+    q_py_m2: float = _f(0.0008e-3, 0.0, 1.0, "Q Py [m^2]")
+    q_vy_m2_s2: float = _f(0.0800e-3, 0.0, 1.0, "Q vy [(m/s)^2]")
+    q_yaw_rad2: float = _f(0.0450e-3, 0.0, 1.0, "Q psi [rad^2]")
+    q_yaw_rate_rad2_s2: float = _f(0.3200e-3, 0.0, 10.0, "Q psi_dot [(rad/s)^2]")
+    r_px_m2: float = _f(2.05e-8, 1e-14, 1.0, "R camera x [m^2] (eq. 3.12)")
+    r_py_m2: float = _f(5.3e-8, 1e-14, 1.0, "R camera y [m^2] (eq. 3.13)")
+    r_yaw_rad2: float = _f(4.1e-5, 1e-14, 1.0, "R camera yaw [rad^2] (eq. 3.14, value chosen)")
+    baseline_sigma_accel_mps2: float = _f(
+        3.0, 1e-6, 1e3, "Appendix A filter: white-noise acceleration std, x and y [m/s^2]"
+    )
+    baseline_sigma_yaw_accel_rad_s2: float = _f(
+        30.0, 1e-6, 1e4, "Appendix A filter: white-noise yaw acceleration std [rad/s^2]"
+    )
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Discretisation, initialisation, low-speed treatment and gating."""
+
+    ts_s: float = _f(0.01, 1e-4, 1.0, "nominal sample time Ts [s] (thesis: 100 Hz)")
+    substeps: int = field(
+        default=1, metadata={"min": 1, "max": 50, "doc": "Euler sub-steps per predict (1 = thesis)"}
+    )
+    max_predict_dt_s: float = _f(1.0, 1e-3, 10.0, "longest gap predicted across [s]")
+    low_speed_vx_min_mps: float = _f(
+        0.3, 0.01, 2.0, "slip angles use max(|vx|, this) as speed (ORCA vx_zero) [m/s]"
+    )
+    init_std_vx_mps: float = _f(1.0, 1e-3, 10.0, "initial std of vx [m/s]")
+    init_std_vy_mps: float = _f(0.3, 1e-3, 10.0, "initial std of vy [m/s]")
+    init_std_yaw_rate_rad_s: float = _f(2.0, 1e-3, 20.0, "initial std of yaw rate [rad/s]")
+    gate_chi2: float = _f(
+        0.0, 0.0, 1e9, "Mahalanobis gate on the 3-dof NIS; 0 disables (chi2(3) 99.99 % = 21.1)"
+    )
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    tyres: TyreParams = field(default_factory=TyreParams)
+    motor: MotorParams = field(default_factory=MotorParams)
+    limits: InputLimits = field(default_factory=InputLimits)
+    noise: NoiseParams = field(default_factory=NoiseParams)
+    filter: FilterParams = field(default_factory=FilterParams)
+
+    def validate(self) -> EstimatorParams:
+        for section in dataclasses.fields(self):
+            _validate_section(section.name, getattr(self, section.name))
+        return self
+
+    def replace(self, **flat: Any) -> EstimatorParams:
+        """Copy with dotted overrides, e.g. replace(**{"tyres.saturation_force_rear_n": 0.1})."""
+        return from_flat({**to_flat(self), **flat})
+
+
+class ParameterError(ValueError):
+    """A parameter is unknown, of the wrong type, or out of its range."""
+
+
+def _validate_section(name: str, obj: Any) -> None:
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        key = f"{name}.{f.name}"
+        if isinstance(f.default, bool):
+            if not isinstance(value, bool):
+                raise ParameterError(f"{key} must be a bool, got {value!r}")
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"{key} must be a number, got {value!r}")
+        if isinstance(f.default, int) and not isinstance(value, int):
+            raise ParameterError(f"{key} must be an integer, got {value!r}")
+        if not math.isfinite(value):
+            raise ParameterError(f"{key} must be finite, got {value!r}")
+        lo, hi = f.metadata.get("min"), f.metadata.get("max")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise ParameterError(f"{key} = {value!r} is outside [{lo}, {hi}]")
+
+
+def field_specs() -> dict[str, dataclasses.Field]:
+    """Every parameter as 'section.name' -> dataclass field (for ROS descriptors)."""
+    out: dict[str, dataclasses.Field] = {}
+    root = EstimatorParams()
+    for section in dataclasses.fields(root):
+        for f in dataclasses.fields(getattr(root, section.name)):
+            out[f"{section.name}.{f.name}"] = f
+    return out
+
+
+def to_flat(p: EstimatorParams) -> dict[str, Any]:
+    return {
+        f"{s.name}.{f.name}": getattr(getattr(p, s.name), f.name)
+        for s in dataclasses.fields(p)
+        for f in dataclasses.fields(getattr(p, s.name))
+    }
+
+
+def from_flat(flat: dict[str, Any]) -> EstimatorParams:
+    """Build and validate from 'section.name' keys; unknown keys are an error."""
+    specs = field_specs()
+    unknown = sorted(set(flat) - set(specs))
+    if unknown:
+        raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}")
+    sections: dict[str, dict[str, Any]] = {}
+    for key, value in flat.items():
+        sec, name = key.split(".", 1)
+        if isinstance(specs[key].default, float) and isinstance(value, int) and not isinstance(
+            value, bool
+        ):
+            value = float(value)  # YAML "1" for a float field
+        sections.setdefault(sec, {})[name] = value
+    root = EstimatorParams()
+    kwargs = {
+        s.name: dataclasses.replace(getattr(root, s.name), **sections.get(s.name, {}))
+        for s in dataclasses.fields(root)
+    }
+    return EstimatorParams(**kwargs).validate()
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def ros_parameters_section(doc: Any, node_name: str | None = None) -> dict[str, Any]:
+    """The ros__parameters mapping of a ROS 2 params file ('/**' or the node's own section)."""
+    if not isinstance(doc, dict):
+        raise ParameterError("params file must be a mapping")
+    for key in ([node_name, f"/{node_name}"] if node_name else []) + ["/**"]:
+        if key in doc and isinstance(doc[key], dict) and "ros__parameters" in doc[key]:
+            return doc[key]["ros__parameters"] or {}
+    if "ros__parameters" in doc:
+        return doc["ros__parameters"] or {}
+    raise ParameterError("params file has no '/**: ros__parameters:' section")
+
+
+def default_params_path(name: str = "dnano.yaml") -> Path:
+    """The installed config (share/orca_estimator/config), else the source tree's config/."""
+    import os
+    import sys
+
+    prefixes = [sys.prefix, *os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)]
+    for prefix in filter(None, prefixes):
+        candidate = Path(prefix) / "share" / "orca_estimator" / "config" / name
+        if candidate.is_file():
+            return candidate
+    candidate = Path(__file__).resolve().parents[1] / "config" / name
+    if candidate.is_file():
+        return candidate
+    raise FileNotFoundError(f"no config/{name} installed or in the source tree")
+
+
+def load_params(path: str | Path, node_name: str | None = None) -> EstimatorParams:
+    """Load the estimator parameters of a params file; keys of other parts of the node (topics,
+    cars, ...) are ignored, keys inside the estimator's sections must be known."""
+    doc = yaml.safe_load(Path(path).read_text())
+    flat = _flatten(ros_parameters_section(doc, node_name))
+    sections = {s.name for s in dataclasses.fields(EstimatorParams)}
+    ours = {k: v for k, v in flat.items() if k.split(".", 1)[0] in sections}
+    try:
+        return from_flat(ours)
+    except ParameterError as exc:
+        raise ParameterError(f"{path}: {exc}") from None

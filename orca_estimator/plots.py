@@ -1,0 +1,143 @@
+"""The thesis' chapter 5 figures, against ground truth where there is one (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from .evaluation import EstimateLog
+from .simulator import SimRun
+from .track import Track
+
+TRUTH_STYLE = {"color": "k", "lw": 1.2, "label": "truth"}
+STYLES = [
+    {"color": "tab:blue", "lw": 1.0, "ls": "--"},
+    {"color": "tab:red", "lw": 0.8, "ls": ":"},
+    {"color": "tab:green", "lw": 0.8, "ls": "-."},
+]
+
+
+def _truth(run: SimRun, log: EstimateLog) -> np.ndarray:
+    return run.truth_index(log.t)
+
+
+def _track(ax, track: Track | None) -> None:
+    if track is None:
+        return
+    for edge in (track.inner, track.outer):
+        closed = np.vstack([edge, edge[:1]])
+        ax.plot(closed[:, 0], closed[:, 1], color="0.75", lw=0.8)
+
+
+def fig_path(run: SimRun, logs: dict[str, EstimateLog], track: Track | None,
+             ax=None) -> plt.Figure:  # fmt: skip
+    """Fig. 5.1: estimated against true path."""
+    fig = None if ax is not None else plt.figure(figsize=(6, 6))
+    ax = ax or fig.gca()
+    _track(ax, track)
+    ax.plot(run.x[:, 0], run.x[:, 2], **TRUTH_STYLE)
+    for (name, log), st in zip(logs.items(), STYLES):
+        ax.plot(log.x[:, 0], log.x[:, 2], label=name, **st)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("path (fig. 5.1)")
+    ax.legend(loc="best", fontsize=7)
+    return fig or ax.figure
+
+
+def fig_speeds(run: SimRun, logs: dict[str, EstimateLog], axes=None) -> plt.Figure:
+    """Fig. 5.2: longitudinal and lateral speed."""
+    fig = None
+    if axes is None:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    for i, (col, label) in enumerate(((1, "vx [m/s]"), (3, "vy [m/s]"))):
+        ax = axes[i]
+        ax.plot(run.t, run.x[:, col], **TRUTH_STYLE)
+        for (name, log), st in zip(logs.items(), STYLES):
+            ax.plot(log.t, log.x[:, col], label=name, **st)
+        ax.set_ylabel(label)
+    axes[0].set_title("speeds (fig. 5.2)")
+    axes[0].legend(fontsize=7)
+    axes[-1].set_xlabel("t [s]")
+    return fig or axes[0].figure
+
+
+def fig_slip(run: SimRun, logs: dict[str, EstimateLog], axes=None) -> plt.Figure:
+    """Fig. 5.3: front and rear slip angles."""
+    fig = None
+    if axes is None:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    for i, (truth, label) in enumerate(
+        ((run.slip_angle_front, "front slip [deg]"), (run.slip_angle_rear, "rear slip [deg]"))
+    ):
+        ax = axes[i]
+        ax.plot(run.t, np.degrees(truth), **TRUTH_STYLE)
+        for (name, log), st in zip(logs.items(), STYLES):
+            ax.plot(log.t, np.degrees(log.tyres[:, i]), label=name, **st)
+        ax.set_ylabel(label)
+    axes[0].set_title("slip angles (fig. 5.3)")
+    axes[0].legend(fontsize=7)
+    axes[-1].set_xlabel("t [s]")
+    return fig or axes[0].figure
+
+
+def fig_open_loop(run: SimRun, paths: dict[str, np.ndarray], track: Track | None,
+                  marks_s: float = 1.0) -> plt.Figure:  # fmt: skip
+    """Figs. 5.4 and 5.5: the filter's model driven open loop by the recorded inputs."""
+    fig, ax = plt.subplots(figsize=(6, 6))
+    _track(ax, track)
+    ax.plot(run.x[:, 0], run.x[:, 2], **TRUTH_STYLE)
+    for (name, (t, x)), st in zip(paths.items(), STYLES):
+        ax.plot(x[:, 0], x[:, 2], label=name, **st)
+        every = max(1, int(round(marks_s / (t[1] - t[0]))))
+        ax.plot(x[::every, 0], x[::every, 2], "o", ms=3, color=st["color"])
+    ax.set_aspect("equal")
+    ax.legend(fontsize=7)
+    ax.set_title("open-loop model prediction (figs. 5.4, 5.5)")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    return fig
+
+
+def fig_corner(run: SimRun, logs: dict[str, EstimateLog], t0: float, t1: float) -> plt.Figure:
+    """Figs. 5.6 and 5.7: rear lateral force and lateral speed through a corner."""
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    sel = (run.t >= t0) & (run.t <= t1)
+    axes[0].plot(run.t[sel], run.Fry[sel], **TRUTH_STYLE)
+    axes[1].plot(run.t[sel], run.x[sel, 3], **TRUTH_STYLE)
+    for (name, log), st in zip(logs.items(), STYLES):
+        s = (log.t >= t0) & (log.t <= t1)
+        axes[0].plot(log.t[s], log.tyres[s, 3], label=name, **st)
+        axes[1].plot(log.t[s], log.x[s, 3], label=name, **st)
+    axes[0].set_ylabel("Fry [N]")
+    axes[1].set_ylabel("vy [m/s]")
+    axes[1].set_xlabel("t [s]")
+    axes[0].set_title("rear lateral force and lateral speed in a corner (figs. 5.6, 5.7)")
+    axes[0].legend(fontsize=7)
+    return fig
+
+
+def overview(run: SimRun, logs: dict[str, EstimateLog], track: Track | None,
+             path: str | Path) -> Path:  # fmt: skip
+    """One page: path, speeds and slip angles."""
+    fig = plt.figure(figsize=(13, 8))
+    grid = fig.add_gridspec(4, 2, width_ratios=(1, 1.4))
+    fig_path(run, logs, track, ax=fig.add_subplot(grid[:, 0]))
+    fig_speeds(run, logs, axes=[fig.add_subplot(grid[i, 1]) for i in (0, 1)])
+    fig_slip(run, logs, axes=[fig.add_subplot(grid[i, 1]) for i in (2, 3)])
+    fig.tight_layout()
+    return save(fig, path)
+
+
+def save(fig: plt.Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

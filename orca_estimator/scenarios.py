@@ -1,0 +1,98 @@
+"""The accuracy benchmark's scenarios, each reproducible from a seed."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .driver import DriverConfig, TrackDriver
+from .simulator import CameraConfig, SimConfig, SimRun, simulate
+from .track import Track
+
+SCENARIOS = ("nominal", "limit", "drift", "stop_and_go", "dropouts")
+
+
+@dataclass
+class Scenario:
+    name: str
+    config: SimConfig
+    driver: TrackDriver
+
+    def run(self, seed: int) -> SimRun:
+        return simulate(self.config, self.driver.command, seed=seed)
+
+
+class PowerOversteer:
+    """Duty override for the drift scenario: in a corner (|curvature| > kappa_min) above
+    v_min, hold a high duty for `hold_s`, which spins up the rear and, by the friction ellipse,
+    takes its lateral grip; the steering loop counter-steers. Then wait `rest_s`."""
+
+    def __init__(self, duty: float = 0.65, hold_s: float = 0.4, rest_s: float = 0.8,
+                 kappa_min: float = 2.0, v_min: float = 1.0) -> None:  # fmt: skip
+        self.duty, self.hold_s, self.rest_s = duty, hold_s, rest_s
+        self.kappa_min, self.v_min = kappa_min, v_min
+        self._t0: float | None = None
+        self._rest_until = -1.0
+
+    def __call__(self, t: float, kappa: float, vx: float) -> float | None:
+        if self._t0 is not None:
+            if t - self._t0 < self.hold_s:
+                return self.duty
+            self._t0, self._rest_until = None, t + self.rest_s
+        if t > self._rest_until and abs(kappa) > self.kappa_min and vx > self.v_min:
+            self._t0 = t
+            return self.duty
+        return None
+
+
+def stop_and_go(period_s: float = 4.0, stop_s: float = 1.5) -> Callable[[float, float], float]:
+    """Speed override: drive the profile, then stop and stand for stop_s, every period_s."""
+
+    def override(t: float, v_profile: float) -> float | None:
+        return 0.0 if (t % period_s) > period_s - stop_s else None
+
+    return override
+
+
+def make_scenario(name: str, seed: int, duration_s: float = 20.0,
+                  track: Track | None = None) -> Scenario:  # fmt: skip
+    """Build scenario `name`; the seed picks the start point, the driver's aggressiveness
+    (+-5 %) and the sensor noise and faults."""
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+    rng = np.random.default_rng(10_000 + seed)
+    track = track or Track.orca()
+    s0 = float(rng.uniform(0, track.length))
+    jitter = float(rng.uniform(0.95, 1.05))
+    x0, y0, h0 = track.point_at(s0)
+    cam = CameraConfig()
+    speed_override = duty_override = None
+    v0 = 1.0
+    if name == "nominal":
+        dcfg = DriverConfig(a_lat_mps2=3.0 * jitter, v_max_mps=2.5)
+    elif name == "limit":
+        dcfg = DriverConfig(a_lat_mps2=6.5 * jitter, v_max_mps=3.0, traction_share=0.9)
+    elif name == "drift":
+        dcfg = DriverConfig(a_lat_mps2=4.0 * jitter, v_max_mps=3.0)
+        duty_override = PowerOversteer(duty=0.65 * jitter)
+    elif name == "stop_and_go":
+        dcfg = DriverConfig(a_lat_mps2=2.0, v_max_mps=0.8 * jitter, a_accel_mps2=1.0)
+        speed_override = stop_and_go()
+        v0 = 0.0
+    else:  # dropouts
+        dcfg = DriverConfig(a_lat_mps2=3.0 * jitter, v_max_mps=2.5)
+        starts = np.sort(rng.uniform(2.0, duration_s - 2.0, 3))
+        durs = (0.5, 0.8, 1.2)
+        bursts = []
+        for st, du in zip(starts, durs):
+            if bursts and st < bursts[-1][0] + bursts[-1][1] + 1.0:
+                st = bursts[-1][0] + bursts[-1][1] + 1.0
+            if st + du < duration_s:
+                bursts.append((float(st), du))
+        cam = CameraConfig(drop_prob=0.02, bursts=bursts, outlier_prob=0.01)
+    cfg = SimConfig(duration_s=duration_s, camera=cam, x0=(x0, v0, y0, 0.0, h0, 0.0))
+    driver = TrackDriver(track, dcfg, speed_override=speed_override,
+                         duty_override=duty_override)  # fmt: skip
+    return Scenario(name, cfg, driver)

@@ -1,0 +1,34 @@
+"""ament_python package: installable by colcon on the lab PC and by pip into a venv."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "orca_estimator"
+
+# Executable name -> entry point. Each also has a wrapper in scripts/, installed to
+# lib/orca_estimator, because `ros2 run` looks only there (pip puts console scripts in bin/).
+EXECUTABLES = {
+    "orca_demo": "orca_estimator.demo:main",
+}
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "msg_adapters", "msg_adapters.*"]),
+    package_data={PACKAGE: ["data/orca_mpcc/*.json", "data/orca_mpcc/*.md"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"lib/{PACKAGE}", [f"scripts/{name}" for name in EXECUTABLES]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="orca_estimator developers",
+    maintainer_email="orca-estimator@example.org",
+    description="EKF state estimator for 1:43 RC race cars, with ROS 2 nodes and MCAP tools",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    entry_points={"console_scripts": [f"{k} = {v}" for k, v in EXECUTABLES.items()]},
+)

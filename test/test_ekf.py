@@ -1,0 +1,136 @@
+"""The thesis EKF: convergence, consistency of P, yaw wrap, low speed and bad input."""
+
+import math
+
+import numpy as np
+import pytest
+from helpers import model_trajectory, run_filter
+
+from orca_estimator.angles import YawUnwrapper, wrap
+from orca_estimator.ekf import ThesisEKF
+from orca_estimator.estimate import UpdateStatus
+
+
+def test_converges_from_a_wrong_initial_state(params, model, rng):
+    _t, X, U, Z = model_trajectory(model, 20.0, rng, x0=[0.0, 1.8, 0.0, 0.1, 0.0, 2.0])
+    ekf = ThesisEKF(params)
+    est = run_filter(ekf, Z, U)
+    x = np.array([e.x for e in est])
+    # It starts at rest (vx 0 against a true 1.8 m/s) ...
+    assert abs(x[0, 1] - X[0, 1]) > 1.5
+    # ... and after 2 s tracks the model's own trajectory closely.
+    err = x[200:] - X[200:]
+    err[:, 4] = [wrap(a) for a in err[:, 4]]
+    rmse = np.sqrt(np.mean(err**2, axis=0))
+    assert rmse[1] < 0.01, rmse  # vx [m/s]
+    assert rmse[3] < 0.01, rmse  # vy [m/s]
+    assert rmse[5] < 0.15, rmse  # yaw rate [rad/s]
+    assert math.hypot(rmse[0], rmse[2]) < 3e-4
+    assert all(e.status is UpdateStatus.ACCEPTED for e in est[1:])
+
+
+def test_slip_angles_track_the_model_truth(params, model, rng):
+    _t, X, U, Z = model_trajectory(model, 15.0, rng)
+    est = run_filter(ThesisEKF(params), Z, U)
+    err = [e.tyres.slip_angle_rear - model.tyre_forces(X[k], U[k - 1]).slip_angle_rear
+           for k, e in enumerate(est) if k >= 200]  # fmt: skip
+    assert math.degrees(np.sqrt(np.mean(np.square(err)))) < 0.5
+
+
+def test_covariance_stays_symmetric_positive_definite_over_a_long_run(params, model, rng):
+    _t, _X, U, Z = model_trajectory(model, 120.0, rng)
+    Z[rng.random(len(Z)) < 0.05] = np.nan  # and some lost frames
+    Z[3000:3100] = np.nan  # a 1 s dropout
+    ekf = ThesisEKF(params)
+    worst_asym = 0.0
+    for k in range(len(Z)):
+        z = None if np.isnan(Z[k, 0]) else Z[k]
+        ekf.step(z, U[k - 1] if k else U[0], 0.01 if k else 0.0)
+        P = ekf.P
+        worst_asym = max(worst_asym, float(np.max(np.abs(P - P.T)) / np.max(np.abs(P))))
+        if k % 50 == 0:
+            assert np.all(np.linalg.eigvalsh(P) > 0.0), k
+    assert worst_asym < 1e-12  # rounding only; each update re-symmetrises
+    assert ekf.healthy()
+
+
+def test_yaw_measurement_across_the_pi_wrap(params, model, rng):
+    # A car circling: the camera yaw wraps from +pi to -pi every lap.
+    n = 1500
+    U = np.tile([0.35, 0.3], (n, 1))
+    _t, X, U, Z = model_trajectory(model, n * 0.01, rng, x0=[0, 1.2, 0, 0, 3.0, 0], inputs=U)
+    wraps = np.sum(np.abs(np.diff(Z[:, 2])) > math.pi)
+    assert wraps >= 2
+    est = run_filter(ThesisEKF(params), Z, U)
+    psi = np.array([e.x[4] for e in est])
+    assert np.max(np.abs(np.diff(psi))) < 0.1  # the estimate is continuous (unwrapped)
+    assert all(abs(e.innovation[2]) < 0.05 for e in est[1:])  # innovations are wrapped
+    assert all(-math.pi <= e.yaw < math.pi for e in est)
+    r = np.array([e.x[5] for e in est])
+    assert np.max(np.abs(r[200:] - X[200:, 5])) < 0.5  # no spike at the wrap
+
+
+def test_yaw_unwrapper_follows_phase_jumps():
+    unwrap = YawUnwrapper()
+    angles = np.linspace(0, 6 * math.pi, 500)
+    out = [unwrap(wrap(a)) for a in angles]
+    np.testing.assert_allclose(out, angles, atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_nonfinite_measurement_is_rejected_and_leaves_the_state_unchanged(params, bad):
+    ekf = ThesisEKF(params)
+    ekf.step(np.array([0.0, 0.0, 0.0]), np.zeros(2), 0.0)
+    ekf.step(np.array([0.01, 0.0, 0.0]), np.array([0.3, 0.0]), 0.01)
+    x, P = ekf.x.copy(), ekf.P.copy()
+    for z in ([bad, 0.0, 0.0], [0.0, bad, 0.0], [0.0, 0.0, bad]):
+        assert ekf.update(np.array(z)) is UpdateStatus.REJECTED_NONFINITE
+        np.testing.assert_array_equal(ekf.x, x)
+        np.testing.assert_array_equal(ekf.P, P)
+    # Through step(), a bad frame counts as a lost one: prediction only, no NaN anywhere.
+    e = ekf.step(np.array([bad, 0.0, 0.0]), np.array([0.3, 0.0]), 0.01)
+    assert e.status is UpdateStatus.REJECTED_NONFINITE
+    assert np.all(np.isfinite(e.x)) and np.all(np.isfinite(e.P))
+
+
+def test_first_frame_nan_does_not_initialise(params):
+    ekf = ThesisEKF(params)
+    e = ekf.step(np.array([math.nan, 0, 0]), np.zeros(2), 0.0)
+    assert e.status is UpdateStatus.REJECTED_NONFINITE and not ekf.initialized
+    assert np.all(np.isfinite(e.x))
+
+
+def test_standing_still_and_creeping_stay_finite_and_small(params, model, rng):
+    # Parked for 5 s, then creeping forwards and backwards around zero speed.
+    n = 1500
+    t = np.arange(n) * 0.01
+    U = np.zeros((n, 2))
+    U[500:, 0] = 0.15 * np.sin(2 * np.pi * 0.3 * t[500:])
+    U[500:, 1] = 0.3
+    t, X, U, Z = model_trajectory(model, n * 0.01, rng, x0=[0.2, 0.0, 0.1, 0, 1.0, 0], inputs=U)
+    est = run_filter(ThesisEKF(params), Z, U)
+    x = np.array([e.x for e in est])
+    tyres = np.array([[e.tyres.slip_angle_front, e.tyres.slip_angle_rear, e.tyres.Fry]
+                      for e in est])  # fmt: skip
+    assert np.all(np.isfinite(x)) and np.all(np.isfinite(tyres))
+    assert np.max(np.abs(x[100:500, 1])) < 0.02  # parked: speed estimate stays near zero
+    assert np.max(np.abs(x[100:, 1] - X[100:, 1])) < 0.05
+
+
+def test_gate_rejects_an_outlier(params, model, rng):
+    p = params.replace(**{"filter.gate_chi2": 50.0})
+    _t, _X, U, Z = model_trajectory(model, 5.0, rng)
+    Z[300, 0] += 0.03  # 3 cm off
+    est = run_filter(ThesisEKF(p), Z, U)
+    assert est[300].status is UpdateStatus.GATED and est[300].nis > 50.0
+    assert sum(e.status is UpdateStatus.GATED for e in est) == 1
+
+
+def test_a_gap_is_predicted_across(params, model, rng):
+    _t, X, U, Z = model_trajectory(model, 6.0, rng)
+    ekf = ThesisEKF(params)
+    run_filter(ekf, Z[:300], U[:300])
+    # 0.3 s without frames, then one frame: a single predict over dt = 0.3 s.
+    e = ekf.step(Z[330], U[299], 0.3)
+    assert e.status is UpdateStatus.ACCEPTED
+    assert abs(e.x[1] - X[330, 1]) < 0.05

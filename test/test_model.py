@@ -1,0 +1,118 @@
+"""Physical checks of the single-track model (thesis chapter 3)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from orca_estimator.model import PSI, PSI_DOT, PX, PY, VX, VY, SingleTrackModel
+from orca_estimator.tyres import friction_ellipse_factor, linear_saturated
+
+
+def test_straight_line_has_no_lateral_motion(model):
+    x = np.array([0.3, 1.2, -0.4, 0.0, 0.7, 0.0])
+    u = np.array([0.4, 0.0])
+    xdot = model.derivatives(x, u)
+    assert xdot[VY] == pytest.approx(0.0, abs=1e-12)
+    assert xdot[PSI_DOT] == pytest.approx(0.0, abs=1e-12)
+    assert xdot[PX] == pytest.approx(1.2 * math.cos(0.7))
+    assert xdot[PY] == pytest.approx(1.2 * math.sin(0.7))
+    frx = model.tyre_forces(x, u).Frx
+    assert xdot[VX] == pytest.approx(frx / model.m)
+    assert frx > 0.0  # D = 0.4 drives the car forward
+
+
+def test_global_velocity_sign_of_vy(model):
+    # Eq. 3.1 as printed has -cos(psi) vy; a car sliding left (vy > 0) at psi = 0 moves to +y.
+    xdot = model.derivatives(np.array([0, 0.0, 0, 0.2, 0.0, 0]), np.zeros(2))
+    assert xdot[PY] == pytest.approx(0.2)
+    xdot = model.derivatives(np.array([0, 0.0, 0, 0.2, math.pi / 2, 0]), np.zeros(2))
+    assert xdot[PX] == pytest.approx(-0.2)
+
+
+def test_pure_yaw_rotation_is_damped_and_stays_in_place(model):
+    x = np.array([0.5, 0.0, 0.5, 0.0, 0.0, 3.0])
+    xdot = model.derivatives(x, np.zeros(2))
+    assert xdot[PX] == 0.0 and xdot[PY] == 0.0
+    assert xdot[PSI] == pytest.approx(3.0)
+    assert xdot[PSI_DOT] < 0.0  # tyre forces oppose the rotation
+    x_end = model.step(x, np.zeros(2), 1.0, substeps=400)
+    assert abs(x_end[PSI_DOT]) < 0.05 and np.all(np.isfinite(x_end))
+    assert math.hypot(x_end[PX] - 0.5, x_end[PY] - 0.5) < 1e-3
+
+
+@pytest.mark.parametrize("theta", [0.3, -2.0, 3.1])
+def test_rotating_the_track_frame_rotates_only_the_position_rates(model, theta):
+    x = np.array([0.2, 1.4, -0.1, 0.05, 0.4, 1.5])
+    u = np.array([0.3, 0.12])
+    c, s = math.cos(theta), math.sin(theta)
+    xr = x.copy()
+    xr[PX], xr[PY] = c * x[PX] - s * x[PY], s * x[PX] + c * x[PY]
+    xr[PSI] = x[PSI] + theta
+    d, dr = model.derivatives(x, u), model.derivatives(xr, u)
+    for i in (VX, VY, PSI, PSI_DOT):
+        assert dr[i] == pytest.approx(d[i], rel=1e-12, abs=1e-12)
+    assert dr[PX] == pytest.approx(c * d[PX] - s * d[PY])
+    assert dr[PY] == pytest.approx(s * d[PX] + c * d[PY])
+
+
+def test_steady_state_circle_matches_the_understeer_formula(params):
+    # Linear tyres (no saturation, no degradation): r = vx delta / (L + K_us vx^2),
+    # K_us = (m / L) (lr / Cf - lf / Cr).
+    p = params.replace(**{"tyres.rear_force_degradation": False,
+                          "tyres.saturation_force_front_n": 100.0,
+                          "tyres.saturation_force_rear_n": 100.0})  # fmt: skip
+    model = SingleTrackModel(p)
+    delta, v_target = 0.05, 1.2
+    x = np.array([0.0, v_target, 0.0, 0.0, 0.0, 0.0])
+    for _ in range(4000):  # 4 s at 1 ms; a speed loop holds vx
+        duty = 0.3 + 2.0 * (v_target - x[VX])
+        x = model.step(x, np.array([duty, delta]), 0.001)
+    L = model.lf + model.lr
+    k_us = model.m / L * (model.lr / model.cf - model.lf / model.cr)
+    r_expected = x[VX] * delta / (L + k_us * x[VX] ** 2)
+    assert x[VX] == pytest.approx(v_target, abs=0.05)
+    assert x[PSI_DOT] == pytest.approx(r_expected, rel=0.01)
+
+
+def test_lateral_force_saturates():
+    assert linear_saturated(0.01, 0.6, 0.16) == (pytest.approx(0.006), 0.6)
+    assert linear_saturated(1.0, 0.6, 0.16) == (0.16, 0.0)
+    assert linear_saturated(-1.0, 0.6, 0.16) == (-0.16, 0.0)
+
+
+def test_friction_ellipse_weakens_the_rear_and_is_guarded_at_the_limit():
+    eta0, _ = friction_ellipse_factor(0.0, 0.18, 0.99)
+    eta_half, d_half = friction_ellipse_factor(0.09, 0.18, 0.99)
+    eta_max, d_max = friction_ellipse_factor(0.18, 0.18, 0.99)
+    assert eta0 == 1.0
+    assert eta_half == pytest.approx(math.sqrt(1 - 0.25))
+    assert d_half < 0.0
+    assert eta_max == pytest.approx(math.sqrt(1 - 0.99**2)) and eta_max > 0.0
+    assert d_max == 0.0
+
+
+def test_throttle_in_a_corner_reduces_rear_grip(model):
+    x = np.array([0, 1.0, 0, -0.05, 0, 2.0])
+    soft = model.tyre_forces(x, np.array([0.2, 0.2]))
+    hard = model.tyre_forces(x, np.array([1.0, 0.2]))
+    assert hard.Frx > soft.Frx
+    assert abs(hard.Fry) < abs(soft.Fry)
+
+
+@pytest.mark.parametrize("vx", [0.0, 1e-9, -1e-9, 0.01, -0.5, -2.0])
+def test_low_speed_and_reversing_are_finite(model, vx):
+    for vy, r, duty, delta in [(0, 0, 0, 0), (0.1, -2, 0.5, 0.3), (-0.3, 5, -0.1, -0.35)]:
+        x = np.array([0, vx, 0, vy, 1.0, r])
+        u = np.array([duty, delta])
+        a, b = model.jacobians(x, u)
+        tf = model.tyre_forces(x, u)
+        vals = [*model.derivatives(x, u), *a.ravel(), *b.ravel(), tf.slip_angle_front,
+                tf.slip_angle_rear, tf.Ffy, tf.Fry, tf.Frx]  # fmt: skip
+        assert np.all(np.isfinite(vals))
+
+
+def test_standing_car_stays_standing(model):
+    x = np.array([0.1, 0.0, 0.2, 0.0, 0.3, 0.0])
+    x_end = model.step(x, np.zeros(2), 5.0, substeps=500)
+    np.testing.assert_allclose(x_end, x, atol=1e-9)
