@@ -11,11 +11,12 @@
       lf_m: 0.029
       lr_m: 0.033
     tyres:
-      # Pacejka slope at zero slip B*C*D; saturation: best level for that slope, |alpha| <= 0.6
-      cornering_stiffness_front_n_per_rad: 0.5942
-      cornering_stiffness_rear_n_per_rad: 0.7462
-      saturation_force_front_n: 0.1595
-      saturation_force_rear_n: 0.1570
+      # least-squares fit of the linear-saturated curve to the ORCA Pacejka curves over the slip
+      # angles the car sees when driving (tools/derive_params.py, docs/parameters.md)
+      cornering_stiffness_front_n_per_rad: 0.5071
+      cornering_stiffness_rear_n_per_rad: 0.6368
+      saturation_force_front_n: 0.1564
+      saturation_force_rear_n: 0.1513
       rear_force_degradation: true
       friction_ellipse_ratio_max: 0.99
     motor:
@@ -30,14 +31,15 @@
       duty_max: 1.0
       steering_max_rad: 0.35
     noise:
-      # Q: covariance of the model's one-step error on simulated truth (tools/tune_noise.py,
-      # tuning seeds 100-104, not the benchmark's). The thesis' eq. 3.11 is config/thesis.yaml.
-      q_px_m2: 1.488e-08
-      q_vx_m2_s2: 3.483e-06
-      q_py_m2: 1.511e-08
-      q_vy_m2_s2: 2.291e-05
-      q_yaw_rad2: 1.223e-06
-      q_yaw_rate_rad2_s2: 1.162e-02
+      # Q from simulated truth (tools/tune_noise.py, tuning seeds 100-102, not the benchmark's):
+      # the model's one-step error variance, times the factor (5) that makes the mean NEES ~6.
+      # The thesis' eq. 3.11 is config/thesis.yaml.
+      q_px_m2: 7.251e-08
+      q_vx_m2_s2: 1.564e-05
+      q_py_m2: 7.537e-08
+      q_vy_m2_s2: 4.332e-05
+      q_yaw_rad2: 6.137e-06
+      q_yaw_rate_rad2_s2: 3.107e-02
       # R: thesis eqs. 3.12, 3.13; yaw chosen (eq. 3.14 is cut off in the scan)
       r_px_m2: 2.05e-8
       r_py_m2: 5.3e-8
@@ -52,4 +54,5 @@
       init_std_vx_mps: 1.0
       init_std_vy_mps: 0.3
       init_std_yaw_rate_rad_s: 2.0
-      gate_chi2: 0.0
+      gate_chi2: 40.0          # NIS of clean frames stays below 26 in every scenario
+      gate_max_consecutive: 5

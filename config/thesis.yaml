@@ -11,11 +11,12 @@
       lf_m: 0.029
       lr_m: 0.033
     tyres:
-      # Pacejka slope at zero slip B*C*D; saturation: best level for that slope, |alpha| <= 0.6
-      cornering_stiffness_front_n_per_rad: 0.5942
-      cornering_stiffness_rear_n_per_rad: 0.7462
-      saturation_force_front_n: 0.1595
-      saturation_force_rear_n: 0.1570
+      # least-squares fit of the linear-saturated curve to the ORCA Pacejka curves over the slip
+      # angles the car sees when driving (tools/derive_params.py, docs/parameters.md)
+      cornering_stiffness_front_n_per_rad: 0.5071
+      cornering_stiffness_rear_n_per_rad: 0.6368
+      saturation_force_front_n: 0.1564
+      saturation_force_rear_n: 0.1513
       rear_force_degradation: true
       friction_ellipse_ratio_max: 0.99
     motor:
@@ -52,3 +53,4 @@
       init_std_vy_mps: 0.3
       init_std_yaw_rate_rad_s: 2.0
       gate_chi2: 0.0
+      gate_max_consecutive: 5

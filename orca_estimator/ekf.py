@@ -41,6 +41,8 @@ class ThesisEKF:
         self._ts = params.filter.ts_s
         self._substeps = params.filter.substeps
         self._gate = params.filter.gate_chi2
+        self._gate_max = params.filter.gate_max_consecutive
+        self.gated_in_a_row = 0
         self._F = np.eye(NX)
         self._eye = np.eye(NX)
         self.x = np.zeros(NX)
@@ -52,6 +54,7 @@ class ThesisEKF:
     # -- lifecycle -----------------------------------------------------------------------------
     def reset(self) -> None:
         self.initialized = False
+        self.gated_in_a_row = 0
 
     def initialize(self, z: np.ndarray) -> None:
         """Start at the measured pose, at rest, with a broad velocity prior (cf. Appendix B)."""
@@ -100,7 +103,12 @@ class ThesisEKF:
         self.last_nis = nis
         self.last_innovation = eps
         if self._gate > 0.0 and nis > self._gate:
-            return UpdateStatus.GATED
+            # An outlier is rejected; a run of them means the filter, not the camera, is off
+            # (after a long dropout, say): then the frame is fused anyway.
+            self.gated_in_a_row += 1
+            if self.gated_in_a_row <= self._gate_max:
+                return UpdateStatus.GATED
+        self.gated_in_a_row = 0
         K = PHt.dot(Sinv)
         self.x = x + K.dot(eps)
         # Joseph form (I-KH) P (I-KH)^T + K R K^T with H a row selection and R diagonal:

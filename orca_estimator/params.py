@@ -36,15 +36,14 @@ class VehicleParams:
 class TyreParams:
     """Linear-saturated lateral tyres (thesis eq. 3.6), rear friction ellipse (eqs. 3.8-3.10).
 
-    Derived from the ORCA Pacejka fit (see docs/parameters.md): cornering stiffness is the
-    Pacejka slope at zero slip, B*C*D; the saturation force is the least-squares best level for
-    that slope over |alpha| <= 0.6 rad (tools/derive_params.py).
+    Derived from the ORCA Pacejka fit (docs/parameters.md, tools/derive_params.py): the
+    least-squares linear-saturated curve over the slip angles the car sees when driving.
     """
 
-    cornering_stiffness_front_n_per_rad: float = _f(0.5942, 1e-3, 100.0, "front C_alpha [N/rad]")
-    cornering_stiffness_rear_n_per_rad: float = _f(0.7462, 1e-3, 100.0, "rear C_alpha [N/rad]")
-    saturation_force_front_n: float = _f(0.1595, 1e-3, 100.0, "front Ffy_max [N]")
-    saturation_force_rear_n: float = _f(0.1570, 1e-3, 100.0, "rear Fry_max [N]")
+    cornering_stiffness_front_n_per_rad: float = _f(0.5071, 1e-3, 100.0, "front C_alpha [N/rad]")
+    cornering_stiffness_rear_n_per_rad: float = _f(0.6368, 1e-3, 100.0, "rear C_alpha [N/rad]")
+    saturation_force_front_n: float = _f(0.1564, 1e-3, 100.0, "front Ffy_max [N]")
+    saturation_force_rear_n: float = _f(0.1513, 1e-3, 100.0, "rear Fry_max [N]")
     rear_force_degradation: bool = field(
         default=True, metadata={"doc": "friction-ellipse degradation of Fry by Frx (eq. 3.10)"}
     )
@@ -121,6 +120,10 @@ class FilterParams:
     gate_chi2: float = _f(
         0.0, 0.0, 1e9, "Mahalanobis gate on the 3-dof NIS; 0 disables (chi2(3) 99.99 % = 21.1)"
     )
+    gate_max_consecutive: int = field(
+        default=5, metadata={"min": 0, "max": 1000,
+                             "doc": "after this many gated frames in a row, fuse the next"},
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -229,19 +232,20 @@ def ros_parameters_section(doc: Any, node_name: str | None = None) -> dict[str, 
 
 
 def default_params_path(name: str = "dnano.yaml") -> Path:
-    """The installed config (share/orca_estimator/config), else the source tree's config/."""
+    """config/<name> of the source tree when running from one, else the installed
+    share/orca_estimator/config/<name> (the venv's, then each AMENT_PREFIX_PATH entry's)."""
     import os
     import sys
 
+    source = Path(__file__).resolve().parents[1]
+    if (source / "package.xml").is_file() and (source / "config" / name).is_file():
+        return source / "config" / name
     prefixes = [sys.prefix, *os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)]
     for prefix in filter(None, prefixes):
         candidate = Path(prefix) / "share" / "orca_estimator" / "config" / name
         if candidate.is_file():
             return candidate
-    candidate = Path(__file__).resolve().parents[1] / "config" / name
-    if candidate.is_file():
-        return candidate
-    raise FileNotFoundError(f"no config/{name} installed or in the source tree")
+    raise FileNotFoundError(f"no config/{name} in the source tree or installed")
 
 
 def load_params(path: str | Path, node_name: str | None = None) -> EstimatorParams:

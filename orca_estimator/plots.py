@@ -87,12 +87,15 @@ def fig_slip(run: SimRun, logs: dict[str, EstimateLog], axes=None) -> plt.Figure
     return fig or axes[0].figure
 
 
-def fig_open_loop(run: SimRun, paths: dict[str, np.ndarray], track: Track | None,
-                  marks_s: float = 1.0) -> plt.Figure:  # fmt: skip
-    """Figs. 5.4 and 5.5: the filter's model driven open loop by the recorded inputs."""
+def fig_open_loop(run: SimRun, paths: dict[str, tuple[np.ndarray, np.ndarray]],
+                  track: Track | None, marks_s: float = 1.0) -> plt.Figure:  # fmt: skip
+    """Figs. 5.4 and 5.5: the filter's model driven open loop by the recorded inputs, against
+    the true path over the same time span."""
     fig, ax = plt.subplots(figsize=(6, 6))
     _track(ax, track)
-    ax.plot(run.x[:, 0], run.x[:, 2], **TRUTH_STYLE)
+    t_all = np.concatenate([t for t, _ in paths.values()])
+    sel = (run.t >= t_all.min()) & (run.t <= t_all.max())
+    ax.plot(run.x[sel, 0], run.x[sel, 2], **TRUTH_STYLE)
     for (name, (t, x)), st in zip(paths.items(), STYLES):
         ax.plot(x[:, 0], x[:, 2], label=name, **st)
         every = max(1, int(round(marks_s / (t[1] - t[0]))))

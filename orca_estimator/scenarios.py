@@ -83,7 +83,7 @@ def make_scenario(name: str, seed: int, duration_s: float = 20.0,
         v0 = 0.0
     else:  # dropouts
         dcfg = DriverConfig(a_lat_mps2=3.0 * jitter, v_max_mps=2.5)
-        starts = np.sort(rng.uniform(2.0, duration_s - 2.0, 3))
+        starts = np.sort(rng.uniform(0.1 * duration_s, 0.8 * duration_s, 3))
         durs = (0.5, 0.8, 1.2)
         bursts = []
         for st, du in zip(starts, durs):

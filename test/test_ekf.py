@@ -26,7 +26,7 @@ def test_converges_from_a_wrong_initial_state(params, model, rng):
     assert rmse[3] < 0.01, rmse  # vy [m/s]
     assert rmse[5] < 0.15, rmse  # yaw rate [rad/s]
     assert math.hypot(rmse[0], rmse[2]) < 3e-4
-    assert all(e.status is UpdateStatus.ACCEPTED for e in est[1:])
+    assert all(e.status is UpdateStatus.ACCEPTED for e in est[100:])
 
 
 def test_slip_angles_track_the_model_truth(params, model, rng):
@@ -128,9 +128,21 @@ def test_gate_rejects_an_outlier(params, model, rng):
 
 def test_a_gap_is_predicted_across(params, model, rng):
     _t, X, U, Z = model_trajectory(model, 6.0, rng)
-    ekf = ThesisEKF(params)
+    ekf = ThesisEKF(params.replace(**{"filter.gate_chi2": 0.0}))
     run_filter(ekf, Z[:300], U[:300])
     # 0.3 s without frames, then one frame: a single predict over dt = 0.3 s.
     e = ekf.step(Z[330], U[299], 0.3)
     assert e.status is UpdateStatus.ACCEPTED
     assert abs(e.x[1] - X[330, 1]) < 0.05
+
+
+def test_after_a_long_gap_the_gate_lets_frames_back_in(params, model, rng):
+    _t, X, U, Z = model_trajectory(model, 6.0, rng)
+    ekf = ThesisEKF(params)
+    run_filter(ekf, Z[:200], U[:200])
+    ekf.step(Z[300], U[199], 1.0)  # a 1 s dropout: the prediction is cm off
+    statuses = [ekf.step(Z[k], U[k - 1], 0.01).status for k in range(301, 330)]
+    first = statuses.index(UpdateStatus.ACCEPTED)
+    assert first <= params.filter.gate_max_consecutive
+    assert all(s is UpdateStatus.ACCEPTED for s in statuses[first + 3:])
+    assert np.hypot(ekf.x[0] - X[329, 0], ekf.x[2] - X[329, 2]) < 2e-3

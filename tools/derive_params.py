@@ -1,35 +1,58 @@
 """Derive the filter's tyre and motor defaults from the ORCA model (docs/parameters.md).
 
-    python tools/derive_params.py
+    python tools/derive_params.py [--seeds 3]
+
+Tyres: the linear-saturated curve (thesis eq. 3.6), least-squares fitted to the ORCA Pacejka
+curve at the slip angles the car sees when driving: the simulator's nominal, limit and drift
+scenarios on the tuning seeds 100.. (never the benchmark's), sampled at 100 Hz where the car
+moves faster than 0.3 m/s. Also printed for reference: the Pacejka slope at zero slip, B*C*D.
+Motor: first-order expansion of the ORCA drivetrain about steady driving at V_REF.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.optimize import minimize_scalar
+import argparse
 
+import numpy as np
+from scipy.optimize import least_squares
+
+from orca_estimator.scenarios import make_scenario
 from orca_estimator.track import orca_model
 
 V_REF = 1.5  # [m/s] operating point for the motor expansion
-ALPHA_MAX = 0.6  # [rad] model.json maxAlpha: the range the saturation level is fitted over
+
+
+def operating_slips(seeds: int) -> tuple[np.ndarray, np.ndarray]:
+    front, rear = [], []
+    for scenario in ("nominal", "limit", "drift"):
+        for seed in range(100, 100 + seeds):
+            run = make_scenario(scenario, seed).run(seed)
+            moving = np.abs(run.x[:, 1]) > 0.3
+            front.append(run.slip_angle_front[moving][::10])
+            rear.append(run.slip_angle_rear[moving][::10])
+    return np.abs(np.concatenate(front)), np.abs(np.concatenate(rear))
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    args = ap.parse_args()
     m = orca_model()
-    alpha = np.linspace(0.0, ALPHA_MAX, 601)
+    slips = dict(zip(("front", "rear"), operating_slips(args.seeds)))
     for axle, tag in (("front", "f"), ("rear", "r")):
         b, c, d = m[f"B{tag}"], m[f"C{tag}"], m[f"D{tag}"]
+        alpha = slips[axle]
         pacejka = d * np.sin(c * np.arctan(b * alpha))
-        stiffness = b * c * d  # slope at zero slip
-        res = minimize_scalar(
-            lambda f, k=stiffness, y=pacejka: np.sum((np.minimum(k * alpha, f) - y) ** 2),
-            bounds=(0.01, d), method="bounded",  # never above the Pacejka peak
-        )  # fmt: skip
-        print(f"cornering_stiffness_{axle}_n_per_rad: {stiffness:.4f}")
-        print(f"saturation_force_{axle}_n: {res.x:.4f}")
+        fit = least_squares(lambda p, a=alpha, y=pacejka: np.minimum(p[0] * a, p[1]) - y,
+                            x0=[b * c * d, d], bounds=([0.0, 0.0], [np.inf, d]))  # fmt: skip
+        pct = np.degrees(np.percentile(alpha, [50, 90, 99]))
+        print(f"# {axle}: {len(alpha)} samples, |slip| median {pct[0]:.1f} deg, "
+              f"p90 {pct[1]:.1f}, p99 {pct[2]:.1f}; Pacejka B*C*D = {b * c * d:.4f} N/rad")
+        print(f"cornering_stiffness_{axle}_n_per_rad: {fit.x[0]:.4f}")
+        print(f"saturation_force_{axle}_n: {fit.x[1]:.4f}")
     cm1, cm2, cr0, cr2 = m["Cm1"], m["Cm2"], m["Cr0"], m["Cr2"]
     d_ref = (cr0 + cr2 * V_REF**2) / (cm1 - cm2 * V_REF)  # steady duty at V_REF
-    print(f"# steady duty at {V_REF} m/s: {d_ref:.4f}")
+    print(f"# motor: steady duty at {V_REF} m/s is {d_ref:.4f}")
     print(f"cm0_n: {cm1 - cm2 * V_REF:.4f}")
     print(f"c0_n: {cr0 - cm2 * d_ref * V_REF - cr2 * V_REF**2:.4f}")
     print(f"c1_n_s_per_m: {cm2 * d_ref + 2 * cr2 * V_REF:.4f}")
