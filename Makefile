@@ -36,7 +36,6 @@ test: $(VENV)/.installed
 
 lint: $(VENV)/.deps
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check .
 
 bench: $(VENV)/.installed
 	$(BIN)/python bench/bench_ekf_step.py

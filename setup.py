@@ -10,6 +10,7 @@ PACKAGE = "orca_estimator"
 # lib/orca_estimator, because `ros2 run` looks only there (pip puts console scripts in bin/).
 EXECUTABLES = {
     "orca_demo": "orca_estimator.demo:main",
+    "estimator_node": "orca_estimator.nodes.estimator_node:main",
 }
 
 setup(

@@ -21,7 +21,7 @@ from orca_estimator.accuracy import (
     default_estimators,
     goals,
     markdown_table,
-    open_loop,  # fmt: skip
+    open_loop,
     open_loop_errors,
     run_benchmark,
 )
@@ -34,9 +34,9 @@ from orca_estimator.track import Track
 def commit() -> str:
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=True).stdout.strip()  # fmt: skip
+                             text=True, check=True).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True).stdout.strip()  # fmt: skip
+                               capture_output=True, text=True).stdout.strip()
         return rev + ("+uncommitted changes" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -56,15 +56,15 @@ def figures(kept, out_dir: Path, track: Track) -> list[Path]:
     k = int(np.argmax(np.abs(drun.Fry) * (drun.t > 2.0)))
     t_peak = float(drun.t[k])
     written.append(plots.save(plots.fig_corner(drun, dsel, t_peak - 0.8, t_peak + 0.8),
-                              out_dir / "fig5_6_corner.png"))  # fmt: skip
+                              out_dir / "fig5_6_corner.png"))
     params = load_params(default_params_path())
     paths = {}
     for label, degr in (("model, degradation on (fig. 5.4)", True),
-                        ("model, degradation off (fig. 5.5)", False)):  # fmt: skip
+                        ("model, degradation off (fig. 5.5)", False)):
         p = params.replace(**{"tyres.rear_force_degradation": degr})
         paths[label] = open_loop(SingleTrackModel(p), drun, 1.0, 4.0, p.filter.ts_s)
     written.append(plots.save(plots.fig_open_loop(drun, paths, track),
-                              out_dir / "fig5_4_5_open_loop.png"))  # fmt: skip
+                              out_dir / "fig5_4_5_open_loop.png"))
     return written
 
 
@@ -79,7 +79,7 @@ def main() -> None:
     t0 = time.time()
     estimators = default_estimators()
     results, kept = run_benchmark(estimators, args.scenarios, range(args.seeds), args.duration,
-                                  keep=lambda sc, seed: seed == 0)  # fmt: skip
+                                  keep=lambda sc, seed: seed == 0)
     agg = aggregate(results)
     table = markdown_table(agg)
 
@@ -92,7 +92,7 @@ def main() -> None:
         for degr in (True, False):
             p = params.replace(**{"tyres.rear_force_degradation": degr})
             errs = [open_loop_errors(p, kept_run)
-                    for (sc, _), (kept_run, _) in kept.items() if sc == scenario]  # fmt: skip
+                    for (sc, _), (kept_run, _) in kept.items() if sc == scenario]
             e1 = float(np.mean([e[1.0] for e in errs]))
             e3 = float(np.mean([e[3.0] for e in errs]))
             open_rows.append((scenario, "on" if degr else "off", e1, e3))
@@ -140,13 +140,13 @@ def main() -> None:
         "open_loop": [{"scenario": s, "degradation": d, "err_1s_m": e1, "err_3s_m": e3}
                       for s, d, e1, e3 in open_rows],
         "runs": [r.__dict__ for r in results],
-    }, indent=1))  # fmt: skip
+    }, indent=1))
     written = []
     if {"nominal", "drift"} <= set(args.scenarios):
         written = figures(kept, out / "img", Track.orca())
     print("\n".join(lines))
     print(f"wrote {out / 'accuracy.md'}, {out / 'accuracy.json'}"
-          + (f" and {len(written)} figures in {out / 'img'}" if written else ""))  # fmt: skip
+          + (f" and {len(written)} figures in {out / 'img'}" if written else ""))
 
 
 if __name__ == "__main__":

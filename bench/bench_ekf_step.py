@@ -122,7 +122,7 @@ def main() -> None:
     ours, theirs, textbook = (np.concatenate(a) / 1e3 for a in (ours, theirs, textbook))
     print(f"EKF step (predict + update), {args.steps} steps x {args.repeats} repeats; "
           f"{platform.python_implementation()} {platform.python_version()}, "
-          f"{platform.machine()}")  # fmt: skip
+          f"{platform.machine()}")
     print("| filter | median [us] | p99 [us] | median / ours |")
     print("|---|---:|---:|---:|")
     rows = (

@@ -5,6 +5,19 @@
 # (C) 2018 ETH Zurich, K. Kuchera, A. Liniger), see orca_estimator/data/orca_mpcc/README.md.
 /**:
   ros__parameters:
+    # estimator_node (read only: cars, pose_type, command_type, qos_reliability)
+    cars: [""]                    # one car in the node's namespace; e.g. [car1, car2] for two
+    pose_type: PoseStamped        # or PoseWithCovarianceStamped
+    command_type: JointState      # or Float64MultiArray ([D, delta])
+    qos_reliability: best_effort  # subscriptions: best_effort matches any publisher
+    frame_id: track
+    child_frame_id: base_link
+    camera_timeout_s: 0.5
+    command_timeout_s: 0.1
+    actuation_delay_s: 0.0
+    time_jump_back_s: 1.0
+    nis_reset_threshold: 50.0
+    diagnostics_period_s: 1.0
     vehicle:
       mass_kg: 0.041
       inertia_z_kg_m2: 27.8e-6

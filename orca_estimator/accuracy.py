@@ -87,7 +87,7 @@ COLUMNS = (
     ("rmse_Fry", "Fry N", "{:.4f}"), ("rmse_pos", "pos mm", "{:.2f}"),
     ("nees_mean", "NEES", "{:.1f}"), ("nees_in_95", "in 95%", "{:.2f}"),
     ("diverged", "div", "{:.0f}"),
-)  # fmt: skip
+)
 
 
 def markdown_table(agg: dict[str, dict[str, dict[str, float]]]) -> str:
@@ -110,13 +110,13 @@ def goals(agg, ekf: str = "thesis EKF (Q tuned)", baseline: str = "Appendix A") 
     if "nominal" in agg:
         m = agg["nominal"][ekf]
         out.append(("nominal: rear slip RMSE <= 0.5 deg", f"{m['rmse_slip_rear_deg']:.2f} deg",
-                    m["rmse_slip_rear_deg"] <= 0.5))  # fmt: skip
+                    m["rmse_slip_rear_deg"] <= 0.5))
         out.append(("nominal: vy RMSE <= 0.02 m/s", f"{m['rmse_vy']:.4f} m/s",
-                    m["rmse_vy"] <= 0.02))  # fmt: skip
+                    m["rmse_vy"] <= 0.02))
     if "drift" in agg:
         m = agg["drift"][ekf]
         out.append(("drift: rear slip RMSE <= 2 deg", f"{m['rmse_slip_rear_deg']:.2f} deg",
-                    m["rmse_slip_rear_deg"] <= 2.0))  # fmt: skip
+                    m["rmse_slip_rear_deg"] <= 2.0))
     for scenario, by_est in agg.items():
         if baseline not in by_est:
             continue
@@ -124,9 +124,9 @@ def goals(agg, ekf: str = "thesis EKF (Q tuned)", baseline: str = "Appendix A") 
             key = f"rmse_slip_{axle}_deg"
             ratio = by_est[baseline][key] / by_est[ekf][key]
             out.append((f"{scenario}: {axle} slip error >= 5x below the baseline's",
-                        f"{ratio:.1f}x", ratio >= 5.0))  # fmt: skip
+                        f"{ratio:.1f}x", ratio >= 5.0))
     div = sum(m["diverged"] for by_est in agg.values() for m in by_est.values()
-              if by_est.get(ekf) is m)  # fmt: skip
+              if by_est.get(ekf) is m)
     out.append(("no divergence of the EKF in any seed", f"{div:.0f} diverged", div == 0))
     nees = [by_est[ekf]["nees_mean"] for by_est in agg.values()]
     out.append(("NEES consistent (mean near 6 for 6 states)",
@@ -135,7 +135,7 @@ def goals(agg, ekf: str = "thesis EKF (Q tuned)", baseline: str = "Appendix A") 
 
 
 def open_loop_errors(params: EstimatorParams, run: SimRun, horizons_s=(1.0, 3.0),
-                     starts_every_s: float = 1.0) -> dict[float, float]:  # fmt: skip
+                     starts_every_s: float = 1.0) -> dict[float, float]:
     """Thesis chapter 5.2: the filter's model from the true state, driven open loop by the
     recorded commands. Mean position error after each horizon over windows starting every
     `starts_every_s`."""

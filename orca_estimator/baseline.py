@@ -30,7 +30,7 @@ class AppendixAFilter:
         self.model = SingleTrackModel(params)
         n = params.noise
         self._sigmas = (n.baseline_sigma_accel_mps2, n.baseline_sigma_accel_mps2,
-                        n.baseline_sigma_yaw_accel_rad_s2)  # fmt: skip
+                        n.baseline_sigma_yaw_accel_rad_s2)
         kf = KalmanFilter(dim_x=6, dim_z=3)
         kf.H = np.zeros((3, 6))
         kf.H[0, 0] = kf.H[1, 2] = kf.H[2, 4] = 1.0

@@ -46,7 +46,7 @@ class KinematicCVEKF:
         px, vx, py, vy, psi, r = self.x
         c, s = math.cos(psi), math.sin(psi)
         self.x = np.array([px + (vx * c - vy * s) * dt, vx, py + (vx * s + vy * c) * dt, vy,
-                           psi + r * dt, r])  # fmt: skip
+                           psi + r * dt, r])
         F = np.eye(6)
         F[0, 1], F[0, 3], F[0, 4] = c * dt, -s * dt, (-vx * s - vy * c) * dt
         F[2, 1], F[2, 3], F[2, 4] = s * dt, c * dt, (vx * c - vy * s) * dt
@@ -81,4 +81,4 @@ class KinematicCVEKF:
 
     def _estimate(self, u, status, nis, eps) -> Estimate:
         return Estimate(x=self.x.copy(), P=self.P.copy(), tyres=self.model.tyre_forces(self.x, u),
-                        status=status, nis=nis, innovation=eps)  # fmt: skip
+                        status=status, nis=nis, innovation=eps)

@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     scenario = make_scenario(args.scenario, args.seed, duration_s=args.duration)
     run = scenario.run(args.seed)
     print(f"simulated '{args.scenario}' (seed {args.seed}): {args.duration:.0f} s, "
-          f"{int(run.cam_valid.sum())} camera frames; params {params_path}")  # fmt: skip
+          f"{int(run.cam_valid.sum())} camera frames; params {params_path}")
     logs = {
         "thesis EKF": run_estimator(ThesisEKF(params), run),
         "Appendix A": run_estimator(AppendixAFilter(params), run),
@@ -45,9 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     idx = run.truth_index(ekf.t)
 
     header = (f"{'t':>5} {'vx':>6} {'vy':>7} {'r':>6} {'a_f':>6} {'a_r':>6} {'a_r*':>6} "
-              f"{'Ffy':>7} {'Fry':>7} {'Frx':>7}")  # fmt: skip
+              f"{'Ffy':>7} {'Fry':>7} {'Frx':>7}")
     units = (f"{'s':>5} {'m/s':>6} {'m/s':>7} {'rad/s':>6} {'deg':>6} {'deg':>6} {'deg':>6} "
-             f"{'N':>7} {'N':>7} {'N':>7}")  # fmt: skip
+             f"{'N':>7} {'N':>7} {'N':>7}")
     print("\nThesis EKF estimates (a_r* = true rear slip angle, for comparison)")
     print(header)
     print(units)
@@ -57,16 +57,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{ekf.t[k]:5.1f} {x[1]:6.3f} {x[3]:7.4f} {x[5]:6.2f} "
               f"{math.degrees(ty[0]):6.2f} {math.degrees(ty[1]):6.2f} "
               f"{math.degrees(run.slip_angle_rear[idx[k]]):6.2f} "
-              f"{ty[2]:7.4f} {ty[3]:7.4f} {ty[4]:7.4f}")  # fmt: skip
+              f"{ty[2]:7.4f} {ty[3]:7.4f} {ty[4]:7.4f}")
 
     print("\nAccuracy against the simulator's truth (after 1 s)")
     print(f"{'estimator':12} {'vx m/s':>8} {'vy m/s':>8} {'r rad/s':>8} {'a_f deg':>8} "
-          f"{'a_r deg':>8} {'Fry N':>8} {'NEES':>7}")  # fmt: skip
+          f"{'a_r deg':>8} {'Fry N':>8} {'NEES':>7}")
     for name, log in logs.items():
         m = score(log, run)
         print(f"{name:12} {m['rmse_vx']:8.4f} {m['rmse_vy']:8.4f} {m['rmse_yaw_rate']:8.3f} "
               f"{m['rmse_slip_front_deg']:8.2f} {m['rmse_slip_rear_deg']:8.2f} "
-              f"{m['rmse_Fry']:8.4f} {m['nees_mean']:7.1f}")  # fmt: skip
+              f"{m['rmse_Fry']:8.4f} {m['nees_mean']:7.1f}")
     if not np.all(np.isfinite(ekf.x)):
         print("error: the EKF produced a non-finite estimate", file=sys.stderr)
         return 1

@@ -33,7 +33,7 @@ class EstimateLog:
 
 
 def run_estimator(est: Estimator, run: SimRun, actuation_delay_s: float = 0.0,
-                  camera_mask: np.ndarray | None = None) -> EstimateLog:  # fmt: skip
+                  camera_mask: np.ndarray | None = None) -> EstimateLog:
     """Step `est` at every camera capture time. Lost frames become prediction-only steps.
     Over [t_{k-1}, t_k) the input is the latest command issued at or before t_{k-1}
     (minus the actuation delay the filter is told), as on the rig: the controller answers
@@ -69,12 +69,12 @@ def run_estimator(est: Estimator, run: SimRun, actuation_delay_s: float = 0.0,
 METRICS = (
     "rmse_vx", "rmse_vy", "rmse_yaw_rate", "rmse_slip_front_deg", "rmse_slip_rear_deg",
     "rmse_Ffy", "rmse_Fry", "rmse_pos", "nees_mean", "nees_in_95", "diverged",
-)  # fmt: skip
+)
 UNITS = {
     "rmse_vx": "m/s", "rmse_vy": "m/s", "rmse_yaw_rate": "rad/s", "rmse_slip_front_deg": "deg",
     "rmse_slip_rear_deg": "deg", "rmse_Ffy": "N", "rmse_Fry": "N", "rmse_pos": "m",
     "nees_mean": "-", "nees_in_95": "share", "diverged": "bool",
-}  # fmt: skip
+}
 
 
 def state_errors(log: EstimateLog, run: SimRun) -> np.ndarray:
@@ -86,7 +86,7 @@ def state_errors(log: EstimateLog, run: SimRun) -> np.ndarray:
 
 
 def score(log: EstimateLog, run: SimRun, warmup_s: float = 1.0,
-          slip_min_speed_mps: float = 0.3) -> dict[str, float]:  # fmt: skip
+          slip_min_speed_mps: float = 0.3) -> dict[str, float]:
     """Accuracy and consistency after `warmup_s`. Slip-angle errors count where the true speed
     is at least slip_min_speed_mps: below it a slip angle is not defined to any useful degree."""
     idx = run.truth_index(log.t)
@@ -110,7 +110,7 @@ def score(log: EstimateLog, run: SimRun, warmup_s: float = 1.0,
         "rmse_Ffy": rmse(tyres[:, 2] - run.Ffy[truth_idx]),
         "rmse_Fry": rmse(tyres[:, 3] - run.Fry[truth_idx]),
         "rmse_pos": rmse(np.hypot(err[:, 0], err[:, 2])),
-    }  # fmt: skip
+    }
     nees = _nees(err, log.P[keep])
     lo, hi = chi2.ppf(0.025, 6), chi2.ppf(0.975, 6)
     finite = np.isfinite(nees)
@@ -135,7 +135,7 @@ def _nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 
 def diverged(err: np.ndarray, P: np.ndarray, t: np.ndarray, n_sigma: float = 10.0,
-             hold_s: float = 1.0) -> bool:  # fmt: skip
+             hold_s: float = 1.0) -> bool:
     """Any NaN, or some state's error above n_sigma standard deviations for more than hold_s."""
     if not (np.all(np.isfinite(err)) and np.all(np.isfinite(P))):
         return True

@@ -95,7 +95,7 @@ class SingleTrackModel:
             kf * af_vx, kf * af_vy, kf * af_r, kf,  # dFfy/d(vx, vy, r, delta)
             kr * ar_vx + g * frx_vx, kr * ar_vy, kr * ar_r, g * frx_d,  # dFry/d(vx, vy, r, D)
             frx_vx, frx_d,
-        )  # fmt: skip
+        )
 
     def tyre_forces(self, x: np.ndarray, u: np.ndarray) -> TyreForces:
         f = self._forces(float(x[VX]), float(x[VY]), float(x[PSI_DOT]), float(u[0]), float(u[1]))
@@ -112,7 +112,7 @@ class SingleTrackModel:
         _, vx, _, vy, psi, r = x
         duty, delta = u
         (_, _, ffy, fry, frx, ff_vx, ff_vy, ff_r, ff_d, fr_vx, fr_vy, fr_r, fr_dd, frx_vx,
-         frx_d) = self._forces(vx, vy, r, duty, delta)  # fmt: skip
+         frx_d) = self._forces(vx, vy, r, duty, delta)
         m, iz, lf, lr = self.m, self.iz, self.lf, self.lr
         c, s = math.cos(psi), math.sin(psi)
         cd, sd = math.cos(delta), math.sin(delta)
@@ -142,7 +142,7 @@ class SingleTrackModel:
             frx_d / m, fr_dd / m, -lr * fr_dd / iz,
             (-cd * ffy - sd * ff_d) / m, (-sd * ffy + cd * ff_d) / m,
             lf * (-sd * ffy + cd * ff_d) / iz,
-        )  # fmt: skip
+        )
         return xdot, jac
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -186,7 +186,7 @@ class SingleTrackModel:
                 h * j[0], h * j[1], h * j[2], h * j[3], h * j[4], h * j[5],
                 1.0 + h * j[6], h * j[7], h * j[8], h * j[9], 1.0 + h * j[10], h * j[11], h,
                 h * j[12], h * j[13], 1.0 + h * j[14],
-            )  # fmt: skip
+            )
             if k > 0:
                 f_out[:] = fk @ f_out
             xs = [a + h * b for a, b in zip(xs, xdot)]
@@ -202,4 +202,4 @@ _F_FLAT = np.array([
         (VX, VX), (VX, VY), (VX, PSI_DOT), (VY, VX), (VY, VY), (VY, PSI_DOT), (PSI, PSI_DOT),
         (PSI_DOT, VX), (PSI_DOT, VY), (PSI_DOT, PSI_DOT),
     )
-])  # fmt: skip
+])

@@ -123,7 +123,7 @@ class FilterParams:
     gate_max_consecutive: int = field(
         default=5, metadata={"min": 0, "max": 1000,
                              "doc": "after this many gated frames in a row, fuse the next"},
-    )  # fmt: skip
+    )
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ class PlantParams:
     def orca(cls, **overrides: float) -> PlantParams:
         d = orca_model()
         keys = ("m", "Iz", "lf", "lr", "Bf", "Cf", "Df", "Br", "Cr", "Dr",
-                "Cm1", "Cm2", "Cr0", "Cr2", "E_long", "E_eps")  # fmt: skip
+                "Cm1", "Cm2", "Cr0", "Cr2", "E_long", "E_eps")
         return cls(**{**{k: float(d[k]) for k in keys}, **overrides})
 
     @property
@@ -104,4 +104,4 @@ class OrcaPlant:
         k3, _ = self.derivatives([a + 0.5 * h * b for a, b in zip(x, k2)], u)
         k4, _ = self.derivatives([a + h * b for a, b in zip(x, k3)], u)
         return [a + h / 6.0 * (b + 2.0 * c + 2.0 * d + e)
-                for a, b, c, d, e in zip(x, k1, k2, k3, k4)]  # fmt: skip
+                for a, b, c, d, e in zip(x, k1, k2, k3, k4)]

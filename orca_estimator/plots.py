@@ -35,7 +35,7 @@ def _track(ax, track: Track | None) -> None:
 
 
 def fig_path(run: SimRun, logs: dict[str, EstimateLog], track: Track | None,
-             ax=None) -> plt.Figure:  # fmt: skip
+             ax=None) -> plt.Figure:
     """Fig. 5.1: estimated against true path."""
     fig = None if ax is not None else plt.figure(figsize=(6, 6))
     ax = ax or fig.gca()
@@ -88,7 +88,7 @@ def fig_slip(run: SimRun, logs: dict[str, EstimateLog], axes=None) -> plt.Figure
 
 
 def fig_open_loop(run: SimRun, paths: dict[str, tuple[np.ndarray, np.ndarray]],
-                  track: Track | None, marks_s: float = 1.0) -> plt.Figure:  # fmt: skip
+                  track: Track | None, marks_s: float = 1.0) -> plt.Figure:
     """Figs. 5.4 and 5.5: the filter's model driven open loop by the recorded inputs, against
     the true path over the same time span."""
     fig, ax = plt.subplots(figsize=(6, 6))
@@ -127,7 +127,7 @@ def fig_corner(run: SimRun, logs: dict[str, EstimateLog], t0: float, t1: float) 
 
 
 def overview(run: SimRun, logs: dict[str, EstimateLog], track: Track | None,
-             path: str | Path) -> Path:  # fmt: skip
+             path: str | Path) -> Path:
     """One page: path, speeds and slip angles."""
     fig = plt.figure(figsize=(13, 8))
     grid = fig.add_gridspec(4, 2, width_ratios=(1, 1.4))

@@ -30,7 +30,7 @@ class PowerOversteer:
     takes its lateral grip; the steering loop counter-steers. Then wait `rest_s`."""
 
     def __init__(self, duty: float = 0.65, hold_s: float = 0.4, rest_s: float = 0.8,
-                 kappa_min: float = 2.0, v_min: float = 1.0) -> None:  # fmt: skip
+                 kappa_min: float = 2.0, v_min: float = 1.0) -> None:
         self.duty, self.hold_s, self.rest_s = duty, hold_s, rest_s
         self.kappa_min, self.v_min = kappa_min, v_min
         self._t0: float | None = None
@@ -57,7 +57,7 @@ def stop_and_go(period_s: float = 4.0, stop_s: float = 1.5) -> Callable[[float, 
 
 
 def make_scenario(name: str, seed: int, duration_s: float = 20.0,
-                  track: Track | None = None) -> Scenario:  # fmt: skip
+                  track: Track | None = None) -> Scenario:
     """Build scenario `name`; the seed picks the start point, the driver's aggressiveness
     (+-5 %) and the sensor noise and faults."""
     if name not in SCENARIOS:
@@ -94,5 +94,5 @@ def make_scenario(name: str, seed: int, duration_s: float = 20.0,
         cam = CameraConfig(drop_prob=0.02, bursts=bursts, outlier_prob=0.01)
     cfg = SimConfig(duration_s=duration_s, camera=cam, x0=(x0, v0, y0, 0.0, h0, 0.0))
     driver = TrackDriver(track, dcfg, speed_override=speed_override,
-                         duty_override=duty_override)  # fmt: skip
+                         duty_override=duty_override)
     return Scenario(name, cfg, driver)

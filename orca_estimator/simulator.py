@@ -92,7 +92,7 @@ class SimRun:
 
 
 def simulate(cfg: SimConfig, controller: Controller, seed: int = 0,
-             plant: OrcaPlant | None = None) -> SimRun:  # fmt: skip
+             plant: OrcaPlant | None = None) -> SimRun:
     """Run the plant in closed loop with `controller(t, true_state) -> (D, delta)`."""
     rng = np.random.default_rng(seed)
     plant = plant or OrcaPlant()
@@ -136,7 +136,7 @@ def simulate(cfg: SimConfig, controller: Controller, seed: int = 0,
         Fry=F[:, 3], Frx=F[:, 4], accel=A, cmd_t=np.array(cmd_t), cmd_u=np.array(cmd_u),
         cam_t=np.zeros(0), cam_arrival=np.zeros(0), cam_z=np.zeros((0, 3)),
         cam_valid=np.zeros(0, bool), cam_outlier=np.zeros(0, bool), dt=h,
-    )  # fmt: skip
+    )
     _camera(run, cfg.camera, cam_every, rng)
     if cfg.imu is not None:
         _imu(run, cfg.imu, rng)

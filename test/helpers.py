@@ -9,7 +9,7 @@ from orca_estimator.model import SingleTrackModel
 
 
 def model_trajectory(model: SingleTrackModel, duration_s: float, rng: np.random.Generator,
-                     x0=None, substeps: int = 10, inputs=None):  # fmt: skip
+                     x0=None, substeps: int = 10, inputs=None):
     """Truth at 100 Hz from the model (fine Euler sub-steps), smooth random-ish inputs, and
     camera measurements with the thesis' noise. Returns (t, X, U, Z)."""
     n = int(round(duration_s / 0.01))
@@ -17,7 +17,7 @@ def model_trajectory(model: SingleTrackModel, duration_s: float, rng: np.random.
     if inputs is None:
         ph = rng.uniform(0, 2 * np.pi, 3)
         inputs = np.c_[0.35 + 0.15 * np.sin(0.7 * t + ph[0]),
-                       0.25 * np.sin(0.9 * t + ph[1]) * np.cos(0.31 * t + ph[2])]  # fmt: skip
+                       0.25 * np.sin(0.9 * t + ph[1]) * np.cos(0.31 * t + ph[2])]
     x = np.array(x0 if x0 is not None else [0.0, 1.0, 0.0, 0.0, 0.0, 0.0], float)
     X = np.zeros((n, 6))
     for k in range(n):

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_wrong_stiffness_scores_worse(params):
     broken = params.replace(**{"tyres.cornering_stiffness_front_n_per_rad": 0.15,
-                               "tyres.cornering_stiffness_rear_n_per_rad": 0.2})  # fmt: skip
+                               "tyres.cornering_stiffness_rear_n_per_rad": 0.2})
     run = make_scenario("nominal", 0, duration_s=8.0).run(0)
     good = score(run_estimator(ThesisEKF(params), run), run)
     bad = score(run_estimator(ThesisEKF(broken), run), run)
@@ -63,7 +63,7 @@ def test_benchmark_command_writes_its_files(tmp_path):
         [sys.executable, str(ROOT / "bench/accuracy.py"), "--seeds", "1", "--duration", "3",
          "--scenarios", "nominal", "drift", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=300, cwd=ROOT,
-    )  # fmt: skip
+    )
     assert out.returncode == 0, out.stderr
     md = (tmp_path / "accuracy.md").read_text()
     assert "Measured on commit" in md and "| nominal | thesis EKF (Q tuned) |" in md

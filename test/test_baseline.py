@@ -31,7 +31,7 @@ def test_baseline_is_worse_than_the_ekf_on_slip(params, model, rng):
     for cls in (ThesisEKF, AppendixAFilter):
         est = run_filter(cls(params), Z, U)
         err = [e.tyres.slip_angle_rear - model.tyre_forces(X[k], U[k - 1]).slip_angle_rear
-               for k, e in enumerate(est) if k >= 200]  # fmt: skip
+               for k, e in enumerate(est) if k >= 200]
         errs[cls.name] = float(np.sqrt(np.mean(np.square(err))))
     assert errs["appendix_a"] > 2.0 * errs["thesis_ekf"], errs
 

@@ -33,7 +33,7 @@ def test_slip_angles_track_the_model_truth(params, model, rng):
     _t, X, U, Z = model_trajectory(model, 15.0, rng)
     est = run_filter(ThesisEKF(params), Z, U)
     err = [e.tyres.slip_angle_rear - model.tyre_forces(X[k], U[k - 1]).slip_angle_rear
-           for k, e in enumerate(est) if k >= 200]  # fmt: skip
+           for k, e in enumerate(est) if k >= 200]
     assert math.degrees(np.sqrt(np.mean(np.square(err)))) < 0.5
 
 
@@ -111,7 +111,7 @@ def test_standing_still_and_creeping_stay_finite_and_small(params, model, rng):
     est = run_filter(ThesisEKF(params), Z, U)
     x = np.array([e.x for e in est])
     tyres = np.array([[e.tyres.slip_angle_front, e.tyres.slip_angle_rear, e.tyres.Fry]
-                      for e in est])  # fmt: skip
+                      for e in est])
     assert np.all(np.isfinite(x)) and np.all(np.isfinite(tyres))
     assert np.max(np.abs(x[100:500, 1])) < 0.02  # parked: speed estimate stays near zero
     assert np.max(np.abs(x[100:, 1] - X[100:, 1])) < 0.05

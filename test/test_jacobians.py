@@ -56,7 +56,7 @@ def test_jacobians_match_finite_differences_in_every_regime(model, rng):
     while checked < 600:
         vx = rng.choice([rng.uniform(0.4, 3.5), rng.uniform(-1.5, -0.4), rng.uniform(-0.25, 0.25)])
         x = np.array([rng.uniform(-2, 2), vx, rng.uniform(-2, 2), rng.uniform(-1, 1),
-                      rng.uniform(-7, 7), rng.uniform(-8, 8)])  # fmt: skip
+                      rng.uniform(-7, 7), rng.uniform(-8, 8)])
         u = np.array([rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)])
         if _near_kink(model, x, u, h):
             continue
@@ -88,7 +88,7 @@ def test_discrete_jacobian_is_the_product_of_euler_steps(model, rng):
             e = np.zeros(NX)
             e[i] = h
             F_fd[:, i] = (model.step(x + e, u, 0.01, substeps)
-                          - model.step(x - e, u, 0.01, substeps)) / (2 * h)  # fmt: skip
+                          - model.step(x - e, u, 0.01, substeps)) / (2 * h)
         np.testing.assert_allclose(F, F_fd, rtol=1e-5, atol=1e-7)
 
 

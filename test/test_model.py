@@ -61,7 +61,7 @@ def test_steady_state_circle_matches_the_understeer_formula(params):
     # K_us = (m / L) (lr / Cf - lf / Cr).
     p = params.replace(**{"tyres.rear_force_degradation": False,
                           "tyres.saturation_force_front_n": 100.0,
-                          "tyres.saturation_force_rear_n": 100.0})  # fmt: skip
+                          "tyres.saturation_force_rear_n": 100.0})
     model = SingleTrackModel(p)
     delta, v_target = 0.05, 1.2
     x = np.array([0.0, v_target, 0.0, 0.0, 0.0, 0.0])
@@ -108,7 +108,7 @@ def test_low_speed_and_reversing_are_finite(model, vx):
         a, b = model.jacobians(x, u)
         tf = model.tyre_forces(x, u)
         vals = [*model.derivatives(x, u), *a.ravel(), *b.ravel(), tf.slip_angle_front,
-                tf.slip_angle_rear, tf.Ffy, tf.Fry, tf.Frx]  # fmt: skip
+                tf.slip_angle_rear, tf.Ffy, tf.Fry, tf.Frx]
         assert np.all(np.isfinite(vals))
 
 

@@ -21,9 +21,9 @@ def _executables() -> dict[str, str]:
 def test_importing_the_core_does_not_import_rclpy():
     code = ("import sys, orca_estimator, orca_estimator.ekf, orca_estimator.simulator, "
             "orca_estimator.baseline, orca_estimator.evaluation; "
-            "print('rclpy' in sys.modules)")  # fmt: skip
+            "print('rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         cwd=ROOT, check=True)  # fmt: skip
+                         cwd=ROOT, check=True)
     assert out.stdout.strip() == "False"
 
 

@@ -53,7 +53,7 @@ def test_bad_values_are_refused_with_a_reason(tmp_path, key, value, match):
 def test_node_only_keys_are_ignored_and_node_section_wins(tmp_path):
     path = tmp_path / "p.yaml"
     path.write_text("estimator_node:\n  ros__parameters:\n    cars: [car1]\n"
-                    "    vehicle: {mass_kg: 0.05}\n")  # fmt: skip
+                    "    vehicle: {mass_kg: 0.05}\n")
     p = load_params(path, node_name="estimator_node")
     assert p.vehicle.mass_kg == 0.05
 

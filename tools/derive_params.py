@@ -44,7 +44,7 @@ def main() -> None:
         alpha = slips[axle]
         pacejka = d * np.sin(c * np.arctan(b * alpha))
         fit = least_squares(lambda p, a=alpha, y=pacejka: np.minimum(p[0] * a, p[1]) - y,
-                            x0=[b * c * d, d], bounds=([0.0, 0.0], [np.inf, d]))  # fmt: skip
+                            x0=[b * c * d, d], bounds=([0.0, 0.0], [np.inf, d]))
         pct = np.degrees(np.percentile(alpha, [50, 90, 99]))
         print(f"# {axle}: {len(alpha)} samples, |slip| median {pct[0]:.1f} deg, "
               f"p90 {pct[1]:.1f}, p99 {pct[2]:.1f}; Pacejka B*C*D = {b * c * d:.4f} N/rad")

@@ -57,7 +57,7 @@ def main() -> None:
     for factor in FACTORS:
         p = params.replace(**{f"noise.{k}": float(v * factor) for k, v in zip(KEYS, var)})
         nees = float(np.mean([score(run_estimator(ThesisEKF(p), run), run)["nees_mean"]
-                              for run in runs]))  # fmt: skip
+                              for run in runs]))
         print(f"#   Q factor {factor:4.1f}: mean NEES {nees:6.2f}")
         if best is None or abs(nees - 6.0) < abs(best[1] - 6.0):
             best = (factor, nees)

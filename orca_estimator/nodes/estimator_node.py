@@ -1,0 +1,322 @@
+"""`estimator_node`: the thesis EKF for one or several cars, over ROS 2.
+
+    ros2 run orca_estimator estimator_node --ros-args --params-file config/dnano.yaml
+
+Per car (topic names relative, so `-r __ns:=/car1` namespaces them; with `cars: [a, b]`, each
+car's topics sit under a/ and b/):
+  subscribes  camera/pose  geometry_msgs/PoseStamped (or PoseWithCovarianceStamped)
+              command      sensor_msgs/JointState ["throttle", "steering"] (or Float64MultiArray)
+  publishes   state        nav_msgs/Odometry
+              tyres        sensor_msgs/JointState (slip angles, Ffy, Fry, Frx)
+  service     reset        std_srvs/Trigger (and ~/reset for every car)
+and /diagnostics (diagnostic_msgs/DiagnosticArray) at about 1 Hz. The node only wires ROS to
+orca_estimator.pipeline.CarEstimator; msg_adapters does every conversion.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import sys
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from msg_adapters import command as command_adapter
+from msg_adapters import diagnostics, outputs
+from msg_adapters.pose import POSE_TYPES, pose_measurement
+from msg_adapters.time import to_sec
+from orca_estimator.params import ParameterError, field_specs, from_flat
+from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
+
+# Node-level parameters: name -> (default, description, (min, max) or None, read_only)
+NODE_PARAMS = {
+    "cars": ([""], "car names; each gets its own filter and topics under <name>/", None, True),
+    "pose_type": ("PoseStamped", "PoseStamped or PoseWithCovarianceStamped", None, True),
+    "command_type": ("JointState", "JointState or Float64MultiArray", None, True),
+    "qos_reliability": ("best_effort", "input subscriptions: best_effort (matches any "
+                        "publisher) or reliable", None, True),
+    "frame_id": ("track", "frame of the camera poses and of state's pose", None, False),
+    "child_frame_id": ("base_link", "car frame of state's twist", None, False),
+    "camera_timeout_s": (0.5, "no frame for longer: WARN, re-initialise on return [s]",
+                         (0.02, 60.0), False),
+    "command_timeout_s": (0.1, "older command: neutral input (D 0, delta 0), flagged [s]",
+                          (0.005, 60.0), False),
+    "actuation_delay_s": (0.0, "the command acting at t is the latest stamped <= t - delay [s]",
+                          (0.0, 1.0), False),
+    "time_jump_back_s": (1.0, "stamps this far back mean a restarted source: reset [s]",
+                         (0.01, 3600.0), False),
+    "nis_reset_threshold": (50.0, "mean NIS over 100 frames above this: reset (divergence)",
+                            (3.0, 1e9), False),
+    "diagnostics_period_s": (1.0, "period of /diagnostics [s]", (0.05, 60.0), True),
+}
+PIPELINE_KEYS = ("camera_timeout_s", "command_timeout_s", "actuation_delay_s",
+                 "time_jump_back_s", "nis_reset_threshold")
+
+
+def _descriptor(description: str, rng, read_only: bool, integer: bool = False):
+    d = ParameterDescriptor(description=description, read_only=read_only)
+    if rng is not None:
+        if integer:
+            d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
+        else:
+            d.floating_point_range = [
+                FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]), step=0.0)
+            ]
+    return d
+
+
+class Car:
+    """One car's subscriptions, publishers, service and CarEstimator."""
+
+    def __init__(self, node: EstimatorNode, name: str, estimator: CarEstimator) -> None:
+        self.node, self.name, self.estimator = node, name, estimator
+        prefix = f"{name}/" if name else ""
+        qos_in = QoSProfile(depth=20, reliability=node.input_reliability)
+        pose_cls = POSE_TYPES[node.pose_type]
+        self.pose_sub = node.create_subscription(pose_cls, f"{prefix}camera/pose", self.on_pose,
+                                                 qos_in)
+        cmd_cls = command_adapter.COMMAND_TYPES[node.command_type]
+        self.to_command = (
+            command_adapter.command_from_joint_state
+            if cmd_cls is JointState
+            else command_adapter.command_from_array
+        )
+        self.cmd_sub = node.create_subscription(cmd_cls, f"{prefix}command", self.on_command,
+                                                qos_in)
+        self.state_pub = node.create_publisher(Odometry, f"{prefix}state", 10)
+        self.tyres_pub = node.create_publisher(JointState, f"{prefix}tyres", 10)
+        if name:
+            self.reset_srv = node.create_service(Trigger, f"{prefix}reset", self.on_reset)
+        self._odom, self._tyres = Odometry(), outputs.tyres_message()  # refilled per frame
+        self.poses_in_period = 0
+        self.commands_in_period = 0
+        self.last_pose_wall: float | None = None
+
+    def on_command(self, msg) -> None:
+        self.commands_in_period += 1
+        t, duty, steering = self.to_command(msg, self.node.now_sec())
+        if not self.estimator.on_command(t, duty, steering):
+            self.node.get_logger().warn(f"{self.label}: command with NaN/Inf refused",
+                                        throttle_duration_sec=1.0)
+
+    def on_pose(self, msg) -> None:
+        self.poses_in_period += 1
+        self.last_pose_wall = time.monotonic()
+        t, z = pose_measurement(msg)
+        result = self.estimator.on_pose(t, z)
+        if result.log:
+            self._log(result.log_level, f"{self.label}: {result.log}")
+        if result.estimate is None:
+            return
+        frame = self.node.frame_id
+        child = self.node.child_frame_id
+        stamp = msg.header.stamp
+        self.state_pub.publish(outputs.odometry(result.estimate, stamp, frame, child, self._odom))
+        self.tyres_pub.publish(outputs.tyres(result.estimate, stamp, child, self._tyres))
+        if result.event is Event.INITIALISED:
+            self.node.get_logger().info(f"{self.label}: initialised at t = {t:.3f} s")
+
+    def _log(self, level: str, line: str) -> None:
+        logger = self.node.get_logger()
+        if level == "error":
+            logger.error(line)
+        elif level == "info":
+            logger.info(line)
+        else:
+            logger.warning(line)
+
+    def on_reset(self, request, response):
+        self.estimator.request_reset()
+        response.success = True
+        response.message = f"{self.label}: re-initialises from the next frame"
+        return response
+
+    @property
+    def label(self) -> str:
+        return self.name or "car"
+
+    def diagnostic(self, period: float):
+        est, c = self.estimator, self.estimator.counters
+        wall_age = (float("inf") if self.last_pose_wall is None
+                    else time.monotonic() - self.last_pose_wall)
+        cfg = est.config
+        if not est.healthy:
+            level, message = "ERROR", "filter diverged: reset"
+        elif wall_age > cfg.camera_timeout_s:
+            level, message = "WARN", f"no camera frame for {wall_age:.1f} s"
+        elif est.command_stale:
+            level, message = "WARN", "no fresh command: estimating with neutral input"
+        else:
+            level, message = "OK", "estimating"
+        last = est.last_estimate
+        values = {
+            "pose_rate_hz": self.poses_in_period / period,
+            "command_rate_hz": self.commands_in_period / period,
+            "last_nis": est.last_nis,
+            "innovation_x_m": float(last.innovation[0]) if last else float("nan"),
+            "innovation_y_m": float(last.innovation[1]) if last else float("nan"),
+            "innovation_yaw_rad": float(last.innovation[2]) if last else float("nan"),
+            "command_stale": est.command_stale,
+            "filter_healthy": est.healthy,
+            "camera_age_s": wall_age,
+        }
+        self.poses_in_period = self.commands_in_period = 0
+        return diagnostics.status(f"orca_estimator: {self.label}", self.label, level, message,
+                                  c, values)
+
+
+class EstimatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("estimator_node")
+        for key, (default, doc, rng, ro) in NODE_PARAMS.items():
+            self.declare_parameter(key, default, _descriptor(doc, rng, ro))
+        self._specs = field_specs()
+        for key, f in self._specs.items():
+            integer = isinstance(f.default, int) and not isinstance(f.default, bool)
+            rng = None if isinstance(f.default, bool) else (f.metadata["min"], f.metadata["max"])
+            self.declare_parameter(key, f.default, _descriptor(f.metadata["doc"], rng, False,
+                                                               integer))
+        try:
+            params = from_flat({k: self.get_parameter(k).value for k in self._specs})
+        except ParameterError as exc:
+            raise SystemExit(f"estimator_node: bad parameters: {exc}") from None
+        self.frame_id = self.get_parameter("frame_id").value
+        self.child_frame_id = self.get_parameter("child_frame_id").value
+        self.pose_type = self.get_parameter("pose_type").value
+        self.command_type = self.get_parameter("command_type").value
+        if self.pose_type not in POSE_TYPES:
+            raise SystemExit(f"estimator_node: pose_type must be one of {list(POSE_TYPES)}")
+        if self.command_type not in command_adapter.COMMAND_TYPES:
+            raise SystemExit("estimator_node: command_type must be one of "
+                             f"{list(command_adapter.COMMAND_TYPES)}")
+        rel = self.get_parameter("qos_reliability").value
+        if rel not in ("best_effort", "reliable"):
+            raise SystemExit("estimator_node: qos_reliability must be best_effort or reliable")
+        self.input_reliability = (ReliabilityPolicy.BEST_EFFORT if rel == "best_effort"
+                                  else ReliabilityPolicy.RELIABLE)
+        cars = list(self.get_parameter("cars").value) or [""]
+        if len(set(cars)) != len(cars):
+            raise SystemExit(f"estimator_node: car names must be unique, got {cars}")
+        config = self._pipeline_config()
+        self.cars = [Car(self, name, CarEstimator(params, config)) for name in cars]
+        self.create_service(Trigger, "~/reset", self.on_reset_all)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        period = self.get_parameter("diagnostics_period_s").value
+        self._diag_period = period
+        self.create_timer(period, self.publish_diagnostics)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.get_logger().info(
+            f"estimating {len(cars)} car(s): {', '.join(c.label for c in self.cars)}")
+
+    def _pipeline_config(self, overrides: dict | None = None) -> PipelineConfig:
+        vals = {k: self.get_parameter(k).value for k in PIPELINE_KEYS}
+        vals.update(overrides or {})
+        return dataclasses.replace(PipelineConfig(), **vals)
+
+    def now_sec(self) -> float:
+        return to_sec(self.get_clock().now().to_msg())
+
+    def on_reset_all(self, request, response):
+        for car in self.cars:
+            car.estimator.request_reset()
+        response.success = True
+        response.message = f"{len(self.cars)} car(s) re-initialise from their next frame"
+        return response
+
+    def publish_diagnostics(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [car.diagnostic(self._diag_period) for car in self.cars]
+        self.diag_pub.publish(msg)
+
+    def on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
+        """Validate run-time changes as a whole; apply them only if every one is sound."""
+        flat = {k: self.get_parameter(k).value for k in self._specs}
+        pipeline: dict = {}
+        for p in changes:
+            if p.name in self._specs:
+                flat[p.name] = p.value
+            elif p.name in PIPELINE_KEYS:
+                pipeline[p.name] = p.value
+        try:
+            params = from_flat(flat)
+            lim = params.limits
+            if lim.duty_min >= lim.duty_max:
+                raise ParameterError("limits.duty_min must be below limits.duty_max")
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        config = self._pipeline_config(pipeline)
+        for car in self.cars:
+            car.estimator.update_params(params)
+            car.estimator.config = config
+        for p in changes:
+            if p.name in ("frame_id", "child_frame_id"):
+                setattr(self, p.name, p.value)
+        return SetParametersResult(successful=True)
+
+
+def make_executor():
+    """rclpy's EventsExecutor (C++, event driven) where this rclpy has it: it costs a fraction
+    of the CPU of the Python SingleThreadedExecutor per message (bench/bench_node_latency.py).
+    ORCA_EXECUTOR=single_threaded selects the classic one."""
+    if os.environ.get("ORCA_EXECUTOR", "events") == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor()
+        except ImportError:
+            pass
+    return SingleThreadedExecutor()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Spin until SIGINT or SIGTERM, then shut down cleanly (spin_once loop: a blocked
+    rclpy.spin() can miss the first SIGINT)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    try:
+        node = EstimatorNode()
+    except SystemExit as exc:
+        print(exc, file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    except rclpy.exceptions.ParameterException as exc:  # e.g. a value outside its range
+        print(f"estimator_node: bad parameters: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = make_executor()
+    executor.add_node(node)
+    try:
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.get_logger().info("shutting down")
+        executor.shutdown(timeout_sec=0.5)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,305 @@
+"""estimator_node as a real process, fed over DDS on loopback by this test process."""
+
+from __future__ import annotations
+
+import math
+import signal
+
+import numpy as np
+import pytest
+import yaml
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped, Quaternion  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
+from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from ros_helpers import ROOT, Process, ros_env, spin_for, spin_until  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from msg_adapters.command import joint_state_command  # noqa: E402
+from msg_adapters.diagnostics import values_of  # noqa: E402
+from msg_adapters.outputs import state_from_odometry, tyres_from_msg  # noqa: E402
+from msg_adapters.pose import quaternion_from_yaw  # noqa: E402
+from msg_adapters.time import from_sec, to_sec  # noqa: E402
+from orca_estimator.scenarios import make_scenario  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ros")
+    e = ros_env(tmp)
+    import os
+
+    saved = {k: os.environ.get(k) for k in e}
+    os.environ.update(e)
+    rclpy.init()
+    yield e, tmp
+    rclpy.shutdown()
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+class Probe:
+    """This test's own node: publishes poses and commands for one or more cars, collects
+    what the estimator publishes."""
+
+    def __init__(self, cars=("",), node_name="estimator_node") -> None:
+        self.node = rclpy.create_node("probe")
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self.pose_pub, self.cmd_pub, self.states, self.tyres = {}, {}, {}, {}
+        for car in cars:
+            p = f"{car}/" if car else ""
+            self.pose_pub[car] = self.node.create_publisher(PoseStamped, f"{p}camera/pose", 50)
+            self.cmd_pub[car] = self.node.create_publisher(JointState, f"{p}command", 50)
+            self.states[car], self.tyres[car] = [], []
+            self.node.create_subscription(Odometry, f"{p}state",
+                                          lambda m, c=car: self.states[c].append(m), 100)
+            self.node.create_subscription(JointState, f"{p}tyres",
+                                          lambda m, c=car: self.tyres[c].append(m), 100)
+        self.diags: list[DiagnosticArray] = []
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diags.append, 10)
+        self.node_name = node_name
+
+    def wait_connected(self, timeout=15.0) -> None:
+        ok = spin_until(self.ex, lambda: all(
+            p.get_subscription_count() > 0 for p in self.pose_pub.values()) and
+            self.node.count_publishers("/diagnostics") > 0, timeout)
+        assert ok, "estimator_node did not come up"
+        spin_for(self.ex, 0.3)
+
+    def send(self, car, t, z, cmd=None, quat=None) -> None:
+        if cmd is not None:
+            self.cmd_pub[car].publish(joint_state_command(from_sec(cmd[0]), cmd[1], cmd[2]))
+        msg = PoseStamped()
+        msg.header.stamp = from_sec(t)
+        msg.header.frame_id = "track"
+        msg.pose.position.x, msg.pose.position.y = float(z[0]), float(z[1])
+        msg.pose.orientation = quat if quat is not None else quaternion_from_yaw(float(z[2]))
+        self.pose_pub[car].publish(msg)
+
+    def feed(self, car, run, start=0, stop=None, t_offset=0.0, every=0.0025) -> None:
+        stop = len(run.cam_t) if stop is None else stop
+        for k in range(start, stop):
+            cmd = None
+            if k > 0:
+                cmd = (run.cmd_t[k - 1] + t_offset, *run.cmd_u[k - 1])
+            if run.cam_valid[k]:
+                self.send(car, run.cam_t[k] + t_offset, run.cam_z[k], cmd)
+            spin_for(self.ex, every)
+
+    def diag(self, car_label="car", fresh_after=None, timeout=5.0) -> dict[str, str]:
+        n0 = len(self.diags) if fresh_after is None else fresh_after
+        assert spin_until(self.ex, lambda: len(self.diags) > n0 + 1, timeout)
+        for st in self.diags[-1].status:
+            if st.hardware_id == car_label:
+                level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+                return {"level": level, "message": st.message, **values_of(st)}
+        raise AssertionError(f"no diagnostics for {car_label}")
+
+    def call(self, srv_type, name, request, timeout=5.0):
+        client = self.node.create_client(srv_type, name)
+        assert client.wait_for_service(timeout_sec=timeout), name
+        fut = client.call_async(request)
+        assert spin_until(self.ex, fut.done, timeout)
+        return fut.result()
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+
+
+def start_node(env, tmp, name, *ros_args) -> Process:
+    e, _ = env
+    cfg = ROOT / "config" / "dnano.yaml"
+    return Process(["estimator_node", "--ros-args", "--params-file", str(cfg),
+                    "-p", "diagnostics_period_s:=0.2", *ros_args], e, tmp / f"{name}.log")
+
+
+def _matched_errors(states, run):
+    t = np.array([to_sec(m.header.stamp) for m in states])
+    x = np.array([state_from_odometry(m) for m in states])
+    truth = run.x[run.truth_index(t)]
+    return t, x, truth
+
+
+def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path):
+    proc = start_node(env, tmp_path, "node")
+    probe = Probe()
+    try:
+        probe.wait_connected()
+        run = make_scenario("nominal", 4, duration_s=5.0).run(4)
+        probe.feed("", run)
+        assert spin_until(probe.ex, lambda: len(probe.states[""]) >= 495, 5.0)
+        states, tyres = probe.states[""], probe.tyres[""]
+        _, x, truth = _matched_errors(states[100:], run)
+        assert np.sqrt(np.mean((x[:, 1] - truth[:, 1]) ** 2)) < 0.03  # vx
+        assert np.sqrt(np.mean((x[:, 3] - truth[:, 3]) ** 2)) < 0.02  # vy
+        slip = np.array([tyres_from_msg(m)["slip_angle_rear"] for m in tyres[100:]])
+        ts = np.array([to_sec(m.header.stamp) for m in tyres[100:]])
+        slip_err = slip - run.slip_angle_rear[run.truth_index(ts)]
+        assert math.degrees(np.sqrt(np.mean(slip_err**2))) < 1.0
+        assert states[-1].header.frame_id == "track" and states[-1].child_frame_id == "base_link"
+        cov = np.array(states[-1].pose.covariance).reshape(6, 6)
+        assert cov[0, 0] > 0 and cov[5, 5] > 0 and np.allclose(cov, cov.T)
+        sent = {to_sec(from_sec(v)) for v in run.cam_t}
+        assert {to_sec(m.header.stamp) for m in states} <= sent  # stamped with its frame
+        d0 = probe.diag()
+        base = {k: int(d0[k]) for k in ("rejected_nonfinite", "rejected_duplicate",
+                                        "rejected_out_of_order", "gated", "commands_clamped",
+                                        "camera_timeouts", "time_jumps", "command_timeouts")}
+        assert d0["level"] == 0 and int(d0["accepted"]) >= 480
+
+        t_end, z_end = run.cam_t[-1], run.cam_z[-1]
+        cmd = (t_end, 0.2, 0.0)
+        probe.send("", t_end + 0.01, [math.nan, 0.0, 0.0], cmd)  # NaN
+        zero_q = Quaternion(x=0.0, y=0.0, z=0.0, w=0.0)
+        probe.send("", t_end + 0.01, z_end, cmd, quat=zero_q)  # zero quaternion
+        probe.send("", t_end + 0.01, z_end, cmd)  # accepted
+        probe.send("", t_end + 0.01, z_end, cmd)  # duplicate stamp
+        probe.send("", t_end - 0.05, z_end, cmd)  # older than the last
+        probe.send("", t_end + 0.02, z_end, (t_end + 0.01, 2.0, -1.0))  # out-of-range command
+        outlier = np.array(z_end) + [0.03, 0.0, 0.0]
+        probe.send("", t_end + 0.03, outlier, (t_end + 0.02, 0.2, 0.0))
+        spin_for(probe.ex, 0.3)
+        for k in range(1, 31):  # commands stop: 0.3 s of frames with a stale command
+            probe.send("", t_end + 0.03 + 0.01 * k, z_end)
+            spin_for(probe.ex, 0.005)
+        probe.send("", t_end + 1.5, z_end, (t_end + 1.5, 0.1, 0.0))  # after a 1.2 s gap
+        spin_for(probe.ex, 0.1)
+        probe.send("", t_end - 4.0, z_end, (t_end - 4.0, 0.1, 0.0))  # the source restarted
+        spin_for(probe.ex, 0.3)
+        d = probe.diag()
+        grew = {k: int(d[k]) - base[k] for k in base}
+        assert grew["rejected_nonfinite"] == 2  # NaN and the zero quaternion
+        assert grew["rejected_duplicate"] == 1
+        assert grew["rejected_out_of_order"] == 1
+        assert grew["commands_clamped"] == 1
+        assert grew["gated"] >= 1
+        assert grew["command_timeouts"] >= 20
+        assert grew["camera_timeouts"] == 1
+        assert grew["time_jumps"] == 1
+        for m in probe.states[""]:
+            assert np.all(np.isfinite(state_from_odometry(m)))
+            assert np.all(np.isfinite(m.pose.covariance))
+            assert np.all(np.isfinite(m.twist.covariance))
+        for m in probe.tyres[""]:
+            assert np.all(np.isfinite(m.position))
+        # No frames any more: WARN after the camera timeout (0.5 s).
+        spin_for(probe.ex, 0.8)
+        d = probe.diag()
+        assert d["level"] == 1 and "no camera frame" in d["message"]
+        took, rc = proc.stop(signal.SIGINT)
+        assert took < 2.0 and rc == 0, proc.output()
+        log = proc.output()
+        assert "time jumped back" in log and "no camera frame" in log
+    finally:
+        probe.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
+def test_two_cars_in_one_process_without_crosstalk(env, tmp_path):
+    proc = start_node(env, tmp_path, "two", "-p", "cars:=[alpha, beta]")
+    probe = Probe(cars=("alpha", "beta"))
+    try:
+        probe.wait_connected()
+        runs = {"alpha": make_scenario("nominal", 5, duration_s=3.0).run(5),
+                "beta": make_scenario("drift", 6, duration_s=3.0).run(6)}
+        n = len(runs["alpha"].cam_t)
+        for k in range(n):
+            for car, run in runs.items():
+                cmd = (run.cmd_t[k - 1], *run.cmd_u[k - 1]) if k else None
+                probe.send(car, run.cam_t[k], run.cam_z[k], cmd)
+            spin_for(probe.ex, 0.003)
+        assert spin_until(probe.ex, lambda: min(len(v) for v in probe.states.values()) >= n - 5,
+                          5.0)
+        for car, run in runs.items():
+            _, x, truth = _matched_errors(probe.states[car][50:], run)
+            assert np.max(np.hypot(x[:, 0] - truth[:, 0], x[:, 2] - truth[:, 2])) < 0.005, car
+            assert np.sqrt(np.mean((x[:, 1] - truth[:, 1]) ** 2)) < 0.05, car
+        d = probe.diags[-1]
+        assert {s.hardware_id for s in d.status} == {"alpha", "beta"}
+        took, rc = proc.stop(signal.SIGTERM)
+        assert took < 2.0 and rc == 0
+    finally:
+        probe.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
+def _param(name, value) -> ParameterMsg:
+    v = ParameterValue()
+    if isinstance(value, float):
+        v.type, v.double_value = ParameterType.PARAMETER_DOUBLE, value
+    elif isinstance(value, bool):
+        v.type, v.bool_value = ParameterType.PARAMETER_BOOL, value
+    else:
+        v.type, v.integer_value = ParameterType.PARAMETER_INTEGER, value
+    return ParameterMsg(name=name, value=v)
+
+
+def test_parameters_from_yaml_refused_values_and_the_reset_service(env, tmp_path):
+    custom = yaml.safe_load((ROOT / "config" / "dnano.yaml").read_text())
+    custom["/**"]["ros__parameters"]["vehicle"]["mass_kg"] = 0.05
+    path = tmp_path / "custom.yaml"
+    path.write_text(yaml.safe_dump(custom))
+    e, _ = env
+    proc = Process(["estimator_node", "--ros-args", "--params-file", str(path),
+                    "-p", "diagnostics_period_s:=0.2"], e, tmp_path / "params.log")
+    probe = Probe()
+    try:
+        probe.wait_connected()
+        got = probe.call(GetParameters, "/estimator_node/get_parameters",
+                         GetParameters.Request(names=["vehicle.mass_kg", "filter.gate_chi2"]))
+        assert [v.double_value for v in got.values] == [0.05, 40.0]
+        res = probe.call(SetParameters, "/estimator_node/set_parameters", SetParameters.Request(
+            parameters=[_param("vehicle.mass_kg", -1.0), _param("filter.substeps", 2),
+                        _param("limits.duty_min", 0.0), _param("tyres.rear_force_degradation",
+                                                                False)]))
+        ok = [r.successful for r in res.results]
+        assert ok == [False, True, True, True], [r.reason for r in res.results]
+        assert res.results[0].reason  # a reason is given
+        res = probe.call(SetParameters, "/estimator_node/set_parameters", SetParameters.Request(
+            parameters=[_param("limits.duty_max", 0.0)]))
+        assert not res.results[0].successful and "duty_min" in res.results[0].reason
+        got = probe.call(GetParameters, "/estimator_node/get_parameters",
+                         GetParameters.Request(names=["vehicle.mass_kg", "filter.substeps"]))
+        assert got.values[0].double_value == 0.05 and got.values[1].integer_value == 2
+
+        run = make_scenario("nominal", 7, duration_s=2.0).run(7)
+        probe.feed("", run, 0, 100)
+        resp = probe.call(Trigger, "/estimator_node/reset", Trigger.Request())
+        assert resp.success
+        probe.feed("", run, 100, 150)
+        d = probe.diag()
+        assert int(d["resets"]) == 1
+        assert proc.stop()[1] == 0
+    finally:
+        probe.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
+def test_bad_parameters_file_stops_with_a_clear_error(env, tmp_path):
+    custom = yaml.safe_load((ROOT / "config" / "dnano.yaml").read_text())
+    custom["/**"]["ros__parameters"]["vehicle"]["mass_kg"] = -2.0
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(custom))
+    e, _ = env
+    proc = Process(["estimator_node", "--ros-args", "--params-file", str(path)], e,
+                   tmp_path / "bad.log")
+    rc = proc.proc.wait(20)
+    assert rc != 0
+    assert "vehicle.mass_kg" in proc.output()

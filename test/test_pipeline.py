@@ -1,0 +1,143 @@
+"""CarEstimator: timing from stamps and what each bad input gets (no ROS)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
+from orca_estimator.scenarios import make_scenario
+
+
+@pytest.fixture(scope="module")
+def run():
+    return make_scenario("nominal", 3, duration_s=6.0).run(3)
+
+
+def _feed(car: CarEstimator, run, start: int = 0, stop: int | None = None, t_offset=0.0):
+    out = []
+    for k in range(start, stop if stop is not None else len(run.cam_t)):
+        if k > 0:
+            car.on_command(run.cmd_t[k - 1] + t_offset, *run.cmd_u[k - 1])
+        out.append(car.on_pose(run.cam_t[k] + t_offset, run.cam_z[k]))
+    return out
+
+
+def test_follows_a_simulated_run(params, run):
+    car = CarEstimator(params)
+    res = _feed(car, run)
+    assert res[0].event is Event.INITIALISED
+    x = np.array([r.estimate.x for r in res[100:]])
+    truth = run.x[run.truth_index(run.cam_t[100:])]
+    assert np.sqrt(np.mean((x[:, 1] - truth[:, 1]) ** 2)) < 0.02
+    assert np.sqrt(np.mean((x[:, 3] - truth[:, 3]) ** 2)) < 0.02
+    assert car.counters.accepted == len(run.cam_t) - 1
+    assert car.counters.command_timeouts == 1  # the first frame comes before any command
+
+
+def test_nonfinite_duplicate_and_out_of_order_frames_are_rejected(params, run):
+    car = CarEstimator(params)
+    _feed(car, run, 0, 200)
+    x_before = car.ekf.x.copy()
+    t_last = run.cam_t[199]
+    z = run.cam_z[199]
+    assert car.on_pose(t_last + 0.01, np.array([math.nan, 0, 0])).event is Event.REJECTED_NONFINITE
+    assert car.on_pose(t_last + 0.01, np.array([0, math.inf, 0])).event is Event.REJECTED_NONFINITE
+    assert car.on_pose(t_last, z).event is Event.REJECTED_DUPLICATE
+    assert car.on_pose(t_last - 0.05, z).event is Event.REJECTED_OUT_OF_ORDER
+    np.testing.assert_array_equal(car.ekf.x, x_before)
+    c = car.counters
+    assert (c.rejected_nonfinite, c.rejected_duplicate, c.rejected_out_of_order) == (2, 1, 1)
+    r = car.on_pose(run.cam_t[200], run.cam_z[200])
+    assert r.event is Event.ESTIMATED and r.estimate.status.value == "accepted"
+
+
+def test_a_jump_back_in_time_resets(params, run):
+    car = CarEstimator(params)
+    _feed(car, run, 0, 300)
+    res = _feed(car, run, 0, 50)  # the bag restarts at its beginning
+    assert res[0].event is Event.REINITIALISED and "time jumped back" in res[0].log
+    assert car.counters.time_jumps == 1
+    assert res[-1].event is Event.ESTIMATED
+
+
+def test_a_camera_timeout_reinitialises_when_frames_return(params, run):
+    car = CarEstimator(params, PipelineConfig(camera_timeout_s=0.3))
+    _feed(car, run, 0, 100)
+    r = _feed(car, run, 150, 151)[0]  # 0.5 s later
+    assert r.event is Event.REINITIALISED and car.counters.camera_timeouts == 1
+    short = CarEstimator(params, PipelineConfig(camera_timeout_s=0.3))
+    _feed(short, run, 0, 100)
+    r = _feed(short, run, 120, 121)[0]  # 0.2 s: predicted across
+    assert r.event is Event.ESTIMATED and short.counters.camera_timeouts == 0
+
+
+def test_stale_commands_give_the_neutral_input(params, run):
+    car = CarEstimator(params, PipelineConfig(command_timeout_s=0.1))
+    _feed(car, run, 0, 100)
+    for k in range(100, 130):  # frames keep coming, commands stop
+        r = car.on_pose(run.cam_t[k], run.cam_z[k])
+    assert r.command_stale and r.command == (0.0, 0.0)
+    last_cmd = run.cmd_t[98]
+    expected = 1 + sum(run.cam_t[k] - last_cmd > 0.1 for k in range(100, 130))
+    assert car.counters.command_timeouts == expected  # stale once older than 0.1 s
+    assert np.all(np.isfinite(r.estimate.x))
+
+
+def test_out_of_range_commands_are_clamped_and_counted(params):
+    car = CarEstimator(params)
+    assert car.on_command(0.0, 1.7, -0.9)
+    assert car.command_at(0.0) == ((1.0, -0.35), False)
+    assert car.on_command(0.01, -0.5, 0.1)
+    assert car.command_at(0.01)[0] == (-0.1, 0.1)
+    assert not car.on_command(0.02, math.nan, 0.0)
+    c = car.counters
+    assert (c.commands, c.commands_clamped, c.commands_rejected) == (3, 2, 1)
+
+
+def test_actuation_delay_picks_the_older_command(params):
+    car = CarEstimator(params, PipelineConfig(actuation_delay_s=0.03))
+    for k in range(10):
+        car.on_command(k * 0.01, 0.1 * k, 0.0)
+    (duty, _), stale = car.command_at(0.09)
+    assert duty == pytest.approx(0.6) and not stale
+
+
+def test_reset_request_reinitialises_from_the_next_frame(params, run):
+    car = CarEstimator(params)
+    _feed(car, run, 0, 100)
+    car.request_reset()
+    r = _feed(car, run, 100, 101)[0]
+    assert r.event is Event.REINITIALISED and car.counters.resets == 1
+    np.testing.assert_allclose(r.estimate.x[[0, 2]], run.cam_z[100, :2])
+
+
+def test_divergence_resets_with_a_log_line(params, run):
+    car = CarEstimator(params)
+    _feed(car, run, 0, 100)
+    car.ekf.P[1, 1] = -1.0  # a covariance that is no longer positive definite
+    res = _feed(car, run, 100, 120)
+    hit = [r for r in res if r.event is Event.REINITIALISED]
+    assert hit and "not positive definite" in hit[0].log
+    assert car.counters.divergences == 1
+    assert all(np.all(np.isfinite(r.estimate.x)) for r in res)
+
+
+def test_persistently_high_nis_resets(params, run):
+    car = CarEstimator(params, PipelineConfig(nis_reset_threshold=5.0, nis_window=20))
+    # A filter far too sure of itself: tiny process and measurement noise.
+    car.ekf.R = car.ekf.R * 1e-4
+    car.ekf._r_diag = car.ekf._r_diag * 1e-4
+    car.ekf._q = car.ekf._q * 1e-6
+    res = _feed(car, run, 0, 200)
+    assert any(r.log and "mean NIS" in r.log for r in res)
+
+
+def test_outliers_are_gated_and_counted(params, run):
+    car = CarEstimator(params)
+    _feed(car, run, 0, 100)
+    z = run.cam_z[100].copy()
+    z[0] += 0.03
+    car.on_command(run.cmd_t[99], *run.cmd_u[99])
+    r = car.on_pose(run.cam_t[100], z)
+    assert r.estimate.status.value == "gated" and car.counters.gated == 1
