@@ -1,2 +1,6 @@
 """Conversions between ROS 2 messages and orca_estimator's core types. The only place that
 knows both; everything else in the core sees floats and numpy arrays."""
+
+# The `tyres` topic (sensor_msgs/JointState): one named entry per quantity, value in
+# `position`, SI units (rad, N). Kept here, free of ROS imports, for the offline tools.
+TYRE_NAMES = ("slip_angle_front", "slip_angle_rear", "Ffy", "Fry", "Frx")

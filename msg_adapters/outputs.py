@@ -10,8 +10,8 @@ from sensor_msgs.msg import JointState
 
 from orca_estimator.estimate import Estimate
 
-# `tyres` JointState: one named entry per quantity, value in `position`, SI units.
-TYRE_NAMES = ("slip_angle_front", "slip_angle_rear", "Ffy", "Fry", "Frx")
+from . import TYRE_NAMES
+
 UNKNOWN_VARIANCE = 1e6  # z, roll and pitch: not estimated (planar car)
 
 # Flat positions in ROS's row-major 6x6 (x, y, z, rot x, rot y, rot z) covariance, and the

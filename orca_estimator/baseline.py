@@ -83,6 +83,9 @@ class AppendixAFilter:
             status = UpdateStatus.ACCEPTED
         return self.estimate(u, status, nis, eps)
 
+    def healthy(self) -> bool:
+        return bool(np.all(np.isfinite(self.kf.x)) and np.all(np.isfinite(self.kf.P)))
+
     def state_car_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """The estimate as the EKF's state [Px, vx, Py, vy, psi, psi_dot] and its covariance."""
         g = self.kf.x

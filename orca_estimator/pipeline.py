@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,9 +72,10 @@ class PoseResult:
 class CarEstimator:
     params: EstimatorParams
     config: PipelineConfig = field(default_factory=PipelineConfig)
+    filter_factory: Callable = ThesisEKF  # or AppendixAFilter: anything with the EKF's API
 
     def __post_init__(self) -> None:
-        self.ekf = ThesisEKF(self.params)
+        self.ekf = self.filter_factory(self.params)
         self.counters = Counters()
         self._t_last: float | None = None  # stamp of the last frame the filter stepped on
         self._t_accepted: float | None = None
@@ -125,7 +127,9 @@ class CarEstimator:
         """Step the filter on a camera frame stamped t with z = [x, y, yaw]."""
         c = self.counters
         c.frames += 1
-        if not (math.isfinite(t) and np.all(np.isfinite(z))):
+        zx, zy, zpsi = (float(v) for v in z)
+        if not (math.isfinite(t) and math.isfinite(zx) and math.isfinite(zy)
+                and math.isfinite(zpsi)):
             c.rejected_nonfinite += 1
             return PoseResult(Event.REJECTED_NONFINITE)
         log = None
@@ -207,12 +211,13 @@ class CarEstimator:
         """New model or noise parameters; the state and covariance carry over."""
         old = self.ekf
         self.params = params
-        self.ekf = ThesisEKF(params)
+        self.ekf = self.filter_factory(params)
         if old.initialized:
             self.ekf.x, self.ekf.P, self.ekf.initialized = old.x.copy(), old.P.copy(), True
 
 
 def _finite(e: Estimate) -> bool:
+    """Every number finite (a sum is: NaN and Inf propagate through it)."""
     t = e.tyres
-    return bool(np.all(np.isfinite(e.x)) and np.all(np.isfinite(e.P)) and math.isfinite(
-        t.slip_angle_front + t.slip_angle_rear + t.Ffy + t.Fry + t.Frx))
+    return math.isfinite(float(e.x.sum()) + float(e.P.sum()) + t.slip_angle_front
+                         + t.slip_angle_rear + t.Ffy + t.Fry + t.Frx)

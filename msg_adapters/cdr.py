@@ -1,0 +1,171 @@
+"""CDR (XCDR1, little endian) bytes of the few message types the offline replay touches, read
+and written directly with struct: no ROS import, and about 10x faster than building Python
+message objects. The layouts are those rosbag2 stores; test_cdr.py checks every function
+against rclpy.serialization (field for field: padding bytes are unspecified in CDR).
+Anything malformed raises CdrError.
+
+Alignment in CDR is relative to the byte after the 4-byte encapsulation header.
+"""
+
+from __future__ import annotations
+
+import struct
+
+ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR_LE
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+
+
+class CdrError(ValueError):
+    """Bytes that are not a valid message of the expected type."""
+
+
+def _align(pos: int, n: int) -> int:
+    return pos + (-(pos - 4)) % n
+
+
+def _string(b: bytes, pos: int) -> tuple[str, int]:
+    pos = _align(pos, 4)
+    (n,) = _U32.unpack_from(b, pos)
+    pos += 4
+    if n == 0 or pos + n > len(b):
+        raise CdrError("string out of bounds")
+    return b[pos:pos + n - 1].decode("utf-8", "replace"), pos + n
+
+
+def _header(b: bytes) -> tuple[int, int, str, int]:
+    if len(b) < 16 or b[:2] != b"\x00\x01":
+        raise CdrError("not little-endian CDR")
+    sec, nsec = _STAMP.unpack_from(b, 4)
+    frame, pos = _string(b, 12)
+    return sec, nsec, frame, pos
+
+
+def stamp_ns(b: bytes) -> int:
+    """The header stamp of any message that starts with std_msgs/Header, in ns."""
+    if len(b) < 12:
+        raise CdrError("too short for a header")
+    sec, nsec = _STAMP.unpack_from(b, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def decode_pose_stamped(b: bytes) -> tuple[int, tuple[float, ...]]:
+    """geometry_msgs/PoseStamped (or the start of PoseWithCovarianceStamped) ->
+    (stamp ns, (px, py, pz, qx, qy, qz, qw))."""
+    try:
+        sec, nsec, _, pos = _header(b)
+        pos = _align(pos, 8)
+        return sec * 1_000_000_000 + nsec, struct.unpack_from("<7d", b, pos)
+    except struct.error as exc:
+        raise CdrError(str(exc)) from None
+
+
+def decode_odometry(b: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
+    """nav_msgs/Odometry -> (stamp ns, pose (px, py, pz, qx, qy, qz, qw),
+    twist (vx, vy, vz, wx, wy, wz))."""
+    try:
+        sec, nsec, _, pos = _header(b)
+        _, pos = _string(b, pos)
+        pos = _align(pos, 8)
+        v = struct.unpack_from("<85d", b, pos)
+        return sec * 1_000_000_000 + nsec, v[:7], v[43:49]
+    except struct.error as exc:
+        raise CdrError(str(exc)) from None
+
+
+def _f64_seq(b: bytes, pos: int) -> tuple[tuple[float, ...], int]:
+    pos = _align(pos, 4)
+    (n,) = _U32.unpack_from(b, pos)
+    pos += 4
+    if n == 0:
+        return (), pos
+    pos = _align(pos, 8)
+    if pos + 8 * n > len(b):
+        raise CdrError("sequence out of bounds")
+    return struct.unpack_from(f"<{n}d", b, pos), pos + 8 * n
+
+
+def decode_joint_state(b: bytes) -> tuple[int, list[str], tuple[float, ...]]:
+    """sensor_msgs/JointState -> (stamp ns, names, positions)."""
+    try:
+        sec, nsec, _, pos = _header(b)
+        pos = _align(pos, 4)
+        (n,) = _U32.unpack_from(b, pos)
+        pos += 4
+        if n > 1024:
+            raise CdrError("implausible name count")
+        names = []
+        for _ in range(n):
+            name, pos = _string(b, pos)
+            names.append(name)
+        position, pos = _f64_seq(b, pos)
+        return sec * 1_000_000_000 + nsec, names, position
+    except struct.error as exc:
+        raise CdrError(str(exc)) from None
+
+
+class _Buf:
+    __slots__ = ("parts", "pos")
+
+    def __init__(self) -> None:
+        self.parts = [ENCAPSULATION]
+        self.pos = 4
+
+    def pad(self, n: int) -> None:
+        k = (-(self.pos - 4)) % n
+        if k:
+            self.parts.append(b"\x00" * k)
+            self.pos += k
+
+    def raw(self, data: bytes) -> None:
+        self.parts.append(data)
+        self.pos += len(data)
+
+    def string(self, s: str) -> None:
+        data = s.encode() + b"\x00"
+        self.pad(4)
+        self.raw(_U32.pack(len(data)) + data)
+
+    def header(self, stamp_ns: int, frame_id: str) -> None:
+        self.raw(_STAMP.pack(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000))
+        self.string(frame_id)
+
+    def bytes(self) -> bytes:
+        return b"".join(self.parts)
+
+
+def encode_odometry(stamp: int, frame_id: str, child_frame_id: str, pose7, pose_cov36,
+                    twist6, twist_cov36) -> bytes:
+    """nav_msgs/Odometry from its numbers (stamp in ns)."""
+    buf = _Buf()
+    buf.header(stamp, frame_id)
+    buf.string(child_frame_id)
+    buf.pad(8)
+    buf.raw(struct.pack("<85d", *pose7, *pose_cov36, *twist6, *twist_cov36))
+    return buf.bytes()
+
+
+def encode_joint_state(stamp: int, frame_id: str, names, position, velocity=(),
+                       effort=()) -> bytes:
+    """sensor_msgs/JointState (stamp in ns)."""
+    buf = _Buf()
+    buf.header(stamp, frame_id)
+    buf.pad(4)
+    buf.raw(_U32.pack(len(names)))
+    for name in names:
+        buf.string(name)
+    for seq in (position, velocity, effort):
+        buf.pad(4)
+        buf.raw(_U32.pack(len(seq)))
+        if seq:
+            buf.pad(8)
+            buf.raw(struct.pack(f"<{len(seq)}d", *seq))
+    return buf.bytes()
+
+
+def encode_pose_stamped(stamp: int, frame_id: str, pose7) -> bytes:
+    buf = _Buf()
+    buf.header(stamp, frame_id)
+    buf.pad(8)
+    buf.raw(struct.pack("<7d", *pose7))
+    return buf.bytes()

@@ -1,0 +1,146 @@
+"""Read MCAP bags (a bare .mcap, or a rosbag2 folder with metadata.yaml) record by record, so
+that a truncated file yields every message before the damage and says how much was lost."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+
+
+class BagError(RuntimeError):
+    """A bag that cannot be read as asked: the message says what is wrong."""
+
+
+@dataclass
+class BagMessage:
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+
+
+@dataclass
+class ReadReport:
+    files: int = 0
+    messages: int = 0
+    truncated: bool = False
+    bytes_total: int = 0
+    bytes_lost: int = 0
+    error: str = ""
+
+    def warning(self) -> str | None:
+        if not self.truncated:
+            return None
+        share = 100.0 * self.bytes_lost / max(1, self.bytes_total)
+        return (f"bag is truncated or damaged ({self.error}): read {self.messages} messages; "
+                f"the last {self.bytes_lost} bytes ({share:.1f} % of the file) were lost")
+
+
+def mcap_files(path: str | Path) -> list[Path]:
+    path = Path(path)
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        if meta.is_file():
+            info = yaml.safe_load(meta.read_text()).get("rosbag2_bagfile_information", {})
+            storage = info.get("storage_identifier", "mcap")
+            if storage != "mcap":
+                raise BagError(f"{path}: storage '{storage}' is not supported, only mcap")
+            files = [path / f for f in info.get("relative_file_paths", [])]
+        else:
+            files = sorted(path.glob("*.mcap"))
+        if not files:
+            raise BagError(f"{path}: no .mcap file in the bag folder")
+        return files
+    if not path.is_file():
+        raise BagError(f"{path}: no such bag file or folder")
+    return [path]
+
+
+class BagReader:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.files = mcap_files(path)
+        self.report = ReadReport()
+
+    def topics(self) -> dict[str, str]:
+        """topic -> message type: from the summary, or by a scan where there is none (a
+        truncated file)."""
+        out: dict[str, str] = {}
+        for f in self.files:
+            with open(f, "rb") as stream:
+                summary = None
+                try:
+                    summary = make_reader(stream).get_summary()
+                except (McapError, EOFError, OSError, ValueError):
+                    pass
+                if summary is not None:
+                    for ch in summary.channels.values():
+                        schema = summary.schemas.get(ch.schema_id)
+                        out[ch.topic] = schema.name if schema else ""
+                    continue
+                stream.seek(0)
+                schemas: dict[int, str] = {}
+                try:
+                    for rec in StreamReader(stream, emit_chunks=False).records:
+                        if isinstance(rec, Schema):
+                            schemas[rec.id] = rec.name
+                        elif isinstance(rec, Channel):
+                            out[rec.topic] = schemas.get(rec.schema_id, "")
+                except (McapError, EOFError, OSError, ValueError) as exc:
+                    if not out:
+                        raise BagError(f"{f}: not a readable MCAP file ({exc})") from None
+        return out
+
+    def message_count(self) -> int | None:
+        """From the files' statistics records, where every file has one."""
+        total = 0
+        for f in self.files:
+            with open(f, "rb") as stream:
+                try:
+                    summary = make_reader(stream).get_summary()
+                except (McapError, EOFError, OSError, ValueError):
+                    return None
+                if summary is None or summary.statistics is None:
+                    return None
+                total += summary.statistics.message_count
+        return total
+
+    def messages(self, topics: set[str] | None = None) -> Iterator[BagMessage]:
+        """Messages in file order (the order they were recorded). After the iteration,
+        self.report says how many were read and whether the end of a file was lost."""
+        rep = self.report = ReadReport(files=len(self.files))
+        for f in self.files:
+            size = os.path.getsize(f)
+            rep.bytes_total += size
+            schemas: dict[int, str] = {}
+            channels: dict[int, tuple[str, str]] = {}
+            with open(f, "rb") as stream:
+                good = 0
+                try:
+                    for rec in StreamReader(stream, emit_chunks=False).records:
+                        if isinstance(rec, Message):
+                            ch = channels.get(rec.channel_id)
+                            if ch is None:
+                                continue
+                            if topics is None or ch[0] in topics:
+                                rep.messages += 1
+                                yield BagMessage(ch[0], ch[1], rec.log_time, rec.publish_time,
+                                                 rec.data)
+                        elif isinstance(rec, Schema):
+                            schemas[rec.id] = rec.name
+                        elif isinstance(rec, Channel):
+                            channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                        good = stream.tell()
+                except (McapError, EOFError, ValueError, OSError, MemoryError) as exc:
+                    rep.truncated = True
+                    rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                    rep.bytes_lost += max(0, size - good)

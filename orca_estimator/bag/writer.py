@@ -1,0 +1,117 @@
+"""Write MCAP files as rosbag2 (Jazzy) does: profile "ros2", schemas in ros2msg encoding with
+the complete definition, cdr messages, zstd or lz4 chunks, summary and statistics on close;
+optionally a bag folder with metadata.yaml."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import yaml
+from mcap.writer import CompressionType, Writer
+
+from .msgdef import full_definition, normalise
+
+COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+               "none": CompressionType.NONE}
+
+
+class BagWriter:
+    """`path` ending in .mcap: a bare file; anything else: a bag folder with metadata.yaml
+    and <folder>_0.mcap inside."""
+
+    def __init__(self, path: str | Path, compression: str = "zstd",
+                 chunk_size: int = 1 << 20) -> None:
+        path = Path(path)
+        self.folder = None if path.suffix == ".mcap" else path
+        if self.folder is not None:
+            self.folder.mkdir(parents=True, exist_ok=False)
+            self.file = self.folder / f"{self.folder.name}_0.mcap"
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.file = path
+        self._stream = open(self.file, "wb")
+        self._writer = Writer(self._stream, chunk_size=chunk_size,
+                              compression=COMPRESSION[compression])
+        self._writer.start(profile="ros2", library="orca_estimator")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+        self.counts: dict[str, int] = {}
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.closed = False
+
+    def add_topic(self, topic: str, msgtype: str, qos_yaml: str = "") -> None:
+        """Register a topic (idempotent). msgtype like 'nav_msgs/msg/Odometry'."""
+        msgtype = normalise(msgtype)
+        if topic in self._channels:
+            if self._channels[topic][1] != msgtype:
+                raise ValueError(f"topic {topic} is {self._channels[topic][1]}, not {msgtype}")
+            return
+        if msgtype not in self._schemas:
+            self._schemas[msgtype] = self._writer.register_schema(
+                name=msgtype, encoding="ros2msg", data=full_definition(msgtype).encode())
+        meta = {"offered_qos_profiles": qos_yaml} if qos_yaml else {}
+        cid = self._writer.register_channel(topic=topic, message_encoding="cdr",
+                                            schema_id=self._schemas[msgtype], metadata=meta)
+        self._channels[topic] = (cid, msgtype)
+        self.counts[topic] = 0
+
+    def write(self, topic: str, data: bytes, log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
+        cid = self._channels[topic][0]
+        self._writer.add_message(channel_id=cid, log_time=log_time_ns, data=data,
+                                 publish_time=log_time_ns if publish_time_ns is None
+                                 else publish_time_ns)
+        self.counts[topic] += 1
+        if self.first_ns is None or log_time_ns < self.first_ns:
+            self.first_ns = log_time_ns
+        if self.last_ns is None or log_time_ns > self.last_ns:
+            self.last_ns = log_time_ns
+
+    @property
+    def message_count(self) -> int:
+        return sum(self.counts.values())
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self._writer.finish()
+        self._stream.close()
+        self.closed = True
+        if self.folder is not None:
+            (self.folder / "metadata.yaml").write_text(self._metadata())
+
+    def _metadata(self) -> str:
+        start = self.first_ns or time.time_ns()
+        duration = (self.last_ns or start) - start
+        info = {
+            "version": 9,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": self.message_count,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": topic, "type": msgtype,
+                                    "serialization_format": "cdr",
+                                    "offered_qos_profiles": "", "type_description_hash": ""},
+                 "message_count": self.counts[topic]}
+                for topic, (_, msgtype) in self._channels.items()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [self.file.name],
+            "files": [{"path": self.file.name,
+                       "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration},
+                       "message_count": self.message_count}],
+            "custom_data": {},
+            "ros_distro": "jazzy",
+        }
+        return yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

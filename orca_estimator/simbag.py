@@ -1,0 +1,96 @@
+"""`orca_sim_bag`: write a simulated run as an MCAP bag, as the rig would record it, plus the
+simulator's ground truth:
+
+  <ns>/camera/pose   geometry_msgs/PoseStamped   camera frames (lost ones absent)
+  <ns>/command       sensor_msgs/JointState      the controller's [throttle, steering]
+  <ns>/truth/state   nav_msgs/Odometry           true state at each frame time
+  <ns>/truth/tyres   sensor_msgs/JointState      true slip angles, Ffy, Fry, Frx
+
+    orca_sim_bag out/run.mcap [--scenario nominal] [--seed 0] [--duration 20] [--ns /car1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from msg_adapters import TYRE_NAMES, cdr
+
+from .bag import BagWriter
+from .scenarios import SCENARIOS, make_scenario
+from .simulator import SimRun
+
+T0_NS = 1_700_000_000 * 1_000_000_000  # runs start at a plausible wall-clock epoch
+COMMAND_DELAY_NS = 1_000_000  # the controller answers 1 ms after the frame
+
+
+def _ns(t: float) -> int:
+    return T0_NS + int(round(t * 1e9))
+
+
+def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True) -> Path:
+    ns = ns.rstrip("/")
+    topics = {
+        "pose": (f"{ns}/camera/pose", "geometry_msgs/msg/PoseStamped"),
+        "command": (f"{ns}/command", "sensor_msgs/msg/JointState"),
+        "truth_state": (f"{ns}/truth/state", "nav_msgs/msg/Odometry"),
+        "truth_tyres": (f"{ns}/truth/tyres", "sensor_msgs/msg/JointState"),
+    }
+    events: list[tuple[int, int, str, bytes, int]] = []  # (log ns, order, topic, data, stamp)
+    for t, u in zip(run.cmd_t, run.cmd_u):
+        stamp = _ns(t)
+        data = cdr.encode_joint_state(stamp, "", ("throttle", "steering"), (u[0], u[1]))
+        events.append((stamp + COMMAND_DELAY_NS, 1, topics["command"][0], data, stamp))
+    idx = run.truth_index(run.cam_t)
+    for k in range(len(run.cam_t)):
+        stamp = _ns(run.cam_t[k])
+        if run.cam_valid[k]:
+            x, y, yaw = run.cam_z[k]
+            pose = (x, y, 0.0, 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+            events.append((_ns(run.cam_arrival[k]), 0, topics["pose"][0],
+                           cdr.encode_pose_stamped(stamp, "track", pose), stamp))
+        if truth:
+            s = run.x[idx[k]]
+            pose = (s[0], s[2], 0.0, 0.0, 0.0, math.sin(0.5 * s[4]), math.cos(0.5 * s[4]))
+            twist = (s[1], s[3], 0.0, 0.0, 0.0, s[5])
+            zeros = (0.0,) * 36
+            events.append((stamp, 2, topics["truth_state"][0],
+                           cdr.encode_odometry(stamp, "track", "base_link", pose, zeros, twist,
+                                               zeros), stamp))
+            j = idx[k]
+            vals = (run.slip_angle_front[j], run.slip_angle_rear[j], run.Ffy[j], run.Fry[j],
+                    run.Frx[j])
+            events.append((stamp, 3, topics["truth_tyres"][0],
+                           cdr.encode_joint_state(stamp, "base_link", TYRE_NAMES, vals), stamp))
+    events.sort(key=lambda e: (e[0], e[1]))
+    with BagWriter(path) as bag:
+        for name, (topic, msgtype) in topics.items():
+            if truth or not name.startswith("truth"):
+                bag.add_topic(topic, msgtype)
+        for log_ns, _, topic, data, stamp in events:
+            bag.write(topic, data, log_ns, stamp)
+    return Path(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="orca_sim_bag", description=__doc__.split("\n\n")[0])
+    ap.add_argument("out", help="a .mcap file, or a folder name for a rosbag2 bag folder")
+    ap.add_argument("--scenario", default="nominal", choices=SCENARIOS)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--ns", default="", help="topic namespace, e.g. /car1")
+    ap.add_argument("--no-truth", action="store_true", help="leave out the truth topics")
+    args = ap.parse_args(argv)
+    run = make_scenario(args.scenario, args.seed, duration_s=args.duration).run(args.seed)
+    path = write_run(run, args.out, args.ns, truth=not args.no_truth)
+    n_frames = int(np.sum(run.cam_valid))
+    print(f"wrote {path}: {args.scenario} seed {args.seed}, {args.duration:g} s, "
+          f"{n_frames} camera frames, {len(run.cmd_t)} commands")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

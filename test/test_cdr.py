@@ -1,0 +1,76 @@
+"""msg_adapters.cdr against rclpy's own serialization, field for field (rclpy leaves
+alignment padding bytes unspecified, so bytes are compared through a decode)."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
+
+from msg_adapters import cdr
+
+
+@pytest.mark.parametrize("frame", ["", "t", "track", "frame_of_odd_len"])
+def test_pose_stamped_round_trip(rng, frame):
+    for _ in range(20):
+        m = PoseStamped()
+        m.header.stamp.sec, m.header.stamp.nanosec = int(rng.integers(0, 2**31)), int(
+            rng.integers(0, 10**9))
+        m.header.frame_id = frame
+        v = rng.normal(size=7)
+        p, q = m.pose.position, m.pose.orientation
+        p.x, p.y, p.z, q.x, q.y, q.z, q.w = (float(a) for a in v)
+        raw = serialize_message(m)
+        stamp, pose = cdr.decode_pose_stamped(raw)
+        assert stamp == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+        np.testing.assert_array_equal(pose, v)
+        assert deserialize_message(cdr.encode_pose_stamped(stamp, frame, v), PoseStamped) == m
+        w = PoseWithCovarianceStamped()
+        w.header, w.pose.pose = m.header, m.pose
+        assert cdr.decode_pose_stamped(serialize_message(w)) == (stamp, tuple(v))
+
+
+@pytest.mark.parametrize("names", [[], ["throttle", "steering"], ["a", "bb", "ccc", "dddd", "e"]])
+def test_joint_state_round_trip(rng, names):
+    m = JointState()
+    m.header.stamp.sec, m.header.stamp.nanosec = 12, 345
+    m.header.frame_id = "base_link"
+    m.name = names
+    m.position = [float(x) for x in rng.normal(size=len(names))]
+    m.velocity = [float(x) for x in rng.normal(size=len(names) // 2)]
+    raw = serialize_message(m)
+    stamp, got_names, pos = cdr.decode_joint_state(raw)
+    assert (stamp, got_names, list(pos)) == (12 * 10**9 + 345, names, list(m.position))
+    ours = cdr.encode_joint_state(stamp, "base_link", names, m.position, m.velocity)
+    assert deserialize_message(ours, JointState) == m
+
+
+def test_odometry_encoding_matches(rng):
+    m = Odometry()
+    m.header.stamp.sec, m.header.stamp.nanosec = 5, 10
+    m.header.frame_id, m.child_frame_id = "track", "base_link"
+    v = rng.normal(size=85)
+    pp, q = m.pose.pose.position, m.pose.pose.orientation
+    pp.x, pp.y, pp.z, q.x, q.y, q.z, q.w = (float(a) for a in v[:7])
+    m.pose.covariance = v[7:43]
+    t = m.twist.twist
+    t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z = (
+        float(a) for a in v[43:49])
+    m.twist.covariance = v[49:]
+    raw = cdr.encode_odometry(5 * 10**9 + 10, "track", "base_link", v[:7], v[7:43], v[43:49],
+                              v[49:])
+    assert deserialize_message(raw, Odometry) == m
+    assert len(raw) == len(serialize_message(m))
+
+
+@pytest.mark.parametrize("bad", [b"", b"\x00\x01\x00\x00", b"\x01\x00\x00\x00" + b"\x00" * 60,
+                                 b"\x00\x01\x00\x00" + b"\x00" * 8 + b"\xff\xff\xff\x00"])
+def test_malformed_bytes_raise_cdr_error(bad):
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_pose_stamped(bad)
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_joint_state(bad)
