@@ -11,6 +11,8 @@ PACKAGE = "orca_estimator"
 EXECUTABLES = {
     "orca_demo": "orca_estimator.demo:main",
     "estimator_node": "orca_estimator.nodes.estimator_node:main",
+    "recorder": "orca_estimator.nodes.recorder:main",
+    "orca_play": "orca_estimator.nodes.player:main",
     "orca_replay": "orca_estimator.replay:main",
     "orca_sim_bag": "orca_estimator.simbag:main",
 }

@@ -77,8 +77,10 @@ class ThesisEKF:
         """Time update over dt [s] with the input u held (eqs. 2.6, 2.7)."""
         if dt <= 0.0:
             return
-        # Longer gaps (dropouts) are cut into steps of at most Ts, so Euler stays stable.
-        substeps = self._substeps * max(1, math.ceil(dt / self._ts - 1e-9))
+        # Longer gaps (dropouts) are cut into steps of at most Ts, so Euler stays stable. The
+        # 0.1 % slack keeps stamp jitter (float seconds at epoch times resolve 0.24 us) from
+        # doubling the steps of a nominal frame.
+        substeps = self._substeps * max(1, math.ceil(dt / self._ts - 1e-3))
         F = self._F
         self.x = self.model.step_jacobian_into(self.x, np.asarray(u, float), dt, substeps, F)
         q = self._q if dt == self._ts else self._q * (dt / self._ts)

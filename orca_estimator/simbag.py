@@ -31,7 +31,8 @@ def _ns(t: float) -> int:
     return T0_NS + int(round(t * 1e9))
 
 
-def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True) -> Path:
+def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
+              chunk_size: int = 1 << 20) -> Path:
     ns = ns.rstrip("/")
     topics = {
         "pose": (f"{ns}/camera/pose", "geometry_msgs/msg/PoseStamped"),
@@ -66,7 +67,7 @@ def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True) -
             events.append((stamp, 3, topics["truth_tyres"][0],
                            cdr.encode_joint_state(stamp, "base_link", TYRE_NAMES, vals), stamp))
     events.sort(key=lambda e: (e[0], e[1]))
-    with BagWriter(path) as bag:
+    with BagWriter(path, chunk_size=chunk_size) as bag:
         for name, (topic, msgtype) in topics.items():
             if truth or not name.startswith("truth"):
                 bag.add_topic(topic, msgtype)

@@ -97,7 +97,9 @@ class BagReader:
                             out[rec.topic] = schemas.get(rec.schema_id, "")
                 except (McapError, EOFError, OSError, ValueError) as exc:
                     if not out:
-                        raise BagError(f"{f}: not a readable MCAP file ({exc})") from None
+                        why = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                        raise BagError(f"{f}: not a readable MCAP file ({why}), or damaged "
+                                       "before its first complete chunk") from None
         return out
 
     def message_count(self) -> int | None:

@@ -1,0 +1,55 @@
+"""Offline replay speed, end to end: read the bag, decode, estimate, encode, write the output
+bag. Goal: 20 000 camera frames per second or more.
+
+    python bench/bench_replay.py [--minutes 10] [--repeats 3]
+
+The input is a simulated run written as a bag (poses and commands at 100 Hz, no truth topics);
+each repeat replays it with the thesis EKF into a new MCAP with the inputs and the estimates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from orca_estimator.params import default_params_path, load_params
+from orca_estimator.replay import replay
+from orca_estimator.scenarios import make_scenario
+from orca_estimator.simbag import write_run
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=10.0, help="length of the bag")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    params = load_params(default_params_path())
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = Path(tmp) / "input.mcap"
+        t0 = time.time()
+        run = make_scenario("nominal", 0, duration_s=args.minutes * 60).run(0)
+        write_run(run, bag, truth=False)
+        print(f"input: {args.minutes:g} min simulated, {run.cam_valid.sum()} frames, "
+              f"{bag.stat().st_size / 1e6:.1f} MB (made in {time.time() - t0:.0f} s)")
+        rows = []
+        for i in range(args.repeats):
+            for mode, out in (("with output bag", Path(tmp) / f"out{i}.mcap"),
+                              ("estimate only", None)):
+                s = replay(bag, params, out=out)
+                rows.append((mode, s.frames, s.wall_s, s.frames_per_s))
+    print("| mode | frames | wall [s] | frames/s |")
+    print("|---|---:|---:|---:|")
+    for mode in ("with output bag", "estimate only"):
+        sel = [r for r in rows if r[0] == mode]
+        for _, frames, wall, fps in sel:
+            print(f"| {mode} | {frames} | {wall:.2f} | {fps:.0f} |")
+        med = float(np.median([r[3] for r in sel]))
+        print(f"| {mode}, median of {len(sel)} | | | **{med:.0f}** |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,139 @@
+"""`recorder`: record topics to an MCAP bag in rosbag2's layout, from raw (serialized)
+subscriptions, so nothing is deserialised.
+
+    ros2 run orca_estimator recorder --ros-args -p output:=out/run.mcap
+    ros2 run orca_estimator recorder --ros-args -p output:=out/run_bag -p folder:=true \
+        -p "topics:=[/car1/camera/pose, /car1/command]"
+
+Topics are subscribed as they appear (checked every `discovery_period_s`), reliable where every
+publisher offers reliable, else best-effort. log_time is the receive time on the node's clock,
+publish_time the header stamp where the type has one. SIGINT or SIGTERM closes the file (summary,
+statistics, metadata.yaml) and prints how many messages were written.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from msg_adapters import cdr
+from orca_estimator.bag import BagWriter
+from orca_estimator.nodes.estimator_node import make_executor
+
+DEFAULT_TOPICS = ["camera/pose", "command", "state", "tyres", "imu/data_raw", "wheel_speeds",
+                  "/diagnostics"]
+
+
+def message_class(msgtype: str):
+    """'pkg/msg/Type' -> the Python class."""
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+class Recorder(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        stamp = time.strftime("%Y%m%d_%H%M%S")
+        self.declare_parameter("topics", DEFAULT_TOPICS, ParameterDescriptor(
+            description="topics to record; relative names resolve in the node's namespace",
+            read_only=True))
+        self.declare_parameter("output", f"out/bags/orca_{stamp}.mcap", ParameterDescriptor(
+            description="a .mcap file, or with folder:=true a bag folder", read_only=True))
+        self.declare_parameter("folder", False, ParameterDescriptor(
+            description="write a rosbag2 bag folder with metadata.yaml", read_only=True))
+        self.declare_parameter("compression", "zstd", ParameterDescriptor(
+            description="chunk compression: zstd, lz4 or none", read_only=True))
+        self.declare_parameter("chunk_size_kib", 256, ParameterDescriptor(
+            description="MCAP chunk size: a truncated file loses at most its last chunk",
+            read_only=True))
+        self.declare_parameter("discovery_period_s", 0.2, ParameterDescriptor(
+            description="how often new topics are looked for [s]", read_only=True))
+        output = Path(self.get_parameter("output").value)
+        if self.get_parameter("folder").value and output.suffix == ".mcap":
+            output = output.with_suffix("")
+        self.writer = BagWriter(output, self.get_parameter("compression").value,
+                                chunk_size=1024 * self.get_parameter("chunk_size_kib").value)
+        self.output = output
+        self.wanted = [self.resolve_topic_name(t) for t in self.get_parameter("topics").value]
+        self.subs: dict[str, object] = {}
+        self._has_header: dict[str, bool] = {}
+        self.create_timer(self.get_parameter("discovery_period_s").value, self.discover)
+        self.discover()
+        self.get_logger().info(f"recording {', '.join(self.wanted)} to {output}")
+
+    def discover(self) -> None:
+        known = dict(self.get_topic_names_and_types())
+        for topic in self.wanted:
+            if topic in self.subs or topic not in known:
+                continue
+            msgtype = known[topic][0]
+            try:
+                cls = message_class(msgtype)
+            except (ImportError, AttributeError, ValueError):
+                self.get_logger().error(f"{topic}: type {msgtype} is not installed; not recorded")
+                self.subs[topic] = None
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            reliable = bool(infos) and all(
+                i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
+                             else ReliabilityPolicy.BEST_EFFORT)
+            self.writer.add_topic(topic, msgtype)
+            self._has_header[topic] = "header" in cls.get_fields_and_field_types()
+            self.subs[topic] = self.create_subscription(
+                cls, topic, lambda data, t=topic: self.on_message(t, data), qos, raw=True)
+            self.get_logger().info(f"recording {topic} ({msgtype}, "
+                                   f"{'reliable' if reliable else 'best effort'})")
+
+    def on_message(self, topic: str, data: bytes) -> None:
+        now = self.get_clock().now().nanoseconds
+        stamp = None
+        if self._has_header[topic]:
+            try:
+                stamp = cdr.stamp_ns(data)
+            except cdr.CdrError:
+                stamp = None
+        self.writer.write(topic, data, now, stamp)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    try:
+        node = Recorder()
+    except (OSError, ValueError) as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = make_executor()
+    executor.add_node(node)
+    try:
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        node.close()
+        counts = ", ".join(f"{t}: {n}" for t, n in node.writer.counts.items())
+        print(f"recorder: wrote {node.writer.message_count} messages to {node.output} "
+              f"({counts})", flush=True)
+        executor.shutdown(timeout_sec=0.5)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

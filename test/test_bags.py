@@ -1,0 +1,222 @@
+"""MCAP bags: what we write is read back by two independent readers, and replay copes with
+bags from elsewhere, truncated files and bad requests."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.serialization import deserialize_message
+from rosbags.highlevel import AnyReader
+
+from orca_estimator.bag import BagError, BagReader, BagWriter
+from orca_estimator.bag.msgdef import full_definition
+from orca_estimator.nodes.recorder import message_class
+from orca_estimator.pipeline import CarEstimator
+from orca_estimator.replay import replay
+from orca_estimator.scenarios import make_scenario
+from orca_estimator.simbag import write_run
+
+
+@pytest.fixture(scope="module")
+def sim_run():
+    return make_scenario("drift", 11, duration_s=4.0).run(11)
+
+
+@pytest.fixture(scope="module")
+def bag_folder(sim_run, tmp_path_factory):
+    # small chunks, so that a truncation loses a part, not all, of this short bag
+    return write_run(sim_run, tmp_path_factory.mktemp("bags") / "drift_bag", chunk_size=32_768)
+
+
+def _ours(path) -> list:
+    return [(m.topic, m.log_time_ns, m.data) for m in BagReader(path).messages()]
+
+
+def test_schema_text_is_rosbag2s_complete_definition():
+    text = full_definition("nav_msgs/msg/Odometry")
+    assert text.startswith("# This represents an estimate of a position and velocity")
+    deps = [line for line in text.splitlines() if line.startswith("MSG: ")]
+    assert "MSG: geometry_msgs/msg/PoseWithCovariance" in deps
+    assert "MSG: builtin_interfaces/msg/Time" in deps
+    assert len(deps) == len(set(deps))
+    assert ("=" * 80 + "\nMSG: std_msgs/msg/Header\n") in text
+
+
+def test_two_independent_readers_see_every_message_equal(bag_folder):
+    mcap_file = next(Path(bag_folder).glob("*.mcap"))
+    ours = _ours(bag_folder)
+    assert len(ours) > 1000
+    # mcap + mcap-ros2-support, on the bare file: profile, encodings, summary, statistics
+    with open(mcap_file, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        summary = reader.get_summary()
+        assert header.profile == "ros2"
+        assert summary.statistics.message_count == len(ours)
+        assert all(s.encoding == "ros2msg" for s in summary.schemas.values())
+        assert all(c.message_encoding == "cdr" for c in summary.channels.values())
+        assert summary.chunk_indexes and all(ci.compression == "zstd"
+                                             for ci in summary.chunk_indexes)
+        decoded_mcap = [(ch.topic, m.log_time, dec) for _, ch, m, dec in
+                        reader.iter_decoded_messages(log_time_order=False)]
+    # rosbags, on the bag folder with metadata.yaml
+    with AnyReader([Path(bag_folder)]) as r:
+        decoded_rosbags = [(c.topic, ts, r.deserialize(raw, c.msgtype))
+                           for c, ts, raw in r.messages()]
+    assert len(decoded_mcap) == len(decoded_rosbags) == len(ours)
+    by_key = {(t, ts): d for t, ts, d in decoded_rosbags}
+    for (topic, ts, data), (t2, ts2, dm) in zip(ours, decoded_mcap):
+        assert (topic, ts) == (t2, ts2)
+        rb = by_key[(topic, ts)]
+        native = deserialize_message(data, message_class(_type_of(topic)))
+        for a, b, c in _flatten(native, dm, rb):
+            assert a == pytest.approx(b) and a == pytest.approx(c), topic
+
+
+def _type_of(topic: str) -> str:
+    return {"/camera/pose": "geometry_msgs/msg/PoseStamped",
+            "/command": "sensor_msgs/msg/JointState", "/truth/state": "nav_msgs/msg/Odometry",
+            "/truth/tyres": "sensor_msgs/msg/JointState"}[topic]
+
+
+def _flatten(native, m2, m3):
+    """Numeric leaves of three decodings of one message, paired."""
+    if hasattr(native, "get_fields_and_field_types"):
+        for name in native.get_fields_and_field_types():
+            yield from _flatten(getattr(native, name), getattr(m2, name), getattr(m3, name))
+    elif isinstance(native, str):
+        yield (0.0, 0.0, 0.0) if native == m2 == m3 else (0.0, 1.0, 1.0)
+    elif isinstance(native, (list, tuple, np.ndarray)) or hasattr(native, "__len__"):
+        assert len(native) == len(m2) == len(m3)
+        for a, b, c in zip(native, m2, m3):
+            yield from _flatten(a, b, c)
+    else:
+        yield float(native), float(m2), float(m3)
+
+
+def test_a_bag_written_by_rosbags_replays_here(sim_run, tmp_path, params):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    PoseStamped = store.types["geometry_msgs/msg/PoseStamped"]
+    JointState = store.types["sensor_msgs/msg/JointState"]
+    Header = store.types["std_msgs/msg/Header"]
+    Time = store.types["builtin_interfaces/msg/Time"]
+    Pose = store.types["geometry_msgs/msg/Pose"]
+    Point = store.types["geometry_msgs/msg/Point"]
+    Quaternion = store.types["geometry_msgs/msg/Quaternion"]
+    path = tmp_path / "lab_bag"
+    n = 200
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        cp = w.add_connection("/camera/pose", PoseStamped.__msgtype__, typestore=store)
+        cc = w.add_connection("/command", JointState.__msgtype__, typestore=store)
+        for k in range(n):
+            t = sim_run.cam_t[k]
+            ns = 10**18 + int(round(t * 1e9))
+            stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
+            if k:
+                u = sim_run.cmd_u[k - 1]
+                cmd = JointState(header=Header(stamp=stamp, frame_id=""),
+                                 name=["throttle", "steering"], position=np.array(u, float),
+                                 velocity=np.zeros(0), effort=np.zeros(0))
+                w.write(cc, ns - 1, store.serialize_cdr(cmd, JointState.__msgtype__))
+            x, y, yaw = sim_run.cam_z[k]
+            msg = PoseStamped(header=Header(stamp=stamp, frame_id="track"), pose=Pose(
+                position=Point(x=x, y=y, z=0.0),
+                orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))))
+            w.write(cp, ns, store.serialize_cdr(msg, PoseStamped.__msgtype__))
+    s = replay(path, params, keep_tracks=True)
+    assert s.frames == n and s.commands == n - 1 and s.corrupt == 0
+    assert s.counters["ekf"].accepted == n - 1
+    x = np.array(s.tracks["ekf"].x)
+    truth = sim_run.x[sim_run.truth_index(sim_run.cam_t[:n])]
+    assert np.sqrt(np.mean((x[100:, 1] - truth[100:, 1]) ** 2)) < 0.05
+
+
+def test_replay_writes_inputs_and_estimates_and_matches_the_pipeline(bag_folder, sim_run,
+                                                                    tmp_path, params):
+    out = tmp_path / "replayed.mcap"
+    s = replay(bag_folder, params, out=out, estimators=("ekf", "baseline"), keep_tracks=True)
+    topics = BagReader(out).topics()
+    assert {"/camera/pose", "/command", "/state", "/tyres", "/baseline/state",
+            "/baseline/tyres", "/truth/state", "/truth/tyres"} <= set(topics)
+    counts = {}
+    for m in BagReader(out).messages():
+        counts[m.topic] = counts.get(m.topic, 0) + 1
+    assert counts["/state"] == counts["/camera/pose"] == s.frames
+    # The same frames through CarEstimator directly give the same estimates.
+    car = CarEstimator(params)
+    ref = []
+    t0 = 1_700_000_000
+    for k in range(len(sim_run.cam_t)):
+        if k:
+            car.on_command(t0 + sim_run.cmd_t[k - 1], *sim_run.cmd_u[k - 1])
+        if sim_run.cam_valid[k]:
+            ref.append(car.on_pose(t0 + sim_run.cam_t[k], sim_run.cam_z[k]).estimate.x)
+    got = np.array(s.tracks["ekf"].x)
+    # Not bit-equal: the bag's stamps are epoch ns, ours here are offsets; float seconds at
+    # epoch times resolve 0.24 us, which moves dt by 2e-5 relative.
+    np.testing.assert_allclose(got, np.array(ref), atol=1e-3)
+    assert np.max(np.abs(got[:, 3] - np.array(ref)[:, 3])) < 1e-3
+
+
+def test_a_truncated_bag_replays_up_to_the_damage(bag_folder, tmp_path, params):
+    src = next(Path(bag_folder).glob("*.mcap"))
+    data = src.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])  # mid-file: inside a chunk or its index
+    full = replay(bag_folder, params)
+    s = replay(cut, params)
+    assert 0 < s.frames < full.frames
+    assert s.truncation and "truncated" in s.truncation and "bytes" in s.truncation
+    reader = BagReader(cut)
+    list(reader.messages())
+    assert reader.report.truncated and reader.report.bytes_lost > 0
+
+
+def test_errors_name_the_problem(bag_folder, tmp_path, params):
+    with pytest.raises(BagError, match=r"not in the bag; it has: .*/camera/pose"):
+        replay(bag_folder, params, pose_topic="/car9/camera/pose")
+    with pytest.raises(BagError, match=r"has type nav_msgs/msg/Odometry; expected"):
+        replay(bag_folder, params, pose_topic="/truth/state")
+    with pytest.raises(BagError, match="no such bag"):
+        replay(tmp_path / "nothing.mcap", params)
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all" * 10)
+    with pytest.raises(BagError, match="not a readable MCAP"):
+        replay(tmp_path / "junk.mcap", params)
+
+
+def test_corrupt_messages_are_skipped_and_counted(sim_run, tmp_path, params):
+    path = tmp_path / "corrupt.mcap"
+    good = write_run(sim_run, tmp_path / "good.mcap", truth=False)
+    with BagWriter(path) as w:
+        w.add_topic("/camera/pose", "geometry_msgs/msg/PoseStamped")
+        w.add_topic("/command", "sensor_msgs/msg/JointState")
+        k = 0
+        for m in BagReader(good).messages():
+            data = m.data
+            if m.topic == "/camera/pose":
+                k += 1
+                if k % 50 == 0:
+                    data = data[:10]  # cut short
+            w.write(m.topic, data, m.log_time_ns, m.publish_time_ns)
+    s = replay(path, params)
+    assert s.corrupt == k // 50 and s.frames == k - k // 50
+    assert s.counters["ekf"].accepted > 0.9 * s.frames
+
+
+def test_bare_file_and_folder_read_alike(sim_run, tmp_path):
+    bare = write_run(sim_run, tmp_path / "bare.mcap")
+    folder = write_run(sim_run, tmp_path / "folder")
+    assert _ours(bare) == _ours(folder)
+    shutil.rmtree(folder)

@@ -1,0 +1,174 @@
+"""recorder and orca_play as real processes over DDS on loopback, and live replay against
+offline replay."""
+
+from __future__ import annotations
+
+import re
+import signal
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from ros_helpers import ROOT, Process, ros_env, spin_for, spin_until  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from msg_adapters.outputs import state_from_odometry  # noqa: E402
+from msg_adapters.time import from_sec, to_sec  # noqa: E402
+from orca_estimator.bag import BagReader  # noqa: E402
+from orca_estimator.replay import replay  # noqa: E402
+from orca_estimator.scenarios import make_scenario  # noqa: E402
+from orca_estimator.simbag import write_run  # noqa: E402
+
+pytestmark = pytest.mark.ros
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    import os
+
+    tmp = tmp_path_factory.mktemp("rosbag")
+    e = ros_env(tmp)
+    e["ROS_DOMAIN_ID"] = str((int(e["ROS_DOMAIN_ID"]) + 7) % 200 + 1)
+    saved = {k: os.environ.get(k) for k in e}
+    os.environ.update(e)
+    rclpy.init()
+    yield e, tmp
+    rclpy.shutdown()
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+def _written(output: str) -> int:
+    m = re.search(r"recorder: wrote (\d+) messages", output)
+    assert m, output
+    return int(m.group(1))
+
+
+def _wait_subscribed(ex, pubs, timeout=15.0):
+    assert spin_until(ex, lambda: all(p.get_subscription_count() > 0 for p in pubs), timeout)
+    spin_for(ex, 0.3)
+
+
+def test_sigint_at_full_rate_keeps_every_acknowledged_message(env, tmp_path):
+    e, _ = env
+    out = tmp_path / "fast.mcap"
+    rec = Process(["recorder", "--ros-args", "-p", f"output:={out}",
+                   "-p", "topics:=[/fast_a, /fast_b]"], e, tmp_path / "rec.log")
+    node = rclpy.create_node("fast_pub")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    pubs = [node.create_publisher(PoseStamped, t, RELIABLE) for t in ("/fast_a", "/fast_b")]
+    try:
+        _wait_subscribed(ex, pubs)
+        sent, t_end = 0, time.monotonic() + 2.0
+        killed = False
+        while time.monotonic() < t_end + 0.5:
+            msg = PoseStamped()
+            msg.header.stamp = from_sec(1000.0 + sent * 1e-3)
+            msg.pose.position.x = float(sent)
+            pubs[sent % 2].publish(msg)
+            sent += 1
+            if not killed and time.monotonic() > t_end:
+                rec.proc.send_signal(signal.SIGINT)  # while messages are still flowing
+                killed = True
+        _, rc = rec.stop(signal.SIGINT, timeout=5.0)
+        assert rc == 0
+        n = _written(rec.output())
+        msgs = list(BagReader(out).messages())
+        assert len(msgs) == n > 1000
+        assert BagReader(out).message_count() == n  # summary and statistics were written
+        assert n <= sent
+        xs = [_x(m.data) for m in msgs]
+        assert len(set(xs)) == n  # no duplicates
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
+def _x(data: bytes) -> float:
+    from msg_adapters import cdr
+
+    return cdr.decode_pose_stamped(data)[1][0]
+
+
+def test_ten_topics_at_100_hz_are_recorded_without_loss(env, tmp_path):
+    e, _ = env
+    out = tmp_path / "load_bag"
+    topics = [f"/load/t{i}" for i in range(10)]
+    rec = Process(["recorder", "--ros-args", "-p", f"output:={out}", "-p", "folder:=true",
+                   "-p", f"topics:=[{', '.join(topics)}]"], e, tmp_path / "load.log")
+    node = rclpy.create_node("load_pub")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    pubs = [node.create_publisher(Float64MultiArray, t, RELIABLE) for t in topics]
+    try:
+        _wait_subscribed(ex, pubs)
+        period, n_ticks = 0.01, 500  # 5 s
+        t_next = time.monotonic()
+        for k in range(n_ticks):
+            for p in pubs:
+                p.publish(Float64MultiArray(data=[float(k)] * 8))
+            t_next += period
+            while time.monotonic() < t_next:
+                ex.spin_once(timeout_sec=max(0.0, t_next - time.monotonic()))
+        spin_for(ex, 0.5)
+        _, rc = rec.stop(signal.SIGINT, timeout=5.0)
+        assert rc == 0
+        counts: dict[str, int] = {}
+        for m in BagReader(out).messages():
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+        assert counts == {t: n_ticks for t in topics}
+        assert (out / "metadata.yaml").is_file()
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
+def test_live_replay_gives_the_offline_estimates(env, tmp_path, params):
+    e, _ = env
+    run = make_scenario("nominal", 13, duration_s=4.0).run(13)
+    bag = write_run(run, tmp_path / "live.mcap")
+    offline = replay(bag, params, keep_tracks=True)
+    off = {round(t, 6): x for t, x in zip(offline.tracks["ekf"].t, offline.tracks["ekf"].x)}
+    node_proc = Process(["estimator_node", "--ros-args", "--params-file",
+                         str(ROOT / "config/dnano.yaml"), "-p", "use_sim_time:=true",
+                         "-p", "qos_reliability:=reliable"], e, tmp_path / "node.log")
+    probe = rclpy.create_node("live_probe")
+    ex = SingleThreadedExecutor()
+    ex.add_node(probe)
+    states: list[Odometry] = []
+    probe.create_subscription(Odometry, "/state", states.append, RELIABLE)
+    try:
+        assert spin_until(ex, lambda: probe.count_publishers("/state") > 0, 15.0)
+        spin_for(ex, 0.5)
+        player = Process(["orca_play", str(bag), "--rate", "2.0", "--wait-subscribers", "10",
+                          "--topics", "/camera/pose", "/command"], e, tmp_path / "play.log")
+        assert spin_until(ex, lambda: player.proc.poll() is not None, 30.0)
+        assert player.proc.returncode == 0, player.output()
+        spin_until(ex, lambda: len(states) >= offline.frames, 3.0)
+        assert len(states) == offline.frames
+        diffs = []
+        for m in states:
+            t = round(to_sec(m.header.stamp), 6)
+            diffs.append(np.abs(state_from_odometry(m) - off[t])[[0, 1, 2, 3, 5]])
+        diffs = np.array(diffs)
+        assert np.max(diffs[:, [0, 2]]) < 1e-4  # position [m]
+        assert np.max(diffs[:, [1, 3]]) < 1e-3  # vx, vy [m/s]
+        assert np.max(diffs[:, 4]) < 1e-2  # yaw rate [rad/s]
+        assert node_proc.stop()[1] == 0
+    finally:
+        ex.shutdown()
+        probe.destroy_node()
+        if node_proc.proc.poll() is None:
+            node_proc.stop()
