@@ -13,6 +13,8 @@ EXECUTABLES = {
     "estimator_node": "orca_estimator.nodes.estimator_node:main",
     "recorder": "orca_estimator.nodes.recorder:main",
     "orca_play": "orca_estimator.nodes.player:main",
+    "bridge_node": "orca_estimator.nodes.bridge_node:main",
+    "firmware_sim": "orca_estimator.bridge.firmware_sim:main",
     "orca_replay": "orca_estimator.replay:main",
     "orca_sim_bag": "orca_estimator.simbag:main",
 }
@@ -21,7 +23,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "msg_adapters", "msg_adapters.*"]),
-    package_data={PACKAGE: ["data/orca_mpcc/*.json", "data/orca_mpcc/*.md"]},
+    package_data={PACKAGE: ["data/orca_mpcc/*.json", "data/orca_mpcc/*.md", "data/*.dbc"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -88,7 +88,7 @@ class Car:
     def __init__(self, node: EstimatorNode, name: str, estimator: CarEstimator) -> None:
         self.node, self.name, self.estimator = node, name, estimator
         prefix = f"{name}/" if name else ""
-        qos_in = QoSProfile(depth=20, reliability=node.input_reliability)
+        qos_in = QoSProfile(depth=100, reliability=node.input_reliability)  # 0.5 s backlog
         pose_cls = POSE_TYPES[node.pose_type]
         self.pose_sub = node.create_subscription(pose_cls, f"{prefix}camera/pose", self.on_pose,
                                                  qos_in)
