@@ -16,6 +16,7 @@ EXECUTABLES = {
     "bridge_node": "orca_estimator.nodes.bridge_node:main",
     "firmware_sim": "orca_estimator.bridge.firmware_sim:main",
     "orca_replay": "orca_estimator.replay:main",
+    "orca_identify": "orca_estimator.identify:main",
     "orca_sim_bag": "orca_estimator.simbag:main",
 }
 

@@ -105,3 +105,23 @@ class OrcaPlant:
         k4, _ = self.derivatives([a + h * b for a, b in zip(x, k3)], u)
         return [a + h / 6.0 * (b + 2.0 * c + 2.0 * d + e)
                 for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
+
+
+class FilterModelPlant:
+    """The filter's own model (model.py) behind the plant interface: simulated data whose
+    true parameters are known exactly, for validating identification."""
+
+    def __init__(self, params) -> None:
+        from .model import SingleTrackModel
+
+        self.model = SingleTrackModel(params)
+
+    def forces(self, x, u) -> PlantForces:
+        f = self.model.tyre_forces(x, u)
+        return PlantForces(f.slip_angle_front, f.slip_angle_rear, f.Ffy, f.Fry, f.Frx)
+
+    def derivatives(self, x, u) -> tuple[list[float], PlantForces]:
+        return list(self.model.derivatives(x, u)), self.forces(x, u)
+
+    def rk4(self, x, u, h: float) -> list[float]:
+        return list(self.model.step(x, u, h, substeps=1))

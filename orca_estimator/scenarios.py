@@ -12,6 +12,7 @@ from .simulator import CameraConfig, SimConfig, SimRun, simulate
 from .track import Track
 
 SCENARIOS = ("nominal", "limit", "drift", "stop_and_go", "dropouts")
+EXTRA = ("identification",)  # not in the accuracy benchmark
 
 
 @dataclass
@@ -20,8 +21,8 @@ class Scenario:
     config: SimConfig
     driver: TrackDriver
 
-    def run(self, seed: int) -> SimRun:
-        return simulate(self.config, self.driver.command, seed=seed)
+    def run(self, seed: int, plant=None) -> SimRun:
+        return simulate(self.config, self.driver.command, seed=seed, plant=plant)
 
 
 class PowerOversteer:
@@ -60,8 +61,8 @@ def make_scenario(name: str, seed: int, duration_s: float = 20.0,
                   track: Track | None = None) -> Scenario:
     """Build scenario `name`; the seed picks the start point, the driver's aggressiveness
     (+-5 %) and the sensor noise and faults."""
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+    if name not in SCENARIOS + EXTRA:
+        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS + EXTRA)}")
     rng = np.random.default_rng(10_000 + seed)
     track = track or Track.orca()
     s0 = float(rng.uniform(0, track.length))
@@ -77,6 +78,11 @@ def make_scenario(name: str, seed: int, duration_s: float = 20.0,
     elif name == "drift":
         dcfg = DriverConfig(a_lat_mps2=4.0 * jitter, v_max_mps=3.0)
         duty_override = PowerOversteer(duty=0.65 * jitter)
+    elif name == "identification":
+        # an excitation run for orca_identify: laps near the limit (the tyres saturate) with a
+        # braking phase every 3 s (D < 0 separates the driveline terms from the motor gain)
+        dcfg = DriverConfig(a_lat_mps2=6.5 * jitter, v_max_mps=3.0, traction_share=0.9)
+        speed_override = lambda t, v: 0.4 if (t % 3.0) > 2.4 else None  # noqa: E731
     elif name == "stop_and_go":
         dcfg = DriverConfig(a_lat_mps2=2.0, v_max_mps=0.8 * jitter, a_accel_mps2=1.0)
         speed_override = stop_and_go()

@@ -20,7 +20,7 @@ import numpy as np
 from msg_adapters import TYRE_NAMES, cdr
 
 from .bag import BagWriter
-from .scenarios import SCENARIOS, make_scenario
+from .scenarios import EXTRA, SCENARIOS, make_scenario
 from .simulator import SimRun
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # runs start at a plausible wall-clock epoch
@@ -79,7 +79,7 @@ def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="orca_sim_bag", description=__doc__.split("\n\n")[0])
     ap.add_argument("out", help="a .mcap file, or a folder name for a rosbag2 bag folder")
-    ap.add_argument("--scenario", default="nominal", choices=SCENARIOS)
+    ap.add_argument("--scenario", default="nominal", choices=SCENARIOS + EXTRA)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--ns", default="", help="topic namespace, e.g. /car1")

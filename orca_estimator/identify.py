@@ -1,0 +1,423 @@
+"""`orca_identify`: fit the filter model's parameters to a recorded run.
+
+    orca_identify BAG [--pose-topic /camera/pose] [--command-topic /command]
+                  [--params config/dnano.yaml] [--out out/identified.yaml]
+                  [--report out/identify] [--fit-inertia] [--fit-ellipse]
+
+Method: multi-step prediction error over short windows (thesis eq. 4.2 model, Euler at the
+frame period). Each window starts from the EKF's estimate at its first frame and runs the model
+open loop with the recorded commands for `--window` seconds; the residuals are the predicted
+minus measured camera poses, scaled by their noise. scipy's least_squares (trust region, bounds)
+fits front and rear cornering stiffness and saturation forces and CM0, C0, C1 (optionally the
+inertia and the friction-ellipse limit); the EKF is re-run with the new values and the fit
+repeated. One window in five is held back and scored only. Uncertainties: the Gauss-Newton
+covariance s^2 (J^T J)^-1 at the solution.
+
+A parameter the run cannot identify (the tyres never saturate, speed and throttle move together
+so the motor terms trade off, ...) is not fitted: it keeps its prior and the report says which
+and why.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+from scipy.optimize import least_squares
+
+from msg_adapters import cdr
+
+from .bag import BagError, BagReader
+from .params import EstimatorParams, default_params_path, from_flat, load_params, to_flat
+from .pipeline import CarEstimator
+from .replay import _yaw, check_topics
+
+# name -> (params key, lower bound, upper bound)
+PARAMETERS = {
+    "Cf": ("tyres.cornering_stiffness_front_n_per_rad", 0.02, 20.0),
+    "Cr": ("tyres.cornering_stiffness_rear_n_per_rad", 0.02, 20.0),
+    "Ff_max": ("tyres.saturation_force_front_n", 0.01, 5.0),
+    "Fr_max": ("tyres.saturation_force_rear_n", 0.01, 5.0),
+    "CM0": ("motor.cm0_n", 0.005, 5.0),
+    "C0": ("motor.c0_n", 0.0, 1.0),
+    "C1": ("motor.c1_n_s_per_m", 0.0, 1.0),
+    "Iz": ("vehicle.inertia_z_kg_m2", 1e-6, 1e-3),
+    "Fx_max": ("motor.frx_max_n", 0.02, 5.0),
+}
+POS_SIGMA_M = 1e-3  # residual scales: about the model's 10-frame prediction error
+YAW_SIGMA_RAD = 0.01
+
+
+class IdentificationError(RuntimeError):
+    pass
+
+
+@dataclass
+class Run:
+    t: np.ndarray  # frame stamps [s]
+    z: np.ndarray  # [K, 3] measured x, y, yaw (unwrapped)
+    u: np.ndarray  # [K, 2] input over [t_k, t_{k+1})
+    x_est: np.ndarray  # [K, 6] EKF estimate at each frame (updated per pass)
+
+
+def load_run(bag: str | Path, pose_topic: str, command_topic: str) -> tuple[np.ndarray, ...]:
+    reader = BagReader(bag)
+    check_topics(reader.topics(), pose_topic, command_topic)
+    t, z, cmds = [], [], []
+    for m in reader.messages({pose_topic, command_topic}):
+        try:
+            if m.topic == pose_topic:
+                stamp, p = cdr.decode_pose_stamped(m.data)
+                z.append((p[0], p[1], _yaw(p[3], p[4], p[5], p[6])))
+                t.append(stamp * 1e-9)
+            else:
+                stamp, names, pos = cdr.decode_joint_state(m.data)
+                v = dict(zip(names, pos))
+                cmds.append((stamp * 1e-9, v.get("throttle", math.nan), v.get("steering",
+                                                                             math.nan)))
+        except cdr.CdrError:
+            continue
+    if len(t) < 200:
+        raise IdentificationError(f"{bag}: only {len(t)} camera frames; need a run of 2 s or "
+                                  "more")
+    return np.array(t), np.array(z), np.array(cmds)
+
+
+def estimate_states(t, z, cmds, params: EstimatorParams) -> tuple[np.ndarray, np.ndarray]:
+    """EKF estimates at every frame and the input over each frame interval, as the node uses."""
+    car = CarEstimator(params)
+    x = np.zeros((len(t), 6))
+    u = np.zeros((len(t), 2))
+    ci = 0
+    for k in range(len(t)):
+        # commands stamped before the frame act up to it (the EKF's predict into t_k) ...
+        while ci < len(cmds) and cmds[ci][0] < t[k] - 1e-6:
+            car.on_command(*cmds[ci])
+            ci += 1
+        res = car.on_pose(t[k], z[k])
+        if res.estimate is not None:
+            x[k] = res.estimate.x
+        # ... and one stamped at the frame acts over [t_k, t_k+1): the open-loop windows' input
+        while ci < len(cmds) and cmds[ci][0] <= t[k] + 1e-6:
+            car.on_command(*cmds[ci])
+            ci += 1
+        u[k] = car.command_at(t[k])[0]
+    return x, u
+
+
+class BatchModel:
+    """The filter's model (model.py) over many windows at once, as numpy arrays."""
+
+    def __init__(self, params: EstimatorParams) -> None:
+        v, ty, mo, f = params.vehicle, params.tyres, params.motor, params.filter
+        self.m, self.lf, self.lr = v.mass_kg, v.lf_m, v.lr_m
+        self.base = {"Cf": ty.cornering_stiffness_front_n_per_rad,
+                     "Cr": ty.cornering_stiffness_rear_n_per_rad,
+                     "Ff_max": ty.saturation_force_front_n, "Fr_max": ty.saturation_force_rear_n,
+                     "CM0": mo.cm0_n, "C0": mo.c0_n, "C1": mo.c1_n_s_per_m,
+                     "Iz": v.inertia_z_kg_m2, "Fx_max": mo.frx_max_n}
+        self.degradation = ty.rear_force_degradation
+        self.ratio_max = ty.friction_ellipse_ratio_max
+        self.c0_ramp = mo.c0_ramp_speed_mps
+        self.vx_min = f.low_speed_vx_min_mps
+
+    def forces(self, x, u, p):
+        vx, vy, r = x[:, 1], x[:, 3], x[:, 5]
+        duty, delta = u[:, 0], u[:, 1]
+        s = np.maximum(np.abs(vx), self.vx_min)
+        alpha_f = delta - np.arctan2(vy + self.lf * r, s)
+        alpha_r = np.arctan2(self.lr * r - vy, s)
+        ramp = np.clip(vx / self.c0_ramp, -1.0, 1.0)
+        frx = np.clip(p["CM0"] * duty - p["C0"] * ramp - p["C1"] * vx, -p["Fx_max"], p["Fx_max"])
+        ffy = np.clip(p["Cf"] * alpha_f, -p["Ff_max"], p["Ff_max"])
+        fry = np.clip(p["Cr"] * alpha_r, -p["Fr_max"], p["Fr_max"])
+        if self.degradation:
+            rho = np.minimum(np.abs(frx) / p["Fx_max"], self.ratio_max)
+            fry = fry * np.sqrt(1.0 - rho * rho)
+        return alpha_f, alpha_r, ffy, fry, frx
+
+    def step(self, x, u, dt, p):
+        _, _, ffy, fry, frx = self.forces(x, u, p)
+        vx, vy, psi, r = x[:, 1], x[:, 3], x[:, 4], x[:, 5]
+        c, s = np.cos(psi), np.sin(psi)
+        cd, sd = np.cos(u[:, 1]), np.sin(u[:, 1])
+        xdot = np.stack([vx * c - vy * s, (frx - ffy * sd) / self.m + vy * r, vx * s + vy * c,
+                         (fry + ffy * cd) / self.m - vx * r, r,
+                         (self.lf * ffy * cd - self.lr * fry) / p["Iz"]], axis=1)
+        return x + dt[:, None] * xdot
+
+
+@dataclass
+class Fit:
+    names: list[str]
+    values: dict[str, float]
+    std: dict[str, float]
+    prior: dict[str, float]
+    not_identified: dict[str, str]
+    rms_fit: float
+    rms_held: float
+    rms_held_prior: float
+    windows: int
+    seconds: float
+    paths: list  # (measured [N,2], predicted [N,2], prior-predicted [N,2]) on held-back windows
+
+
+def windows(n: int, length: int, every: int) -> np.ndarray:
+    starts = np.arange(1, n - length - 1, every)
+    return starts
+
+
+def residuals(theta, names, model: BatchModel, run: Run, starts, length, base,
+              free_initial: bool = False) -> np.ndarray:
+    """Scaled pose errors of every window. With free_initial, theta ends with a correction
+    (vx, vy, yaw rate) to each window's initial state: multiple shooting, so that the EKF's
+    own errors at the window starts do not bias the parameters."""
+    k = len(names)
+    p = dict(base)
+    p.update(zip(names, theta[:k]))
+    x = run.x_est[starts].copy()
+    x[:, 0], x[:, 2], x[:, 4] = run.z[starts, 0], run.z[starts, 1], run.z[starts, 2]
+    if free_initial:
+        x[:, [1, 3, 5]] += np.asarray(theta[k:]).reshape(-1, 3)
+    out = []
+    for j in range(length):
+        k = starts + j
+        dt = run.t[k + 1] - run.t[k]
+        x = model.step(x, run.u[k], dt, p)
+        zk = run.z[k + 1]
+        out.append(np.stack([(x[:, 0] - zk[:, 0]) / POS_SIGMA_M, (x[:, 2] - zk[:, 1]) / POS_SIGMA_M,
+                             (x[:, 4] - zk[:, 2]) / YAW_SIGMA_RAD], axis=1))
+    return np.concatenate(out, axis=0).ravel()
+
+
+def _sparsity(n_windows: int, length: int, k: int):
+    """Which residual depends on which unknown: every one on the k model parameters, window
+    w's on its own three initial corrections only."""
+    from scipy.sparse import lil_matrix
+
+    rows = n_windows * length * 3
+    S = lil_matrix((rows, k + 3 * n_windows), dtype=np.int8)
+    S[:, :k] = 1
+    for j in range(length):
+        for w in range(n_windows):
+            r0 = (j * n_windows + w) * 3
+            S[r0:r0 + 3, k + 3 * w:k + 3 * w + 3] = 1
+    return S
+
+
+def identifiability(model: BatchModel, run: Run, p: dict[str, float], names: list[str],
+                    min_share: float = 0.02) -> dict[str, str]:
+    """Parameters the run cannot identify, each with the reason."""
+    af, ar, _, _, frx = model.forces(run.x_est, run.u, p)
+    moving = np.abs(run.x_est[:, 1]) > 0.3
+    why = {}
+    for name, alpha, stiff, fmax, axle in (("Ff_max", af, p["Cf"], p["Ff_max"], "front"),
+                                           ("Fr_max", ar, p["Cr"], p["Fr_max"], "rear")):
+        if name not in names:
+            continue
+        share = float(np.mean(np.abs(stiff * alpha[moving]) > fmax)) if moving.any() else 0.0
+        if share < min_share:
+            top = math.degrees(float(np.max(np.abs(alpha[moving])))) if moving.any() else 0.0
+            sat = math.degrees(fmax / stiff)
+            why[name] = (f"the run never saturates the {axle} tyre: {100 * share:.1f} % of the "
+                         f"moving frames beyond the saturation slip ({sat:.1f} deg; the largest "
+                         f"slip seen is {top:.1f} deg); needs {100 * min_share:.0f} % or more")
+    if "Fx_max" in names and float(np.mean(np.abs(frx) >= 0.95 * p["Fx_max"])) < min_share:
+        why["Fx_max"] = "the rear never reaches its longitudinal limit (no full throttle or brake)"
+    duty = run.u[:, 0]
+    if {"C0", "C1", "CM0"} & set(names):
+        if float(np.mean(duty[moving] <= 0.02)) < min_share:
+            for name in ("C0", "C1"):
+                if name in names:
+                    why[name] = ("no braking or coasting (D <= 0.02 in under "
+                                 f"{100 * min_share:.0f} % of the moving frames): the driveline "
+                                 "resistance cannot be told apart from the motor gain CM0")
+    return why
+
+
+def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
+        command_topic: str = "/command", window_s: float = 0.5, every_s: float = 0.25,
+        fit_inertia: bool = False, fit_ellipse: bool = False, passes: int = 2) -> Fit:
+    t0 = time.perf_counter()
+    t, z, cmds = load_run(bag, pose_topic, command_topic)
+    z[:, 2] = np.unwrap(z[:, 2])
+    names = ["Cf", "Cr", "Ff_max", "Fr_max", "CM0", "C0", "C1"]
+    if fit_inertia:
+        names.append("Iz")
+    if fit_ellipse:
+        names.append("Fx_max")
+    ts = float(np.median(np.diff(t)))
+    length, every = max(5, int(round(window_s / ts))), max(1, int(round(every_s / ts)))
+    current = params
+    prior = BatchModel(params).base
+    x_est, u = estimate_states(t, z, cmds, current)
+    run = Run(t, z, u, x_est)
+    model = BatchModel(params)
+    not_identified = identifiability(model, run, prior, names)
+    free = [n for n in names if n not in not_identified]
+    if not free:
+        raise IdentificationError("nothing can be identified from this run: " + "; ".join(
+            f"{k}: {v}" for k, v in not_identified.items()))
+    starts = windows(len(t), length, every)
+    held = starts[::5]
+    train = np.array([s for s in starts if s not in set(held)])
+    base = dict(prior)
+    theta = np.array([base[n] for n in free])
+    lo = np.array([PARAMETERS[n][1] for n in free])
+    hi = np.array([PARAMETERS[n][2] for n in free])
+    sol = None
+    nw, k = len(train), len(free)
+    sparsity = _sparsity(nw, length, k)
+    corr_lo, corr_hi = np.tile([-1.0, -0.5, -5.0], nw), np.tile([1.0, 0.5, 5.0], nw)
+    for _ in range(passes):
+        x0 = np.concatenate([np.clip(theta, lo, hi), np.zeros(3 * nw)])
+        sol = least_squares(residuals, x0, bounds=(np.concatenate([lo, corr_lo]),
+                                                   np.concatenate([hi, corr_hi])),
+                            args=(free, model, run, train, length, base, True),
+                            jac_sparsity=sparsity, x_scale="jac", method="trf", max_nfev=100)
+        theta = sol.x[:k]
+        fitted = {**base, **dict(zip(free, theta))}
+        current = current.replace(**{PARAMETERS[n][0]: float(v) for n, v in fitted.items()
+                                     if n in free})
+        run.x_est, run.u = estimate_states(t, z, cmds, current)
+    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else sol.jac
+    dof = max(1, len(sol.fun) - len(sol.x))
+    s2 = float(sol.fun @ sol.fun) / dof
+    try:
+        cov = np.linalg.pinv(J.T @ J) * s2  # all parameters, initial corrections included
+        std = np.sqrt(np.maximum(np.diag(cov)[:k], 0.0))
+    except np.linalg.LinAlgError:
+        std = np.full(k, np.inf)
+    values = {**prior, **dict(zip(free, theta))}
+    # weakly determined even though excitation looked sufficient: do not report a number
+    for n, v, sd in zip(free, theta, std):
+        if not np.isfinite(sd) or sd > 0.3 * max(abs(v), 1e-9):
+            not_identified[n] = (f"determined only to +-{100 * sd / max(abs(v), 1e-9):.0f} % by "
+                                 "this run (it trades off against the others)")
+            values[n] = prior[n]
+    good = [n for n in free if n not in not_identified]
+    fitted_p = {**prior, **{n: values[n] for n in good}}
+
+    def rms(p_dict, starts_):
+        r = residuals([p_dict[n] for n in names], names, model, run, starts_, length, p_dict)
+        return float(np.sqrt(np.mean(r**2)))
+
+    paths = []
+    for s in held[:: max(1, len(held) // 4)][:4]:
+        paths.append(_paths(model, run, s, length * 4, fitted_p, prior))
+    return Fit(good, values, dict(zip(free, std)), prior, not_identified,
+               rms(fitted_p, train), rms(fitted_p, held), rms(prior, held), len(starts),
+               time.perf_counter() - t0, paths)
+
+
+def _paths(model, run, s, length, fitted, prior):
+    length = min(length, len(run.t) - s - 2)
+    out = []
+    for p in (fitted, prior):
+        x = run.x_est[[s]].copy()
+        x[:, 0], x[:, 2], x[:, 4] = run.z[s, 0], run.z[s, 1], run.z[s, 2]
+        pts = [x[0, [0, 2]].copy()]
+        for j in range(length):
+            k = np.array([s + j])
+            x = model.step(x, run.u[k], run.t[k + 1] - run.t[k], p)
+            pts.append(x[0, [0, 2]].copy())
+        out.append(np.array(pts))
+    return run.z[s:s + length + 1, :2], out[0], out[1]
+
+
+def write_params(fit_: Fit, base_path: Path, out: Path, params: EstimatorParams) -> EstimatorParams:
+    flat = to_flat(params)
+    for n in fit_.names:
+        flat[PARAMETERS[n][0]] = float(fit_.values[n])
+    new = from_flat(flat)
+    doc = yaml.safe_load(base_path.read_text())
+    section = doc["/**"]["ros__parameters"] if "/**" in doc else doc
+    for key, value in to_flat(new).items():
+        sec, name = key.split(".", 1)
+        section.setdefault(sec, {})[name] = value
+    out.parent.mkdir(parents=True, exist_ok=True)
+    header = ["# Identified by orca_identify from a recorded run; unchanged keys come from",
+              f"# {base_path}. Fitted: {', '.join(fit_.names) or 'none'}."]
+    for n, why in fit_.not_identified.items():
+        header.append(f"# not identified, prior kept: {n}: {why}")
+    out.write_text("\n".join(header) + "\n" + yaml.safe_dump(doc, sort_keys=False))
+    return new
+
+
+def report(fit_: Fit, out_dir: Path) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines = ["# Identification report", "",
+             f"{fit_.windows} windows; fitted in {fit_.seconds:.1f} s. Residual RMS in units of "
+             f"the noise scales ({POS_SIGMA_M * 1e3:g} mm, {YAW_SIGMA_RAD:g} rad): fit windows "
+             f"{fit_.rms_fit:.3f}; held-back windows {fit_.rms_held:.3f} (prior parameters: "
+             f"{fit_.rms_held_prior:.3f}).", "",
+             "| parameter | key | prior | identified | std | |", "|---|---|---:|---:|---:|---|"]
+    for n in fit_.prior:
+        if n not in fit_.std and n not in fit_.not_identified:
+            continue
+        key = PARAMETERS[n][0]
+        if n in fit_.not_identified:
+            lines.append(f"| {n} | {key} | {fit_.prior[n]:.5g} | - | - | not identified: "
+                         f"{fit_.not_identified[n]} |")
+        else:
+            lines.append(f"| {n} | {key} | {fit_.prior[n]:.5g} | {fit_.values[n]:.5g} | "
+                         f"{fit_.std[n]:.2g} | |")
+    (out_dir / "report.md").write_text("\n".join(lines) + "\n")
+    if fit_.paths:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, len(fit_.paths), figsize=(4 * len(fit_.paths), 4))
+        for ax, (meas, pred, prior) in zip(np.atleast_1d(axes), fit_.paths):
+            ax.plot(meas[:, 0], meas[:, 1], "k-", label="measured")
+            ax.plot(pred[:, 0], pred[:, 1], "b--", label="identified model")
+            ax.plot(prior[:, 0], prior[:, 1], "r:", label="prior model")
+            ax.set_aspect("equal")
+            ax.set_title("held-back segment, open loop")
+        np.atleast_1d(axes)[0].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out_dir / "held_back_paths.png", dpi=100)
+        plt.close(fig)
+    return out_dir / "report.md"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="orca_identify", description=__doc__.split("\n\n")[0])
+    ap.add_argument("bag")
+    ap.add_argument("--pose-topic", default="/camera/pose")
+    ap.add_argument("--command-topic", default="/command")
+    ap.add_argument("--params", default=None)
+    ap.add_argument("--out", default="out/identified.yaml")
+    ap.add_argument("--report", default="out/identify")
+    ap.add_argument("--window", type=float, default=0.5, help="prediction window [s]")
+    ap.add_argument("--fit-inertia", action="store_true")
+    ap.add_argument("--fit-ellipse", action="store_true")
+    args = ap.parse_args(argv)
+    base_path = Path(args.params) if args.params else default_params_path()
+    params = load_params(base_path)
+    try:
+        f = fit(args.bag, params, args.pose_topic, args.command_topic, args.window,
+                fit_inertia=args.fit_inertia, fit_ellipse=args.fit_ellipse)
+    except (BagError, IdentificationError) as exc:
+        print(f"orca_identify: {exc}", file=sys.stderr)
+        return 2
+    write_params(f, base_path, Path(args.out), params)
+    rep = report(f, Path(args.report))
+    print(rep.read_text())
+    for n, why in f.not_identified.items():
+        print(f"not identified: {n}: {why}", file=sys.stderr)
+    print(f"wrote {args.out} and {rep}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+

@@ -1,0 +1,79 @@
+"""orca_identify: recovers known parameters, refuses what a run cannot tell, and writes a
+params file the estimator accepts."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from orca_estimator.identify import PARAMETERS, IdentificationError, fit, report, write_params
+from orca_estimator.params import default_params_path, load_params
+from orca_estimator.plant import FilterModelPlant
+from orca_estimator.replay import replay
+from orca_estimator.scenarios import make_scenario
+from orca_estimator.simbag import write_run
+
+TRUE = {"tyres.cornering_stiffness_front_n_per_rad": 0.58,
+        "tyres.cornering_stiffness_rear_n_per_rad": 0.55, "tyres.saturation_force_front_n": 0.17,
+        "tyres.saturation_force_rear_n": 0.14, "motor.cm0_n": 0.23, "motor.c0_n": 0.025,
+        "motor.c1_n_s_per_m": 0.02}
+
+
+def _model_bag(tmp_path, params, scenario="identification", seconds=30.0, override=None):
+    """A run of the filter's own model (Euler at the frame period) with known parameters."""
+    truth = params.replace(**TRUE)
+    sc = make_scenario(scenario, 3, duration_s=seconds)
+    sc.config = dataclasses.replace(sc.config, dt_s=0.01)
+    if override is not None:
+        sc.driver.speed_override = override
+    run = sc.run(3, plant=FilterModelPlant(truth))
+    return write_run(run, tmp_path / f"{scenario}.mcap", truth=False), truth
+
+
+def test_recovers_every_parameter_within_5_percent(tmp_path, params):
+    bag, truth = _model_bag(tmp_path, params)
+    f = fit(bag, params)  # starts from the defaults, 5 to 40 % away
+    assert not f.not_identified, f.not_identified
+    for name in f.names:
+        key = PARAMETERS[name][0]
+        sec, field = key.split(".")
+        true = getattr(getattr(truth, sec), field)
+        assert f.values[name] == pytest.approx(true, rel=0.05), name
+        assert f.std[name] < 0.05 * true
+    assert f.rms_held < f.rms_held_prior  # better on held-back windows too
+    out = tmp_path / "identified.yaml"
+    new = write_params(f, default_params_path(), out, params)
+    assert load_params(out) == new  # the file loads as it is, ROS layout included
+    assert "/**" in out.read_text() and "ros__parameters" in out.read_text()
+    s = replay(bag, load_params(out))
+    assert s.frames > 0 and s.counters["ekf"].accepted > 0.99 * s.frames
+    rep = report(f, tmp_path / "report")
+    assert "| Cf |" in rep.read_text() and (tmp_path / "report/held_back_paths.png").is_file()
+
+
+def test_says_which_parameters_a_gentle_run_cannot_identify(tmp_path, params):
+    # slow laps that never saturate a tyre and never brake
+    sc = make_scenario("nominal", 4, duration_s=20.0)
+    sc.driver.cfg = dataclasses.replace(sc.driver.cfg, a_lat_mps2=1.0, v_max_mps=1.0)
+    sc.driver.profile = np.minimum(sc.driver.profile, 1.0)
+    run = sc.run(4)
+    bag = write_run(run, tmp_path / "gentle.mcap", truth=False)
+    f = fit(bag, params)
+    assert "never saturates the front tyre" in f.not_identified["Ff_max"]
+    assert "never saturates the rear tyre" in f.not_identified["Fr_max"]
+    assert "no braking or coasting" in f.not_identified["C0"]
+    for name in f.not_identified:
+        assert f.values[name] == f.prior[name]  # no number that means nothing
+        assert name not in f.names
+    out = tmp_path / "gentle.yaml"
+    write_params(f, default_params_path(), out, params)
+    assert "not identified, prior kept: Fr_max" in out.read_text()
+
+
+def test_a_too_short_bag_is_a_clear_error(tmp_path, params):
+    run = make_scenario("nominal", 5, duration_s=1.0).run(5)
+    bag = write_run(run, tmp_path / "short.mcap", truth=False)
+    with pytest.raises(IdentificationError, match="camera frames"):
+        fit(bag, load_params(default_params_path()))
