@@ -39,6 +39,10 @@ class DriverConfig:
     cr2: float = 0.00035
     wheelbase_m: float = 0.062
     frx_traction_n: float = 0.1833  # E_eps * Dr / E_long of the ORCA model
+    # Feedback on what only a dynamic estimator provides (0 / None: off, as the sim's driver):
+    k_yaw_rate: float = 0.0  # steering per yaw-rate error against vx * curvature [rad/(rad/s)]
+    slip_limit_deg: float | None = None  # rear slip beyond this cuts the throttle
+    k_slip: float = 4.0  # duty cut per rad of slip beyond the limit
 
 
 def speed_profile(track: Track, cfg: DriverConfig) -> np.ndarray:
@@ -81,9 +85,10 @@ class TrackDriver:
         c = self.cfg
         return (c.cr0 + c.cr2 * v * v) / (c.cm1 - c.cm2 * v) if v > 0.01 else 0.0
 
-    def command(self, t: float, x) -> tuple[float, float]:
+    def command(self, t: float, x, slip_rear: float | None = None) -> tuple[float, float]:
+        """x = [Px, vx, Py, vy, psi, psi_dot]; slip_rear [rad] for the slip limiter."""
         c = self.cfg
-        px, vx, py, _, psi, _ = (float(v) for v in x)
+        px, vx, py, _, psi, r = (float(v) for v in x)
         proj = self.track.project(px, py, self._hint)
         self._hint = proj.index
         if self._s_wrapped is not None:
@@ -107,6 +112,7 @@ class TrackDriver:
             + c.understeer_rad_s2_per_m * vx * vx * kappa
             + c.k_heading * heading_err
             - math.atan(c.k_lateral * proj.lateral / (abs(vx) + 0.3))
+            + c.k_yaw_rate * (vx * kappa - r)
         )
         delta = max(-c.steering_max_rad, min(c.steering_max_rad, delta))
 
@@ -130,6 +136,10 @@ class TrackDriver:
             c.cm1 - c.cm2 * v
         )
         duty = max(c.duty_min, min(c.duty_max, duty_traction, duty))
+        if c.slip_limit_deg is not None and slip_rear is not None:
+            excess = abs(slip_rear) - math.radians(c.slip_limit_deg)
+            if excess > 0.0:
+                duty = max(c.duty_min, min(duty, self.feedforward_duty(v_ref) - c.k_slip * excess))
         if self.duty_override is not None:
             o = self.duty_override(t, kappa, vx)
             if o is not None:

@@ -1,0 +1,77 @@
+"""The thesis' lap-time test (chapter 7.2) in closed loop: the same controller fed by the
+Appendix A estimator, the thesis EKF and the truth, with the speed profile's lateral
+acceleration raised step by step. Prints and writes docs/closed_loop.md.
+
+    python bench/closed_loop.py [--from 4] [--to 12] [--step 1] [--seeds 1]
+
+The controller (orca_estimator.closed_loop.controller_config) is the track driver with yaw-rate
+feedback and a rear-slip throttle limiter: it uses the estimator's yaw rate and slip angle, as
+an MPC would. Flying laps (the second lap) on the simulated ORCA car; clean = the car's whole
+width stayed inside the track edges.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from orca_estimator.baseline import AppendixAFilter
+from orca_estimator.closed_loop import CONTROLLER, fastest_clean, run_lap
+from orca_estimator.ekf import ThesisEKF
+from orca_estimator.params import default_params_path, load_params
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--from", dest="a0", type=float, default=4.0)
+    ap.add_argument("--to", dest="a1", type=float, default=12.0)
+    ap.add_argument("--step", type=float, default=1.0)
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--out", default="docs/closed_loop.md")
+    args = ap.parse_args()
+    p = load_params(default_params_path())
+    estimators = {"Appendix A": lambda: AppendixAFilter(p), "thesis EKF": lambda: ThesisEKF(p),
+                  "ground truth": None}
+    steps = np.arange(args.a0, args.a1 + 1e-9, args.step)
+    results = []
+    for name, make in estimators.items():
+        for a in steps:
+            for seed in range(args.seeds):
+                results.append(run_lap(make, float(a), seed, name=name))
+    best = fastest_clean(results)
+    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                         text=True).stdout.strip() or "unknown"
+    lines = ["# Closed-loop lap-time test (thesis chapter 7.2)", "",
+             f"`python bench/closed_loop.py --from {args.a0:g} --to {args.a1:g} --step "
+             f"{args.step:g} --seeds {args.seeds}` on commit `{rev}`. Controller: track driver "
+             f"with {CONTROLLER}; flying lap; camera noise as in the thesis.", "",
+             "| estimator | a_lat profile [m/s^2] | seed | lap time [s] | clean | worst excursion [mm] "
+             "| max rear slip [deg] |", "|---|---:|---:|---:|---|---:|---:|"]
+    for r, seed in zip(results, [s for _ in estimators for _ in steps
+                                 for s in range(args.seeds)]):
+        lap = "-" if math.isnan(r.lap_time_s) else f"{r.lap_time_s:.2f}"
+        lines.append(f"| {r.estimator} | {r.a_lat:g} | {seed} | {lap} | "
+                     f"{'yes' if r.clean else 'no'} | {1e3 * max(0.0, r.max_offset_m):.0f} | "
+                     f"{r.max_rear_slip_deg:.1f} |")
+    lines += ["", "## Fastest clean lap", "", "| estimator | lap time [s] | at a_lat |",
+              "|---|---:|---:|"]
+    for name, r in best.items():
+        lines.append(f"| {name} | {r.lap_time_s:.2f} | {r.a_lat:g} |" if r else
+                     f"| {name} | none clean | |")
+    b, e, g = (best.get(k) for k in ("Appendix A", "thesis EKF", "ground truth"))
+    if b and e and g:
+        lines += ["", f"EKF vs baseline: {100 * (1 - e.lap_time_s / b.lap_time_s):.1f} % faster "
+                  f"(goal: 10 %); EKF vs ground truth: {100 * (e.lap_time_s / g.lap_time_s - 1):+.1f} % "
+                  "(goal: within 5 %). Thesis, on the rig: 8.738 s -> 7.605 s (13 %)."]
+    text = "\n".join(lines) + "\n"
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

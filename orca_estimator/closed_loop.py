@@ -1,0 +1,114 @@
+"""The thesis' lap-time test (chapter 7.2) in closed loop: the same controller, fed in turn by
+each estimator (or the truth), on the simulated car, with the speed profile raised step by step.
+
+Per 10 ms: a camera frame of the true pose (thesis noise), the estimator's step with the input
+of the last interval, the controller's command from the estimate; the plant runs RK4 at 1 kHz.
+A lap is timed flying (the second lap); it is clean when the car's whole width stayed within
+the track edges (track.json) throughout it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .angles import wrap
+from .driver import DriverConfig, TrackDriver
+from .plant import OrcaPlant
+from .track import Track
+
+CAR_HALF_WIDTH_M = 0.015  # model.json car_w / 2
+
+
+@dataclass
+class LapResult:
+    estimator: str
+    a_lat: float
+    lap_time_s: float  # nan when no flying lap was completed
+    clean: bool
+    max_offset_m: float  # largest distance of the car's edge beyond the centreline half width
+    max_rear_slip_deg: float
+    spun: bool
+
+
+CONTROLLER = {"k_yaw_rate": 0.04, "slip_limit_deg": 8.0, "k_slip": 4.0}
+
+
+def controller_config(a_lat: float) -> DriverConfig:
+    """The stand-in for the lab's MPC: the track driver with yaw-rate feedback in the steering
+    and a rear-slip limiter on the throttle, which need what a dynamic estimator provides."""
+    return DriverConfig(a_lat_mps2=a_lat, v_max_mps=3.5, traction_share=1.0, **CONTROLLER)
+
+
+def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int = 0,
+            track: Track | None = None, laps: int = 2, timeout_s: float = 40.0,
+            name: str = "") -> LapResult:
+    """make_estimator None: the controller sees the true state."""
+    track = track or Track.orca()
+    rng = np.random.default_rng(seed)
+    plant = OrcaPlant()
+    driver = TrackDriver(track, controller_config(a_lat))
+    est = make_estimator() if make_estimator else None
+    x0, y0, h0 = track.point_at(0.0)
+    x = [x0, 1.0, y0, 0.0, h0, 0.0]
+    std = np.sqrt([2.05e-8, 5.3e-8, 4.1e-5])
+    u = (0.0, 0.0)
+    h, every = 0.001, 10
+    lap_start = None
+    lap_time = math.nan
+    clean, worst, slip_max, spun = True, 0.0, 0.0, False
+    hint = None
+    n_steps = int(timeout_s / h)
+    for k in range(n_steps):
+        t = k * h
+        if k % every == 0:
+            if est is None:
+                seen, slip = np.array(x), plant.forces(x, u).slip_angle_rear
+            else:
+                z = np.array([x[0], x[2], x[4]]) + rng.standard_normal(3) * std
+                z[2] = wrap(z[2])
+                e = est.step(z, np.array(u), 0.0 if k == 0 else every * h)
+                seen, slip = e.x, e.tyres.slip_angle_rear
+            u = driver.command(t, seen, slip)
+            progress = driver.s / track.length
+            if lap_start is None and progress >= 1.0:
+                lap_start = t
+            if lap_start is not None:
+                p = track.project(x[0], x[2], hint)
+                hint = p.index
+                over = abs(p.lateral) + CAR_HALF_WIDTH_M - track.half_width[p.index]
+                worst = max(worst, over)
+                if over > 0:
+                    clean = False
+                slip_max = max(slip_max, abs(plant.forces(x, u).slip_angle_rear))
+                if progress >= laps:
+                    lap_time = t - lap_start
+                    break
+            if (abs(x[1]) < 0.05 and t > 3.0) or abs(x[5]) > 15.0:
+                spun = True  # stopped or spinning: give up
+                break
+        x = plant.rk4(x, u, h)
+    return LapResult(name, a_lat, lap_time, clean and not math.isnan(lap_time), worst,
+                     math.degrees(slip_max), spun)
+
+
+def sweep(estimators: dict[str, Callable[[], object] | None], a_lats, seed: int = 0
+          ) -> list[LapResult]:
+    out = []
+    for name, make in estimators.items():
+        for a in a_lats:
+            out.append(run_lap(make, a, seed, name=name))
+    return out
+
+
+def fastest_clean(results: list[LapResult]) -> dict[str, LapResult | None]:
+    best: dict[str, LapResult | None] = {}
+    for r in results:
+        cur = best.get(r.estimator)
+        best.setdefault(r.estimator, None)
+        if r.clean and (cur is None or r.lap_time_s < cur.lap_time_s):
+            best[r.estimator] = r
+    return best
