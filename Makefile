@@ -1,5 +1,5 @@
 # Two commands do all set-up on a fresh machine (python3, gcc and make are all they need):
-#   make demo   - create the venv, install, and run the main job
+#   make demo   - create the venv, install, and run the main job (the whole rig, 2 laps)
 #   make test   - create the venv, install, and run the whole test suite (what .ci/run calls)
 PYTHON ?= python3
 VENV := .venv
@@ -13,7 +13,7 @@ export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 SOURCES := $(shell find orca_estimator msg_adapters -name '*.py' -o -name '*.json' -o -name '*.dbc') \
 	setup.py setup.cfg package.xml $(wildcard config/*.yaml) $(wildcard scripts/*)
 
-.PHONY: demo test lint bench accuracy clean
+.PHONY: demo demo-offline test lint bench accuracy closed-loop clean
 
 $(VENV)/.deps: requirements.txt requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,10 @@ $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 	touch $@
 
 demo: $(VENV)/.installed
+	$(BIN)/orca_rig --laps 2
+
+# the estimator alone on a simulated run, no ROS (what make demo was before the rig)
+demo-offline: $(VENV)/.installed
 	$(BIN)/orca_demo
 
 test: $(VENV)/.installed
@@ -42,6 +46,9 @@ bench: $(VENV)/.installed
 
 accuracy: $(VENV)/.installed
 	$(BIN)/python bench/accuracy.py
+
+closed-loop: $(VENV)/.installed
+	$(BIN)/python bench/closed_loop.py
 
 clean:
 	rm -rf $(VENV) build out *.egg-info

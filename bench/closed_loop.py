@@ -49,8 +49,9 @@ def main() -> None:
              f"`python bench/closed_loop.py --from {args.a0:g} --to {args.a1:g} --step "
              f"{args.step:g} --seeds {args.seeds}` on commit `{rev}`. Controller: track driver "
              f"with {CONTROLLER}; flying lap; camera noise as in the thesis.", "",
-             "| estimator | a_lat profile [m/s^2] | seed | lap time [s] | clean | worst excursion [mm] "
-             "| max rear slip [deg] |", "|---|---:|---:|---:|---|---:|---:|"]
+             "| estimator | a_lat profile [m/s^2] | seed | lap time [s] | clean "
+             "| worst excursion [mm] | max rear slip [deg] |",
+             "|---|---:|---:|---:|---|---:|---:|"]
     for r, seed in zip(results, [s for _ in estimators for _ in steps
                                  for s in range(args.seeds)]):
         lap = "-" if math.isnan(r.lap_time_s) else f"{r.lap_time_s:.2f}"
@@ -64,9 +65,11 @@ def main() -> None:
                      f"| {name} | none clean | |")
     b, e, g = (best.get(k) for k in ("Appendix A", "thesis EKF", "ground truth"))
     if b and e and g:
-        lines += ["", f"EKF vs baseline: {100 * (1 - e.lap_time_s / b.lap_time_s):.1f} % faster "
-                  f"(goal: 10 %); EKF vs ground truth: {100 * (e.lap_time_s / g.lap_time_s - 1):+.1f} % "
-                  "(goal: within 5 %). Thesis, on the rig: 8.738 s -> 7.605 s (13 %)."]
+        gain = 100 * (1 - e.lap_time_s / b.lap_time_s)
+        gap = 100 * (e.lap_time_s / g.lap_time_s - 1)
+        lines += ["", f"EKF vs baseline: {gain:.1f} % faster (goal: 10 %); EKF vs ground truth: "
+                  f"{gap:+.1f} % (goal: within 5 %). Thesis, on the rig: 8.738 s -> 7.605 s "
+                  "(13 %)."]
     text = "\n".join(lines) + "\n"
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(text)

@@ -40,7 +40,7 @@ CONTROLLER = {"k_yaw_rate": 0.04, "slip_limit_deg": 8.0, "k_slip": 4.0}
 def controller_config(a_lat: float) -> DriverConfig:
     """The stand-in for the lab's MPC: the track driver with yaw-rate feedback in the steering
     and a rear-slip limiter on the throttle, which need what a dynamic estimator provides."""
-    return DriverConfig(a_lat_mps2=a_lat, v_max_mps=3.5, traction_share=1.0, **CONTROLLER)
+    return DriverConfig(a_lat_mps2=a_lat, v_max_mps=3.5, traction_share=0.8, **CONTROLLER)
 
 
 def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int = 0,

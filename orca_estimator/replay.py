@@ -29,7 +29,7 @@ from .bag import BagError, BagReader, BagWriter
 from .baseline import AppendixAFilter
 from .ekf import ThesisEKF
 from .params import EstimatorParams, default_params_path, load_params
-from .pipeline import CarEstimator, Counters
+from .pipeline import CarEstimator, Counters, PipelineConfig
 
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 COMMAND_TYPES = ("sensor_msgs/msg/JointState",)
@@ -133,7 +133,7 @@ class _Output:
 def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
            command_topic: str = "/command", out: str | Path | None = None,
            estimators: tuple[str, ...] = ("ekf",), keep_tracks: bool | None = None,
-           progress: bool = False) -> ReplaySummary:
+           progress: bool = False, config: PipelineConfig | None = None) -> ReplaySummary:
     reader = BagReader(bag_path)
     available = reader.topics()
     check_topics(available, pose_topic, command_topic)
@@ -145,7 +145,8 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
     if writer is not None:
         for topic, msgtype in available.items():
             writer.add_topic(topic, msgtype)
-    cars = {name: CarEstimator(params, filter_factory=FILTERS[name]) for name in estimators}
+    config = config or PipelineConfig()
+    cars = {name: CarEstimator(params, config, FILTERS[name]) for name in estimators}
     outputs = {name: _Output(writer, prefix if name == "ekf" else f"{prefix}{name}/")
                for name in estimators}
     summary = ReplaySummary(tracks={name: Track() for name in estimators})
@@ -225,9 +226,9 @@ def _truth(track: Track, is_state: bool, data: bytes) -> None:
             track.x.append(np.array((p[0], tw[0], p[1], tw[1], _yaw(p[3], p[4], p[5], p[6]),
                                      tw[5])))
         else:
-            _, names, position = cdr.decode_joint_state(data)
+            stamp, names, position = cdr.decode_joint_state(data)
             vals = dict(zip(names, position))
-            track.tyres.append(tuple(vals.get(k, math.nan) for k in TYRE_NAMES))
+            track.tyres.append((stamp * 1e-9, *(vals.get(k, math.nan) for k in TYRE_NAMES)))
     except cdr.CdrError:
         pass
 
@@ -250,7 +251,11 @@ def accuracy(summary: ReplaySummary) -> dict[str, dict[str, float]]:
         return {}
     t_truth = np.array(truth.t)
     xt = np.array(truth.x)
-    tt = np.array(truth.tyres) if len(truth.tyres) == len(truth.t) else None
+    tt = None
+    if truth.tyres:  # matched to the state truth by stamp (either may have lost messages)
+        ty = np.array(truth.tyres)
+        j = np.clip(np.searchsorted(ty[:, 0], t_truth - 1e-6), 0, len(ty) - 1)
+        tt = np.where((np.abs(ty[j, 0] - t_truth) < 1e-6)[:, None], ty[j, 1:], np.nan)
     out = {}
     for name, tr in summary.tracks.items():
         if not tr.t:
@@ -268,9 +273,10 @@ def accuracy(summary: ReplaySummary) -> dict[str, dict[str, float]]:
             est_t = np.array(tr.tyres)[keep]
             moving = np.abs(ref[:, 1]) >= 0.3
             ref_t = tt[j[keep]]
-            row["slip_front_deg"] = math.degrees(_rmse((est_t[:, 0] - ref_t[:, 0])[moving]))
-            row["slip_rear_deg"] = math.degrees(_rmse((est_t[:, 1] - ref_t[:, 1])[moving]))
-            row["Fry"] = _rmse(est_t[:, 3] - ref_t[:, 3])
+            ok = moving & np.isfinite(ref_t[:, 1])
+            row["slip_front_deg"] = math.degrees(_rmse((est_t[:, 0] - ref_t[:, 0])[ok]))
+            row["slip_rear_deg"] = math.degrees(_rmse((est_t[:, 1] - ref_t[:, 1])[ok]))
+            row["Fry"] = _rmse((est_t[:, 3] - ref_t[:, 3])[np.isfinite(ref_t[:, 3])])
         out[name] = row
     return out
 
@@ -306,7 +312,7 @@ def plots(summary: ReplaySummary, out_dir: str | Path) -> list[Path]:
                 np.array(tr.tyres), [], np.zeros(len(tr.t)))
     truth = summary.truth
     if truth.t and len(truth.tyres) == len(truth.t):
-        tt = np.array(truth.tyres)
+        tt = np.array(truth.tyres)[:, 1:]
         ref = SimRun(t=np.array(truth.t), x=np.array(truth.x), u_applied=np.zeros((0, 2)),
                      slip_angle_front=tt[:, 0], slip_angle_rear=tt[:, 1], Ffy=tt[:, 2],
                      Fry=tt[:, 3], Frx=tt[:, 4], accel=np.zeros((0, 2)), cmd_t=np.zeros(0),
@@ -343,13 +349,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--estimator", choices=("ekf", "baseline", "both"), default="ekf")
     ap.add_argument("--plots", default=None, help="folder for the chapter 5 figures")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--actuation-delay", type=float, default=0.0,
+                    help="as the node's actuation_delay_s [s]")
     args = ap.parse_args(argv)
     try:
         params = load_params(args.params or default_params_path())
         names = ("ekf", "baseline") if args.estimator == "both" else (args.estimator,)
         s = replay(args.bag, params, args.pose_topic, args.command_topic, args.out, names,
                    keep_tracks=True if (args.csv or args.plots) else None,
-                   progress=not args.quiet)
+                   progress=not args.quiet,
+                   config=PipelineConfig(actuation_delay_s=args.actuation_delay))
     except BagError as exc:
         print(f"orca_replay: {exc}", file=sys.stderr)
         return 2

@@ -106,7 +106,7 @@ class PtyPort:
 
 
 class Firmware:
-    def __init__(self, args, port, log) -> None:
+    def __init__(self, args, port, log, x0=None) -> None:
         self.args, self.port, self.log = args, port, log
         self.faults = Faults(args.bit_flip_rate, args.garbage_every, args.partial_every,
                              args.version, args.reset_at, args.unplug_at, args.unplug_for,
@@ -114,7 +114,8 @@ class Firmware:
         self.rng = random.Random(args.seed)
         self.decoder = FrameDecoder()
         self.plant = OrcaPlant()
-        self.x = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        self.x = list(x0) if x0 is not None else [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        self.state = (time.monotonic(), list(self.x), (0.0, 0.0))  # (monotonic t, x, u) together
         self.u = (0.0, 0.0)
         self.failsafe = True
         self.last_seq: int | None = None
@@ -161,7 +162,9 @@ class Firmware:
             else:
                 self.u = (0.0, 0.0)
 
-    def run(self) -> None:
+    def run(self, stop: list | None = None) -> None:
+        """Until SIGINT/SIGTERM, or, given `stop`, until something is appended to it (a
+        thread cannot take signals)."""
         a, f = self.args, self.faults
         dt_plant = 0.002
         period = {"imu": 1.0 / a.imu_rate, "wheel": 1.0 / a.wheel_rate, "status": 0.1}
@@ -170,9 +173,10 @@ class Firmware:
         next_garbage = self.t0 + f.garbage_every if f.garbage_every > 0 else math.inf
         next_partial = self.t0 + f.partial_every if f.partial_every > 0 else math.inf
         reset_done = unplugged = False
-        stop = []
-        signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-        signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+        if stop is None:
+            stop = []
+            signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+            signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
         while not stop and (a.duration <= 0 or time.monotonic() - self.t0 < a.duration):
             now = time.monotonic()
             rel = now - self.t0
@@ -203,6 +207,7 @@ class Firmware:
             while t_plant < now:
                 self.x = self.plant.rk4(self.x, self.u, dt_plant)
                 t_plant += dt_plant
+            self.state = (t_plant, self.x, self.u)  # one assignment: readers see a whole sample
             for kind in ("imu", "wheel", "status"):
                 if now >= due[kind]:
                     due[kind] += period[kind]
@@ -260,7 +265,7 @@ class Firmware:
         self.emit(frame)
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="firmware_sim", description=__doc__.split("\n\n")[0])
     ap.add_argument("--link", required=True, help="path of the symlink to the pty's slave end")
     ap.add_argument("--imu-rate", type=float, default=200.0)
@@ -284,7 +289,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--unplug-for", type=float, default=1.0)
     ap.add_argument("--stall-at", type=float, default=-1.0)
     ap.add_argument("--stall-for", type=float, default=1.0)
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
     link = Path(args.link)
     link.parent.mkdir(parents=True, exist_ok=True)
     port = PtyPort(link)

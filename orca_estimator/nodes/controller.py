@@ -1,0 +1,82 @@
+"""`controller`: a stand-in for the lab's MPC. It subscribes the estimator's `state` and `tyres`,
+follows the ORCA track with a speed profile (orca_estimator.closed_loop.controller_config: a
+Stanley path follower, speed PI, yaw-rate feedback and a rear-slip throttle limiter) and
+publishes `command` (sensor_msgs/JointState [throttle, steering]) on every state. It prints a
+line per completed lap: "controller: lap N T s".
+"""
+
+from __future__ import annotations
+
+import signal
+
+import rclpy
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+
+from msg_adapters.command import joint_state_command
+from msg_adapters.outputs import state_from_odometry, tyres_from_msg
+from msg_adapters.time import to_sec
+from orca_estimator.closed_loop import controller_config
+from orca_estimator.driver import TrackDriver
+from orca_estimator.nodes.estimator_node import make_executor
+from orca_estimator.track import Track
+
+
+class Controller(Node):
+    def __init__(self) -> None:
+        super().__init__("controller")
+        self.declare_parameter("a_lat_mps2", 5.0)
+        self.track = Track.orca()
+        self.driver = TrackDriver(self.track, controller_config(
+            self.get_parameter("a_lat_mps2").value))
+        self.pub = self.create_publisher(JointState, "command", 10)
+        self.create_subscription(Odometry, "state", self.on_state, 10)
+        self.create_subscription(JointState, "tyres", self.on_tyres, 10)
+        self.slip_rear: float | None = None
+        self.states = 0
+        self.laps = 0
+        self.t_lap: float | None = None
+        self.lap_times: list[float] = []
+
+    def on_tyres(self, msg: JointState) -> None:
+        self.slip_rear = tyres_from_msg(msg).get("slip_angle_rear")
+
+    def on_state(self, msg: Odometry) -> None:
+        self.states += 1
+        t = to_sec(msg.header.stamp)
+        duty, steer = self.driver.command(t, state_from_odometry(msg), self.slip_rear)
+        self.pub.publish(joint_state_command(msg.header.stamp, duty, steer))
+        if self.t_lap is None:
+            self.t_lap = t
+        laps = int(self.driver.s // self.track.length)
+        if laps > self.laps:
+            self.laps = laps
+            self.lap_times.append(t - self.t_lap)
+            self.t_lap = t
+            print(f"controller: lap {laps} {self.lap_times[-1]:.3f} s", flush=True)
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    node = Controller()
+    ex = make_executor()
+    ex.add_node(node)
+    try:
+        while not stop and rclpy.ok():
+            ex.spin_once(timeout_sec=0.05)
+    finally:
+        print(f"controller: received {node.states} states, sent {node.states} commands, "
+              f"{node.laps} laps", flush=True)
+        ex.shutdown(timeout_sec=0.5)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,233 @@
+"""`orca_rig`: the whole rig on one machine, on loopback, then the offline analysis.
+
+    orca_rig [--laps 2] [--a-lat 5.0] [--out out/rig]
+
+Starts, each as its own process: the recorder (every topic to an MCAP bag), the simulated car
+(`sim_car`: the ORCA plant inside the firmware simulator, behind a pty, and the camera system),
+`bridge_node` on that pty, `estimator_node`, and `controller` (the MPC's stand-in, fed by the
+estimator's state and tyres). Inputs flow controller -> bridge -> pty -> firmware -> plant.
+It shows laps, lap times and estimator health while it runs, stops everything cleanly after
+the laps, replays the bag offline (EKF and Appendix A against the simulator's truth), writes the
+chapter 5 plots and prints a summary; summary.json holds the same.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+# Commands reach the plant about 15 ms after the frame they answer (camera latency, controller,
+# the bridge's send tick, the link): the estimator is told, as the lab would tell it.
+BRIDGE_RATE_HZ = 100.0
+ACTUATION_DELAY_S = 0.015
+TOPICS = ["/camera/pose", "/command", "/state", "/tyres", "/imu/data_raw", "/wheel_speeds",
+          "/truth/state", "/truth/tyres", "/diagnostics"]
+
+
+class Proc:
+    def __init__(self, name: str, args: list[str], env: dict, log_dir: Path) -> None:
+        self.name = name
+        self.lines: list[str] = []
+        self.log = open(log_dir / f"{name}.log", "w")
+        exe = str(Path(sys.executable).parent / args[0])
+        self.p = subprocess.Popen([exe, *args[1:]], env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True, bufsize=1)
+        self.t = threading.Thread(target=self._pump, daemon=True)
+        self.t.start()
+
+    def _pump(self) -> None:
+        for line in self.p.stdout:
+            self.lines.append(line.rstrip("\n"))
+            self.log.write(line)
+            self.log.flush()
+
+    def stop(self, timeout: float = 3.0) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+            try:
+                self.p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.p.send_signal(signal.SIGINT)
+                try:
+                    self.p.wait(2.0)
+                except subprocess.TimeoutExpired:
+                    self.p.kill()
+                    self.p.wait()
+        self.t.join(timeout=1.0)
+        self.log.close()
+        return self.p.returncode
+
+
+def _find(lines: list[str], pattern: str) -> list[tuple[str, ...]]:
+    return [m.groups() for line in lines if (m := re.search(pattern, line))]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="orca_rig", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--laps", type=int, default=2)
+    ap.add_argument("--a-lat", type=float, default=5.0, help="speed profile [m/s^2]")
+    ap.add_argument("--out", default="out/rig")
+    ap.add_argument("--timeout", type=float, default=0.0, help="[s]; 0: 40 s per lap + 30")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    if out.exists():
+        shutil.rmtree(out)
+    (out / "logs").mkdir(parents=True)
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("ROS_LOG_DIR", str((out / "ros_log").resolve()))
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
+    env["AMENT_PREFIX_PATH"] = sys.prefix
+    env["PYTHONUNBUFFERED"] = "1"
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR",
+                                             "ROS_DOMAIN_ID", "AMENT_PREFIX_PATH")})
+    from orca_estimator.params import default_params_path
+
+    link = (out / "ttyORCA").resolve()
+    bag = (out / "rig.mcap").resolve()
+    params = str(default_params_path())
+    t0 = time.monotonic()
+    procs = {
+        "recorder": Proc("recorder", ["recorder", "--ros-args", "-p", f"output:={bag}",
+                                      "-p", f"topics:=[{', '.join(TOPICS)}]"], env, out / "logs"),
+        "sim_car": Proc("sim_car", ["sim_car", "--ros-args", "-p", f"link:={link}"], env,
+                        out / "logs"),
+    }
+    while not link.exists() and time.monotonic() - t0 < 20:
+        time.sleep(0.05)
+    procs["bridge_node"] = Proc("bridge_node", ["bridge_node", "--ros-args", "-p",
+                                                f"port:={link}", "-p",
+                                                f"command_rate_hz:={BRIDGE_RATE_HZ}"],
+                                env, out / "logs")
+    procs["estimator_node"] = Proc("estimator_node", [
+        "estimator_node", "--ros-args", "--params-file", params,
+        "-p", f"actuation_delay_s:={ACTUATION_DELAY_S}"], env, out / "logs")
+    time.sleep(1.0)  # let the recorder and the estimator discover each other first
+    procs["controller"] = Proc("controller", ["controller", "--ros-args", "-p",
+                                              f"a_lat_mps2:={args.a_lat}"], env, out / "logs")
+    print(f"orca_rig: 5 processes up on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}; driving "
+          f"{args.laps} laps at a_lat {args.a_lat:g} m/s^2", flush=True)
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from msg_adapters.diagnostics import values_of
+    from orca_estimator.nodes.estimator_node import make_executor
+
+    rclpy.init()
+    probe = rclpy.create_node("orca_rig")
+    ex = make_executor()
+    ex.add_node(probe)
+    health: dict[str, dict] = {}
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+            health[st.hardware_id] = {"level": level, "message": st.message, **values_of(st)}
+
+    probe.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    timeout = args.timeout or 40.0 * args.laps + 30.0
+    t_start, t_shown, failed = time.monotonic(), 0.0, None
+    levels = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+    while True:
+        ex.spin_once(timeout_sec=0.1)
+        laps = _find(procs["controller"].lines, r"controller: lap (\d+) ([\d.]+) s")
+        now = time.monotonic() - t_start
+        if now - t_shown >= 2.0:
+            t_shown = now
+            e, b = health.get("car", {}), health.get("bridge", {})
+            print(f"  t {now:5.1f} s | laps {len(laps)}/{args.laps} "
+                  + (f"(last {float(laps[-1][1]):.2f} s) " if laps else "")
+                  + f"| estimator {levels.get(e.get('level'), '-')} frames {e.get('frames', '-')}"
+                  f" gated {e.get('gated', '-')} rejected {e.get('rejected_nonfinite', '-')} "
+                  f"| bridge {levels.get(b.get('level'), '-')} imu {b.get('imu_rate_hz', '-')}"
+                  " Hz", flush=True)
+        if len(laps) >= args.laps:
+            break
+        dead = [n for n, p in procs.items() if p.p.poll() is not None]
+        if dead:
+            failed = f"process(es) exited early: {', '.join(dead)}"
+            break
+        if now > timeout:
+            failed = f"timeout after {timeout:.0f} s with {len(laps)} laps"
+            break
+    ex.shutdown()
+    probe.destroy_node()
+    rclpy.shutdown()
+    rc = {}
+    for name in ("controller", "estimator_node", "bridge_node", "sim_car"):
+        rc[name] = procs[name].stop()
+    time.sleep(0.3)
+    rc["recorder"] = procs["recorder"].stop()
+    laps = [float(t) for _, t in _find(procs["controller"].lines,
+                                       r"controller: lap (\d+) ([\d.]+) s")]
+    return analyse(args, out, bag, procs, rc, laps, failed, health, time.monotonic() - t0)
+
+
+def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -> int:
+    from orca_estimator.bag import BagReader
+    from orca_estimator.params import default_params_path, load_params
+    from orca_estimator.pipeline import PipelineConfig
+    from orca_estimator.replay import accuracy, plots, replay
+
+    counts: dict[str, int] = {}
+    if bag.exists():
+        for m in BagReader(bag).messages():
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+    s = replay(bag, load_params(default_params_path()), estimators=("ekf", "baseline"),
+               keep_tracks=True, config=PipelineConfig(actuation_delay_s=ACTUATION_DELAY_S)
+               ) if counts.get("/camera/pose") else None
+    acc = accuracy(s) if s else {}
+    figs = [str(p) for p in plots(s, out / "plots")] if s else []
+    car = _find(procs["sim_car"].lines, r"published (\d+) camera frames \((\d+) dropped.*"
+                r"received (\d+) commands")
+    ctl = _find(procs["controller"].lines, r"received (\d+) states, sent (\d+) commands")
+    summary = {
+        "laps": laps, "wall_s": round(wall, 1), "exit_codes": rc, "failed": failed,
+        "topics_recorded": counts,
+        "camera_frames_published": int(car[0][0]) if car else None,
+        "camera_frames_dropped_on_purpose": int(car[0][1]) if car else None,
+        "commands_at_firmware": int(car[0][2]) if car else None,
+        "states_at_controller": int(ctl[0][0]) if ctl else None,
+        "commands_from_controller": int(ctl[0][1]) if ctl else None,
+        "estimator_frames": int(health.get("car", {}).get("frames", 0)),
+        "bridge_commands_in": int(health.get("bridge", {}).get("commands_in", 0)),
+        "accuracy": acc, "plots": figs,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print("\norca_rig summary")
+    print(f"  laps: {', '.join(f'{t:.2f} s' for t in laps) or 'none'}   (wall {wall:.0f} s)")
+    print(f"  exit codes: {rc}")
+    pub = summary["camera_frames_published"]
+    print(f"  camera frames: published {pub}, recorded {counts.get('/camera/pose', 0)}, "
+          f"estimated {summary['estimator_frames']} (about 1 s of diagnostics lag)")
+    print(f"  commands: controller sent {summary['commands_from_controller']}, recorded "
+          f"{counts.get('/command', 0)}, bridge got {summary['bridge_commands_in']}, firmware got"
+          f" {summary['commands_at_firmware']} (the bridge sends at 50 Hz)")
+    print(f"  bag {bag}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
+    if acc:
+        print("  estimation error against the simulator's truth (offline replay of the bag):")
+        for name, r in acc.items():
+            print(f"    {name:9s} vx {r['vx']:.4f} m/s  vy {r['vy']:.4f} m/s  yaw rate "
+                  f"{r['yaw_rate']:.3f} rad/s  rear slip {r.get('slip_rear_deg', float('nan')):.2f}"
+                  f" deg  position {1e3 * r['pos']:.2f} mm")
+    if figs:
+        print(f"  plots: {', '.join(figs)}")
+    ok = failed is None and all(v == 0 for v in rc.values()) and len(laps) >= args.laps
+    why = failed or "a process did not exit cleanly"
+    print("orca_rig: " + ("done" if ok else f"FAILED: {why}"))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
