@@ -233,6 +233,16 @@ def _truth(track: Track, is_state: bool, data: bytes) -> None:
         pass
 
 
+def recorded_track(bag: str | Path, state_topic: str, tyres_topic: str) -> Track:
+    """An estimator's outputs as they were recorded (the live node's `state` and `tyres`)."""
+    tr, tyres = Track(), Track()
+    for m in BagReader(bag).messages({state_topic, tyres_topic}):
+        _truth(tr if m.topic == state_topic else tyres, m.topic == state_topic, m.data)
+    stamps = {round(r[0], 6): r[1:] for r in tyres.tyres}
+    tr.tyres = [stamps.get(round(t, 6), (math.nan,) * 5) for t in tr.t]
+    return tr
+
+
 def _progress(n: int, total: int | None, frames: int, wall: float) -> None:
     rate = frames / wall if wall > 0 else 0.0
     if total:
@@ -307,7 +317,7 @@ def plots(summary: ReplaySummary, out_dir: str | Path) -> list[Path]:
     logs = {}
     for name, tr in summary.tracks.items():
         if tr.t:
-            logs[{"ekf": "thesis EKF", "baseline": "Appendix A"}[name]] = EstimateLog(
+            logs[{"ekf": "thesis EKF", "baseline": "Appendix A"}.get(name, name)] = EstimateLog(
                 np.array(tr.t), np.array(tr.x), np.zeros((len(tr.t), 6, 6)),
                 np.array(tr.tyres), [], np.zeros(len(tr.t)))
     truth = summary.truth

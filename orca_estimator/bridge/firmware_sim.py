@@ -15,6 +15,7 @@ Fault injection: --bit-flip-rate, --garbage-every, --partial-every, --version, -
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import math
 import os
@@ -116,6 +117,10 @@ class Firmware:
         self.plant = OrcaPlant()
         self.x = list(x0) if x0 is not None else [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         self.state = (time.monotonic(), list(self.x), (0.0, 0.0))  # (monotonic t, x, u) together
+        # Camera frames taken on the plant's own clock, every capture_period_s of plant time,
+        # so a stalled reader delays their delivery but never moves their stamps.
+        self.capture_period_s = 0.0
+        self.captures: collections.deque = collections.deque(maxlen=1000)
         self.u = (0.0, 0.0)
         self.failsafe = True
         self.last_seq: int | None = None
@@ -170,6 +175,7 @@ class Firmware:
         period = {"imu": 1.0 / a.imu_rate, "wheel": 1.0 / a.wheel_rate, "status": 0.1}
         due = {k: self.t0 for k in period}
         t_plant = self.t0
+        next_capture = self.t0 + self.capture_period_s
         next_garbage = self.t0 + f.garbage_every if f.garbage_every > 0 else math.inf
         next_partial = self.t0 + f.partial_every if f.partial_every > 0 else math.inf
         reset_done = unplugged = False
@@ -207,6 +213,9 @@ class Firmware:
             while t_plant < now:
                 self.x = self.plant.rk4(self.x, self.u, dt_plant)
                 t_plant += dt_plant
+                if self.capture_period_s > 0 and t_plant >= next_capture - 1e-9:
+                    self.captures.append((t_plant, self.x, self.u))
+                    next_capture += self.capture_period_s
             self.state = (t_plant, self.x, self.u)  # one assignment: readers see a whole sample
             for kind in ("imu", "wheel", "status"):
                 if now >= due[kind]:

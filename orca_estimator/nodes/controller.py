@@ -7,6 +7,7 @@ line per completed lap: "controller: lap N T s".
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 
 import rclpy
@@ -18,7 +19,7 @@ from sensor_msgs.msg import JointState
 from msg_adapters.command import joint_state_command
 from msg_adapters.outputs import state_from_odometry, tyres_from_msg
 from msg_adapters.time import to_sec
-from orca_estimator.closed_loop import controller_config
+from orca_estimator.closed_loop import CONTROLLER, controller_config
 from orca_estimator.driver import TrackDriver
 from orca_estimator.nodes.estimator_node import make_executor
 from orca_estimator.track import Track
@@ -28,9 +29,13 @@ class Controller(Node):
     def __init__(self) -> None:
         super().__init__("controller")
         self.declare_parameter("a_lat_mps2", 5.0)
+        self.declare_parameter("k_yaw_rate", CONTROLLER["k_yaw_rate"])
+        self.declare_parameter("slip_limit_deg", CONTROLLER["slip_limit_deg"])
         self.track = Track.orca()
-        self.driver = TrackDriver(self.track, controller_config(
-            self.get_parameter("a_lat_mps2").value))
+        cfg = dataclasses.replace(controller_config(self.get_parameter("a_lat_mps2").value),
+                                  k_yaw_rate=self.get_parameter("k_yaw_rate").value,
+                                  slip_limit_deg=self.get_parameter("slip_limit_deg").value)
+        self.driver = TrackDriver(self.track, cfg)
         self.pub = self.create_publisher(JointState, "command", 10)
         self.create_subscription(Odometry, "state", self.on_state, 10)
         self.create_subscription(JointState, "tyres", self.on_tyres, 10)

@@ -76,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="orca_rig", description=__doc__.split("\n\n")[0])
     ap.add_argument("--laps", type=int, default=2)
     ap.add_argument("--a-lat", type=float, default=5.0, help="speed profile [m/s^2]")
+    ap.add_argument("--k-yaw-rate", type=float, default=None,
+                    help="controller's yaw-rate feedback (default: the closed-loop test's)")
     ap.add_argument("--out", default="out/rig")
     ap.add_argument("--timeout", type=float, default=0.0, help="[s]; 0: 40 s per lap + 30")
     args = ap.parse_args(argv)
@@ -113,8 +115,10 @@ def main(argv: list[str] | None = None) -> int:
         "estimator_node", "--ros-args", "--params-file", params,
         "-p", f"actuation_delay_s:={ACTUATION_DELAY_S}"], env, out / "logs")
     time.sleep(1.0)  # let the recorder and the estimator discover each other first
+    extra = [] if args.k_yaw_rate is None else ["-p", f"k_yaw_rate:={args.k_yaw_rate}"]
     procs["controller"] = Proc("controller", ["controller", "--ros-args", "-p",
-                                              f"a_lat_mps2:={args.a_lat}"], env, out / "logs")
+                                              f"a_lat_mps2:={args.a_lat}", *extra],
+                               env, out / "logs")
     print(f"orca_rig: 5 processes up on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}; driving "
           f"{args.laps} laps at a_lat {args.a_lat:g} m/s^2", flush=True)
 
@@ -178,7 +182,7 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
     from orca_estimator.bag import BagReader
     from orca_estimator.params import default_params_path, load_params
     from orca_estimator.pipeline import PipelineConfig
-    from orca_estimator.replay import accuracy, plots, replay
+    from orca_estimator.replay import accuracy, plots, recorded_track, replay
 
     counts: dict[str, int] = {}
     if bag.exists():
@@ -187,6 +191,8 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
     s = replay(bag, load_params(default_params_path()), estimators=("ekf", "baseline"),
                keep_tracks=True, config=PipelineConfig(actuation_delay_s=ACTUATION_DELAY_S)
                ) if counts.get("/camera/pose") else None
+    if s:  # the live node's own estimates, as recorded, beside the offline replays
+        s.tracks = {"live EKF": recorded_track(bag, "/state", "/tyres"), **s.tracks}
     acc = accuracy(s) if s else {}
     figs = [str(p) for p in plots(s, out / "plots")] if s else []
     car = _find(procs["sim_car"].lines, r"published (\d+) camera frames \((\d+) dropped.*"
@@ -216,7 +222,8 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
           f" {summary['commands_at_firmware']} (the bridge sends at 50 Hz)")
     print(f"  bag {bag}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
     if acc:
-        print("  estimation error against the simulator's truth (offline replay of the bag):")
+        print("  estimation error against the simulator's truth (live: the node's recorded "
+              "output; ekf, baseline: offline replays of the bag):")
         for name, r in acc.items():
             print(f"    {name:9s} vx {r['vx']:.4f} m/s  vy {r['vy']:.4f} m/s  yaw rate "
                   f"{r['yaw_rate']:.3f} rad/s  rear slip {r.get('slip_rear_deg', float('nan')):.2f}"

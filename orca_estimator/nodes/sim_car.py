@@ -53,6 +53,7 @@ class SimCar(Node):
         x0, y0, h0 = Track.orca().point_at(g("start_s").value)
         self.port = PtyPort(link)
         self.fw = Firmware(args, self.port, None, x0=[x0, 0.0, y0, 0.0, h0, 0.0])
+        self.fw.capture_period_s = 1.0 / g("camera_rate_hz").value
         self.stop: list[int] = []
         self.thread = threading.Thread(target=self.fw.run, args=(self.stop,), daemon=True)
         self.thread.start()
@@ -65,33 +66,29 @@ class SimCar(Node):
         self.truth_tyres_pub = self.create_publisher(JointState, "truth/tyres", 10)
         self.pending: collections.deque = collections.deque()
         self.frames = self.dropped = 0
-        self.create_timer(1.0 / g("camera_rate_hz").value, self.capture)
-        self.create_timer(0.001, self.deliver)
+        self.create_timer(0.002, self.deliver)
         self.get_logger().info(f"sim car on {link}")
 
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def capture(self) -> None:
-        # The frame is stamped with the time of the plant state it shows: the firmware thread
-        # steps the plant in 2 ms steps, so "now" would be up to 2 ms (4 mm at speed) off.
-        mono, ros = time.monotonic(), self.now()
-        t_x, x, u = self.fw.state
-        t = ros - (mono - t_x)
+    def capture(self, t_x: float, x, u, offset: float) -> None:
+        """A frame of the plant state at monotonic time t_x (stamped on the ROS clock)."""
+        t = t_x + offset
         stamp = from_sec(t)
         truth = Odometry()
-        truth.header.stamp, truth.header.frame_id, truth.child_frame_id = stamp, "track", \
-            "base_link"
+        truth.header.stamp, truth.header.frame_id = stamp, "track"
+        truth.child_frame_id = "base_link"
         truth.pose.pose.position.x, truth.pose.pose.position.y = x[0], x[2]
         truth.pose.pose.orientation = quaternion_from_yaw(x[4])
         truth.twist.twist.linear.x, truth.twist.twist.linear.y = x[1], x[3]
         truth.twist.twist.angular.z = x[5]
-        self.truth_pub.publish(truth)
         f = self.fw.plant.forces(x, u)
         ty = JointState()
         ty.header.stamp, ty.header.frame_id = stamp, "base_link"
         ty.name = list(TYRE_NAMES)
         ty.position = [f.slip_angle_front, f.slip_angle_rear, f.Ffy, f.Fry, f.Frx]
+        self.truth_pub.publish(truth)
         self.truth_tyres_pub.publish(ty)
         if self.rng.random() < self.drop:
             self.dropped += 1
@@ -105,6 +102,9 @@ class SimCar(Node):
 
     def deliver(self) -> None:
         t = self.now()
+        offset = t - time.monotonic()  # ROS time minus monotonic time
+        while self.fw.captures:
+            self.capture(*self.fw.captures.popleft(), offset)
         while self.pending and self.pending[0][0] <= t:
             self.pose_pub.publish(self.pending.popleft()[1])
             self.frames += 1
