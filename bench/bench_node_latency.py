@@ -50,7 +50,7 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str) -> dict
     from msg_adapters.command import joint_state_command
     from msg_adapters.pose import quaternion_from_yaw
     from msg_adapters.time import from_sec, to_sec
-    from orca_estimator.nodes.estimator_node import make_executor
+    from orca_estimator.nodes.runner import make_executor
     from orca_estimator.scenarios import make_scenario
 
     cars = [f"car{i}" for i in range(n_cars)]

@@ -32,7 +32,7 @@ def main() -> None:
     from sensor_msgs.msg import Imu
 
     from orca_estimator.bag import BagReader
-    from orca_estimator.nodes.estimator_node import make_executor
+    from orca_estimator.nodes.runner import make_executor
 
     names = [f"/load/topic{i}" for i in range(args.topics)]
     out = Path(tmp) / "load.mcap"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -61,6 +62,28 @@ class Process:
             took = math.inf
         self._log.close()
         return took, rc
+
+
+@contextlib.contextmanager
+def rclpy_session(tmp: Path, domain_offset: int):
+    """This test process joins ROS with the same environment as the processes it starts (a
+    domain of its own per module), and leaves os.environ as it found it."""
+    import rclpy
+
+    e = ros_env(tmp)
+    e["ROS_DOMAIN_ID"] = str((int(e["ROS_DOMAIN_ID"]) + domain_offset) % 200 + 1)
+    saved = {k: os.environ.get(k) for k in e}
+    os.environ.update(e)
+    rclpy.init()
+    try:
+        yield e, tmp
+    finally:
+        rclpy.shutdown()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def spin_until(executor, predicate: Callable[[], bool], timeout: float) -> bool:

@@ -4,7 +4,6 @@ test process plays the controller over DDS on loopback. Faults are injected by t
 from __future__ import annotations
 
 import json
-import os
 import signal
 import time
 
@@ -15,7 +14,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from ros_helpers import Process, ros_env, spin_for, spin_until  # noqa: E402
+from ros_helpers import Process, rclpy_session, spin_for, spin_until  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
 from msg_adapters.command import joint_state_command  # noqa: E402
@@ -27,19 +26,8 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("bridge")
-    e = ros_env(tmp)
-    e["ROS_DOMAIN_ID"] = str((int(e["ROS_DOMAIN_ID"]) + 13) % 200 + 1)
-    saved = {k: os.environ.get(k) for k in e}
-    os.environ.update(e)
-    rclpy.init()
-    yield e, tmp
-    rclpy.shutdown()
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    with rclpy_session(tmp_path_factory.mktemp("ros"), 13) as session:
+        yield session
 
 
 class Rig:

@@ -18,7 +18,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
 from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from ros_helpers import ROOT, Process, ros_env, spin_for, spin_until  # noqa: E402
+from ros_helpers import ROOT, Process, rclpy_session, spin_for, spin_until  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
@@ -34,20 +34,8 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("ros")
-    e = ros_env(tmp)
-    import os
-
-    saved = {k: os.environ.get(k) for k in e}
-    os.environ.update(e)
-    rclpy.init()
-    yield e, tmp
-    rclpy.shutdown()
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    with rclpy_session(tmp_path_factory.mktemp("ros"), 0) as session:
+        yield session
 
 
 class Probe:

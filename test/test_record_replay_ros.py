@@ -16,7 +16,7 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from ros_helpers import ROOT, Process, ros_env, spin_for, spin_until  # noqa: E402
+from ros_helpers import ROOT, Process, rclpy_session, spin_for, spin_until  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from msg_adapters.outputs import state_from_odometry  # noqa: E402
@@ -32,21 +32,8 @@ RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    import os
-
-    tmp = tmp_path_factory.mktemp("rosbag")
-    e = ros_env(tmp)
-    e["ROS_DOMAIN_ID"] = str((int(e["ROS_DOMAIN_ID"]) + 7) % 200 + 1)
-    saved = {k: os.environ.get(k) for k in e}
-    os.environ.update(e)
-    rclpy.init()
-    yield e, tmp
-    rclpy.shutdown()
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    with rclpy_session(tmp_path_factory.mktemp("ros"), 7) as session:
+        yield session
 
 
 def _written(output: str) -> int:

@@ -17,17 +17,13 @@ ones come. When the port disappears the node stays up and retries with backoff.
 from __future__ import annotations
 
 import math
-import signal
-import sys
 import threading
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Imu, JointState
 
 from msg_adapters.command import command_from_joint_state
@@ -35,7 +31,7 @@ from msg_adapters.time import from_sec
 from orca_estimator.bridge.clock_sync import ClockSync
 from orca_estimator.bridge.links import CanLink, LinkError, SerialLink
 from orca_estimator.bridge.protocol import VERSION, Command, FirmwareStatus, ImuSample, WheelSample
-from orca_estimator.nodes.estimator_node import make_executor
+from orca_estimator.nodes.runner import run
 
 PARAMS = {
     "transport": ("serial", "serial or can"),
@@ -267,27 +263,7 @@ class BridgeNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    try:
-        node = BridgeNode()
-    except SystemExit as exc:
-        print(exc, file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-    finally:
-        node.close()
-        executor.shutdown(timeout_sec=0.5)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run(BridgeNode, args, BridgeNode.close, "bridge_node")
 
 
 if __name__ == "__main__":

@@ -8,12 +8,9 @@ line per completed lap: "controller: lap N T s".
 from __future__ import annotations
 
 import dataclasses
-import signal
 
-import rclpy
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from msg_adapters.command import joint_state_command
@@ -21,7 +18,7 @@ from msg_adapters.outputs import state_from_odometry, tyres_from_msg
 from msg_adapters.time import to_sec
 from orca_estimator.closed_loop import CONTROLLER, controller_config
 from orca_estimator.driver import TrackDriver
-from orca_estimator.nodes.estimator_node import make_executor
+from orca_estimator.nodes.runner import run
 from orca_estimator.track import Track
 
 
@@ -64,23 +61,11 @@ class Controller(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    node = Controller()
-    ex = make_executor()
-    ex.add_node(node)
-    try:
-        while not stop and rclpy.ok():
-            ex.spin_once(timeout_sec=0.05)
-    finally:
+    def close(node: Controller) -> None:
         print(f"controller: received {node.states} states, sent {node.states} commands, "
               f"{node.laps} laps", flush=True)
-        ex.shutdown(timeout_sec=0.5)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    return run(Controller, args, close, "controller")
 
 
 if __name__ == "__main__":

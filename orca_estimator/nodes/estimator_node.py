@@ -16,12 +16,8 @@ orca_estimator.pipeline.CarEstimator; msg_adapters does every conversion.
 from __future__ import annotations
 
 import dataclasses
-import os
-import signal
-import sys
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import (
@@ -30,11 +26,9 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -42,6 +36,7 @@ from msg_adapters import command as command_adapter
 from msg_adapters import diagnostics, outputs
 from msg_adapters.pose import POSE_TYPES, pose_measurement
 from msg_adapters.time import to_sec
+from orca_estimator.nodes.runner import run
 from orca_estimator.params import ParameterError, field_specs, from_flat
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
 
@@ -272,50 +267,11 @@ class EstimatorNode(Node):
         return SetParametersResult(successful=True)
 
 
-def make_executor():
-    """rclpy's EventsExecutor (C++, event driven) where this rclpy has it: it costs a fraction
-    of the CPU of the Python SingleThreadedExecutor per message (bench/bench_node_latency.py).
-    ORCA_EXECUTOR=single_threaded selects the classic one."""
-    if os.environ.get("ORCA_EXECUTOR", "events") == "events":
-        try:
-            from rclpy.experimental import EventsExecutor
-
-            return EventsExecutor()
-        except ImportError:
-            pass
-    return SingleThreadedExecutor()
-
-
 def main(args: list[str] | None = None) -> int:
-    """Spin until SIGINT or SIGTERM, then shut down cleanly (spin_once loop: a blocked
-    rclpy.spin() can miss the first SIGINT)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = []
-    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    try:
-        node = EstimatorNode()
-    except SystemExit as exc:
-        print(exc, file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    except rclpy.exceptions.ParameterException as exc:  # e.g. a value outside its range
-        print(f"estimator_node: bad parameters: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
+    def close(node: EstimatorNode) -> None:
         node.get_logger().info("shutting down")
-        executor.shutdown(timeout_sec=0.5)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    return run(EstimatorNode, args, close, "estimator_node")
 
 
 if __name__ == "__main__":

@@ -14,20 +14,16 @@ statistics, metadata.yaml) and prints how many messages were written.
 from __future__ import annotations
 
 import importlib
-import signal
-import sys
 import time
 from pathlib import Path
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from msg_adapters import cdr
 from orca_estimator.bag import BagWriter
-from orca_estimator.nodes.estimator_node import make_executor
+from orca_estimator.nodes.runner import run
 
 DEFAULT_TOPICS = ["camera/pose", "command", "state", "tyres", "imu/data_raw", "wheel_speeds",
                   "/diagnostics"]
@@ -109,30 +105,13 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    try:
-        node = Recorder()
-    except (OSError, ValueError) as exc:
-        print(f"recorder: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-    finally:
+    def close(node: Recorder) -> None:
         node.close()
         counts = ", ".join(f"{t}: {n}" for t, n in node.writer.counts.items())
         print(f"recorder: wrote {node.writer.message_count} messages to {node.output} "
               f"({counts})", flush=True)
-        executor.shutdown(timeout_sec=0.5)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    return run(Recorder, args, close, "recorder")
 
 
 if __name__ == "__main__":

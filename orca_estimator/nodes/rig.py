@@ -75,7 +75,7 @@ def _find(lines: list[str], pattern: str) -> list[tuple[str, ...]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="orca_rig", description=__doc__.split("\n\n")[0])
     ap.add_argument("--laps", type=int, default=2)
-    ap.add_argument("--a-lat", type=float, default=5.0, help="speed profile [m/s^2]")
+    ap.add_argument("--a-lat", type=float, default=4.0, help="speed profile [m/s^2]")
     ap.add_argument("--k-yaw-rate", type=float, default=None,
                     help="controller's yaw-rate feedback (default: the closed-loop test's)")
     ap.add_argument("--out", default="out/rig")
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from msg_adapters.diagnostics import values_of
-    from orca_estimator.nodes.estimator_node import make_executor
+    from orca_estimator.nodes.runner import make_executor
 
     rclpy.init()
     probe = rclpy.create_node("orca_rig")

@@ -13,24 +13,20 @@ from __future__ import annotations
 
 import collections
 import math
-import signal
-import sys
 import threading
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from msg_adapters import TYRE_NAMES
 from msg_adapters.pose import quaternion_from_yaw
 from msg_adapters.time import from_sec
 from orca_estimator.bridge.firmware_sim import Firmware, PtyPort, parser
-from orca_estimator.nodes.estimator_node import make_executor
+from orca_estimator.nodes.runner import run
 from orca_estimator.track import Track
 
 
@@ -116,25 +112,12 @@ class SimCar(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    node = SimCar()
-    ex = make_executor()
-    ex.add_node(node)
-    try:
-        while not stop and rclpy.ok():
-            ex.spin_once(timeout_sec=0.05)
-    finally:
+    def close(node: SimCar) -> None:
         node.close()
         print(f"sim_car: published {node.frames} camera frames ({node.dropped} dropped on "
-              f"purpose); firmware received {node.fw.commands_received} commands",
-              flush=True, file=sys.stdout)
-        ex.shutdown(timeout_sec=0.5)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+              f"purpose); firmware received {node.fw.commands_received} commands", flush=True)
+
+    return run(SimCar, args, close, "sim_car")
 
 
 if __name__ == "__main__":

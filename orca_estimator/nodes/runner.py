@@ -1,0 +1,62 @@
+"""What every node's main() shares: rclpy without its own signal handlers, a spin_once loop
+that stops on the first SIGINT or SIGTERM (a blocked rclpy.spin() can miss the first SIGINT),
+and a clean shutdown that lets the node flush what it writes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+
+def make_executor():
+    """rclpy's EventsExecutor (C++, event driven) where this rclpy has it: it costs a fraction
+    of the CPU of the Python SingleThreadedExecutor per message (bench/bench_node_latency.py).
+    ORCA_EXECUTOR=single_threaded selects the classic one."""
+    if os.environ.get("ORCA_EXECUTOR", "events") == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor()
+        except ImportError:
+            pass
+    return SingleThreadedExecutor()
+
+
+def run(make_node: Callable[[], object], args: list[str] | None = None,
+        close: Callable[[object], None] | None = None, name: str = "node") -> int:
+    """Build the node, spin until a signal, then close(node) and shut down. A node that cannot
+    start (SystemExit, a parameter out of range) returns 2 with its reason on stderr."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    try:
+        node = make_node()
+    except SystemExit as exc:
+        print(exc, file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    except (rclpy.exceptions.ParameterException, OSError, ValueError) as exc:
+        print(f"{name}: cannot start: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = make_executor()
+    executor.add_node(node)
+    try:
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if close is not None:
+            close(node)
+        executor.shutdown(timeout_sec=0.5)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
