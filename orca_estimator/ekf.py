@@ -138,6 +138,16 @@ class ThesisEKF:
         status = UpdateStatus.PREDICTED if z is None else self.update(z)
         return self.estimate(u, status)
 
+    def predict_update(self, z: np.ndarray | None, segments, u_now) -> Estimate:
+        """Predict through input pieces [(u, dt), ...] (the input changed within the frame
+        interval), then fuse z. The outputs' tyre forces use u_now."""
+        self.last_nis = math.nan
+        self.last_innovation = np.zeros(3)
+        for u, dt in segments:
+            self.predict(np.asarray(u, float), dt)
+        status = UpdateStatus.PREDICTED if z is None else self.update(z)
+        return self.estimate(np.asarray(u_now, float), status)
+
     def estimate(self, u: np.ndarray, status: UpdateStatus) -> Estimate:
         return Estimate(
             x=self.x.copy(),

@@ -119,6 +119,29 @@ class CarEstimator:
             return (0.0, 0.0), True
         return (chosen[1], chosen[2]), False
 
+    def input_segments(self, a: float, b: float) -> list[tuple[tuple[float, float], float]]:
+        """The input over (a, b] as (u, duration) pieces: each command acts from its stamp plus
+        the actuation delay until the next one; a stale command gives the neutral input."""
+        delay, timeout = self.config.actuation_delay_s, self.config.command_timeout_s
+        u, _ = self.command_at(a)
+        out, t = [], a
+        for stamp, d, s in self._commands:
+            start = stamp + delay
+            if a < start < b:
+                if start > t:
+                    out.append((u, start - t))
+                u, t = (d, s), start
+        if t < b:
+            if self._commands and b - delay - self._commands[-1][0] > timeout:
+                # stale by the end: neutral from the timeout on
+                t_stale = max(t, self._commands[-1][0] + delay + timeout)
+                if t_stale > t:
+                    out.append((u, t_stale - t))
+                out.append(((0.0, 0.0), b - t_stale))
+            else:
+                out.append((u, b - t))
+        return [(uu, dt) for uu, dt in out if dt > 0.0]
+
     def request_reset(self) -> None:
         """Re-initialise from the next camera frame (the node's ~/reset service)."""
         self._reset_pending = True
@@ -164,7 +187,11 @@ class CarEstimator:
             c.command_timeouts += 1
         self.command_stale = stale
         dt = 0.0 if self._t_last is None or not self.ekf.initialized else t - self._t_last
-        est = self.ekf.step(z, np.array(u), dt)
+        if dt > 0.0 and hasattr(self.ekf, "predict_update"):
+            # piecewise-constant input: the command changed inside the frame interval
+            est = self.ekf.predict_update(z, self.input_segments(self._t_last, t), u)
+        else:
+            est = self.ekf.step(z, np.array(u), dt)
         self._t_last = t
         event = Event.ESTIMATED
         if est.status is UpdateStatus.INITIALISED:

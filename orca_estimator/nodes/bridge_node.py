@@ -5,7 +5,10 @@
         -p can_channel:=can0
 
 subscribes  command         sensor_msgs/JointState ["throttle", "steering"]
-publishes   imu/data_raw    sensor_msgs/Imu (REP-145, frame imu_link, stamped at sampling)
+publishes   command_sent    sensor_msgs/JointState: each command as it went out (neutral when the
+                            watchdog holds), stamped with its send time: the input the car
+                            actually gets, for the estimator
+            imu/data_raw    sensor_msgs/Imu (REP-145, frame imu_link, stamped at sampling)
             wheel_speeds    sensor_msgs/JointState (velocity [rad/s] of the rear wheels)
             /diagnostics    diagnostic_msgs/DiagnosticArray, 1 Hz
 
@@ -26,7 +29,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, JointState
 
-from msg_adapters.command import command_from_joint_state
+from msg_adapters.command import command_from_joint_state, joint_state_command
 from msg_adapters.time import from_sec
 from orca_estimator.bridge.clock_sync import ClockSync
 from orca_estimator.bridge.links import CanLink, LinkError, SerialLink
@@ -72,6 +75,7 @@ class BridgeNode(Node):
             depth=50, reliability=ReliabilityPolicy.RELIABLE))
         self.wheel_pub = self.create_publisher(JointState, "wheel_speeds", 20)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.sent_pub = self.create_publisher(JointState, "command_sent", 10)
         self.create_subscription(JointState, "command", self.on_command, QoSProfile(
             depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.cmd: tuple[float, float] | None = None
@@ -206,11 +210,16 @@ class BridgeNode(Node):
             command = Command(self.seq, duty, steer, armed=fresh)
             self.seq = (self.seq + 1) & 0xFFFF
             try:
-                if self.link.send(command):
+                sent = self.link.send(command)
+                if sent:
                     self.counts["commands_sent" if fresh else "neutral_sent"] += 1
                     self._period_counts["commands_sent"] += 1
             except LinkError as exc:
                 self.lost(exc)
+                sent = False
+        if sent:
+            self.sent_pub.publish(joint_state_command(self.get_clock().now().to_msg(), duty,
+                                                      steer))
 
     # -- diagnostics ---------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:

@@ -26,12 +26,13 @@ import threading
 import time
 from pathlib import Path
 
-# Commands reach the plant about 15 ms after the frame they answer (camera latency, controller,
-# the bridge's send tick, the link): the estimator is told, as the lab would tell it.
+# The estimator takes its input from the bridge's command_sent (each command as it went out to
+# the car, stamped with its send time), not from the controller: the car gets a command at the
+# bridge's send tick, 5 to 25 ms after the frame it answers, and the model needs to know when.
 BRIDGE_RATE_HZ = 100.0
-ACTUATION_DELAY_S = 0.015
-TOPICS = ["/camera/pose", "/command", "/state", "/tyres", "/imu/data_raw", "/wheel_speeds",
-          "/truth/state", "/truth/tyres", "/diagnostics"]
+ACTUATION_DELAY_S = 0.002  # pty and firmware, after the send
+TOPICS = ["/camera/pose", "/command", "/command_sent", "/state", "/tyres", "/imu/data_raw",
+          "/wheel_speeds", "/truth/state", "/truth/tyres", "/diagnostics"]
 
 
 class Proc:
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
                                                 f"command_rate_hz:={BRIDGE_RATE_HZ}"],
                                 env, out / "logs")
     procs["estimator_node"] = Proc("estimator_node", [
-        "estimator_node", "--ros-args", "--params-file", params,
+        "estimator_node", "--ros-args", "--params-file", params, "-r", "command:=command_sent",
         "-p", f"actuation_delay_s:={ACTUATION_DELAY_S}"], env, out / "logs")
     time.sleep(1.0)  # let the recorder and the estimator discover each other first
     extra = [] if args.k_yaw_rate is None else ["-p", f"k_yaw_rate:={args.k_yaw_rate}"]
@@ -188,8 +189,9 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
     if bag.exists():
         for m in BagReader(bag).messages():
             counts[m.topic] = counts.get(m.topic, 0) + 1
-    s = replay(bag, load_params(default_params_path()), estimators=("ekf", "baseline"),
-               keep_tracks=True, config=PipelineConfig(actuation_delay_s=ACTUATION_DELAY_S)
+    s = replay(bag, load_params(default_params_path()), command_topic="/command_sent",
+               estimators=("ekf", "baseline"), keep_tracks=True,
+               config=PipelineConfig(actuation_delay_s=ACTUATION_DELAY_S)
                ) if counts.get("/camera/pose") else None
     if s:  # the live node's own estimates, as recorded, beside the offline replays
         s.tracks = {"live EKF": recorded_track(bag, "/state", "/tyres"), **s.tracks}
