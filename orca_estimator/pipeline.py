@@ -121,25 +121,33 @@ class CarEstimator:
 
     def input_segments(self, a: float, b: float) -> list[tuple[tuple[float, float], float]]:
         """The input over (a, b] as (u, duration) pieces: each command acts from its stamp plus
-        the actuation delay until the next one; a stale command gives the neutral input."""
+        the actuation delay until the next one; one older than the timeout gives the neutral
+        input. A command stamped later than b (clocks apart) acts from a."""
         delay, timeout = self.config.actuation_delay_s, self.config.command_timeout_s
-        u, _ = self.command_at(a)
+        u: tuple[float, float] | None = None
+        since = -math.inf  # when u started to act
         out, t = [], a
         for stamp, d, s in self._commands:
             start = stamp + delay
-            if a < start < b:
-                if start > t:
-                    out.append((u, start - t))
-                u, t = (d, s), start
-        if t < b:
-            if self._commands and b - delay - self._commands[-1][0] > timeout:
-                # stale by the end: neutral from the timeout on
-                t_stale = max(t, self._commands[-1][0] + delay + timeout)
-                if t_stale > t:
-                    out.append((u, t_stale - t))
-                out.append(((0.0, 0.0), b - t_stale))
-            else:
-                out.append((u, b - t))
+            if start <= a:
+                u, since = (d, s), start
+            elif start < b:
+                if u is None:
+                    u, since = (d, s), a  # nothing acted before: this one from the start
+                    continue
+                out.append((u, start - t))
+                u, since, t = (d, s), start, start
+        if u is None:  # no command at all, or only ones stamped beyond b
+            if not self._commands:
+                return [((0.0, 0.0), b - a)]
+            u, since = self._commands[-1][1:], a
+        t_stale = since + timeout
+        if t_stale < b:
+            if t_stale > t:
+                out.append((u, t_stale - t))
+            out.append(((0.0, 0.0), b - max(t, t_stale)))
+        else:
+            out.append((u, b - t))
         return [(uu, dt) for uu, dt in out if dt > 0.0]
 
     def request_reset(self) -> None:

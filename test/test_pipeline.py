@@ -141,3 +141,28 @@ def test_outliers_are_gated_and_counted(params, run):
     car.on_command(run.cmd_t[99], *run.cmd_u[99])
     r = car.on_pose(run.cam_t[100], z)
     assert r.estimate.status.value == "gated" and car.counters.gated == 1
+
+
+def test_a_command_inside_the_frame_interval_splits_the_prediction(params):
+    car = CarEstimator(params, PipelineConfig(command_timeout_s=0.1))
+    car.on_command(0.000, 0.2, 0.0)
+    car.on_command(0.004, 0.5, 0.1)  # changed 4 ms into the interval
+    segs = car.input_segments(0.0, 0.01)
+    assert segs == [((0.2, 0.0), pytest.approx(0.004)), ((0.5, 0.1), pytest.approx(0.006))]
+    # stale by the end of a long interval: neutral from the timeout on
+    segs = car.input_segments(0.004, 0.3)
+    assert segs[0] == ((0.5, 0.1), pytest.approx(0.1))
+    assert segs[-1] == ((0.0, 0.0), pytest.approx(0.196))
+
+
+def test_piecewise_input_reaches_the_filter(params, run):
+    """A mid-interval command change must change the estimate; holding one command would not."""
+    a, b = CarEstimator(params), CarEstimator(params)
+    for car in (a, b):
+        car.on_command(run.cmd_t[0], *run.cmd_u[0])
+        car.on_pose(run.cam_t[0], run.cam_z[0])
+        car.on_command(run.cmd_t[0] + 0.001, *run.cmd_u[0])
+    a.on_command(run.cam_t[0] + 0.005, 1.0, 0.3)  # a hard input half-way through
+    ea = a.on_pose(run.cam_t[1], run.cam_z[1]).estimate
+    eb = b.on_pose(run.cam_t[1], run.cam_z[1]).estimate
+    assert not np.allclose(ea.x, eb.x)
