@@ -221,7 +221,7 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
           f"estimated {summary['estimator_frames']} (about 1 s of diagnostics lag)")
     print(f"  commands: controller sent {summary['commands_from_controller']}, recorded "
           f"{counts.get('/command', 0)}, bridge got {summary['bridge_commands_in']}, firmware got"
-          f" {summary['commands_at_firmware']} (the bridge sends at 50 Hz)")
+          f" {summary['commands_at_firmware']} (the bridge sends at its own fixed rate)")
     print(f"  bag {bag}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
     if acc:
         print("  estimation error against the simulator's truth (live: the node's recorded "
