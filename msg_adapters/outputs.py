@@ -11,22 +11,7 @@ from sensor_msgs.msg import JointState
 from orca_estimator.estimate import Estimate
 
 from . import TYRE_NAMES
-
-UNKNOWN_VARIANCE = 1e6  # z, roll and pitch: not estimated (planar car)
-
-# Flat positions in ROS's row-major 6x6 (x, y, z, rot x, rot y, rot z) covariance, and the
-# filter-state entries that fill them: pose from (Px, Py, psi), twist from (vx, vy, psi_dot).
-_ROS6 = np.array([6 * i + j for i in (0, 1, 5) for j in (0, 1, 5)])
-_POSE_P = np.array([6 * i + j for i in (0, 2, 4) for j in (0, 2, 4)])
-_TWIST_P = np.array([6 * i + j for i in (1, 3, 5) for j in (1, 3, 5)])
-_COV_BASE = np.zeros(36)
-_COV_BASE[[14, 21, 28]] = UNKNOWN_VARIANCE
-
-
-def _cov6(P: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    c = _COV_BASE.copy()
-    c[_ROS6] = P.ravel()[idx]
-    return c
+from .geometry import ros_covariances
 
 
 def odometry(est: Estimate, stamp, frame_id: str, child_frame_id: str,
@@ -45,12 +30,11 @@ def odometry(est: Estimate, stamp, frame_id: str, child_frame_id: str,
     half = 0.5 * est.yaw
     pose.orientation.z = math.sin(half)
     pose.orientation.w = math.cos(half)
-    msg.pose.covariance = _cov6(est.P, _POSE_P)
+    msg.pose.covariance, msg.twist.covariance = ros_covariances(est.P)
     twist = msg.twist.twist
     twist.linear.x = x[1]
     twist.linear.y = x[3]
     twist.angular.z = x[5]
-    msg.twist.covariance = _cov6(est.P, _TWIST_P)
     return msg
 
 

@@ -2,27 +2,23 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion
 
+from .geometry import xyzw_from_yaw, yaw_from_xyzw
 from .time import to_sec
 
 POSE_TYPES = {"PoseStamped": PoseStamped, "PoseWithCovarianceStamped": PoseWithCovarianceStamped}
 
 
 def yaw_from_quaternion(q: Quaternion) -> float:
-    """Rotation about z (REP-103) of a quaternion of any norm; NaN for a zero or non-finite
-    one. atan2(2(wz + xy), w^2 + x^2 - y^2 - z^2) is unit-quaternion yaw scaled by the norm."""
-    n = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w
-    if not (math.isfinite(n) and n > 1e-12):
-        return math.nan
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), n - 2.0 * (q.y * q.y + q.z * q.z))
+    """Rotation about z of a quaternion of any norm; NaN for a zero or non-finite one."""
+    return yaw_from_xyzw(q.x, q.y, q.z, q.w)
 
 
 def quaternion_from_yaw(yaw: float) -> Quaternion:
-    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+    x, y, z, w = xyzw_from_yaw(yaw)
+    return Quaternion(x=x, y=y, z=z, w=w)
 
 
 def _from_pose(p: Pose) -> np.ndarray:

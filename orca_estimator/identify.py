@@ -32,11 +32,12 @@ import yaml
 from scipy.optimize import least_squares
 
 from msg_adapters import cdr
+from msg_adapters.geometry import yaw_from_xyzw
 
 from .bag import BagError, BagReader
 from .params import EstimatorParams, default_params_path, from_flat, load_params, to_flat
 from .pipeline import CarEstimator
-from .replay import _yaw, check_topics
+from .replay import check_topics
 
 # name -> (params key, lower bound, upper bound)
 PARAMETERS = {
@@ -74,7 +75,7 @@ def load_run(bag: str | Path, pose_topic: str, command_topic: str) -> tuple[np.n
         try:
             if m.topic == pose_topic:
                 stamp, p = cdr.decode_pose_stamped(m.data)
-                z.append((p[0], p[1], _yaw(p[3], p[4], p[5], p[6])))
+                z.append((p[0], p[1], yaw_from_xyzw(p[3], p[4], p[5], p[6])))
                 t.append(stamp * 1e-9)
             else:
                 stamp, names, pos = cdr.decode_joint_state(m.data)

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from msg_adapters import TYRE_NAMES, cdr
+from msg_adapters.geometry import ros_covariances, xyzw_from_yaw, yaw_from_xyzw
 
 from .bag import BagError, BagReader, BagWriter
 from .baseline import AppendixAFilter
@@ -34,7 +35,6 @@ from .pipeline import CarEstimator, Counters, PipelineConfig
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 COMMAND_TYPES = ("sensor_msgs/msg/JointState",)
 FILTERS = {"ekf": ThesisEKF, "baseline": AppendixAFilter}
-_UNKNOWN = 1e6
 
 
 @dataclass
@@ -62,13 +62,6 @@ class ReplaySummary:
     @property
     def frames_per_s(self) -> float:
         return self.frames / self.wall_s if self.wall_s > 0 else math.nan
-
-
-def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
-    n = qx * qx + qy * qy + qz * qz + qw * qw
-    if not (math.isfinite(n) and n > 1e-12):
-        return math.nan
-    return math.atan2(2.0 * (qw * qz + qx * qy), n - 2.0 * (qy * qy + qz * qz))
 
 
 def topic_prefix(pose_topic: str) -> str:
@@ -101,27 +94,15 @@ class _Output:
         if bag is not None:
             bag.add_topic(self.state_topic, "nav_msgs/msg/Odometry")
             bag.add_topic(self.tyres_topic, "sensor_msgs/msg/JointState")
-        self._p_idx = np.array([6 * i + j for i in (0, 2, 4) for j in (0, 2, 4)])
-        self._t_idx = np.array([6 * i + j for i in (1, 3, 5) for j in (1, 3, 5)])
 
     def write(self, est, stamp_ns: int, log_ns: int) -> None:
         if self.bag is None:
             return
         x = est.x.tolist()
-        P = est.P.ravel()
-        pc = P[self._p_idx].tolist()
-        tc = P[self._t_idx].tolist()
-        half = 0.5 * est.yaw
-        pose_cov = (pc[0], pc[1], 0.0, 0.0, 0.0, pc[2], pc[3], pc[4], 0.0, 0.0, 0.0, pc[5],
-                    0.0, 0.0, _UNKNOWN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _UNKNOWN, 0.0, 0.0,
-                    0.0, 0.0, 0.0, 0.0, _UNKNOWN, 0.0, pc[6], pc[7], 0.0, 0.0, 0.0, pc[8])
-        twist_cov = (tc[0], tc[1], 0.0, 0.0, 0.0, tc[2], tc[3], tc[4], 0.0, 0.0, 0.0, tc[5],
-                     0.0, 0.0, _UNKNOWN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _UNKNOWN, 0.0, 0.0,
-                     0.0, 0.0, 0.0, 0.0, _UNKNOWN, 0.0, tc[6], tc[7], 0.0, 0.0, 0.0, tc[8])
+        pose_cov, twist_cov = ros_covariances(est.P)
         data = cdr.encode_odometry(
-            stamp_ns, self.frame, self.child,
-            (x[0], x[2], 0.0, 0.0, 0.0, math.sin(half), math.cos(half)), pose_cov,
-            (x[1], x[3], 0.0, 0.0, 0.0, x[5]), twist_cov)
+            stamp_ns, self.frame, self.child, (x[0], x[2], 0.0, *xyzw_from_yaw(est.yaw)),
+            pose_cov, (x[1], x[3], 0.0, 0.0, 0.0, x[5]), twist_cov)
         self.bag.write(self.state_topic, data, log_ns, stamp_ns)
         t = est.tyres
         data = cdr.encode_joint_state(stamp_ns, self.child, TYRE_NAMES,
@@ -172,7 +153,7 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
                     continue
                 summary.frames += 1
                 t = stamp * 1e-9
-                z = np.array((p[0], p[1], _yaw(p[3], p[4], p[5], p[6])))
+                z = np.array((p[0], p[1], yaw_from_xyzw(p[3], p[4], p[5], p[6])))
                 for name, car in cars.items():
                     res = car.on_pose(t, z)
                     if res.estimate is not None:
@@ -223,8 +204,8 @@ def _truth(track: Track, is_state: bool, data: bytes) -> None:
         if is_state:
             stamp, p, tw = cdr.decode_odometry(data)
             track.t.append(stamp * 1e-9)
-            track.x.append(np.array((p[0], tw[0], p[1], tw[1], _yaw(p[3], p[4], p[5], p[6]),
-                                     tw[5])))
+            yaw = yaw_from_xyzw(p[3], p[4], p[5], p[6])
+            track.x.append(np.array((p[0], tw[0], p[1], tw[1], yaw, tw[5])))
         else:
             stamp, names, position = cdr.decode_joint_state(data)
             vals = dict(zip(names, position))

@@ -12,12 +12,12 @@ simulator's ground truth:
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import numpy as np
 
 from msg_adapters import TYRE_NAMES, cdr
+from msg_adapters.geometry import xyzw_from_yaw
 
 from .bag import BagWriter
 from .scenarios import EXTRA, SCENARIOS, make_scenario
@@ -50,12 +50,12 @@ def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
         stamp = _ns(run.cam_t[k])
         if run.cam_valid[k]:
             x, y, yaw = run.cam_z[k]
-            pose = (x, y, 0.0, 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+            pose = (x, y, 0.0, *xyzw_from_yaw(yaw))
             events.append((_ns(run.cam_arrival[k]), 0, topics["pose"][0],
                            cdr.encode_pose_stamped(stamp, "track", pose), stamp))
         if truth:
             s = run.x[idx[k]]
-            pose = (s[0], s[2], 0.0, 0.0, 0.0, math.sin(0.5 * s[4]), math.cos(0.5 * s[4]))
+            pose = (s[0], s[2], 0.0, *xyzw_from_yaw(s[4]))
             twist = (s[1], s[3], 0.0, 0.0, 0.0, s[5])
             zeros = (0.0,) * 36
             events.append((stamp, 2, topics["truth_state"][0],
