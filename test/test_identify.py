@@ -77,3 +77,20 @@ def test_a_too_short_bag_is_a_clear_error(tmp_path, params):
     bag = write_run(run, tmp_path / "short.mcap", truth=False)
     with pytest.raises(IdentificationError, match="camera frames"):
         fit(bag, load_params(default_params_path()))
+
+
+def test_the_batch_model_is_the_filter_model(params, rng):
+    """identify.py evaluates the filter's model over many windows at once; it must agree
+    with model.py step for step, in every saturation regime."""
+    from orca_estimator.identify import BatchModel
+    from orca_estimator.model import SingleTrackModel
+
+    n = 500
+    x = np.c_[rng.uniform(-2, 2, n), rng.uniform(-1, 3.5, n), rng.uniform(-2, 2, n),
+              rng.uniform(-1, 1, n), rng.uniform(-7, 7, n), rng.uniform(-8, 8, n)]
+    u = np.c_[rng.uniform(-0.1, 1, n), rng.uniform(-0.35, 0.35, n)]
+    batch = BatchModel(params)
+    got = batch.step(x, u, np.full(n, 0.01), batch.base)
+    model = SingleTrackModel(params)
+    ref = np.array([model.step(x[k], u[k], 0.01) for k in range(n)])
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
