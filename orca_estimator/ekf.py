@@ -7,9 +7,10 @@ Riccati-form EKF, eqs. 2.1-2.7, in the usual predict-then-update order:
     K = P H^T S^-1                                          (2.2)
     x_{k|k} = x_{k|k-1} + K eps,  eps = y - h(x)            (2.3, 2.4; yaw innovation wrapped)
     P_{k|k} = (I - K H) P (I - K H)^T + K R K^T             (2.5 in Joseph form)
-H selects Px, Py and psi (rows 0, 2, 4 of the state), so H P H^T is the slice P[::2, ::2] and no
-H products are formed. The filter is hand-written rather than built on filterpy's
-ExtendedKalmanFilter for speed: bench/bench_ekf_step.py measures both on the same model.
+H selects Px, Py and psi (rows 0, 2, 4 of the state), so H P H^T is the slice P[CAM, CAM] and no
+H products are formed (also for fusion.FusionEKF's longer state, which reuses this update).
+The filter is hand-written rather than built on filterpy's ExtendedKalmanFilter for speed:
+bench/bench_ekf_step.py measures both on the same model.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from .angles import wrap
 from .estimate import Estimate, UpdateStatus
 from .model import NX, SingleTrackModel
 from .params import EstimatorParams
+
+CAM = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
 
 
 class ThesisEKF:
@@ -94,11 +97,11 @@ class ThesisEKF:
         if not (math.isfinite(zx) and math.isfinite(zy) and math.isfinite(zpsi)):
             return UpdateStatus.REJECTED_NONFINITE
         x, P = self.x, self.P
-        px, _, py, _, psi, _ = x.tolist()
+        px, py, psi = x[CAM].tolist()
         e0, e1, e2 = zx - px, zy - py, wrap(zpsi - psi)
-        PHt = P[:, ::2]
+        PHt = P[:, CAM]
         try:
-            Sinv, nis = _inv_sym3_and_nis(PHt[::2] + self.R, e0, e1, e2)
+            Sinv, nis = _inv_sym3_and_nis(PHt[CAM] + self.R, e0, e1, e2)
         except np.linalg.LinAlgError:
             return UpdateStatus.DIVERGED
         eps = np.array((e0, e1, e2))
@@ -117,7 +120,7 @@ class ThesisEKF:
         # AP = P - K H P; AP A^T = AP - (AP H^T) K^T; so P+ = AP + (K R - AP H^T) K^T.
         AP = P - K.dot(PHt.T)
         M = K * self._r_diag
-        M -= AP[:, ::2]
+        M -= AP[:, CAM]
         AP += M.dot(K.T)
         AP += AP.T.copy()  # remove rounding asymmetry
         AP *= 0.5

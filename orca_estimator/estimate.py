@@ -17,6 +17,7 @@ class UpdateStatus(enum.Enum):
     REJECTED_NONFINITE = "rejected_nonfinite"  # NaN / Inf in the measurement: state unchanged
     GATED = "gated"  # Mahalanobis gate refused it (outlier)
     INITIALISED = "initialised"  # first frame: state set from the measurement
+    REJECTED_TOO_OLD = "rejected_too_old"  # older than the state history: not inserted
     DIVERGED = "diverged"  # covariance no longer positive definite: the caller must reset
 
 
@@ -28,6 +29,10 @@ class Estimate:
     status: UpdateStatus
     nis: float  # normalised innovation squared of this update (nan when none)
     innovation: np.ndarray  # [dx, dy, dyaw] of this update (zeros when none)
+    # rear longitudinal slip kappa = (omega R - vx) / max(|vx|, vx_min): from the wheel speed
+    # when it is fused, else the model's Frx / C_kappa (fusion.FusionEKF; 0 for other filters)
+    slip_ratio_rear: float = 0.0
+    imu_bias: tuple[float, float, float] | None = None  # gyro z, accel x, y (with the IMU on)
 
     @property
     def yaw(self) -> float:

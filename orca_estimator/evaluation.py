@@ -4,13 +4,14 @@ the simulator's ground truth."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 from scipy.stats import chi2
 
 from .estimate import Estimate, UpdateStatus
+from .pipeline import CarEstimator
 from .simulator import SimRun
 
 
@@ -30,6 +31,7 @@ class EstimateLog:
     tyres: np.ndarray  # [K, 5]: slip_angle_front, slip_angle_rear, Ffy, Fry, Frx
     status: list[UpdateStatus]
     nis: np.ndarray
+    extras: dict = field(default_factory=dict)  # estimator-specific series (run_pipeline)
 
 
 def run_estimator(est: Estimator, run: SimRun, actuation_delay_s: float = 0.0,
@@ -64,6 +66,76 @@ def run_estimator(est: Estimator, run: SimRun, actuation_delay_s: float = 0.0,
         status.append(e.status)
         t_prev = tk
     return EstimateLog(run.cam_t.copy(), X, P, T, status, nis)
+
+
+def run_pipeline(car: CarEstimator, run: SimRun, imu: bool = True, wheel: bool = True,
+                 late_max_s: float = 0.0, seed: int = 0, horizon_steps: int = 0,
+                 late_after_s: float = 0.05) -> EstimateLog:
+    """Feed a run to a CarEstimator as the node gets it: commands, camera frames, IMU and wheel
+    samples, each delivered at its arrival time. late_max_s > 0 delays every measurement by a
+    uniform random 0..late_max_s, which shuffles their order (after late_after_s: the filter
+starts from the same first frames in order). At every camera capture time an
+    output is logged at its arrival, as the node publishes it (stamp: the newest state's time;
+    a lost frame logs the state predicted to its time). Extras: the IMU bias estimate and, with
+    horizon_steps, the horizon's predicted positions (steps 1..N)."""
+    rng = np.random.default_rng(seed)
+    events: list[tuple[float, int, int]] = []  # (arrival, order, index into items)
+    items: list[tuple] = []
+
+    def add(arrival: np.ndarray, kind: str, stamps: np.ndarray, values, order: int) -> None:
+        delay = rng.uniform(0.0, late_max_s, len(stamps)) if late_max_s > 0 else 0.0
+        delay = delay * (np.asarray(stamps) > late_after_s)
+        for a, t, v in zip(np.asarray(arrival) + delay, stamps, values):
+            events.append((float(a), order, len(items)))
+            items.append((kind, float(t), v))
+
+    valid = run.cam_valid
+    add(run.cam_arrival[valid], "camera", run.cam_t[valid], run.cam_z[valid], 0)
+    add(run.cam_arrival[~valid], "lost", run.cam_t[~valid], [None] * int((~valid).sum()), 0)
+    if imu:
+        add(run.imu_t, "imu", run.imu_t, run.imu, 0)
+    if wheel and len(run.wheel_t):
+        add(run.wheel_t, "wheel", run.wheel_t, run.wheel_omega, 0)
+    for t, u in zip(run.cmd_t, run.cmd_u):  # from the controller's own clock: never late
+        events.append((float(t), 1, len(items)))  # after the frame of the same instant
+        items.append(("cmd", float(t), u))
+    events.sort()
+    T, X, P, TY, NIS, ST, BIAS, HOR = [], [], [], [], [], [], [], []
+    for arrival, _, i in events:
+        kind, t, v = items[i]
+        if kind == "cmd":
+            car.on_command(t, float(v[0]), float(v[1]))
+        elif kind == "imu":
+            car.on_imu(t, float(v[0]), float(v[1]), float(v[2]))
+        elif kind == "wheel":
+            car.on_wheel(t, float(v))
+        else:
+            if kind == "camera":
+                res = car.on_pose(t, v, now=arrival)
+                e, stamp = res.estimate, res.stamp
+            else:
+                e, stamp = None, t
+            if e is None:  # lost or rejected: the state predicted to the frame's time
+                if car.last_estimate is None or not car.ekf.initialized:
+                    continue
+                stamp = max(t, car._t_head)
+                e = car.predict_to(stamp, UpdateStatus.PREDICTED)
+                car.last_estimate, car.last_stamp = e, stamp
+            tf = e.tyres
+            T.append(stamp)
+            X.append(e.x)
+            P.append(e.P)
+            TY.append((tf.slip_angle_front, tf.slip_angle_rear, tf.Ffy, tf.Fry, tf.Frx))
+            NIS.append(e.nis)
+            ST.append(e.status)
+            BIAS.append(e.imu_bias if e.imu_bias is not None else (np.nan,) * 3)
+            if horizon_steps:
+                HOR.append(car.horizon(horizon_steps).x[1:, [0, 2]])
+    extras = {"imu_bias": np.array(BIAS), "counters": car.counters}
+    if horizon_steps:
+        extras["horizon_xy"] = np.array(HOR)
+    return EstimateLog(np.array(T), np.array(X), np.array(P), np.array(TY), ST, np.array(NIS),
+                       extras)
 
 
 METRICS = (

@@ -160,6 +160,16 @@ class SingleTrackModel:
         b[[VX, VY, PSI_DOT], 1] = j[18:21]
         return a, b
 
+    def specific_force(self, x: np.ndarray, u: np.ndarray) -> tuple[tuple[float, float], tuple]:
+        """What an accelerometer at the CoG reads, in the car frame: a_x = vx' - vy psi_dot =
+        (Frx - Ffy sin d)/m, a_y = vy' + vx psi_dot = (Fry + Ffy cos d)/m (eq. 3.1 without the
+        kinematic terms); and its partials d(a_x)/d(vx, vy, psi_dot), d(a_y)/d(vx, vy, psi_dot)."""
+        xs = x.tolist()
+        xdot, j = self._eval(xs, u.tolist(), True)
+        vx, vy, r = xs[1], xs[3], xs[5]
+        a = (xdot[1] - vy * r, xdot[3] + vx * r)
+        return a, ((j[6], j[7] - r, j[8] - vy), (j[9] + r, j[10], j[11] + vx))
+
     # -- discretisation ------------------------------------------------------------------------
     def step(self, x: np.ndarray, u: np.ndarray, dt: float, substeps: int = 1) -> np.ndarray:
         """Euler discretisation of eq. 3.1 over dt in `substeps` equal steps (thesis eq. 4.2)."""

@@ -127,6 +127,50 @@ class FilterParams:
 
 
 @dataclass(frozen=True)
+class SensorParams:
+    """On-car sensors beyond the camera (thesis chapter 6.2): the IMU (gyro z, accelerometer x, y
+    in the car frame at the CoG, REP-145 imu/data_raw) and the rear wheel speed. Both off by
+    default: then the filter is the thesis' 6-state EKF unchanged. docs/fusion.md has the model."""
+
+    imu_enabled: bool = field(
+        default=False, metadata={"doc": "fuse gyro z and accelerometer x, y (adds 5 states)"}
+    )
+    gyro_noise_rad_s: float = _f(0.02, 1e-5, 10.0, "gyro z white-noise std per sample [rad/s]")
+    accel_noise_mps2: float = _f(1.0, 1e-4, 100.0, "accelerometer std per sample [m/s^2]: "
+                                 "its white noise (0.3) plus the force model's linearisation error")
+    accel_disturbance_std_mps2: float = _f(
+        0.5, 1e-4, 100.0, "std of the model's acceleration error d (a Gauss-Markov state) [m/s^2]"
+    )
+    accel_disturbance_tau_s: float = _f(0.5, 1e-3, 100.0, "correlation time of d [s]")
+    # With the IMU on, d takes over the model's acceleration error and the gyro the yaw rate:
+    # these replace noise.q_vx, q_vy, q_yaw (per Ts step; bench/accuracy.py chose them).
+    accel_max_velocity_std_mps: float = _f(
+        0.2, 1e-3, 10.0, "the accelerometer is fused once the std of vx and vy is below this "
+        "(after start-up: its model linearisation needs a velocity to linearise at) [m/s]"
+    )
+    imu_q_vx_m2_s2: float = _f(5e-6, 0.0, 1.0, "Q vx with the IMU on [(m/s)^2]")
+    imu_q_vy_m2_s2: float = _f(1.5e-5, 0.0, 1.0, "Q vy with the IMU on [(m/s)^2]")
+    imu_q_yaw_rad2: float = _f(1e-6, 0.0, 1.0, "Q psi with the IMU on [rad^2]")
+    gyro_bias_init_std_rad_s: float = _f(0.1, 1e-6, 10.0, "initial std of the gyro bias [rad/s]")
+    accel_bias_init_std_mps2: float = _f(0.5, 1e-6, 100.0, "initial std of the accelerometer "
+                                         "biases [m/s^2]")
+    gyro_bias_walk_rad_s_sqrt_s: float = _f(1e-3, 0.0, 1.0, "gyro bias random walk "
+                                            "[rad/s/sqrt(s)]")
+    accel_bias_walk_mps2_sqrt_s: float = _f(1e-2, 0.0, 10.0, "accelerometer bias random walk "
+                                            "[m/s^2/sqrt(s)]")
+    wheel_enabled: bool = field(
+        default=False, metadata={"doc": "fuse the rear wheel speed (sensor_msgs/JointState)"}
+    )
+    wheel_radius_m: float = _f(0.0105, 1e-3, 1.0, "rear wheel radius [m]")
+    wheel_slip_stiffness_n: float = _f(
+        1.0, 1e-3, 1e3, "longitudinal slip stiffness C_kappa: Frx = C_kappa * kappa [N]"
+    )
+    wheel_noise_rad_s: float = _f(10.0, 1e-3, 1e4, "wheel speed std per sample [rad/s] "
+                                  "(32-count encoder at 100 Hz: about 8)")
+    gate_chi2: float = _f(0.0, 0.0, 1e9, "per-sample gate on the IMU and wheel NIS; 0 disables")
+
+
+@dataclass(frozen=True)
 class EstimatorParams:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     tyres: TyreParams = field(default_factory=TyreParams)
@@ -134,6 +178,7 @@ class EstimatorParams:
     limits: InputLimits = field(default_factory=InputLimits)
     noise: NoiseParams = field(default_factory=NoiseParams)
     filter: FilterParams = field(default_factory=FilterParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
 
     def validate(self) -> EstimatorParams:
         for section in dataclasses.fields(self):

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .driver import DriverConfig, TrackDriver
-from .simulator import CameraConfig, SimConfig, SimRun, simulate
+from .simulator import CameraConfig, ImuConfig, SimConfig, SimRun, WheelConfig, simulate
 from .track import Track
 
 SCENARIOS = ("nominal", "limit", "drift", "stop_and_go", "dropouts")
@@ -98,7 +98,13 @@ def make_scenario(name: str, seed: int, duration_s: float = 20.0,
             if st + du < duration_s:
                 bursts.append((float(st), du))
         cam = CameraConfig(drop_prob=0.02, bursts=bursts, outlier_prob=0.01)
-    cfg = SimConfig(duration_s=duration_s, camera=cam, x0=(x0, v0, y0, 0.0, h0, 0.0))
+    # IMU (200 Hz) with a bias the estimator does not know, drifting; rear wheel encoder.
+    # Drawn after everything above, so the camera and driver are those of camera-only runs.
+    imu = ImuConfig(rate_hz=200.0, gyro_bias_rad_s=float(rng.uniform(-0.05, 0.05)),
+                    accel_bias_mps2=(float(rng.uniform(-0.4, 0.4)), float(rng.uniform(-0.4, 0.4))),
+                    bias_walk_gyro=5e-4, bias_walk_accel=5e-3)
+    cfg = SimConfig(duration_s=duration_s, camera=cam, imu=imu, wheel=WheelConfig(),
+                    x0=(x0, v0, y0, 0.0, h0, 0.0))
     driver = TrackDriver(track, dcfg, speed_override=speed_override,
                          duty_override=duty_override)
     return Scenario(name, cfg, driver)

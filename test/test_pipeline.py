@@ -44,10 +44,12 @@ def test_nonfinite_duplicate_and_out_of_order_frames_are_rejected(params, run):
     assert car.on_pose(t_last + 0.01, np.array([math.nan, 0, 0])).event is Event.REJECTED_NONFINITE
     assert car.on_pose(t_last + 0.01, np.array([0, math.inf, 0])).event is Event.REJECTED_NONFINITE
     assert car.on_pose(t_last, z).event is Event.REJECTED_DUPLICATE
-    assert car.on_pose(t_last - 0.05, z).event is Event.REJECTED_OUT_OF_ORDER
+    assert car.on_pose(t_last - 0.05, z).event is Event.REJECTED_DUPLICATE  # in the history
+    # older than the history (0.1 s): too late to insert
+    assert car.on_pose(t_last - 0.105, z).event is Event.REJECTED_OUT_OF_ORDER
     np.testing.assert_array_equal(car.ekf.x, x_before)
     c = car.counters
-    assert (c.rejected_nonfinite, c.rejected_duplicate, c.rejected_out_of_order) == (2, 1, 1)
+    assert (c.rejected_nonfinite, c.rejected_duplicate, c.rejected_out_of_order) == (2, 2, 1)
     r = car.on_pose(run.cam_t[200], run.cam_z[200])
     assert r.event is Event.ESTIMATED and r.estimate.status.value == "accepted"
 

@@ -1,0 +1,212 @@
+"""The thesis EKF with the on-car sensors of chapter 6.2: gyro yaw rate, accelerometer with bias
+states, and the rear wheel speed. Each sensor is optional (params.sensors); with both off this is
+ekf.ThesisEKF, state and arithmetic unchanged.
+
+State with the IMU on (11): [Px, vx, Py, vy, psi, psi_dot, d_ax, d_ay, b_gz, b_ax, b_ay]
+  d_ax, d_ay  the single-track model's acceleration error [m/s^2]: vx' = f_vx + d_ax,
+              vy' = f_vy + d_ay; first-order Gauss-Markov (correlation time tau, std sigma_d)
+  b_gz        gyro z bias [rad/s], random walk
+  b_ax, b_ay  accelerometer biases [m/s^2], random walks
+Measurements
+  gyro    z = psi_dot + b_gz                                              (thesis 6.2.2)
+  accel   z = a(x, u) + d + b_a, a = ((Frx - Ffy sin d)/m, (Fry + Ffy cos d)/m)
+  wheel   z = omega_r = vx (1 + kappa) / R, kappa = Frx(D, vx) / C_kappa   (thesis 6.3, fn. 3)
+
+Why the accelerometer bias is observable (thesis 6.2.3): "acceleration plus a constant offset,
+both constant" cannot be separated. Here the acceleration is not a free state: the tyre and motor
+model predicts it from the state and the input (the thesis' hint: the motor model as a measurement
+of the longitudinal force), the model's error d is pulled to zero within tau, and the camera pins
+the integral of the acceleration through the positions. A reading that stays away from the
+camera-tracked motion for longer than tau can only be b. bench/accuracy.py shows its error over
+time on runs with a known simulated bias. The IMU is taken at the CoG, axes along base_link.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .ekf import ThesisEKF
+from .estimate import Estimate, UpdateStatus
+from .model import NX, PSI, PSI_DOT, VX, VY
+from .motor import motor_force
+from .params import EstimatorParams
+
+IMU_STATES = ("d_ax", "d_ay", "b_gz", "b_ax", "b_ay")
+DAX, DAY, BGZ, BAX, BAY = range(NX, NX + len(IMU_STATES))
+
+
+class FusionEKF(ThesisEKF):
+    """ThesisEKF plus gyro, accelerometer and wheel-speed updates, applied one at a time at
+    their own timestamps by the caller (pipeline.CarEstimator orders them)."""
+
+    name = "fusion_ekf"
+
+    def __init__(self, params: EstimatorParams) -> None:
+        super().__init__(params)
+        s = params.sensors
+        self.imu_enabled, self.wheel_enabled = s.imu_enabled, s.wheel_enabled
+        self.nx = NX + (len(IMU_STATES) if self.imu_enabled else 0)
+        self._R_imu = np.diag([s.gyro_noise_rad_s**2, s.accel_noise_mps2**2,
+                               s.accel_noise_mps2**2])
+        self._r_wheel = s.wheel_noise_rad_s**2
+        self._tau = s.accel_disturbance_tau_s
+        self._var_d = s.accel_disturbance_std_mps2**2
+        self._walk = np.array([s.gyro_bias_walk_rad_s_sqrt_s, s.accel_bias_walk_mps2_sqrt_s,
+                               s.accel_bias_walk_mps2_sqrt_s]) ** 2
+        self._init_bias = np.array([s.gyro_bias_init_std_rad_s, s.accel_bias_init_std_mps2,
+                                    s.accel_bias_init_std_mps2]) ** 2
+        self._sensor_gate = s.gate_chi2
+        self._accel_var_max = s.accel_max_velocity_std_mps**2
+        self._radius = s.wheel_radius_m
+        self._c_kappa = s.wheel_slip_stiffness_n
+        self._q6 = np.diag(self._q).copy()
+        if self.imu_enabled:
+            self._q6[[VX, VY, PSI]] = (s.imu_q_vx_m2_s2, s.imu_q_vy_m2_s2, s.imu_q_yaw_rad2)
+        self._Fn = np.eye(self.nx)
+        self.x = np.zeros(self.nx)
+        self.P = np.eye(self.nx)
+        self.wheel_omega: float | None = None  # the latest fused wheel speed (for kappa)
+        self.last_sensor_nis = math.nan
+
+    def initialize(self, z: np.ndarray) -> None:
+        super().initialize(z)
+        self.wheel_omega = None
+        if not self.imu_enabled:
+            return
+        x, P = np.zeros(self.nx), np.zeros((self.nx, self.nx))
+        x[:NX], P[:NX, :NX] = self.x, self.P
+        P[DAX, DAX] = P[DAY, DAY] = self._var_d
+        P[BGZ:, BGZ:] = np.diag(self._init_bias)
+        self.x, self.P = x, P
+
+    # -- time update ---------------------------------------------------------------------------
+    def predict(self, u: np.ndarray, dt: float) -> None:
+        if not self.imu_enabled:
+            super().predict(u, dt)
+            return
+        if dt <= 0.0:
+            return
+        n = self._substeps * max(1, math.ceil(dt / self._ts - 1e-3))
+        h = dt / n
+        phi = math.exp(-h / self._tau)
+        q = np.concatenate([self._q6 * (h / self._ts), [self._var_d * (1.0 - phi * phi)] * 2,
+                            self._walk * h])
+        u = np.asarray(u, float)
+        F, F6 = self._Fn, self._F
+        F[VX, DAX] = F[VY, DAY] = h
+        F[DAX, DAX] = F[DAY, DAY] = phi
+        x, P = self.x, self.P
+        diag = np.arange(self.nx)
+        for _ in range(n):
+            x6 = self.model.step_jacobian_into(x[:NX], u, h, 1, F6)
+            x6[VX] += h * x[DAX]  # Euler: the disturbance acts over the step
+            x6[VY] += h * x[DAY]
+            x = np.concatenate([x6, x[DAX:DAY + 1] * phi, x[BGZ:]])
+            F[:NX, :NX] = F6
+            P = F.dot(P).dot(F.T)
+            P[diag, diag] += q
+        self.x, self.P = x, P
+
+    # -- measurement updates -------------------------------------------------------------------
+    def update_imu(self, gyro_z: float, accel_x: float, accel_y: float,
+                   u: np.ndarray) -> UpdateStatus:
+        """One IMU sample: z = [psi_dot + b_gz, a_x + d_ax + b_ax, a_y + d_ay + b_ay]."""
+        if not self.imu_enabled:
+            raise RuntimeError("update_imu with sensors.imu_enabled false")
+        z = np.array((gyro_z, accel_x, accel_y), float)
+        if not np.all(np.isfinite(z)):
+            return UpdateStatus.REJECTED_NONFINITE
+        x, P = self.x, self.P
+        if P[VX, VX] > self._accel_var_max or P[VY, VY] > self._accel_var_max:
+            # start-up: the velocity is not known well enough to linearise the tyre and motor
+            # model at (from rest, at vx = 0, the accelerometer would "measure" vx through the
+            # C0 ramp and collapse its variance). The gyro alone until the camera has settled.
+            H = np.zeros((1, self.nx))
+            H[0, PSI_DOT] = H[0, BGZ] = 1.0
+            e = np.array([z[0] - x[PSI_DOT] - x[BGZ]])
+            return self._fuse(H, e, self._R_imu[:1, :1])
+        (ax, ay), (jx, jy) = self.model.specific_force(x[:NX], np.asarray(u, float))
+        H = np.zeros((3, self.nx))
+        H[0, PSI_DOT] = H[0, BGZ] = 1.0
+        if abs(x[VX]) > self.model.vx_min:
+            # below vx_min the model is the low-speed stand-in (model.py): there the
+            # accelerometer informs d and b, not the velocities
+            H[1, [VX, VY, PSI_DOT]] = jx
+            H[2, [VX, VY, PSI_DOT]] = jy
+        H[1, DAX] = H[1, BAX] = H[2, DAY] = H[2, BAY] = 1.0
+        pred = (x[PSI_DOT] + x[BGZ], ax + x[DAX] + x[BAX], ay + x[DAY] + x[BAY])
+        return self._fuse(H, z - pred, self._R_imu)
+
+    def update_wheel(self, omega: float, u: np.ndarray) -> UpdateStatus:
+        """Rear wheel speed [rad/s]: z = vx (1 + Frx / C_kappa) / R."""
+        if not self.wheel_enabled:
+            raise RuntimeError("update_wheel with sensors.wheel_enabled false")
+        if not math.isfinite(omega):
+            return UpdateStatus.REJECTED_NONFINITE
+        m = self.model
+        vx = float(self.x[VX])
+        frx, _, frx_vx = motor_force(float(u[0]), vx, m.cm0, m.c0, m.c1, m.frx_max, m.c0_ramp)
+        ck, r = self._c_kappa, self._radius
+        H = np.zeros((1, self.nx))
+        H[0, VX] = (1.0 + frx / ck + vx * frx_vx / ck) / r
+        status = self._fuse(H, np.array([omega - vx * (1.0 + frx / ck) / r]),
+                            np.array([[self._r_wheel]]))
+        if status is UpdateStatus.ACCEPTED:
+            self.wheel_omega = float(omega)
+        return status
+
+    def _fuse(self, H: np.ndarray, e: np.ndarray, R: np.ndarray) -> UpdateStatus:
+        """Eqs. 2.1-2.5 with a dense H (the IMU and wheel rows are not selections)."""
+        P = self.P
+        PHt = P.dot(H.T)
+        S = H.dot(PHt) + R
+        try:
+            Sinv = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            return UpdateStatus.DIVERGED
+        nis = float(e.dot(Sinv).dot(e))
+        self.last_sensor_nis = nis
+        if not math.isfinite(nis):
+            return UpdateStatus.DIVERGED
+        if self._sensor_gate > 0.0 and nis > self._sensor_gate:
+            return UpdateStatus.GATED
+        K = PHt.dot(Sinv)
+        self.x = self.x + K.dot(e)
+        A = np.eye(self.nx) - K.dot(H)
+        P = A.dot(P).dot(A.T) + K.dot(R).dot(K.T)  # Joseph form
+        self.P = 0.5 * (P + P.T)
+        return UpdateStatus.ACCEPTED
+
+    # -- outputs -------------------------------------------------------------------------------
+    def slip_ratio_rear(self, x6: np.ndarray, frx: float) -> float:
+        """kappa = (omega R - vx) / max(|vx|, vx_min) from the latest wheel speed; without one,
+        the model's Frx / C_kappa. The thesis' footnote-3 ratio (vx/R) / omega is 1/(1+kappa)."""
+        if self.wheel_omega is None:
+            return frx / self._c_kappa
+        vx = float(x6[VX])
+        return (self.wheel_omega * self._radius - vx) / max(abs(vx), self.model.vx_min)
+
+    def estimate(self, u: np.ndarray, status: UpdateStatus) -> Estimate:
+        x6 = self.x[:NX].copy()
+        tyres = self.model.tyre_forces(x6, u)
+        bias = None
+        if self.imu_enabled:
+            bias = (float(self.x[BGZ]), float(self.x[BAX]), float(self.x[BAY]))
+        return Estimate(
+            x=x6,
+            P=self.P[:NX, :NX].copy(),
+            tyres=tyres,
+            status=status,
+            nis=self.last_nis,
+            innovation=self.last_innovation,
+            slip_ratio_rear=self.slip_ratio_rear(x6, tyres.Frx),
+            imu_bias=bias,
+        )
+
+    @property
+    def accel_disturbance(self) -> tuple[float, float]:
+        if not self.imu_enabled:
+            return (0.0, 0.0)
+        return (float(self.x[DAX]), float(self.x[DAY]))

@@ -1,0 +1,54 @@
+"""The prediction horizon the MPC asks for: the filter's model run forward from the current
+estimate over N steps of Ts, with the last command held (the thesis' "estimation and
+prediction"). No covariance: the MPC takes the mean path."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import NX, VX, VY, SingleTrackModel
+
+
+@dataclass(frozen=True)
+class Horizon:
+    t: np.ndarray  # [N+1] stamps [s]: t0 + k Ts, k = 0 is the estimate itself
+    x: np.ndarray  # [N+1, 6] predicted states [Px, vx, Py, vy, psi, psi_dot]
+    slip_angle_front: np.ndarray  # [N+1] [rad]
+    slip_angle_rear: np.ndarray  # [N+1] [rad]
+    u: tuple[float, float]  # the held command (D, delta)
+
+    @property
+    def steps(self) -> int:
+        return len(self.t) - 1
+
+
+def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple[float, float],
+                    steps: int, ts: float, substeps: int = 1,
+                    accel_disturbance: tuple[float, float] = (0.0, 0.0),
+                    disturbance_tau_s: float = math.inf) -> Horizon:
+    """Euler steps of eq. 4.2 from x0 at t0 with u held. With the IMU fused, the model's
+    current acceleration error d decays with its correlation time along the horizon."""
+    if steps < 0:
+        raise ValueError("steps must be >= 0")
+    uu = np.array(u, float)
+    x = np.array(x0[:NX], float)
+    X = np.empty((steps + 1, NX))
+    alpha = np.empty((steps + 1, 2))
+    dx, dy = accel_disturbance
+    phi = 0.0 if disturbance_tau_s <= 0 else math.exp(-ts / disturbance_tau_s)
+    for k in range(steps + 1):
+        X[k] = x
+        f = model.tyre_forces(x, uu)
+        alpha[k] = (f.slip_angle_front, f.slip_angle_rear)
+        if k == steps:
+            break
+        x = model.step(x, uu, ts, substeps)
+        if dx or dy:
+            x[VX] += ts * dx
+            x[VY] += ts * dy
+            dx, dy = dx * phi, dy * phi
+    return Horizon(t0 + ts * np.arange(steps + 1), X, alpha[:, 0].copy(), alpha[:, 1].copy(),
+                   (float(u[0]), float(u[1])))
