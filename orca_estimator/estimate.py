@@ -29,9 +29,11 @@ class Estimate:
     status: UpdateStatus
     nis: float  # normalised innovation squared of this update (nan when none)
     innovation: np.ndarray  # [dx, dy, dyaw] of this update (zeros when none)
-    # rear longitudinal slip kappa = (omega R - vx) / max(|vx|, vx_min): from the wheel speed
-    # when it is fused, else the model's Frx / C_kappa (fusion.FusionEKF; 0 for other filters)
+    # rear longitudinal slip kappa (fusion.FusionEKF; 0 for other filters): the model's
+    # Frx / C_kappa at the estimate, and (omega R - vx) / max(|vx|, vx_min) from the wheel
+    # speeds, smoothed (the model's value while no wheel speed is fused)
     slip_ratio_rear: float = 0.0
+    slip_ratio_rear_wheel: float = 0.0
     imu_bias: tuple[float, float, float] | None = None  # gyro z, accel x, y (with the IMU on)
 
     @property

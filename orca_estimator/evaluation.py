@@ -77,7 +77,7 @@ def run_pipeline(car: CarEstimator, run: SimRun, imu: bool = True, wheel: bool =
 starts from the same first frames in order). At every camera capture time an
     output is logged at its arrival, as the node publishes it (stamp: the newest state's time;
     a lost frame logs the state predicted to its time). Extras: the IMU bias estimate and, with
-    horizon_steps, the horizon's predicted positions (steps 1..N)."""
+    horizon_steps, the horizon's predicted positions (steps 1..N); the slip ratio."""
     rng = np.random.default_rng(seed)
     events: list[tuple[float, int, int]] = []  # (arrival, order, index into items)
     items: list[tuple] = []
@@ -100,7 +100,7 @@ starts from the same first frames in order). At every camera capture time an
         events.append((float(t), 1, len(items)))  # after the frame of the same instant
         items.append(("cmd", float(t), u))
     events.sort()
-    T, X, P, TY, NIS, ST, BIAS, HOR = [], [], [], [], [], [], [], []
+    T, X, P, TY, NIS, ST, BIAS, HOR, SR = [], [], [], [], [], [], [], [], []
     for arrival, _, i in events:
         kind, t, v = items[i]
         if kind == "cmd":
@@ -129,9 +129,11 @@ starts from the same first frames in order). At every camera capture time an
             NIS.append(e.nis)
             ST.append(e.status)
             BIAS.append(e.imu_bias if e.imu_bias is not None else (np.nan,) * 3)
+            SR.append((e.slip_ratio_rear, e.slip_ratio_rear_wheel))
             if horizon_steps:
                 HOR.append(car.horizon(horizon_steps).x[1:, [0, 2]])
-    extras = {"imu_bias": np.array(BIAS), "counters": car.counters}
+    extras = {"imu_bias": np.array(BIAS), "slip_ratio_rear": np.array(SR),
+              "counters": car.counters}
     if horizon_steps:
         extras["horizon_xy"] = np.array(HOR)
     return EstimateLog(np.array(T), np.array(X), np.array(P), np.array(TY), ST, np.array(NIS),

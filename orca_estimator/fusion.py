@@ -67,12 +67,13 @@ class FusionEKF(ThesisEKF):
         self._Fn = np.eye(self.nx)
         self.x = np.zeros(self.nx)
         self.P = np.eye(self.nx)
-        self.wheel_omega: float | None = None  # the latest fused wheel speed (for kappa)
+        self.wheel_kappa: float | None = None  # slip ratio from the wheel speeds, smoothed
+        self._kappa_gain = s.slip_ratio_smoothing
         self.last_sensor_nis = math.nan
 
     def initialize(self, z: np.ndarray) -> None:
         super().initialize(z)
-        self.wheel_omega = None
+        self.wheel_kappa = None
         if not self.imu_enabled:
             return
         x, P = np.zeros(self.nx), np.zeros((self.nx, self.nx))
@@ -154,7 +155,12 @@ class FusionEKF(ThesisEKF):
         status = self._fuse(H, np.array([omega - vx * (1.0 + frx / ck) / r]),
                             np.array([[self._r_wheel]]))
         if status is UpdateStatus.ACCEPTED:
-            self.wheel_omega = float(omega)
+            # one encoder sample resolves kappa to about +-0.1 (2 pi / 32 counts in 10 ms):
+            # smoothed over a few samples, it is a measurement of the slip; thesis footnote 3
+            vx = float(self.x[VX])
+            kappa = (omega * r - vx) / max(abs(vx), m.vx_min)
+            k0 = self.wheel_kappa
+            self.wheel_kappa = kappa if k0 is None else k0 + self._kappa_gain * (kappa - k0)
         return status
 
     def _fuse(self, H: np.ndarray, e: np.ndarray, R: np.ndarray) -> UpdateStatus:
@@ -180,17 +186,11 @@ class FusionEKF(ThesisEKF):
         return UpdateStatus.ACCEPTED
 
     # -- outputs -------------------------------------------------------------------------------
-    def slip_ratio_rear(self, x6: np.ndarray, frx: float) -> float:
-        """kappa = (omega R - vx) / max(|vx|, vx_min) from the latest wheel speed; without one,
-        the model's Frx / C_kappa. The thesis' footnote-3 ratio (vx/R) / omega is 1/(1+kappa)."""
-        if self.wheel_omega is None:
-            return frx / self._c_kappa
-        vx = float(x6[VX])
-        return (self.wheel_omega * self._radius - vx) / max(abs(vx), self.model.vx_min)
-
     def estimate(self, u: np.ndarray, status: UpdateStatus) -> Estimate:
         x6 = self.x[:NX].copy()
         tyres = self.model.tyre_forces(x6, u)
+        # thesis footnote 3's ratio (vx / R) / omega is 1 / (1 + kappa)
+        kappa = tyres.Frx / self._c_kappa
         bias = None
         if self.imu_enabled:
             bias = (float(self.x[BGZ]), float(self.x[BAX]), float(self.x[BAY]))
@@ -201,7 +201,8 @@ class FusionEKF(ThesisEKF):
             status=status,
             nis=self.last_nis,
             innovation=self.last_innovation,
-            slip_ratio_rear=self.slip_ratio_rear(x6, tyres.Frx),
+            slip_ratio_rear=kappa,
+            slip_ratio_rear_wheel=kappa if self.wheel_kappa is None else self.wheel_kappa,
             imu_bias=bias,
         )
 

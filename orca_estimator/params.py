@@ -167,6 +167,9 @@ class SensorParams:
     )
     wheel_noise_rad_s: float = _f(10.0, 1e-3, 1e4, "wheel speed std per sample [rad/s] "
                                   "(32-count encoder at 100 Hz: about 8)")
+    slip_ratio_smoothing: float = _f(
+        0.3, 0.01, 1.0, "gain of the exponential smoothing of the wheel's slip ratio per sample"
+    )
     gate_chi2: float = _f(0.0, 0.0, 1e9, "per-sample gate on the IMU and wheel NIS; 0 disables")
 
 

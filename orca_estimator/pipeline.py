@@ -99,7 +99,7 @@ class _Applied:
     x: np.ndarray
     P: np.ndarray
     gated_in_a_row: int
-    wheel_omega: float | None
+    wheel_kappa: float | None
 
 
 @dataclass
@@ -252,6 +252,9 @@ class CarEstimator:
         if reinit:
             self._reset_filter()
 
+        if (getattr(self.ekf, "wheel_kappa", None) is not None
+                and tm - self._t_wheel > self.config.wheel_timeout_s):
+            self.ekf.wheel_kappa = None  # the wheel went quiet: the model's slip ratio
         u, stale = self.command_at(tm)
         if stale:
             c.command_timeouts += 1
@@ -379,8 +382,8 @@ class CarEstimator:
         del h[i + 1:]
         ekf.x, ekf.P = anchor.x.copy(), anchor.P.copy()
         ekf.gated_in_a_row = anchor.gated_in_a_row
-        if hasattr(ekf, "wheel_omega"):
-            ekf.wheel_omega = anchor.wheel_omega
+        if hasattr(ekf, "wheel_kappa"):
+            ekf.wheel_kappa = anchor.wheel_kappa
         out = self._advance(anchor.t, t, kind, z)
         self._record(t, kind, z)
         t_prev = t
@@ -414,7 +417,7 @@ class CarEstimator:
             return
         ekf, h = self.ekf, self._history
         h.append(_Applied(t, kind, z, ekf.x.copy(), ekf.P.copy(), ekf.gated_in_a_row,
-                          getattr(ekf, "wheel_omega", None)))
+                          getattr(ekf, "wheel_kappa", None)))
         limit = self._t_head - hist_s
         while len(h) >= 2 and h[1].t <= limit:  # keep one state at or before the limit
             h.pop(0)
@@ -423,14 +426,14 @@ class CarEstimator:
         """The estimate after the measurement at t (kept in the history), not the newest."""
         ekf = self.ekf
         entry = next(e for e in reversed(self._history) if e.t == t)
-        keep = ekf.x, ekf.P, getattr(ekf, "wheel_omega", None)
+        keep = ekf.x, ekf.P, getattr(ekf, "wheel_kappa", None)
         ekf.x, ekf.P = entry.x, entry.P
-        if hasattr(ekf, "wheel_omega"):
-            ekf.wheel_omega = entry.wheel_omega
+        if hasattr(ekf, "wheel_kappa"):
+            ekf.wheel_kappa = entry.wheel_kappa
         est = ekf.estimate(u, status)
         ekf.x, ekf.P = keep[0], keep[1]
-        if hasattr(ekf, "wheel_omega"):
-            ekf.wheel_omega = keep[2]
+        if hasattr(ekf, "wheel_kappa"):
+            ekf.wheel_kappa = keep[2]
         return est
 
     def _reset_filter(self) -> None:

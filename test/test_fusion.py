@@ -1,0 +1,212 @@
+"""Issue 7 without ROS: the IMU and wheel-speed updates against the simulator's truth (Pacejka
+plant, not the filter's model), time order and late data, latency and the horizon."""
+
+import math
+
+import numpy as np
+import pytest
+
+from orca_estimator.ekf import ThesisEKF
+from orca_estimator.estimate import UpdateStatus
+from orca_estimator.evaluation import run_estimator, run_pipeline, score, state_errors
+from orca_estimator.fusion import FusionEKF
+from orca_estimator.pipeline import CarEstimator, PipelineConfig
+from orca_estimator.scenarios import make_scenario
+
+IMU = {"sensors.imu_enabled": True}
+IMU_WHEEL = {"sensors.imu_enabled": True, "sensors.wheel_enabled": True}
+
+
+@pytest.fixture(scope="module")
+def drift_run():
+    return make_scenario("drift", 1, duration_s=8.0).run(1)
+
+
+@pytest.fixture(scope="module")
+def dropout_run():
+    sc = make_scenario("dropouts", 2, duration_s=10.0)
+    return sc.run(2), sc.config.camera.bursts
+
+
+def _rmse(a):
+    return float(np.sqrt(np.mean(np.square(a))))
+
+
+def test_sensors_off_is_the_thesis_ekf(params, drift_run):
+    a = run_estimator(ThesisEKF(params), drift_run)
+    b = run_estimator(FusionEKF(params), drift_run)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.P, b.P)
+    # and through the pipeline (no dropouts in this run): the same numbers as #2's EKF
+    c = run_pipeline(CarEstimator(params), drift_run)
+    np.testing.assert_allclose(c.x, a.x, rtol=0, atol=1e-12)
+
+
+def test_gyro_and_accelerometer_improve_yaw_rate_and_rear_slip(params, drift_run):
+    cam = score(run_pipeline(CarEstimator(params), drift_run), drift_run)
+    imu = score(run_pipeline(CarEstimator(params.replace(**IMU)), drift_run), drift_run)
+    assert imu["rmse_yaw_rate"] < 0.4 * cam["rmse_yaw_rate"]
+    assert imu["rmse_slip_rear_deg"] < 0.85 * cam["rmse_slip_rear_deg"]
+    assert imu["rmse_vx"] < cam["rmse_vx"]
+    assert imu["diverged"] == 0.0 and 1.0 < imu["nees_mean"] < 12.0
+
+
+def test_biases_converge_to_the_simulated_ones(params, drift_run):
+    log = run_pipeline(CarEstimator(params.replace(**IMU)), drift_run)
+    true = drift_run.imu_bias[np.clip(np.searchsorted(drift_run.imu_t, log.t), 0,
+                                      len(drift_run.imu_t) - 1)]
+    err = np.abs(log.extras["imu_bias"] - true)
+    start = np.abs(true[0])  # the filter starts from zero bias
+    late = err[log.t > 6.0].mean(axis=0)
+    assert late[0] < 0.01 and late[0] < 0.5 * start[0]  # gyro [rad/s]
+    assert np.all(late[1:] < 0.06) and np.all(late[1:] < 0.4 * start[1:])  # accel [m/s^2]
+
+
+def test_imu_holds_position_through_a_camera_dropout(params, dropout_run):
+    run, bursts = dropout_run
+    start, dur = bursts[0]
+    cfg = PipelineConfig(camera_timeout_s=2.0)
+    growth = {}
+    for name, p in (("cam", params), ("imu", params.replace(**IMU))):
+        log = run_pipeline(CarEstimator(p, cfg), run)
+        e = state_errors(log, run)
+        pe = np.hypot(e[:, 0], e[:, 2])
+        i0, i1 = np.searchsorted(log.t, [start, start + dur]) - 1
+        growth[name] = pe[i1] - pe[i0]
+    assert growth["imu"] < 0.5 * growth["cam"]
+
+
+def test_wheel_speed_corrects_a_wrong_motor_model_in_a_dropout(params, dropout_run):
+    # the filter's motor gain 30 % low: without the camera only the wheel can tell vx
+    run, bursts = dropout_run
+    start, dur = bursts[0]
+    cfg = PipelineConfig(camera_timeout_s=2.0)
+    wrong = {"motor.cm0_n": 0.7 * params.motor.cm0_n}
+    err = {}
+    for name, over in (("cam", wrong), ("wheel", {**wrong, "sensors.wheel_enabled": True})):
+        log = run_pipeline(CarEstimator(params.replace(**over), cfg), run)
+        inside = (log.t > start + 0.1) & (log.t < start + dur)
+        err[name] = _rmse(state_errors(log, run)[inside, 1])
+    assert err["wheel"] < 0.7 * err["cam"]
+
+
+def test_slip_ratio_follows_the_truth(params, drift_run):
+    log = run_pipeline(CarEstimator(params.replace(**IMU_WHEEL)), drift_run)
+    keep = log.t > 1.0
+    truth = drift_run.Frx[drift_run.truth_index(log.t)] / 1.0  # simulator: kappa = Frx / 1 N
+    model, wheel = log.extras["slip_ratio_rear"][keep].T
+    assert _rmse(model - truth[keep]) < 0.3 * _rmse(truth[keep])
+    assert _rmse(wheel - truth[keep]) < 0.8 * _rmse(truth[keep])
+
+
+@pytest.mark.parametrize("over", [{}, IMU_WHEEL], ids=["camera", "imu+wheel"])
+def test_out_of_order_delivery_gives_the_in_order_result(params, over):
+    run = make_scenario("nominal", 4, duration_s=3.0).run(4)
+    p = params.replace(**over)
+    a, b = CarEstimator(p), CarEstimator(p)
+    run_pipeline(a, run)
+    run_pipeline(b, run, late_max_s=0.03, seed=5)  # every measurement up to 30 ms late
+    assert b.counters.late_inserted > 50
+    assert b.counters.rejected_out_of_order == 0 and b.counters.imu_rejected == 0
+    # once everything has arrived the state is the in-order one (exact with the camera alone;
+    # with the IMU, equal stamps may be applied in either order)
+    tol = 0.0 if not over else 1e-3
+    np.testing.assert_allclose(b.ekf.x, a.ekf.x, rtol=0, atol=tol)
+    assert a._t_head == b._t_head
+
+
+def test_a_late_frame_is_inserted_at_its_time(params):
+    run = make_scenario("nominal", 4, duration_s=2.0).run(4)
+    ref, car = CarEstimator(params), CarEstimator(params)
+    for k in range(len(run.cam_t)):
+        ref.on_command(run.cmd_t[k], *run.cmd_u[k])
+        ref.on_pose(run.cam_t[k], run.cam_z[k])
+    order = list(range(len(run.cam_t)))
+    for k in range(50, len(order) - 3, 7):  # swap neighbours: frame k arrives after k+1, k+2
+        order[k], order[k + 1], order[k + 2] = order[k + 1], order[k + 2], order[k]
+    for k in range(len(run.cam_t)):  # commands first, as they came from the PC's own clock
+        car.on_command(run.cmd_t[k], *run.cmd_u[k])
+    late = [car.on_pose(run.cam_t[k], run.cam_z[k]) for k in order]
+    n_late = sum(r.late for r in late)
+    assert n_late > 10 and car.counters.late_inserted == n_late
+    r = next(r for r in late if r.late)
+    assert r.stamp < car._t_head  # published at its own time
+    np.testing.assert_allclose(car.ekf.x, ref.ekf.x, rtol=0, atol=1e-12)
+
+
+def test_too_late_is_rejected_and_counted(params):
+    run = make_scenario("nominal", 4, duration_s=2.0).run(4)
+    car = CarEstimator(params.replace(**IMU), PipelineConfig(history_s=0.05))
+    run_pipeline(car, run)
+    x = car.ekf.x.copy()
+    t_head = car._t_head
+    ignored = car.counters.sensor_ignored
+    assert car.on_imu(t_head - 0.08, 0.0, 0.0, 0.0) is UpdateStatus.REJECTED_TOO_OLD
+    assert car.on_pose(t_head - 0.075, run.cam_z[-1]).event.value == "rejected_out_of_order"
+    assert car.on_imu(t_head - 0.01, math.nan, 0.0, 0.0) is UpdateStatus.REJECTED_NONFINITE
+    assert car.on_wheel(t_head - 0.01, 100.0) is None  # the wheel is off: ignored
+    np.testing.assert_array_equal(car.ekf.x, x)
+    c = car.counters
+    assert (c.imu_rejected, c.rejected_out_of_order, c.sensor_ignored - ignored) == (2, 1, 1)
+    # no history: every late measurement is refused
+    none = CarEstimator(params.replace(**IMU), PipelineConfig(history_s=0.0))
+    run_pipeline(none, run)
+    assert none.on_imu(none._t_head - 0.001, 0.0, 0.0, 0.0) is UpdateStatus.REJECTED_TOO_OLD
+
+
+def test_sensor_samples_before_the_first_frame_are_ignored(params):
+    car = CarEstimator(params.replace(**IMU_WHEEL))
+    assert car.on_imu(0.0, 0.1, 0.0, 0.0) is None and car.on_wheel(0.0, 10.0) is None
+    assert car.counters.sensor_ignored == 2
+
+
+def test_camera_latency_moves_the_measurement_time(params):
+    run = make_scenario("nominal", 4, duration_s=2.0).run(4)
+    a = CarEstimator(params)
+    b = CarEstimator(params, PipelineConfig(camera_latency_s=0.025))
+    for k in range(len(run.cam_t)):
+        for car in (a, b):
+            car.on_command(run.cmd_t[k], *run.cmd_u[k])
+        ra = a.on_pose(run.cam_t[k], run.cam_z[k])
+        rb = b.on_pose(run.cam_t[k] + 0.025, run.cam_z[k])  # stamped on arrival
+    assert rb.stamp == pytest.approx(ra.stamp)
+    np.testing.assert_allclose(rb.estimate.x, ra.estimate.x, rtol=0, atol=1e-9)
+
+
+def test_publish_now_predicts_to_the_callers_time(params):
+    run = make_scenario("nominal", 4, duration_s=3.0).run(4)
+    cfg = PipelineConfig(publish_time="now")
+    car = CarEstimator(params, cfg)
+    errs_now, errs_meas = [], []
+    for k in range(len(run.cam_t)):
+        car.on_command(run.cmd_t[k], *run.cmd_u[k])
+        now = run.cam_t[k] + 0.03  # the frame reaches the node 30 ms after capture
+        r = car.on_pose(run.cam_t[k], run.cam_z[k], now=now)
+        assert r.stamp == now
+        if k > 100:
+            x_now = run.x[run.truth_index(now)]
+            errs_now.append(math.hypot(r.estimate.x[0] - x_now[0], r.estimate.x[2] - x_now[2]))
+            errs_meas.append(math.hypot(run.cam_z[k, 0] - x_now[0], run.cam_z[k, 1] - x_now[1]))
+    # the measurement is 30 ms (about 5 cm) old by now; the prediction is within millimetres
+    assert np.mean(errs_now) < 0.1 * np.mean(errs_meas) and np.mean(errs_now) < 0.005
+
+
+def test_horizon_shape_stamps_and_accuracy(params, drift_run):
+    car = CarEstimator(params.replace(**IMU))
+    log = run_pipeline(car, drift_run, horizon_steps=10)
+    h = car.horizon(10)
+    ts = params.filter.ts_s
+    assert h.steps == 10 and h.x.shape == (11, 6) and h.slip_angle_rear.shape == (11,)
+    np.testing.assert_allclose(np.diff(h.t), ts, rtol=1e-12)
+    assert h.t[0] == car.last_stamp
+    np.testing.assert_array_equal(h.x[0], car.last_estimate.x)
+    assert h.u == car.command_at(car.last_stamp)[0]
+    assert np.all(np.isfinite(h.x)) and np.all(np.isfinite(h.slip_angle_front))
+    pred = log.extras["horizon_xy"]  # [K, 10, 2]
+    assert pred.shape == (len(log.t), 10, 2)
+    keep = log.t > 1.0
+    err = {}
+    for k in (1, 10):
+        truth = drift_run.x[drift_run.truth_index(log.t + k * ts)][:, [0, 2]]
+        err[k] = _rmse(np.linalg.norm(pred[:, k - 1] - truth, axis=1)[keep])
+    assert err[1] < 0.002 and err[10] < 0.03 and err[1] < err[10]
