@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from orca_estimator import fusion_benchmark as fb
 from orca_estimator import plots
 from orca_estimator.accuracy import (
     aggregate,
@@ -97,6 +98,12 @@ def main() -> None:
             e3 = float(np.mean([e[3.0] for e in errs]))
             open_rows.append((scenario, "on" if degr else "off", e1, e3))
     goal_rows = goals(agg)
+    t_fusion = time.time()
+    fresults, fkept = fb.run_fusion_benchmark(params, args.scenarios, range(args.seeds),
+                                              args.duration)
+    fagg = fb.aggregate(fresults)
+    fgoal_rows = fb.goals(fagg)
+    fusion_s = time.time() - t_fusion
     elapsed = time.time() - t0
     rev = commit()
 
@@ -130,6 +137,30 @@ def main() -> None:
         "|---|---|---:|---:|",
         *[f"| {s} | {d} | {e1:.3f} | {e3:.3f} |" for s, d, e1, e3 in open_rows],
         "",
+        "## IMU, wheel speed, late data and the horizon (issue 7)",
+        "",
+        "The estimator as the node runs it (`CarEstimator`, config/dnano.yaml, camera timeout "
+        "2 s so it coasts through every dropout as the rows above do), fed commands, camera "
+        "frames, IMU samples (200 Hz, with a bias the filter does not know, drifting) and rear "
+        "wheel speeds (32-count encoder, 100 Hz) in arrival order. 'late': every measurement "
+        f"arrives a uniform 0 to {1000 * fb.LATE_MAX_S:.0f} ms after its stamp, which shuffles "
+        "them; the history (0.1 s) inserts each at its time. Scored as the node publishes: at "
+        "each camera frame's arrival, the estimate at that frame's time. The horizon columns are "
+        "the RMSE of the predicted position 1 and 10 steps (10 ms, 100 ms) ahead against the "
+        "truth, last command held. kappa: rear slip ratio RMSE (the model's Frx / C_kappa at the "
+        "estimate; 'wheel': from the encoder, smoothed). "
+        f"These rows took {fusion_s:.0f} s.",
+        "",
+        fb.markdown_table(fagg),
+        "",
+        "Bias error (absolute; accel: norm of x and y) at times into the run, mean over seeds:",
+        "",
+        fb.bias_table(fagg),
+        "",
+        "| goal | measured | met |",
+        "|---|---|---|",
+        *[f"| {g} | {m} | {'yes' if ok else 'no'} |" for g, m, ok in fgoal_rows],
+        "",
     ]
     out.mkdir(parents=True, exist_ok=True)
     (out / "accuracy.md").write_text("\n".join(lines))
@@ -140,10 +171,18 @@ def main() -> None:
         "open_loop": [{"scenario": s, "degradation": d, "err_1s_m": e1, "err_3s_m": e3}
                       for s, d, e1, e3 in open_rows],
         "runs": [r.__dict__ for r in results],
+        "fusion": {"aggregate": fagg, "goals": [{"goal": g, "measured": m, "met": bool(ok)}
+                                                for g, m, ok in fgoal_rows],
+                   "runs": [r.__dict__ for r in fresults]},
     }, indent=1))
     written = []
     if {"nominal", "drift"} <= set(args.scenarios):
         written = figures(kept, out / "img", Track.orca())
+    if fkept is not None:
+        frun, flogs = fkept
+        written.append(plots.save(plots.fig_bias(frun, flogs["EKF + IMU"],
+                                                 "nominal, seed 0: EKF + IMU"),
+                                  out / "img" / "imu_bias.png"))
     print("\n".join(lines))
     print(f"wrote {out / 'accuracy.md'}, {out / 'accuracy.json'}"
           + (f" and {len(written)} figures in {out / 'img'}" if written else ""))

@@ -4,3 +4,5 @@ knows both; everything else in the core sees floats and numpy arrays."""
 # The `tyres` topic (sensor_msgs/JointState): one named entry per quantity, value in
 # `position`, SI units (rad, N). Kept here, free of ROS imports, for the offline tools.
 TYRE_NAMES = ("slip_angle_front", "slip_angle_rear", "Ffy", "Fry", "Frx")
+# The estimator's `tyres` adds the rear slip ratio kappa [-] (model; from the wheel speeds).
+ESTIMATE_TYRE_NAMES = TYRE_NAMES + ("slip_ratio_rear", "slip_ratio_rear_wheel")

@@ -104,6 +104,37 @@ def decode_joint_state(b: bytes) -> tuple[int, list[str], tuple[float, ...]]:
         raise CdrError(str(exc)) from None
 
 
+def decode_joint_state_velocity(b: bytes) -> tuple[int, list[str], tuple[float, ...]]:
+    """sensor_msgs/JointState -> (stamp ns, names, velocities) (wheel_speeds)."""
+    try:
+        sec, nsec, _, pos = _header(b)
+        pos = _align(pos, 4)
+        (n,) = _U32.unpack_from(b, pos)
+        pos += 4
+        if n > 1024:
+            raise CdrError("implausible name count")
+        names = []
+        for _ in range(n):
+            name, pos = _string(b, pos)
+            names.append(name)
+        _, pos = _f64_seq(b, pos)
+        velocity, pos = _f64_seq(b, pos)
+        return sec * 1_000_000_000 + nsec, names, velocity
+    except struct.error as exc:
+        raise CdrError(str(exc)) from None
+
+
+def decode_imu(b: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
+    """sensor_msgs/Imu -> (stamp ns, angular velocity (x, y, z), linear acceleration (x, y, z))."""
+    try:
+        sec, nsec, _, pos = _header(b)
+        pos = _align(pos, 8)
+        v = struct.unpack_from("<28d", b, pos)  # orientation 4, cov 9, gyro 3, cov 9, accel 3
+        return sec * 1_000_000_000 + nsec, v[13:16], v[25:28]
+    except struct.error as exc:
+        raise CdrError(str(exc)) from None
+
+
 class _Buf:
     __slots__ = ("parts", "pos")
 

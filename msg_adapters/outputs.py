@@ -10,7 +10,7 @@ from sensor_msgs.msg import JointState
 
 from orca_estimator.estimate import Estimate
 
-from . import TYRE_NAMES
+from . import ESTIMATE_TYRE_NAMES
 from .geometry import ros_covariances
 
 
@@ -40,7 +40,7 @@ def odometry(est: Estimate, stamp, frame_id: str, child_frame_id: str,
 
 def tyres_message() -> JointState:
     msg = JointState()
-    msg.name = list(TYRE_NAMES)
+    msg.name = list(ESTIMATE_TYRE_NAMES)
     return msg
 
 
@@ -50,7 +50,8 @@ def tyres(est: Estimate, stamp, frame_id: str, msg: JointState | None = None) ->
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.position = [float(t.slip_angle_front), float(t.slip_angle_rear), float(t.Ffy),
-                    float(t.Fry), float(t.Frx)]
+                    float(t.Fry), float(t.Frx), float(est.slip_ratio_rear),
+                    float(est.slip_ratio_rear_wheel)]
     return msg
 
 

@@ -144,3 +144,21 @@ def save(fig: plt.Figure, path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def fig_bias(run: SimRun, log: EstimateLog, title: str = "") -> plt.Figure:
+    """The IMU bias estimates against the simulated biases over a run (issue 7)."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    est = log.extras["imu_bias"]
+    names = ("gyro z [rad/s]", "accel x [m/s^2]", "accel y [m/s^2]")
+    for i, ax in enumerate(axes):
+        ax.plot(run.imu_t, run.imu_bias[:, i], "k", lw=1.5, label="simulated bias")
+        ax.plot(log.t, est[:, i], lw=1.0, label="estimate")
+        ax.set_ylabel(names[i])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best")
+    axes[-1].set_xlabel("t [s]")
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    return fig

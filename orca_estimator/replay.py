@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from msg_adapters import TYRE_NAMES, cdr
+from msg_adapters import ESTIMATE_TYRE_NAMES, TYRE_NAMES, cdr
 from msg_adapters.geometry import ros_covariances, xyzw_from_yaw, yaw_from_xyzw
 
 from .bag import BagError, BagReader, BagWriter
@@ -105,9 +105,9 @@ class _Output:
             pose_cov, (x[1], x[3], 0.0, 0.0, 0.0, x[5]), twist_cov)
         self.bag.write(self.state_topic, data, log_ns, stamp_ns)
         t = est.tyres
-        data = cdr.encode_joint_state(stamp_ns, self.child, TYRE_NAMES,
+        data = cdr.encode_joint_state(stamp_ns, self.child, ESTIMATE_TYRE_NAMES,
                                       (t.slip_angle_front, t.slip_angle_rear, t.Ffy, t.Fry,
-                                       t.Frx))
+                                       t.Frx, est.slip_ratio_rear, est.slip_ratio_rear_wheel))
         self.bag.write(self.tyres_topic, data, log_ns, stamp_ns)
 
 
@@ -120,6 +120,9 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
     check_topics(available, pose_topic, command_topic)
     prefix = topic_prefix(pose_topic)
     truth_state, truth_tyres = f"{prefix}truth/state", f"{prefix}truth/tyres"
+    # the on-car sensors, where the parameters enable them and the bag has them (issue 7)
+    imu_topic = f"{prefix}imu/data_raw" if params.sensors.imu_enabled else None
+    wheel_topic = f"{prefix}wheel_speeds" if params.sensors.wheel_enabled else None
     if keep_tracks is None:
         keep_tracks = truth_state in available
     writer = BagWriter(out) if out is not None else None
@@ -155,9 +158,10 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
                 t = stamp * 1e-9
                 z = np.array((p[0], p[1], yaw_from_xyzw(p[3], p[4], p[5], p[6])))
                 for name, car in cars.items():
-                    res = car.on_pose(t, z)
+                    res = car.on_pose(t, z, now=msg.log_time_ns * 1e-9)
                     if res.estimate is not None:
-                        outputs[name].write(res.estimate, stamp, msg.log_time_ns)
+                        out_ns = stamp if res.stamp == t else int(round(res.stamp * 1e9))
+                        outputs[name].write(res.estimate, out_ns, msg.log_time_ns)
                         if keep_tracks:
                             tr = summary.tracks[name]
                             tf = res.estimate.tyres
@@ -177,6 +181,24 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
                 t = stamp * 1e-9 if stamp else msg.log_time_ns * 1e-9
                 for car in cars.values():
                     car.on_command(t, duty, steer)
+            elif topic == imu_topic:
+                try:
+                    stamp, gyro, accel = cdr.decode_imu(msg.data)
+                except cdr.CdrError:
+                    summary.corrupt += 1
+                    continue
+                for car in cars.values():
+                    car.on_imu(stamp * 1e-9, gyro[2], accel[0], accel[1])
+            elif topic == wheel_topic:
+                try:
+                    stamp, _, velocity = cdr.decode_joint_state_velocity(msg.data)
+                except cdr.CdrError:
+                    summary.corrupt += 1
+                    continue
+                vals = [v for v in velocity if math.isfinite(v)]
+                omega = sum(vals) / len(vals) if vals else math.nan
+                for car in cars.values():
+                    car.on_wheel(stamp * 1e-9, omega)
             elif keep_tracks and topic in (truth_state, truth_tyres):
                 _truth(summary.truth, topic == truth_state, msg.data)
             else:

@@ -74,3 +74,29 @@ def test_malformed_bytes_raise_cdr_error(bad):
         cdr.decode_pose_stamped(bad)
     with pytest.raises(cdr.CdrError):
         cdr.decode_joint_state(bad)
+
+
+@pytest.mark.parametrize("frame", ["", "imu_link", "odd"])
+def test_imu_and_wheel_velocity_decode(rng, frame):
+    from sensor_msgs.msg import Imu
+
+    m = Imu()
+    m.header.stamp.sec, m.header.stamp.nanosec = 7, 123456789
+    m.header.frame_id = frame
+    m.orientation_covariance[0] = -1.0
+    g, a = rng.normal(size=3), rng.normal(size=3)
+    m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(v) for v in g)
+    m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (
+        float(v) for v in a)
+    m.linear_acceleration_covariance = [float(v) for v in rng.normal(size=9)]
+    stamp, gyro, accel = cdr.decode_imu(serialize_message(m))
+    assert stamp == 7 * 10**9 + 123456789
+    np.testing.assert_array_equal(gyro, g)
+    np.testing.assert_array_equal(accel, a)
+    w = JointState()
+    w.header.frame_id = frame
+    w.name = ["rear_left_wheel_joint", "rear_right_wheel_joint"]
+    w.velocity = [101.5, 99.25]
+    assert cdr.decode_joint_state_velocity(serialize_message(w)) == (0, w.name, (101.5, 99.25))
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_imu(serialize_message(m)[:60])

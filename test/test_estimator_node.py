@@ -156,7 +156,7 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path):
         probe.send("", t_end + 0.01, z_end, cmd, quat=zero_q)  # zero quaternion
         probe.send("", t_end + 0.01, z_end, cmd)  # accepted
         probe.send("", t_end + 0.01, z_end, cmd)  # duplicate stamp
-        probe.send("", t_end - 0.05, z_end, cmd)  # older than the last
+        probe.send("", t_end - 0.25, z_end, cmd)  # older than the state history (0.1 s)
         probe.send("", t_end + 0.02, z_end, (t_end + 0.01, 2.0, -1.0))  # out-of-range command
         outlier = np.array(z_end) + [0.03, 0.0, 0.0]
         probe.send("", t_end + 0.03, outlier, (t_end + 0.02, 0.2, 0.0))

@@ -91,7 +91,8 @@ def test_out_of_range_commands_are_clamped_and_counted(params):
     assert car.on_command(0.0, 1.7, -0.9)
     assert car.command_at(0.0) == ((1.0, -0.35), False)
     assert car.on_command(0.01, -0.5, 0.1)
-    assert car.command_at(0.01)[0] == (-0.1, 0.1)
+    assert car.command_at(0.015)[0] == (-0.1, 0.1)
+    assert car.command_at(0.01)[0] == (1.0, -0.35)  # at its own stamp it has not acted yet
     assert not car.on_command(0.02, math.nan, 0.0)
     c = car.counters
     assert (c.commands, c.commands_clamped, c.commands_rejected) == (3, 2, 1)
