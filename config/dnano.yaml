@@ -18,6 +18,11 @@
     time_jump_back_s: 1.0
     nis_reset_threshold: 50.0
     diagnostics_period_s: 1.0
+    history_s: 0.1                # late measurements within this of the newest: inserted, re-run
+    camera_latency_s: 0.0         # stamps are capture times (the rig's camera); else its latency
+    publish_time: measurement     # or now: the state predicted to the node's clock
+    horizon_steps: 10             # horizon/path and horizon/slip_angles: 10 x Ts = 100 ms
+    wheel_joint_names: [rear_left_wheel_joint, rear_right_wheel_joint]
     vehicle:
       mass_kg: 0.041
       inertia_z_kg_m2: 27.8e-6
@@ -69,3 +74,25 @@
       init_std_yaw_rate_rad_s: 2.0
       gate_chi2: 40.0          # NIS of clean frames stays below 26 in every scenario
       gate_max_consecutive: 5
+    sensors:
+      # The on-car sensor PCB through bridge_node (imu/data_raw, wheel_speeds). Off: the thesis'
+      # camera-only EKF exactly. docs/fusion.md has the model; bench/accuracy.py the figures.
+      imu_enabled: false
+      gyro_noise_rad_s: 0.02
+      accel_noise_mps2: 1.0            # white noise 0.3 plus the force model's error
+      accel_disturbance_std_mps2: 0.5
+      accel_disturbance_tau_s: 0.5
+      accel_max_velocity_std_mps: 0.2
+      imu_q_vx_m2_s2: 5.0e-6
+      imu_q_vy_m2_s2: 1.5e-5
+      imu_q_yaw_rad2: 1.0e-6
+      gyro_bias_init_std_rad_s: 0.1
+      accel_bias_init_std_mps2: 0.5
+      gyro_bias_walk_rad_s_sqrt_s: 1.0e-3
+      accel_bias_walk_mps2_sqrt_s: 1.0e-2
+      wheel_enabled: false
+      wheel_radius_m: 0.0105
+      wheel_slip_stiffness_n: 1.0
+      wheel_noise_rad_s: 10.0
+      slip_ratio_smoothing: 0.3
+      gate_chi2: 0.0

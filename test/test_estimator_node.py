@@ -291,3 +291,84 @@ def test_bad_parameters_file_stops_with_a_clear_error(env, tmp_path):
     rc = proc.proc.wait(20)
     assert rc != 0
     assert "vehicle.mass_kg" in proc.output()
+
+
+def test_node_fuses_imu_and_wheel_and_publishes_the_horizon(env, tmp_path):
+    from nav_msgs.msg import Path
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import Float64MultiArray
+
+    from msg_adapters.horizon import SLIP_FIELDS, slip_angles_from_msg
+
+    proc = start_node(env, tmp_path, "imu", "-p", "sensors.imu_enabled:=true",
+                      "-p", "sensors.wheel_enabled:=true")
+    probe = Probe()
+    imu_pub = probe.node.create_publisher(Imu, "imu/data_raw", 100)
+    wheel_pub = probe.node.create_publisher(JointState, "wheel_speeds", 50)
+    paths, slips = [], []
+    probe.node.create_subscription(Path, "horizon/path", paths.append, 100)
+    probe.node.create_subscription(Float64MultiArray, "horizon/slip_angles", slips.append, 100)
+    try:
+        probe.wait_connected()
+        assert spin_until(probe.ex, lambda: imu_pub.get_subscription_count() > 0
+                          and wheel_pub.get_subscription_count() > 0, 5.0)
+        run = make_scenario("drift", 1, duration_s=5.0).run(1)
+        i = w = 0
+        for k in range(len(run.cam_t)):
+            while i < len(run.imu_t) and run.imu_t[i] <= run.cam_t[k]:
+                m = Imu()
+                m.header.stamp = from_sec(run.imu_t[i])
+                m.header.frame_id = "imu_link"
+                m.angular_velocity.z = float(run.imu[i, 0])
+                m.linear_acceleration.x = float(run.imu[i, 1])
+                m.linear_acceleration.y = float(run.imu[i, 2])
+                imu_pub.publish(m)
+                i += 1
+            while w < len(run.wheel_t) and run.wheel_t[w] <= run.cam_t[k]:
+                m = JointState()
+                m.header.stamp = from_sec(run.wheel_t[w])
+                m.name = ["rear_left_wheel_joint", "rear_right_wheel_joint"]
+                m.velocity = [float(run.wheel_omega[w])] * 2
+                wheel_pub.publish(m)
+                w += 1
+            cmd = (run.cmd_t[k - 1], *run.cmd_u[k - 1]) if k > 0 else None
+            probe.send("", run.cam_t[k], run.cam_z[k], cmd)
+            spin_for(probe.ex, 0.0025)
+        assert spin_until(probe.ex, lambda: len(probe.states[""]) >= 490 and len(paths) >= 490,
+                          5.0)
+        _, x, truth = _matched_errors(probe.states[""][100:], run)
+        assert np.sqrt(np.mean((x[:, 5] - truth[:, 5]) ** 2)) < 0.1  # camera alone: about 0.2
+        d = probe.diag()
+        assert int(d["imu_fused"]) >= 0.95 * len(run.imu_t)
+        assert int(d["wheel_fused"]) >= 0.95 * len(run.wheel_t)
+        assert abs(float(d["gyro_bias_z_rad_s"]) - run.imu_bias[-1, 0]) < 0.01
+        names = probe.tyres[""][-1].name
+        assert names[-2:] == ["slip_ratio_rear", "slip_ratio_rear_wheel"]
+
+        by_stamp = {to_sec(m.header.stamp): m for m in probe.states[""]}
+        errs = []
+        for p in paths[100:]:
+            t0 = to_sec(p.header.stamp)
+            assert t0 in by_stamp and len(p.poses) == 11 and p.header.frame_id == "track"
+            ts = np.array([to_sec(q.header.stamp) for q in p.poses])
+            np.testing.assert_allclose(ts - t0, 0.01 * np.arange(11), atol=2e-9)
+            end = run.x[run.truth_index(ts[-1])]
+            errs.append(math.hypot(p.poses[-1].pose.position.x - end[0],
+                                   p.poses[-1].pose.position.y - end[2]))
+        assert np.sqrt(np.mean(np.square(errs))) < 0.03  # 100 ms ahead
+        s = slips[-1]
+        assert [d.size for d in s.layout.dim] == [11, 3] and s.layout.dim[1].label == SLIP_FIELDS
+        rows = slip_angles_from_msg(s)
+        np.testing.assert_allclose(np.diff([r[0] for r in rows]), 0.01, atol=2e-9)
+        last = tyres_from_msg(probe.tyres[""][-1])
+        assert rows[0][2] == pytest.approx(last["slip_angle_rear"], abs=1e-12)
+
+        res = probe.call(SetParameters, "/estimator_node/set_parameters", SetParameters.Request(
+            parameters=[_param("sensors.imu_enabled", False)]))
+        assert not res.results[0].successful and "restart" in res.results[0].reason
+        _, rc = proc.stop(signal.SIGINT)
+        assert rc == 0, proc.output()
+    finally:
+        probe.close()
+        if proc.proc.poll() is None:
+            proc.stop()

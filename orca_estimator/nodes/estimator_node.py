@@ -6,8 +6,12 @@ Per car (topic names relative, so `-r __ns:=/car1` namespaces them; with `cars: 
 car's topics sit under a/ and b/):
   subscribes  camera/pose  geometry_msgs/PoseStamped (or PoseWithCovarianceStamped)
               command      sensor_msgs/JointState ["throttle", "steering"] (or Float64MultiArray)
+              imu/data_raw sensor_msgs/Imu (with sensors.imu_enabled)
+              wheel_speeds sensor_msgs/JointState velocities (with sensors.wheel_enabled)
   publishes   state        nav_msgs/Odometry
-              tyres        sensor_msgs/JointState (slip angles, Ffy, Fry, Frx)
+              tyres        sensor_msgs/JointState (slip angles, Ffy, Fry, Frx, slip ratios)
+              horizon/path         nav_msgs/Path (horizon_steps > 0)
+              horizon/slip_angles  std_msgs/Float64MultiArray (msg_adapters/horizon.py)
   service     reset        std_srvs/Trigger (and ~/reset for every car)
 and /diagnostics (diagnostic_msgs/DiagnosticArray) at about 1 Hz. The node only wires ROS to
 orca_estimator.pipeline.CarEstimator; msg_adapters does every conversion.
@@ -19,7 +23,7 @@ import dataclasses
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -29,13 +33,16 @@ from rcl_interfaces.msg import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from msg_adapters import command as command_adapter
 from msg_adapters import diagnostics, outputs
+from msg_adapters import horizon as horizon_adapter
 from msg_adapters.pose import POSE_TYPES, pose_measurement
-from msg_adapters.time import to_sec
+from msg_adapters.sensors import imu_measurement, wheel_measurement
+from msg_adapters.time import from_sec, to_sec
 from orca_estimator.nodes.runner import run
 from orca_estimator.params import ParameterError, field_specs, from_flat
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
@@ -60,9 +67,22 @@ NODE_PARAMS = {
     "nis_reset_threshold": (50.0, "mean NIS over 100 frames above this: reset (divergence)",
                             (3.0, 1e9), False),
     "diagnostics_period_s": (1.0, "period of /diagnostics [s]", (0.05, 60.0), True),
+    "history_s": (0.1, "late measurements up to this much older than the newest are inserted "
+                  "and the filter re-runs; older: rejected, counted [s]", (0.0, 5.0), False),
+    "camera_latency_s": (0.0, "a pose measured the car this long before its stamp [s]",
+                         (0.0, 1.0), False),
+    "publish_time": ("measurement", "measurement: state at the frame's time; now: predicted "
+                     "to the node's clock", None, False),
+    "horizon_steps": (10, "steps of Ts in horizon/*, last command held; 0: not published",
+                      (0, 1000), True),
+    "wheel_joint_names": (["rear_left_wheel_joint", "rear_right_wheel_joint"],
+                          "wheel_speeds joints averaged into the rear wheel speed", None, True),
 }
 PIPELINE_KEYS = ("camera_timeout_s", "command_timeout_s", "actuation_delay_s",
-                 "time_jump_back_s", "nis_reset_threshold")
+                 "time_jump_back_s", "nis_reset_threshold", "history_s", "camera_latency_s",
+                 "publish_time")
+# switching a sensor adds or drops subscriptions and filter states: only at start
+START_ONLY = ("sensors.imu_enabled", "sensors.wheel_enabled")
 
 
 def _descriptor(description: str, rng, read_only: bool, integer: bool = False):
@@ -95,8 +115,21 @@ class Car:
         )
         self.cmd_sub = node.create_subscription(cmd_cls, f"{prefix}command", self.on_command,
                                                 qos_in)
+        sensors = estimator.params.sensors
+        if sensors.imu_enabled:
+            self.imu_sub = node.create_subscription(Imu, f"{prefix}imu/data_raw", self.on_imu,
+                                                    QoSProfile(depth=200,
+                                                               reliability=node.input_reliability))
+        if sensors.wheel_enabled:
+            self.wheel_sub = node.create_subscription(JointState, f"{prefix}wheel_speeds",
+                                                      self.on_wheel, qos_in)
         self.state_pub = node.create_publisher(Odometry, f"{prefix}state", 10)
         self.tyres_pub = node.create_publisher(JointState, f"{prefix}tyres", 10)
+        self.horizon_steps = node.horizon_steps
+        if self.horizon_steps:
+            self.path_pub = node.create_publisher(Path, f"{prefix}horizon/path", 10)
+            self.slip_pub = node.create_publisher(Float64MultiArray,
+                                                  f"{prefix}horizon/slip_angles", 10)
         if name:
             self.reset_srv = node.create_service(Trigger, f"{prefix}reset", self.on_reset)
         self._odom, self._tyres = Odometry(), outputs.tyres_message()  # refilled per frame
@@ -111,20 +144,31 @@ class Car:
             self.node.get_logger().warn(f"{self.label}: command with NaN/Inf refused",
                                         throttle_duration_sec=1.0)
 
+    def on_imu(self, msg: Imu) -> None:
+        self.estimator.on_imu(*imu_measurement(msg))
+
+    def on_wheel(self, msg: JointState) -> None:
+        self.estimator.on_wheel(*wheel_measurement(msg, self.node.wheel_joint_names))
+
     def on_pose(self, msg) -> None:
         self.poses_in_period += 1
         self.last_pose_wall = time.monotonic()
         t, z = pose_measurement(msg)
-        result = self.estimator.on_pose(t, z)
+        result = self.estimator.on_pose(t, z, now=self.node.now_sec())
         if result.log:
             self._log(result.log_level, f"{self.label}: {result.log}")
         if result.estimate is None:
             return
         frame = self.node.frame_id
         child = self.node.child_frame_id
-        stamp = msg.header.stamp
+        stamp = msg.header.stamp if result.stamp == t else from_sec(result.stamp)
         self.state_pub.publish(outputs.odometry(result.estimate, stamp, frame, child, self._odom))
         self.tyres_pub.publish(outputs.tyres(result.estimate, stamp, child, self._tyres))
+        if self.horizon_steps:
+            h = self.estimator.horizon(self.horizon_steps)
+            if h is not None:
+                self.path_pub.publish(horizon_adapter.path(h, frame))
+                self.slip_pub.publish(horizon_adapter.slip_angles(h))
         if result.event is Event.INITIALISED:
             self.node.get_logger().info(f"{self.label}: initialised at t = {t:.3f} s")
 
@@ -172,6 +216,9 @@ class Car:
             "filter_healthy": est.healthy,
             "camera_age_s": wall_age,
         }
+        if last is not None and last.imu_bias is not None:
+            values.update(gyro_bias_z_rad_s=last.imu_bias[0], accel_bias_x_mps2=last.imu_bias[1],
+                          accel_bias_y_mps2=last.imu_bias[2])
         self.poses_in_period = self.commands_in_period = 0
         return diagnostics.status(f"orca_estimator: {self.label}", self.label, level, message,
                                   c, values)
@@ -181,7 +228,8 @@ class EstimatorNode(Node):
     def __init__(self) -> None:
         super().__init__("estimator_node")
         for key, (default, doc, rng, ro) in NODE_PARAMS.items():
-            self.declare_parameter(key, default, _descriptor(doc, rng, ro))
+            integer = isinstance(default, int) and not isinstance(default, bool)
+            self.declare_parameter(key, default, _descriptor(doc, rng, ro, integer))
         self._specs = field_specs()
         for key, f in self._specs.items():
             integer = isinstance(f.default, int) and not isinstance(f.default, bool)
@@ -209,7 +257,13 @@ class EstimatorNode(Node):
         cars = list(self.get_parameter("cars").value) or [""]
         if len(set(cars)) != len(cars):
             raise SystemExit(f"estimator_node: car names must be unique, got {cars}")
-        config = self._pipeline_config()
+        self.horizon_steps = int(self.get_parameter("horizon_steps").value)
+        self.wheel_joint_names = tuple(n for n in self.get_parameter("wheel_joint_names").value
+                                       if n)
+        try:
+            config = self._pipeline_config()
+        except ValueError as exc:
+            raise SystemExit(f"estimator_node: bad parameters: {exc}") from None
         self.cars = [Car(self, name, CarEstimator(params, config)) for name in cars]
         self.create_service(Trigger, "~/reset", self.on_reset_all)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -246,6 +300,9 @@ class EstimatorNode(Node):
         flat = {k: self.get_parameter(k).value for k in self._specs}
         pipeline: dict = {}
         for p in changes:
+            if p.name in START_ONLY and p.value != self.get_parameter(p.name).value:
+                return SetParametersResult(successful=False,
+                                           reason=f"{p.name} is read at start: restart the node")
             if p.name in self._specs:
                 flat[p.name] = p.value
             elif p.name in PIPELINE_KEYS:
@@ -255,9 +312,9 @@ class EstimatorNode(Node):
             lim = params.limits
             if lim.duty_min >= lim.duty_max:
                 raise ParameterError("limits.duty_min must be below limits.duty_max")
-        except ParameterError as exc:
+            config = self._pipeline_config(pipeline)
+        except (ParameterError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        config = self._pipeline_config(pipeline)
         for car in self.cars:
             car.estimator.update_params(params)
             car.estimator.config = config
