@@ -28,13 +28,13 @@ from msg_adapters.geometry import ros_covariances, xyzw_from_yaw, yaw_from_xyzw
 
 from .bag import BagError, BagReader, BagWriter
 from .baseline import AppendixAFilter
-from .ekf import ThesisEKF
+from .fusion import FusionEKF
 from .params import EstimatorParams, default_params_path, load_params
 from .pipeline import CarEstimator, Counters, PipelineConfig
 
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 COMMAND_TYPES = ("sensor_msgs/msg/JointState",)
-FILTERS = {"ekf": ThesisEKF, "baseline": AppendixAFilter}
+FILTERS = {"ekf": FusionEKF, "baseline": AppendixAFilter}  # FusionEKF: ThesisEKF + sensors
 
 
 @dataclass

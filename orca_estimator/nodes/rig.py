@@ -31,6 +31,8 @@ from pathlib import Path
 # bridge's send tick, 5 to 25 ms after the frame it answers, and the model needs to know when.
 BRIDGE_RATE_HZ = 100.0
 ACTUATION_DELAY_S = 0.002  # pty and firmware, after the send
+SENSORS = {"camera": {}, "imu": {"sensors.imu_enabled": True},
+           "imu+wheel": {"sensors.imu_enabled": True, "sensors.wheel_enabled": True}}
 TOPICS = ["/camera/pose", "/command", "/command_sent", "/state", "/tyres", "/imu/data_raw",
           "/wheel_speeds", "/truth/state", "/truth/tyres", "/diagnostics"]
 
@@ -79,6 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--a-lat", type=float, default=4.0, help="speed profile [m/s^2]")
     ap.add_argument("--k-yaw-rate", type=float, default=None,
                     help="controller's yaw-rate feedback (default: the closed-loop test's)")
+    ap.add_argument("--sensors", choices=tuple(SENSORS), default="imu+wheel",
+                    help="what the estimator fuses: the camera alone, or with the car's IMU "
+                    "(and wheel speed) from the bridge")
     ap.add_argument("--out", default="out/rig")
     ap.add_argument("--timeout", type=float, default=0.0, help="[s]; 0: 40 s per lap + 30")
     args = ap.parse_args(argv)
@@ -114,7 +119,9 @@ def main(argv: list[str] | None = None) -> int:
                                 env, out / "logs")
     procs["estimator_node"] = Proc("estimator_node", [
         "estimator_node", "--ros-args", "--params-file", params, "-r", "command:=command_sent",
-        "-p", f"actuation_delay_s:={ACTUATION_DELAY_S}"], env, out / "logs")
+        "-p", f"actuation_delay_s:={ACTUATION_DELAY_S}",
+        *[a for k, v in SENSORS[args.sensors].items() for a in ("-p", f"{k}:={str(v).lower()}")]],
+        env, out / "logs")
     time.sleep(1.0)  # let the recorder and the estimator discover each other first
     extra = [] if args.k_yaw_rate is None else ["-p", f"k_yaw_rate:={args.k_yaw_rate}"]
     procs["controller"] = Proc("controller", ["controller", "--ros-args", "-p",
@@ -189,7 +196,8 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
     if bag.exists():
         for m in BagReader(bag).messages():
             counts[m.topic] = counts.get(m.topic, 0) + 1
-    s = replay(bag, load_params(default_params_path()), command_topic="/command_sent",
+    params = load_params(default_params_path()).replace(**SENSORS[args.sensors])
+    s = replay(bag, params, command_topic="/command_sent",
                estimators=("ekf", "baseline"), keep_tracks=True,
                config=PipelineConfig(actuation_delay_s=ACTUATION_DELAY_S)
                ) if counts.get("/camera/pose") else None
