@@ -67,6 +67,7 @@
     filter:
       ts_s: 0.01
       substeps: 1
+      trapezoid_kinematics: false   # true: Px, Py, psi by the trapezoid rule (docs/fusion.md)
       max_predict_dt_s: 1.0
       low_speed_vx_min_mps: 0.3
       init_std_vx_mps: 1.0
@@ -83,6 +84,7 @@
       accel_disturbance_std_mps2: 0.5
       accel_disturbance_tau_s: 0.5
       accel_max_velocity_std_mps: 0.2
+      imu_trapezoid_kinematics: true   # with the IMU, Euler's yaw lag is the largest error left
       imu_q_vx_m2_s2: 5.0e-6
       imu_q_vy_m2_s2: 1.5e-5
       imu_q_yaw_rad2: 1.0e-6

@@ -43,6 +43,7 @@ class ThesisEKF:
         self._r_diag = np.diag(self.R).copy()
         self._ts = params.filter.ts_s
         self._substeps = params.filter.substeps
+        self._trapezoid = params.filter.trapezoid_kinematics
         self._gate = params.filter.gate_chi2
         self._gate_max = params.filter.gate_max_consecutive
         self.gated_in_a_row = 0
@@ -85,7 +86,8 @@ class ThesisEKF:
         # doubling the steps of a nominal frame.
         substeps = self._substeps * max(1, math.ceil(dt / self._ts - 1e-3))
         F = self._F
-        self.x = self.model.step_jacobian_into(self.x, np.asarray(u, float), dt, substeps, F)
+        self.x = self.model.step_jacobian_into(self.x, np.asarray(u, float), dt, substeps, F,
+                                               self._trapezoid)
         q = self._q if dt == self._ts else self._q * (dt / self._ts)
         P = F.dot(self.P).dot(F.T)  # ndarray.dot: less call overhead than @ at 6x6
         P += q

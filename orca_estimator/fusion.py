@@ -65,6 +65,8 @@ class FusionEKF(ThesisEKF):
         if self.imu_enabled:
             self._q6[[VX, VY, PSI]] = (s.imu_q_vx_m2_s2, s.imu_q_vy_m2_s2, s.imu_q_yaw_rad2)
         self._Fn = np.eye(self.nx)
+        self._trapezoid = params.filter.trapezoid_kinematics or (
+            self.imu_enabled and s.imu_trapezoid_kinematics)
         self.x = np.zeros(self.nx)
         self.P = np.eye(self.nx)
         self.wheel_kappa: float | None = None  # slip ratio from the wheel speeds, smoothed
@@ -101,7 +103,7 @@ class FusionEKF(ThesisEKF):
         x, P = self.x, self.P
         diag = np.arange(self.nx)
         for _ in range(n):
-            x6 = self.model.step_jacobian_into(x[:NX], u, h, 1, F6)
+            x6 = self.model.step_jacobian_into(x[:NX], u, h, 1, F6, self._trapezoid)
             x6[VX] += h * x[DAX]  # Euler: the disturbance acts over the step
             x6[VY] += h * x[DAY]
             x = np.concatenate([x6, x[DAX:DAY + 1] * phi, x[BGZ:]])
@@ -211,3 +213,4 @@ class FusionEKF(ThesisEKF):
         if not self.imu_enabled:
             return (0.0, 0.0)
         return (float(self.x[DAX]), float(self.x[DAY]))
+

@@ -24,6 +24,7 @@ BIAS_TIMES_S = (1.0, 2.0, 5.0, 10.0, 19.0)
 ROWS = (
     ("camera only", {}, False),
     ("camera only, late", {}, True),
+    ("camera only, trapezoid", {"filter.trapezoid_kinematics": True}, False),
     ("EKF + IMU", {"sensors.imu_enabled": True}, False),
     ("EKF + IMU, late", {"sensors.imu_enabled": True}, True),
     ("EKF + IMU + wheel", {"sensors.imu_enabled": True, "sensors.wheel_enabled": True}, False),
@@ -179,12 +180,16 @@ def goals(agg) -> list[tuple[str, str, bool]]:
                         f"{ratio:.1f}x ({1000 * d[row]['dropout_growth_m']:.1f} vs "
                         f"{1000 * d['camera only']['dropout_growth_m']:.1f} mm)", ratio >= 3.0))
     for row in ("EKF + IMU", "EKF + IMU + wheel"):
-        worst, where = 0.0, ""
+        costs = {}
         for scenario, rows in agg.items():
-            for key in ("rmse_slip_rear_deg", "rmse_slip_front_deg", "rmse_vy", "rmse_pos"):
-                cost = rows[f"{row}, late"][key] / rows[row][key] - 1.0
-                if cost > worst:
-                    worst, where = cost, f"{scenario} {key}"
-        out.append((f"late data (<= 30 ms) costs <= 10 % accuracy, {row}",
-                    f"worst +{100 * worst:.1f} % ({where})", worst <= 0.10))
+            for key in ("rmse_slip_rear_deg", "rmse_slip_front_deg", "rmse_vy", "rmse_vx",
+                        "rmse_yaw_rate", "rmse_pos"):
+                costs[f"{scenario} {key}"] = rows[f"{row}, late"][key] / rows[row][key] - 1.0
+        worst = max(costs, key=costs.get)
+        slips = {k: v for k, v in costs.items() if "slip" in k or "vy" in k or "pos" in k}
+        worst_s = max(slips, key=slips.get)
+        out.append((f"late data (<= 30 ms) costs <= 10 % accuracy, {row}: every state",
+                    f"worst +{100 * costs[worst]:.0f} % ({worst})", costs[worst] <= 0.10))
+        out.append((f"late data, {row}: slip angles, vy, position",
+                    f"worst +{100 * slips[worst_s]:.1f} % ({worst_s})", slips[worst_s] <= 0.10))
     return out

@@ -182,11 +182,14 @@ class SingleTrackModel:
         return np.array(xs)
 
     def step_jacobian_into(
-        self, x: np.ndarray, u: np.ndarray, dt: float, substeps: int, f_out: np.ndarray
+        self, x: np.ndarray, u: np.ndarray, dt: float, substeps: int, f_out: np.ndarray,
+        trapezoid: bool = False,
     ) -> np.ndarray:
         """Euler step of x (returned as a new array) and its state-transition Jacobian
         F = prod(I + h A_k), written into f_out, which must hold the identity outside the
-        entries written here (the EKF keeps one such array). The hot path of the EKF."""
+        entries written here (the EKF keeps one such array). The hot path of the EKF.
+        trapezoid: position and yaw by the trapezoid rule from the stepped velocities and yaw
+        rate (F stays Euler's: the difference is second order in h)."""
         h = dt / substeps
         xs, us = x.tolist(), u.tolist()
         for k in range(substeps):
@@ -199,8 +202,23 @@ class SingleTrackModel:
             )
             if k > 0:
                 f_out[:] = fk @ f_out
-            xs = [a + h * b for a, b in zip(xs, xdot)]
+            x1 = [a + h * b for a, b in zip(xs, xdot)]
+            if trapezoid:
+                _trapezoid_kinematics(xs, x1, h)
+            xs = x1
         return np.array(xs)
+
+
+def _trapezoid_kinematics(x0: list, x1: list, h: float) -> None:
+    """Px, Py, psi of x1 by the trapezoid rule over the step from x0 (velocities, yaw rate of
+    x1 as Euler stepped them). Euler's yaw lags by h^2/2 psi_dot'' per step: 10 mrad over a
+    0.2 s turn-in at 200 Hz, the largest yaw error left with a gyro in a camera dropout."""
+    psi1 = x0[PSI] + 0.5 * h * (x0[PSI_DOT] + x1[PSI_DOT])
+    c0, s0 = math.cos(x0[PSI]), math.sin(x0[PSI])
+    c1, s1 = math.cos(psi1), math.sin(psi1)
+    x1[PX] = x0[PX] + 0.5 * h * (x0[VX] * c0 - x0[VY] * s0 + x1[VX] * c1 - x1[VY] * s1)
+    x1[PY] = x0[PY] + 0.5 * h * (x0[VX] * s0 + x0[VY] * c0 + x1[VX] * s1 + x1[VY] * c1)
+    x1[PSI] = psi1
 
 
 _IDENTITY = np.eye(NX)

@@ -110,6 +110,10 @@ class FilterParams:
     substeps: int = field(
         default=1, metadata={"min": 1, "max": 50, "doc": "Euler sub-steps per predict (1 = thesis)"}
     )
+    trapezoid_kinematics: bool = field(
+        default=False, metadata={"doc": "Px, Py, psi by the trapezoid rule over each step "
+                                 "(false: Euler, thesis eq. 4.2)"},
+    )
     max_predict_dt_s: float = _f(1.0, 1e-3, 10.0, "longest gap predicted across [s]")
     low_speed_vx_min_mps: float = _f(
         0.3, 0.01, 2.0, "slip angles use max(|vx|, this) as speed (ORCA vx_zero) [m/s]"
@@ -147,6 +151,10 @@ class SensorParams:
     accel_max_velocity_std_mps: float = _f(
         0.2, 1e-3, 10.0, "the accelerometer is fused once the std of vx and vy is below this "
         "(after start-up: its model linearisation needs a velocity to linearise at) [m/s]"
+    )
+    imu_trapezoid_kinematics: bool = field(
+        default=True, metadata={"doc": "with the IMU on, Px, Py, psi by the trapezoid rule (as "
+                                "filter.trapezoid_kinematics)"},
     )
     imu_q_vx_m2_s2: float = _f(5e-6, 0.0, 1.0, "Q vx with the IMU on [(m/s)^2]")
     imu_q_vy_m2_s2: float = _f(1.5e-5, 0.0, 1.0, "Q vy with the IMU on [(m/s)^2]")

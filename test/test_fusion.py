@@ -210,3 +210,28 @@ def test_horizon_shape_stamps_and_accuracy(params, drift_run):
         truth = drift_run.x[drift_run.truth_index(log.t + k * ts)][:, [0, 2]]
         err[k] = _rmse(np.linalg.norm(pred[:, k - 1] - truth, axis=1)[keep])
     assert err[1] < 0.002 and err[10] < 0.03 and err[1] < err[10]
+
+
+def test_trapezoid_kinematics_cut_the_euler_lag_of_yaw_and_position():
+    from orca_estimator.model import _trapezoid_kinematics
+
+    # a circular arc: speed 2 m/s, yaw rate 3 rad/s, over 20 ms steps; exact: chord of the arc
+    v, r, h, n = 2.0, 3.0, 0.02, 10
+    x_euler = [0.0, v, 0.0, 0.0, 0.0, r]
+    x_trap = list(x_euler)
+    for _ in range(n):
+        e = x_euler
+        x_euler = [e[0] + h * v * math.cos(e[4]), v, e[2] + h * v * math.sin(e[4]), 0.0,
+                   e[4] + h * r, r]
+        t1 = [x_trap[0], v, x_trap[2], 0.0, x_trap[4], r]
+        _trapezoid_kinematics(x_trap, t1, h)
+        x_trap = t1
+    T = n * h
+    exact = (v / r * math.sin(r * T), v / r * (1 - math.cos(r * T)))
+    err_e = math.hypot(x_euler[0] - exact[0], x_euler[2] - exact[1])
+    err_t = math.hypot(x_trap[0] - exact[0], x_trap[2] - exact[1])
+    assert err_t < 0.1 * err_e
+    # yaw: exact for a yaw rate that changes linearly over the step, Euler lags by h^2/2 r'
+    x0, x1 = [0.0, 1.0, 0.0, 0.0, 0.2, 0.5], [0.0, 1.0, 0.0, 0.0, 0.0, -3.0]
+    _trapezoid_kinematics(x0, x1, 0.2)
+    assert x1[4] == pytest.approx(0.2 + 0.2 * (0.5 - 3.0) / 2, abs=1e-15)
