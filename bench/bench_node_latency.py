@@ -1,7 +1,11 @@
 """End-to-end latency of estimator_node: publishing a camera frame to receiving its `state`,
 at 100 Hz per car, with 1 car and with 8 cars in one node process; and the node's CPU use.
 
-    python bench/bench_node_latency.py [--duration 20] [--cars 1 8]
+    python bench/bench_node_latency.py [--duration 20] [--cars 1 8] [--horizon-steps 10]
+                                       [--imu]
+
+--imu also publishes each car's IMU at 200 Hz (two samples before each frame) and fuses it;
+--horizon-steps sets the node's horizon (config/dnano.yaml: 10; 0 publishes none).
 
 The node runs as its own process (config/dnano.yaml, reliable subscriptions); this script
 publishes every car's poses and commands from a simulated lap at 100 Hz and times each
@@ -40,12 +44,13 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str) -> dict[str, float]:
+def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon_steps: int = 10,
+            imu: bool = False) -> dict[str, float]:
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
+    from sensor_msgs.msg import Imu, JointState
 
     from msg_adapters.command import joint_state_command
     from msg_adapters.pose import quaternion_from_yaw
@@ -58,7 +63,8 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str) -> dict
     node_proc = subprocess.Popen(
         [str(Path(sys.executable).parent / "estimator_node"), "--ros-args", "--params-file",
          str(ROOT / "config/dnano.yaml"), "-p", f"cars:=[{', '.join(cars)}]",
-         "-p", "qos_reliability:=reliable"],
+         "-p", "qos_reliability:=reliable", "-p", f"horizon_steps:={horizon_steps}",
+         "-p", f"sensors.imu_enabled:={str(imu).lower()}"],
         env=env, stdout=log, stderr=subprocess.STDOUT,
     )
     node = rclpy.create_node(f"latency_probe_{n_cars}")
@@ -67,7 +73,7 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str) -> dict
     qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
     sent: dict[tuple[str, float], float] = {}
     lat: list[float] = []
-    pose_pubs, cmd_pubs = {}, {}
+    pose_pubs, cmd_pubs, imu_pubs = {}, {}, {}
 
     def on_state(msg, car):
         t0 = sent.pop((car, to_sec(msg.header.stamp)), None)
@@ -77,6 +83,7 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str) -> dict
     for car in cars:
         pose_pubs[car] = node.create_publisher(PoseStamped, f"{car}/camera/pose", qos)
         cmd_pubs[car] = node.create_publisher(JointState, f"{car}/command", qos)
+        imu_pubs[car] = node.create_publisher(Imu, f"{car}/imu/data_raw", qos)
         node.create_subscription(Odometry, f"{car}/state", lambda m, c=car: on_state(m, c), qos)
     end = time.monotonic() + 20.0
     while time.monotonic() < end and not all(
@@ -84,6 +91,7 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str) -> dict
     ):
         ex.spin_once(timeout_sec=0.05)
     run = make_scenario("nominal", 0, duration_s=duration + 2.0).run(0)
+    imu_i = 0
     warmup = 100  # frames before timing starts (discovery, caches)
     n_frames = min(len(run.cam_t), int(duration * 100) + warmup)
     cpu0 = wall0 = None
@@ -93,7 +101,18 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str) -> dict
             lat.clear()
             sent.clear()
             cpu0, wall0 = _cpu_seconds(node_proc.pid), time.monotonic()
+        samples = []
+        while imu and imu_i < len(run.imu_t) and run.imu_t[imu_i] <= run.cam_t[k]:
+            m = Imu()
+            m.header.stamp = from_sec(run.imu_t[imu_i])
+            m.angular_velocity.z = float(run.imu[imu_i, 0])
+            m.linear_acceleration.x = float(run.imu[imu_i, 1])
+            m.linear_acceleration.y = float(run.imu[imu_i, 2])
+            samples.append(m)
+            imu_i += 1
         for car in cars:
+            for m in samples:
+                imu_pubs[car].publish(m)
             if k:
                 u = run.cmd_u[k - 1]
                 cmd_pubs[car].publish(joint_state_command(from_sec(run.cmd_t[k - 1]), *u))
@@ -125,7 +144,8 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str) -> dict
     log.close()
     expected = (n_frames - warmup) * n_cars
     a = np.array(lat) * 1e3
-    return {"cars": n_cars, "frames": expected, "received": len(a),
+    return {"cars": n_cars, "imu": imu, "horizon": horizon_steps, "frames": expected,
+            "received": len(a),
             "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
             "max_ms": float(a.max()), "cpu_share": (cpu1 - cpu0) / (wall1 - wall0)}
 
@@ -134,6 +154,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=20.0, help="measured seconds per case")
     ap.add_argument("--cars", type=int, nargs="*", default=[1, 8])
+    ap.add_argument("--horizon-steps", type=int, default=10)
+    ap.add_argument("--imu", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         env = _env(tmp)
@@ -141,14 +163,17 @@ def main() -> None:
         import rclpy
 
         rclpy.init()
-        rows = [measure(n, args.duration, env, tmp) for n in args.cars]
+        rows = [measure(n, args.duration, env, tmp, args.horizon_steps, args.imu)
+                for n in args.cars]
         rclpy.shutdown()
     print(f"estimator_node end-to-end latency, 100 Hz per car, {args.duration:g} s per case, "
           f"{os.cpu_count()} cores")
-    print("| cars | frames | received | p50 [ms] | p99 [ms] | max [ms] | node CPU [% of a core] |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print("| cars | IMU | horizon | frames | received | p50 [ms] | p99 [ms] | max [ms] | "
+          "node CPU [% of a core] |")
+    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['cars']} | {r['frames']} | {r['received']} | {r['p50_ms']:.2f} | "
+        print(f"| {r['cars']} | {'200 Hz' if r['imu'] else '-'} | {r['horizon']} | "
+              f"{r['frames']} | {r['received']} | {r['p50_ms']:.2f} | "
               f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {100 * r['cpu_share']:.1f} |")
 
 
