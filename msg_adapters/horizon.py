@@ -22,19 +22,29 @@ SLIP_FIELDS = "t_s,slip_angle_front_rad,slip_angle_rear_rad"
 
 
 def path(h: Horizon, frame_id: str, msg: Path | None = None) -> Path:
+    """Pass the previous `msg` to refill it: its poses are reused when the length matches
+    (building 11 PoseStamped a frame costs more than the prediction itself)."""
     msg = msg or Path()
+    n = len(h.t)
+    if len(msg.poses) != n or msg.header.frame_id != frame_id:
+        poses = []
+        for _ in range(n):
+            p = PoseStamped()
+            p.header.frame_id = frame_id
+            poses.append(p)
+        msg.poses = poses
     msg.header.stamp = from_sec(float(h.t[0]))
     msg.header.frame_id = frame_id
-    poses = []
-    for t, x in zip(h.t.tolist(), h.x.tolist()):
-        p = PoseStamped()
-        p.header.stamp = from_sec(t)
-        p.header.frame_id = frame_id
-        p.pose.position.x, p.pose.position.y = x[0], x[2]
-        _, _, qz, qw = xyzw_from_yaw(x[4])
-        p.pose.orientation.z, p.pose.orientation.w = qz, qw
-        poses.append(p)
-    msg.poses = poses
+    for p, t, x in zip(msg.poses, h.t.tolist(), h.x.tolist()):
+        stamp = p.header.stamp
+        sec = int(t // 1)
+        nsec = int(round((t - sec) * 1e9))
+        if nsec >= 1_000_000_000:
+            sec, nsec = sec + 1, nsec - 1_000_000_000
+        stamp.sec, stamp.nanosec = sec, nsec
+        pos, q = p.pose.position, p.pose.orientation
+        pos.x, pos.y = x[0], x[2]
+        _, _, q.z, q.w = xyzw_from_yaw(x[4])
     return msg
 
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import NX, VX, VY, SingleTrackModel
+from .model import NX, PSI_DOT, VX, VY, SingleTrackModel
 
 
 @dataclass(frozen=True)
@@ -33,19 +33,21 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
     current acceleration error d decays with its correlation time along the horizon."""
     if steps < 0:
         raise ValueError("steps must be >= 0")
-    uu = np.array(u, float)
-    x = np.array(x0[:NX], float)
+    us = [float(u[0]), float(u[1])]
+    x = [float(v) for v in x0[:NX]]
     X = np.empty((steps + 1, NX))
     alpha = np.empty((steps + 1, 2))
     dx, dy = accel_disturbance
     phi = 0.0 if disturbance_tau_s <= 0 else math.exp(-ts / disturbance_tau_s)
+    h = ts / substeps
     for k in range(steps + 1):
         X[k] = x
-        f = model.tyre_forces(x, uu)
-        alpha[k] = (f.slip_angle_front, f.slip_angle_rear)
+        alpha[k] = model._forces(x[VX], x[VY], x[PSI_DOT], us[0], us[1])[:2]
         if k == steps:
             break
-        x = model.step(x, uu, ts, substeps)
+        for _ in range(substeps):
+            xdot, _ = model._eval(x, us, False)
+            x = [a + h * b for a, b in zip(x, xdot)]
         if dx or dy:
             x[VX] += ts * dx
             x[VY] += ts * dy

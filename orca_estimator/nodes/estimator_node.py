@@ -133,6 +133,7 @@ class Car:
         if name:
             self.reset_srv = node.create_service(Trigger, f"{prefix}reset", self.on_reset)
         self._odom, self._tyres = Odometry(), outputs.tyres_message()  # refilled per frame
+        self._path: Path | None = None
         self.poses_in_period = 0
         self.commands_in_period = 0
         self.last_pose_wall: float | None = None
@@ -167,7 +168,8 @@ class Car:
         if self.horizon_steps:
             h = self.estimator.horizon(self.horizon_steps)
             if h is not None:
-                self.path_pub.publish(horizon_adapter.path(h, frame))
+                self._path = horizon_adapter.path(h, frame, self._path)
+                self.path_pub.publish(self._path)
                 self.slip_pub.publish(horizon_adapter.slip_angles(h))
         if result.event is Event.INITIALISED:
             self.node.get_logger().info(f"{self.label}: initialised at t = {t:.3f} s")
