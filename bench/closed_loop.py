@@ -23,6 +23,7 @@ from orca_estimator.baseline import AppendixAFilter
 from orca_estimator.closed_loop import CONTROLLER, fastest_clean, run_lap
 from orca_estimator.ekf import ThesisEKF
 from orca_estimator.params import default_params_path, load_params
+from orca_estimator.pipeline import CarEstimator
 
 
 def main() -> None:
@@ -34,8 +35,9 @@ def main() -> None:
     ap.add_argument("--out", default="docs/closed_loop.md")
     args = ap.parse_args()
     p = load_params(default_params_path())
+    imu = p.replace(**{"sensors.imu_enabled": True})
     estimators = {"Appendix A": lambda: AppendixAFilter(p), "thesis EKF": lambda: ThesisEKF(p),
-                  "ground truth": None}
+                  "EKF + IMU": lambda: CarEstimator(imu), "ground truth": None}
     steps = np.arange(args.a0, args.a1 + 1e-9, args.step)
     results = []
     for name, make in estimators.items():
@@ -70,6 +72,11 @@ def main() -> None:
         lines += ["", f"EKF vs baseline: {gain:.1f} % faster (goal: 10 %); EKF vs ground truth: "
                   f"{gap:+.1f} % (goal: within 5 %). Thesis, on the rig: 8.738 s -> 7.605 s "
                   "(13 %)."]
+        i = best.get("EKF + IMU")
+        if i:
+            lines += ["", f"EKF + IMU (200 Hz, biased; the node's pipeline) vs baseline: "
+                      f"{100 * (1 - i.lap_time_s / b.lap_time_s):.1f} % faster; vs ground "
+                      f"truth: {100 * (i.lap_time_s / g.lap_time_s - 1):+.1f} %."]
     text = "\n".join(lines) + "\n"
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(text)

@@ -43,6 +43,10 @@ def controller_config(a_lat: float) -> DriverConfig:
     return DriverConfig(a_lat_mps2=a_lat, v_max_mps=3.5, traction_share=0.8, **CONTROLLER)
 
 
+IMU_NOISE = np.array([0.02, 0.3, 0.3])  # as the accuracy benchmark's IMU
+IMU_BIAS = (0.02, 0.2, -0.2)  # unknown to the filter
+
+
 def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int = 0,
             track: Track | None = None, laps: int = 2, timeout_s: float = 40.0,
             name: str = "") -> LapResult:
@@ -62,17 +66,28 @@ def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int
     clean, worst, slip_max, spun = True, 0.0, 0.0, False
     hint = None
     n_steps = int(timeout_s / h)
+    pipeline = hasattr(est, "on_imu")  # a CarEstimator: commands, frames and a 200 Hz IMU
     for k in range(n_steps):
         t = k * h
+        if pipeline and k % 5 == 0:
+            xdot, _ = plant.derivatives(x, u)
+            n = rng.standard_normal(3) * IMU_NOISE
+            est.on_imu(t, x[5] + IMU_BIAS[0] + n[0], xdot[1] - x[3] * x[5] + IMU_BIAS[1] + n[1],
+                       xdot[3] + x[1] * x[5] + IMU_BIAS[2] + n[2])
         if k % every == 0:
             if est is None:
                 seen, slip = np.array(x), plant.forces(x, u).slip_angle_rear
             else:
                 z = np.array([x[0], x[2], x[4]]) + rng.standard_normal(3) * std
                 z[2] = wrap(z[2])
-                e = est.step(z, np.array(u), 0.0 if k == 0 else every * h)
+                if pipeline:
+                    e = est.on_pose(t, z).estimate or est.last_estimate
+                else:
+                    e = est.step(z, np.array(u), 0.0 if k == 0 else every * h)
                 seen, slip = e.x, e.tyres.slip_angle_rear
             u = driver.command(t, seen, slip)
+            if pipeline:
+                est.on_command(t, *u)
             progress = driver.s / track.length
             if lap_start is None and progress >= 1.0:
                 lap_start = t
