@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from .ekf import ThesisEKF
+from .ekf import ThesisEKF, _inv_sym3_and_nis
 from .estimate import Estimate, UpdateStatus
 from .model import NX, PSI, PSI_DOT, VX, VY
 from .motor import motor_force
@@ -171,10 +171,14 @@ class FusionEKF(ThesisEKF):
         PHt = P.dot(H.T)
         S = H.dot(PHt) + R
         try:
-            Sinv = np.linalg.inv(S)
+            if len(e) == 3:  # np.linalg.inv costs more than the rest of the update at 3x3
+                S = 0.5 * (S + S.T)
+                Sinv, nis = _inv_sym3_and_nis(S, *e.tolist())
+            else:
+                Sinv = np.linalg.inv(S)
+                nis = float(e.dot(Sinv).dot(e))
         except np.linalg.LinAlgError:
             return UpdateStatus.DIVERGED
-        nis = float(e.dot(Sinv).dot(e))
         self.last_sensor_nis = nis
         if not math.isfinite(nis):
             return UpdateStatus.DIVERGED

@@ -17,6 +17,7 @@ import bisect
 import collections
 import dataclasses
 import enum
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -183,7 +184,11 @@ class CarEstimator:
         u: tuple[float, float] | None = None
         since = -math.inf  # when u started to act
         out, t = [], a
-        for stamp, d, s in self._commands:
+        cmds = self._commands
+        j = len(cmds) - 1  # the newest command acting by a: those before it do not matter
+        while j > 0 and cmds[j][0] + delay > a:
+            j -= 1
+        for stamp, d, s in itertools.islice(cmds, j, None):
             start = stamp + delay
             if start <= a:
                 u, since = (d, s), start
