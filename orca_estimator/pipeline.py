@@ -185,7 +185,7 @@ class CarEstimator:
         since = -math.inf  # when u started to act
         out, t = [], a
         cmds = self._commands
-        j = len(cmds) - 1  # the newest command acting by a: those before it do not matter
+        j = max(len(cmds) - 1, 0)  # the newest command acting by a: older ones do not matter
         while j > 0 and cmds[j][0] + delay > a:
             j -= 1
         for stamp, d, s in itertools.islice(cmds, j, None):

@@ -169,3 +169,13 @@ def test_piecewise_input_reaches_the_filter(params, run):
     ea = a.on_pose(run.cam_t[1], run.cam_z[1]).estimate
     eb = b.on_pose(run.cam_t[1], run.cam_z[1]).estimate
     assert not np.allclose(ea.x, eb.x)
+
+
+def test_input_segments_without_commands_and_from_the_newest_acting(params):
+    car = CarEstimator(params)
+    assert car.input_segments(0.0, 0.01) == [((0.0, 0.0), 0.01)]
+    for k in range(200):  # 2 s of commands; only the last ones matter for a late interval
+        car.on_command(0.01 * k, 0.001 * k, 0.0)
+    segs = car.input_segments(1.955, 1.975)
+    assert [round(dt, 9) for _, dt in segs] == [0.005, 0.01, 0.005]
+    assert [u[0] for u, _ in segs] == pytest.approx([0.195, 0.196, 0.197])
