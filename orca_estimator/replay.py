@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import heapq
 import math
 import sys
 import time
@@ -111,10 +112,39 @@ class _Output:
         self.bag.write(self.tyres_topic, data, log_ns, stamp_ns)
 
 
+def in_stamp_order(messages, topics: set[str], window_ns: int, on_read=None):
+    """The messages of `topics` by header stamp (log time where the stamp is zero or
+    unreadable), each held until the log time is window_ns past it; others as they come."""
+    heap: list = []
+    seq = 0
+    for msg in messages:
+        if on_read is not None:
+            on_read(msg)
+        if window_ns <= 0 or msg.topic not in topics:
+            yield msg
+            continue
+        try:
+            key = cdr.stamp_ns(msg.data) or msg.log_time_ns
+        except cdr.CdrError:
+            key = msg.log_time_ns
+        heapq.heappush(heap, (key, seq, msg))
+        seq += 1
+        limit = msg.log_time_ns - window_ns
+        while heap and heap[0][0] <= limit:
+            yield heapq.heappop(heap)[2]
+    while heap:
+        yield heapq.heappop(heap)[2]
+
+
 def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
            command_topic: str = "/command", out: str | Path | None = None,
            estimators: tuple[str, ...] = ("ekf",), keep_tracks: bool | None = None,
-           progress: bool = False, config: PipelineConfig | None = None) -> ReplaySummary:
+           progress: bool = False, config: PipelineConfig | None = None,
+           reorder_s: float = 1.0) -> ReplaySummary:
+    """Estimate a bag offline. reorder_s > 0: the inputs (poses, commands, IMU, wheel speeds)
+    are fed in header-stamp order within that window of the log time, not in the order the
+    recorder received them: a recorder that fell behind on one topic (seen on the rig: camera
+    frames logged 0.7 s late) would otherwise make the replay drop what the live node fused."""
     reader = BagReader(bag_path)
     available = reader.topics()
     check_topics(available, pose_topic, command_topic)
@@ -139,14 +169,18 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
     t_shown = t_wall
     first_ns = last_ns = None
     n = 0
+    def on_read(msg) -> None:
+        nonlocal n, first_ns, last_ns
+        n += 1
+        if first_ns is None:
+            first_ns = msg.log_time_ns
+        last_ns = msg.log_time_ns
+        if writer is not None:
+            writer.write(msg.topic, msg.data, msg.log_time_ns, msg.publish_time_ns)
+
+    inputs = {pose_topic, command_topic, imu_topic, wheel_topic} - {None}
     try:
-        for msg in reader.messages():
-            n += 1
-            if first_ns is None:
-                first_ns = msg.log_time_ns
-            last_ns = msg.log_time_ns
-            if writer is not None:
-                writer.write(msg.topic, msg.data, msg.log_time_ns, msg.publish_time_ns)
+        for msg in in_stamp_order(reader.messages(), inputs, int(reorder_s * 1e9), on_read):
             topic = msg.topic
             if topic == pose_topic:
                 try:
@@ -364,6 +398,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--actuation-delay", type=float, default=0.0,
                     help="as the node's actuation_delay_s [s]")
+    ap.add_argument("--reorder", type=float, default=1.0,
+                    help="feed inputs in stamp order within this window [s]; 0: as recorded")
     args = ap.parse_args(argv)
     try:
         params = load_params(args.params or default_params_path())
@@ -371,7 +407,8 @@ def main(argv: list[str] | None = None) -> int:
         s = replay(args.bag, params, args.pose_topic, args.command_topic, args.out, names,
                    keep_tracks=True if (args.csv or args.plots) else None,
                    progress=not args.quiet,
-                   config=PipelineConfig(actuation_delay_s=args.actuation_delay))
+                   config=PipelineConfig(actuation_delay_s=args.actuation_delay),
+                   reorder_s=args.reorder)
     except BagError as exc:
         print(f"orca_replay: {exc}", file=sys.stderr)
         return 2

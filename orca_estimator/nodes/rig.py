@@ -122,14 +122,6 @@ def main(argv: list[str] | None = None) -> int:
         "-p", f"actuation_delay_s:={ACTUATION_DELAY_S}",
         *[a for k, v in SENSORS[args.sensors].items() for a in ("-p", f"{k}:={str(v).lower()}")]],
         env, out / "logs")
-    time.sleep(1.0)  # let the recorder and the estimator discover each other first
-    extra = [] if args.k_yaw_rate is None else ["-p", f"k_yaw_rate:={args.k_yaw_rate}"]
-    procs["controller"] = Proc("controller", ["controller", "--ros-args", "-p",
-                                              f"a_lat_mps2:={args.a_lat}", *extra],
-                               env, out / "logs")
-    print(f"orca_rig: 5 processes up on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}; driving "
-          f"{args.laps} laps at a_lat {args.a_lat:g} m/s^2", flush=True)
-
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
@@ -140,6 +132,30 @@ def main(argv: list[str] | None = None) -> int:
     probe = rclpy.create_node("orca_rig")
     ex = make_executor()
     ex.add_node(probe)
+    # The recorder and the estimator must hear the bridge and the camera before the car is
+    # driven: a recorder that discovered command_sent 3.5 s late made its bag replay diverge.
+    wanted = {"/command_sent": {"recorder", "estimator_node"}, "/camera/pose":
+              {"recorder", "estimator_node"}, "/imu/data_raw": {"recorder"},
+              "/wheel_speeds": {"recorder"}}
+    t_wait = time.monotonic()
+    while time.monotonic() - t_wait < 20.0:
+        ex.spin_once(timeout_sec=0.05)
+        have = {t: {i.node_name for i in probe.get_subscriptions_info_by_topic(t)}
+                for t in wanted}
+        pubs = {t: probe.count_publishers(t) for t in wanted}
+        if all(n <= have[t] and pubs[t] for t, n in wanted.items()):
+            break
+    else:
+        print("orca_rig: warning: the recorder or the estimator is not subscribed to every "
+              "input after 20 s; starting anyway", flush=True)
+    time.sleep(0.3)
+    extra = [] if args.k_yaw_rate is None else ["-p", f"k_yaw_rate:={args.k_yaw_rate}"]
+    procs["controller"] = Proc("controller", ["controller", "--ros-args", "-p",
+                                              f"a_lat_mps2:={args.a_lat}", *extra],
+                               env, out / "logs")
+    print(f"orca_rig: 5 processes up on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}; driving "
+          f"{args.laps} laps at a_lat {args.a_lat:g} m/s^2", flush=True)
+
     health: dict[str, dict] = {}
 
     def on_diag(msg: DiagnosticArray) -> None:
