@@ -194,6 +194,20 @@ def encode_joint_state(stamp: int, frame_id: str, names, position, velocity=(),
     return buf.bytes()
 
 
+def encode_imu(stamp: int, frame_id: str, gyro3, accel3, gyro_var: float = 0.0,
+               accel_var: float = 0.0) -> bytes:
+    """sensor_msgs/Imu without orientation (REP-145: orientation_covariance[0] = -1)."""
+    buf = _Buf()
+    buf.header(stamp, frame_id)
+    buf.pad(8)
+    g, a = gyro_var, accel_var
+    values = ((0.0, 0.0, 0.0, 1.0), (-1.0,) + (0.0,) * 8, tuple(gyro3),
+              (g, 0.0, 0.0, 0.0, g, 0.0, 0.0, 0.0, g), tuple(accel3),
+              (a, 0.0, 0.0, 0.0, a, 0.0, 0.0, 0.0, a))
+    buf.raw(struct.pack("<37d", *(v for part in values for v in part)))
+    return buf.bytes()
+
+
 def encode_pose_stamped(stamp: int, frame_id: str, pose7) -> bytes:
     buf = _Buf()
     buf.header(stamp, frame_id)

@@ -3,6 +3,8 @@ simulator's ground truth:
 
   <ns>/camera/pose   geometry_msgs/PoseStamped   camera frames (lost ones absent)
   <ns>/command       sensor_msgs/JointState      the controller's [throttle, steering]
+  <ns>/imu/data_raw  sensor_msgs/Imu             the simulated IMU (gyro z, accel x, y; biased)
+  <ns>/wheel_speeds  sensor_msgs/JointState      rear wheel speed (velocity) [rad/s]
   <ns>/truth/state   nav_msgs/Odometry           true state at each frame time
   <ns>/truth/tyres   sensor_msgs/JointState      true slip angles, Ffy, Fry, Frx
 
@@ -25,6 +27,8 @@ from .simulator import SimRun
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # runs start at a plausible wall-clock epoch
 COMMAND_DELAY_NS = 1_000_000  # the controller answers 1 ms after the frame
+SENSOR_DELAY_NS = 500_000  # IMU and wheel samples reach the PC 0.5 ms after sampling
+WHEEL_JOINTS = ("rear_left_wheel_joint", "rear_right_wheel_joint")
 
 
 def _ns(t: float) -> int:
@@ -37,6 +41,8 @@ def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
     topics = {
         "pose": (f"{ns}/camera/pose", "geometry_msgs/msg/PoseStamped"),
         "command": (f"{ns}/command", "sensor_msgs/msg/JointState"),
+        "imu": (f"{ns}/imu/data_raw", "sensor_msgs/msg/Imu"),
+        "wheel": (f"{ns}/wheel_speeds", "sensor_msgs/msg/JointState"),
         "truth_state": (f"{ns}/truth/state", "nav_msgs/msg/Odometry"),
         "truth_tyres": (f"{ns}/truth/tyres", "sensor_msgs/msg/JointState"),
     }
@@ -45,6 +51,14 @@ def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
         stamp = _ns(t)
         data = cdr.encode_joint_state(stamp, "", ("throttle", "steering"), (u[0], u[1]))
         events.append((stamp + COMMAND_DELAY_NS, 1, topics["command"][0], data, stamp))
+    for t, (g, ax, ay) in zip(run.imu_t, run.imu):
+        stamp = _ns(t)
+        data = cdr.encode_imu(stamp, "imu_link", (0.0, 0.0, g), (ax, ay, 9.81), 4e-4, 0.09)
+        events.append((stamp + SENSOR_DELAY_NS, 4, topics["imu"][0], data, stamp))
+    for t, w in zip(run.wheel_t, run.wheel_omega):
+        stamp = _ns(t)
+        data = cdr.encode_joint_state(stamp, "", WHEEL_JOINTS, (), (w, w))
+        events.append((stamp + SENSOR_DELAY_NS, 5, topics["wheel"][0], data, stamp))
     idx = run.truth_index(run.cam_t)
     for k in range(len(run.cam_t)):
         stamp = _ns(run.cam_t[k])
@@ -69,7 +83,9 @@ def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
     events.sort(key=lambda e: (e[0], e[1]))
     with BagWriter(path, chunk_size=chunk_size) as bag:
         for name, (topic, msgtype) in topics.items():
-            if truth or not name.startswith("truth"):
+            if (truth or not name.startswith("truth")) and (
+                    name not in ("imu", "wheel") or len(run.imu_t if name == "imu"
+                                                         else run.wheel_t)):
                 bag.add_topic(topic, msgtype)
         for log_ns, _, topic, data, stamp in events:
             bag.write(topic, data, log_ns, stamp)

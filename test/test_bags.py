@@ -85,6 +85,7 @@ def test_two_independent_readers_see_every_message_equal(bag_folder):
 def _type_of(topic: str) -> str:
     return {"/camera/pose": "geometry_msgs/msg/PoseStamped",
             "/command": "sensor_msgs/msg/JointState", "/truth/state": "nav_msgs/msg/Odometry",
+            "/imu/data_raw": "sensor_msgs/msg/Imu", "/wheel_speeds": "sensor_msgs/msg/JointState",
             "/truth/tyres": "sensor_msgs/msg/JointState"}[topic]
 
 
@@ -200,19 +201,24 @@ def test_corrupt_messages_are_skipped_and_counted(sim_run, tmp_path, params):
     path = tmp_path / "corrupt.mcap"
     good = write_run(sim_run, tmp_path / "good.mcap", truth=False)
     with BagWriter(path) as w:
-        w.add_topic("/camera/pose", "geometry_msgs/msg/PoseStamped")
-        w.add_topic("/command", "sensor_msgs/msg/JointState")
-        k = 0
+        for topic, msgtype in BagReader(good).topics().items():
+            w.add_topic(topic, msgtype)
+        k = j = 0
         for m in BagReader(good).messages():
             data = m.data
             if m.topic == "/camera/pose":
                 k += 1
                 if k % 50 == 0:
                     data = data[:10]  # cut short
+            elif m.topic == "/imu/data_raw":
+                j += 1
+                if j % 50 == 0:
+                    data = data[:100]
             w.write(m.topic, data, m.log_time_ns, m.publish_time_ns)
-    s = replay(path, params)
-    assert s.corrupt == k // 50 and s.frames == k - k // 50
+    s = replay(path, params.replace(**{"sensors.imu_enabled": True}))
+    assert s.corrupt == k // 50 + j // 50 and s.frames == k - k // 50
     assert s.counters["ekf"].accepted > 0.9 * s.frames
+    assert s.counters["ekf"].imu_fused == j - j // 50
 
 
 def test_bare_file_and_folder_read_alike(sim_run, tmp_path):
@@ -220,3 +226,21 @@ def test_bare_file_and_folder_read_alike(sim_run, tmp_path):
     folder = write_run(sim_run, tmp_path / "folder")
     assert _ours(bare) == _ours(folder)
     shutil.rmtree(folder)
+
+
+def test_replay_fuses_the_bags_imu_and_wheel_speeds(bag_folder, sim_run, params):
+    cam = replay(bag_folder, params, keep_tracks=True)
+    both = params.replace(**{"sensors.imu_enabled": True, "sensors.wheel_enabled": True})
+    fused = replay(bag_folder, both, keep_tracks=True)
+    c = fused.counters["ekf"]
+    assert c.imu_fused >= len(sim_run.imu_t) - 5 and c.wheel_fused >= len(sim_run.wheel_t) - 5
+    assert cam.counters["ekf"].imu_fused == 0
+
+    def yaw_rate_rmse(s):
+        tr = s.tracks["ekf"]
+        t, x = np.array(tr.t), np.array(tr.x)
+        keep = t - t[0] > 1.0
+        truth = sim_run.x[sim_run.truth_index(t - t[0])][:, 5]
+        return float(np.sqrt(np.mean((x[keep, 5] - truth[keep]) ** 2)))
+
+    assert yaw_rate_rmse(fused) < 0.5 * yaw_rate_rmse(cam)

@@ -90,6 +90,10 @@ def test_imu_and_wheel_velocity_decode(rng, frame):
         float(v) for v in a)
     m.linear_acceleration_covariance = [float(v) for v in rng.normal(size=9)]
     stamp, gyro, accel = cdr.decode_imu(serialize_message(m))
+    ours = deserialize_message(cdr.encode_imu(stamp, frame, g, a), Imu)
+    assert ours.header == m.header and ours.orientation_covariance[0] == -1.0
+    assert (ours.angular_velocity, ours.linear_acceleration) == (m.angular_velocity,
+                                                                 m.linear_acceleration)
     assert stamp == 7 * 10**9 + 123456789
     np.testing.assert_array_equal(gyro, g)
     np.testing.assert_array_equal(accel, a)
