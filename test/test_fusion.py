@@ -235,3 +235,17 @@ def test_trapezoid_kinematics_cut_the_euler_lag_of_yaw_and_position():
     x0, x1 = [0.0, 1.0, 0.0, 0.0, 0.2, 0.5], [0.0, 1.0, 0.0, 0.0, 0.0, -3.0]
     _trapezoid_kinematics(x0, x1, 0.2)
     assert x1[4] == pytest.approx(0.2 + 0.2 * (0.5 - 3.0) / 2, abs=1e-15)
+
+
+def test_a_500_hz_imu_and_a_50_hz_wheel_are_fused_at_their_own_rates(params):
+    sc = make_scenario("limit", 2, duration_s=4.0)
+    sc.config.imu.rate_hz = 500.0
+    sc.config.wheel.rate_hz = 50.0
+    run = sc.run(2)
+    car = CarEstimator(params.replace(**IMU_WHEEL))
+    log = run_pipeline(car, run)
+    c = car.counters
+    assert len(run.imu_t) > 1900 and c.imu_fused >= len(run.imu_t) - 3  # all but pre-init
+    assert c.wheel_fused >= len(run.wheel_t) - 2
+    m = score(log, run)
+    assert m["rmse_yaw_rate"] < 0.08 and m["rmse_slip_rear_deg"] < 0.6 and m["diverged"] == 0
