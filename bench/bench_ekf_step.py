@@ -21,6 +21,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from orca_estimator.angles import wrap
 from orca_estimator.ekf import ThesisEKF
+from orca_estimator.fusion import FusionEKF
 from orca_estimator.model import NX, SingleTrackModel
 from orca_estimator.params import default_params_path, load_params
 from orca_estimator.scenarios import make_scenario
@@ -87,6 +88,26 @@ def time_ours(params, z, u) -> np.ndarray:
     return out, ekf.x
 
 
+def time_fusion(params, z, u) -> tuple[np.ndarray, np.ndarray]:
+    """The 11-state FusionEKF (IMU on): per 10 ms, two IMU samples (predict 5 ms, 3-row update)
+    and the camera update. Times one IMU sample and one camera update separately."""
+    ekf = FusionEKF(params.replace(**{"sensors.imu_enabled": True}))
+    ekf.initialize(z[0])
+    ekf.P[1, 1] = ekf.P[3, 3] = 0.01  # as after start-up: the accelerometer is fused
+    imu, cam = np.empty(2 * (len(z) - 1)), np.empty(len(z) - 1)
+    clock = time.perf_counter_ns
+    for k in range(1, len(z)):
+        for i in range(2):
+            t0 = clock()
+            ekf.predict(u[k], 0.005)
+            ekf.update_imu(0.0, 0.0, 0.0, u[k])
+            imu[2 * (k - 1) + i] = clock() - t0
+        t0 = clock()
+        ekf.update(z[k])
+        cam[k - 1] = clock() - t0
+    return imu, cam
+
+
 def time_filterpy(params, z, u, cls=FilterpyModelEKF) -> np.ndarray:
     ref = ThesisEKF(params)
     ekf = cls(ref.model, 0.01, ref._q, ref.R)
@@ -110,7 +131,7 @@ def main() -> None:
     args = ap.parse_args()
     params = load_params(args.params or default_params_path())
     z, u = frames(args.steps + 1)
-    ours, theirs, textbook = [], [], []
+    ours, theirs, textbook, imu, cam = [], [], [], [], []
     for _ in range(args.repeats):  # interleaved, so machine load hits all alike
         t, x_ours = time_ours(params, z, u)
         ours.append(t)
@@ -118,8 +139,12 @@ def main() -> None:
         theirs.append(t)
         t, x_tb = time_filterpy(params, z, u, FilterpyTextbookEKF)
         textbook.append(t)
+        t_imu, t_cam = time_fusion(params, z, u)
+        imu.append(t_imu)
+        cam.append(t_cam)
     diff = max(float(np.max(np.abs(x_ours - x_fp))), float(np.max(np.abs(x_ours - x_tb))))
-    ours, theirs, textbook = (np.concatenate(a) / 1e3 for a in (ours, theirs, textbook))
+    ours, theirs, textbook, imu, cam = (np.concatenate(a) / 1e3
+                                        for a in (ours, theirs, textbook, imu, cam))
     print(f"EKF step (predict + update), {args.steps} steps x {args.repeats} repeats; "
           f"{platform.python_implementation()} {platform.python_version()}, "
           f"{platform.machine()}")
@@ -134,6 +159,11 @@ def main() -> None:
         ratio = np.median(t) / np.median(ours)
         print(f"| {name} | {np.median(t):.1f} | {np.percentile(t, 99):.1f} | {ratio:.2f}x |")
     print(f"largest state difference between the filters at the end: {diff:.2e}")
+    print("FusionEKF, IMU on (11 states), same frames:")
+    print("| step | median [us] | p99 [us] |")
+    print("|---|---:|---:|")
+    for name, t in (("IMU sample: predict 5 ms + update", imu), ("camera update", cam)):
+        print(f"| {name} | {np.median(t):.1f} | {np.percentile(t, 99):.1f} |")
 
 
 if __name__ == "__main__":
