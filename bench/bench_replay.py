@@ -5,6 +5,7 @@ bag. Goal: 20 000 camera frames per second or more.
 
 The input is a simulated run written as a bag (poses and commands at 100 Hz, no truth topics);
 each repeat replays it with the thesis EKF into a new MCAP with the inputs and the estimates.
+The same run with its IMU (200 Hz) and wheel speeds (100 Hz), fused, is the second bag.
 """
 
 from __future__ import annotations
@@ -28,22 +29,27 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     params = load_params(default_params_path())
+    fused = params.replace(**{"sensors.imu_enabled": True, "sensors.wheel_enabled": True})
     with tempfile.TemporaryDirectory() as tmp:
-        bag = Path(tmp) / "input.mcap"
         t0 = time.time()
         run = make_scenario("nominal", 0, duration_s=args.minutes * 60).run(0)
-        write_run(run, bag, truth=False)
+        bags = {"camera only": (Path(tmp) / "camera.mcap", False, params),
+                "IMU + wheel fused": (Path(tmp) / "sensors.mcap", True, fused)}
+        for bag, sensors, _ in bags.values():
+            write_run(run, bag, truth=False, sensors=sensors)
         print(f"input: {args.minutes:g} min simulated, {run.cam_valid.sum()} frames, "
-              f"{bag.stat().st_size / 1e6:.1f} MB (made in {time.time() - t0:.0f} s)")
+              + ", ".join(f"{k} {b.stat().st_size / 1e6:.1f} MB" for k, (b, _, _) in bags.items())
+              + f" (made in {time.time() - t0:.0f} s)")
         rows = []
         for i in range(args.repeats):
-            for mode, out in (("with output bag", Path(tmp) / f"out{i}.mcap"),
-                              ("estimate only", None)):
-                s = replay(bag, params, out=out)
-                rows.append((mode, s.frames, s.wall_s, s.frames_per_s))
-    print("| mode | frames | wall [s] | frames/s |")
+            for kind, (bag, _, p) in bags.items():
+                for mode, out in (("with output bag", Path(tmp) / f"out{i}.mcap"),
+                                  ("estimate only", None)):
+                    s = replay(bag, p, out=out)
+                    rows.append((f"{kind}, {mode}", s.frames, s.wall_s, s.frames_per_s))
+    print("| input, mode | frames | wall [s] | frames/s |")
     print("|---|---:|---:|---:|")
-    for mode in ("with output bag", "estimate only"):
+    for mode in dict.fromkeys(r[0] for r in rows):
         sel = [r for r in rows if r[0] == mode]
         for _, frames, wall, fps in sel:
             print(f"| {mode} | {frames} | {wall:.2f} | {fps:.0f} |")

@@ -17,6 +17,7 @@ class UpdateStatus(enum.Enum):
     REJECTED_NONFINITE = "rejected_nonfinite"  # NaN / Inf in the measurement: state unchanged
     GATED = "gated"  # Mahalanobis gate refused it (outlier)
     INITIALISED = "initialised"  # first frame: state set from the measurement
+    REJECTED_DUPLICATE = "rejected_duplicate"  # a sample with a stamp already fused
     REJECTED_TOO_OLD = "rejected_too_old"  # older than the state history: not inserted
     DIVERGED = "diverged"  # covariance no longer positive definite: the caller must reset
 

@@ -354,6 +354,11 @@ class CarEstimator:
             return None
         if not (math.isfinite(t) and all(math.isfinite(v) for v in z)):
             return UpdateStatus.REJECTED_NONFINITE
+        for e in reversed(self._history):  # the same sample twice (a duplicated message)
+            if e.t < t:
+                break
+            if e.t == t and e.kind == kind:
+                return UpdateStatus.REJECTED_DUPLICATE
         if t < self._t_head:
             if not self._insertable(t):
                 return UpdateStatus.REJECTED_TOO_OLD

@@ -36,7 +36,8 @@ def _ns(t: float) -> int:
 
 
 def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
-              chunk_size: int = 1 << 20) -> Path:
+              chunk_size: int = 1 << 20, sensors: bool = True) -> Path:
+    """sensors False: leave out the IMU and wheel topics (a camera-only rig)."""
     ns = ns.rstrip("/")
     topics = {
         "pose": (f"{ns}/camera/pose", "geometry_msgs/msg/PoseStamped"),
@@ -51,11 +52,12 @@ def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
         stamp = _ns(t)
         data = cdr.encode_joint_state(stamp, "", ("throttle", "steering"), (u[0], u[1]))
         events.append((stamp + COMMAND_DELAY_NS, 1, topics["command"][0], data, stamp))
-    for t, (g, ax, ay) in zip(run.imu_t, run.imu):
+    imu_t, wheel_t = (run.imu_t, run.wheel_t) if sensors else ((), ())
+    for t, (g, ax, ay) in zip(imu_t, run.imu):
         stamp = _ns(t)
         data = cdr.encode_imu(stamp, "imu_link", (0.0, 0.0, g), (ax, ay, 9.81), 4e-4, 0.09)
         events.append((stamp + SENSOR_DELAY_NS, 4, topics["imu"][0], data, stamp))
-    for t, w in zip(run.wheel_t, run.wheel_omega):
+    for t, w in zip(wheel_t, run.wheel_omega):
         stamp = _ns(t)
         data = cdr.encode_joint_state(stamp, "", WHEEL_JOINTS, (), (w, w))
         events.append((stamp + SENSOR_DELAY_NS, 5, topics["wheel"][0], data, stamp))
@@ -84,8 +86,7 @@ def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
     with BagWriter(path, chunk_size=chunk_size) as bag:
         for name, (topic, msgtype) in topics.items():
             if (truth or not name.startswith("truth")) and (
-                    name not in ("imu", "wheel") or len(run.imu_t if name == "imu"
-                                                         else run.wheel_t)):
+                    name not in ("imu", "wheel") or len(imu_t if name == "imu" else wheel_t)):
                 bag.add_topic(topic, msgtype)
         for log_ns, _, topic, data, stamp in events:
             bag.write(topic, data, log_ns, stamp)

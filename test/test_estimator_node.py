@@ -372,3 +372,41 @@ def test_node_fuses_imu_and_wheel_and_publishes_the_horizon(env, tmp_path):
         probe.close()
         if proc.proc.poll() is None:
             proc.stop()
+
+
+def test_node_publishes_the_state_predicted_to_now(env, tmp_path):
+    # frames stamped 30 ms before they are sent (a camera's latency): with publish_time now,
+    # the state is stamped on arrival and predicted to it
+    proc = start_node(env, tmp_path, "now", "-p", "publish_time:=now", "-p", "horizon_steps:=0")
+    probe = Probe()
+    try:
+        probe.wait_connected()
+        run = make_scenario("nominal", 5, duration_s=3.0).run(5)
+        clock = probe.node.get_clock()
+        t_base = to_sec(clock.now().to_msg()) - 0.03
+        sent = {}
+        for k in range(len(run.cam_t)):
+            cmd = (t_base + run.cmd_t[k - 1], *run.cmd_u[k - 1]) if k > 0 else None
+            target = t_base + run.cam_t[k] + 0.03
+            while to_sec(clock.now().to_msg()) < target:
+                spin_for(probe.ex, 0.001)
+            probe.send("", t_base + run.cam_t[k], run.cam_z[k], cmd)
+            sent[k] = to_sec(clock.now().to_msg())
+        assert spin_until(probe.ex, lambda: len(probe.states[""]) >= 290, 5.0)
+        lags, errs = [], []
+        for m in probe.states[""][100:]:
+            t = to_sec(m.header.stamp) - t_base  # the state's time on the run's clock
+            x = state_from_odometry(m)
+            truth = run.x[run.truth_index(t)]
+            errs.append(math.hypot(x[0] - truth[0], x[2] - truth[2]))
+            k = int(round((t - 0.03) / 0.01))  # the frame it answers, sent about t
+            lags.append(t - run.cam_t[min(max(k, 0), len(run.cam_t) - 1)])
+        # stamped at the node's now: 30 ms after capture plus transport, not at capture
+        assert 0.025 < np.median(lags) < 0.06
+        assert np.sqrt(np.mean(np.square(errs))) < 0.005  # the car moved 4 to 7 cm meanwhile
+        _, rc = proc.stop(signal.SIGINT)
+        assert rc == 0, proc.output()
+    finally:
+        probe.close()
+        if proc.proc.poll() is None:
+            proc.stop()

@@ -145,9 +145,11 @@ def test_too_late_is_rejected_and_counted(params):
     assert car.on_pose(t_head - 0.075, run.cam_z[-1]).event.value == "rejected_out_of_order"
     assert car.on_imu(t_head - 0.01, math.nan, 0.0, 0.0) is UpdateStatus.REJECTED_NONFINITE
     assert car.on_wheel(t_head - 0.01, 100.0) is None  # the wheel is off: ignored
+    t_imu = run.imu_t[-1]  # fused already: the same sample again is refused
+    assert car.on_imu(t_imu, *run.imu[-1]) is UpdateStatus.REJECTED_DUPLICATE
     np.testing.assert_array_equal(car.ekf.x, x)
     c = car.counters
-    assert (c.imu_rejected, c.rejected_out_of_order, c.sensor_ignored - ignored) == (2, 1, 1)
+    assert (c.imu_rejected, c.rejected_out_of_order, c.sensor_ignored - ignored) == (3, 1, 1)
     # no history: every late measurement is refused
     none = CarEstimator(params.replace(**IMU), PipelineConfig(history_s=0.0))
     run_pipeline(none, run)
