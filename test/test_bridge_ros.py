@@ -138,12 +138,16 @@ def test_bit_flips_garbage_and_partial_frames_never_pass_as_data(env, tmp_path):
         spin_for(rig.ex, 3.0)
         log = rig.fw_log()
         logged = _logged_imu(log)
+        seqs = []
         for _, m in rig.imu:
             key = (round(m.angular_velocity.z, 3), round(m.linear_acceleration.x, 2),
                    round(m.linear_acceleration.y, 2))
             assert key in logged  # every accepted sample is one the firmware really sent
-        sent = sum(1 for r in log if r["kind"] == "imu")
-        assert len(rig.imu) > 0.8 * sent  # good frames keep flowing
+            seqs.append(logged[key]["seq"])
+        # good frames keep flowing: of what the firmware sent while the bridge was reading
+        # (not before the link and this probe were up), most arrive
+        sent = sum(1 for r in log if r["kind"] == "imu" and min(seqs) <= r["seq"] <= max(seqs))
+        assert len(rig.imu) > 0.8 * sent
         d = rig.last_diag()
         assert int(d["crc_errors"]) > 0 and int(d["framing_errors"]) > 0
     finally:
