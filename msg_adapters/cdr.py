@@ -85,8 +85,7 @@ def _f64_seq(b: bytes, pos: int) -> tuple[tuple[float, ...], int]:
     return struct.unpack_from(f"<{n}d", b, pos), pos + 8 * n
 
 
-def decode_joint_state(b: bytes) -> tuple[int, list[str], tuple[float, ...]]:
-    """sensor_msgs/JointState -> (stamp ns, names, positions)."""
+def _joint_state(b: bytes, velocity: bool) -> tuple[int, list[str], tuple[float, ...]]:
     try:
         sec, nsec, _, pos = _header(b)
         pos = _align(pos, 4)
@@ -98,30 +97,22 @@ def decode_joint_state(b: bytes) -> tuple[int, list[str], tuple[float, ...]]:
         for _ in range(n):
             name, pos = _string(b, pos)
             names.append(name)
-        position, pos = _f64_seq(b, pos)
-        return sec * 1_000_000_000 + nsec, names, position
+        values, pos = _f64_seq(b, pos)
+        if velocity:
+            values, pos = _f64_seq(b, pos)
+        return sec * 1_000_000_000 + nsec, names, values
     except struct.error as exc:
         raise CdrError(str(exc)) from None
+
+
+def decode_joint_state(b: bytes) -> tuple[int, list[str], tuple[float, ...]]:
+    """sensor_msgs/JointState -> (stamp ns, names, positions)."""
+    return _joint_state(b, velocity=False)
 
 
 def decode_joint_state_velocity(b: bytes) -> tuple[int, list[str], tuple[float, ...]]:
     """sensor_msgs/JointState -> (stamp ns, names, velocities) (wheel_speeds)."""
-    try:
-        sec, nsec, _, pos = _header(b)
-        pos = _align(pos, 4)
-        (n,) = _U32.unpack_from(b, pos)
-        pos += 4
-        if n > 1024:
-            raise CdrError("implausible name count")
-        names = []
-        for _ in range(n):
-            name, pos = _string(b, pos)
-            names.append(name)
-        _, pos = _f64_seq(b, pos)
-        velocity, pos = _f64_seq(b, pos)
-        return sec * 1_000_000_000 + nsec, names, velocity
-    except struct.error as exc:
-        raise CdrError(str(exc)) from None
+    return _joint_state(b, velocity=True)
 
 
 def decode_imu(b: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
