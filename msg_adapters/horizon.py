@@ -16,7 +16,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from orca_estimator.horizon import Horizon
 
 from .geometry import xyzw_from_yaw
-from .time import from_sec
+from .time import fill_stamp, from_sec
 
 SLIP_FIELDS = "t_s,slip_angle_front_rad,slip_angle_rear_rad"
 
@@ -36,12 +36,7 @@ def path(h: Horizon, frame_id: str, msg: Path | None = None) -> Path:
     msg.header.stamp = from_sec(float(h.t[0]))
     msg.header.frame_id = frame_id
     for p, t, x in zip(msg.poses, h.t.tolist(), h.x.tolist()):
-        stamp = p.header.stamp
-        sec = int(t // 1)
-        nsec = int(round((t - sec) * 1e9))
-        if nsec >= 1_000_000_000:
-            sec, nsec = sec + 1, nsec - 1_000_000_000
-        stamp.sec, stamp.nanosec = sec, nsec
+        fill_stamp(p.header.stamp, t)
         pos, q = p.pose.position, p.pose.orientation
         pos.x, pos.y = x[0], x[2]
         _, _, q.z, q.w = xyzw_from_yaw(x[4])

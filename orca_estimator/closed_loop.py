@@ -17,7 +17,7 @@ import numpy as np
 
 from .angles import wrap
 from .driver import DriverConfig, TrackDriver
-from .plant import OrcaPlant
+from .plant import OrcaPlant, specific_force
 from .track import Track
 
 CAR_HALF_WIDTH_M = 0.015  # model.json car_w / 2
@@ -72,8 +72,9 @@ def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int
         if pipeline and k % 5 == 0:
             xdot, _ = plant.derivatives(x, u)
             n = rng.standard_normal(3) * IMU_NOISE
-            est.on_imu(t, x[5] + IMU_BIAS[0] + n[0], xdot[1] - x[3] * x[5] + IMU_BIAS[1] + n[1],
-                       xdot[3] + x[1] * x[5] + IMU_BIAS[2] + n[2])
+            ax, ay = specific_force(x, xdot)
+            est.on_imu(t, x[5] + IMU_BIAS[0] + n[0], ax + IMU_BIAS[1] + n[1],
+                       ay + IMU_BIAS[2] + n[2])
         if k % every == 0:
             if est is None:
                 seen, slip = np.array(x), plant.forces(x, u).slip_angle_rear

@@ -43,12 +43,11 @@ class FusionResult:
     metrics: dict[str, float]
 
 
-def extra_metrics(log: EstimateLog, run: SimRun, bursts) -> dict[str, float]:
-    """Horizon error at 1 and 10 steps, slip-ratio error, bias error at BIAS_TIMES_S, and the
+def extra_metrics(log: EstimateLog, run: SimRun, bursts, ts: float = 0.01) -> dict[str, float]:
+    """Horizon error at 1 and 10 steps of ts, slip-ratio error, bias error at BIAS_TIMES_S, and the
     position error growth over the first 0.5 s camera dropout."""
     out: dict[str, float] = {}
     keep = log.t >= 1.0
-    ts = 0.01
     if "horizon_xy" in log.extras:
         pred = log.extras["horizon_xy"]
         for k in (1, HORIZON_STEPS):
@@ -93,7 +92,7 @@ def run_fusion_benchmark(params: EstimatorParams, scenarios: Iterable[str] = SCE
                 log = run_pipeline(car, run, late_max_s=LATE_MAX_S if late else 0.0,
                                    seed=seed, horizon_steps=HORIZON_STEPS)
                 m = score(log, run)
-                m.update(extra_metrics(log, run, sc.config.camera.bursts))
+                m.update(extra_metrics(log, run, sc.config.camera.bursts, params.filter.ts_s))
                 m["late_inserted"] = float(car.counters.late_inserted)
                 m["rejected_too_old"] = float(car.counters.rejected_out_of_order
                                               + car.counters.imu_rejected

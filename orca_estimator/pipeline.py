@@ -380,7 +380,6 @@ class CarEstimator:
         """Fuse a measurement at t: in order, predict to t and update; late, go back to the
         state before t, fuse it there and re-run every later measurement. Returns the update's
         status, NIS and (camera) innovation."""
-        ekf = self.ekf
         if t >= self._t_head:
             out = self._advance(self._t_head, t, kind, z)
             self._t_head = t
@@ -390,10 +389,7 @@ class CarEstimator:
         i = bisect.bisect_right([e.t for e in h], t) - 1
         anchor, redo = h[i], h[i + 1:]
         del h[i + 1:]
-        ekf.x, ekf.P = anchor.x.copy(), anchor.P.copy()
-        ekf.gated_in_a_row = anchor.gated_in_a_row
-        if hasattr(ekf, "wheel_kappa"):
-            ekf.wheel_kappa = anchor.wheel_kappa
+        self._restore(anchor)
         out = self._advance(anchor.t, t, kind, z)
         self._record(t, kind, z)
         t_prev = t
@@ -425,25 +421,31 @@ class CarEstimator:
         hist_s = self.config.history_s
         if hist_s <= 0.0 or not self._ordered:
             return
-        ekf, h = self.ekf, self._history
-        h.append(_Applied(t, kind, z, ekf.x.copy(), ekf.P.copy(), ekf.gated_in_a_row,
-                          getattr(ekf, "wheel_kappa", None)))
+        h = self._history
+        h.append(self._snapshot(t, kind, z))
         limit = self._t_head - hist_s
         while len(h) >= 2 and h[1].t <= limit:  # keep one state at or before the limit
             h.pop(0)
 
+    def _snapshot(self, t: float, kind: str, z: tuple) -> _Applied:
+        ekf = self.ekf
+        return _Applied(t, kind, z, ekf.x.copy(), ekf.P.copy(), ekf.gated_in_a_row,
+                        getattr(ekf, "wheel_kappa", None))
+
+    def _restore(self, e: _Applied) -> None:
+        ekf = self.ekf
+        ekf.x, ekf.P = e.x.copy(), e.P.copy()
+        ekf.gated_in_a_row = e.gated_in_a_row
+        if hasattr(ekf, "wheel_kappa"):
+            ekf.wheel_kappa = e.wheel_kappa
+
     def _estimate_at(self, t: float, u: np.ndarray, status: UpdateStatus) -> Estimate:
         """The estimate after the measurement at t (kept in the history), not the newest."""
-        ekf = self.ekf
         entry = next(e for e in reversed(self._history) if e.t == t)
-        keep = ekf.x, ekf.P, getattr(ekf, "wheel_kappa", None)
-        ekf.x, ekf.P = entry.x, entry.P
-        if hasattr(ekf, "wheel_kappa"):
-            ekf.wheel_kappa = entry.wheel_kappa
-        est = ekf.estimate(u, status)
-        ekf.x, ekf.P = keep[0], keep[1]
-        if hasattr(ekf, "wheel_kappa"):
-            ekf.wheel_kappa = keep[2]
+        keep = self._snapshot(t, "", ())
+        self._restore(entry)
+        est = self.ekf.estimate(u, status)
+        self._restore(keep)
         return est
 
     def _reset_filter(self) -> None:

@@ -17,6 +17,12 @@ from .track import orca_model
 from .tyres import pacejka
 
 
+def specific_force(x, xdot) -> tuple[float, float]:
+    """What an accelerometer at the CoG reads in the car frame, from the state and its
+    derivative: (vx' - vy psi_dot, vy' + vx psi_dot) [m/s^2]."""
+    return xdot[1] - x[3] * x[5], xdot[3] + x[1] * x[5]
+
+
 @dataclass(frozen=True)
 class PlantParams:
     m: float

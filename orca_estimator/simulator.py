@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .angles import wrap
-from .plant import OrcaPlant
+from .plant import OrcaPlant, specific_force
 
 Controller = Callable[[float, np.ndarray], tuple[float, float]]
 
@@ -128,7 +128,7 @@ def simulate(cfg: SimConfig, controller: Controller, seed: int = 0,
         xdot, _ = plant.derivatives(x, u_plant)
         X[k] = x
         U[k] = u_plant
-        A[k] = (xdot[1] - x[3] * x[5], xdot[3] + x[1] * x[5])  # specific force, car frame
+        A[k] = specific_force(x, xdot)
         x = plant.rk4(x, u_plant, h)
 
     run = SimRun(

@@ -28,7 +28,7 @@ import tty
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..plant import OrcaPlant
+from ..plant import OrcaPlant, specific_force
 from .protocol import (
     Command,
     FirmwareStatus,
@@ -248,8 +248,7 @@ class Firmware:
         x = self.x
         if kind == "imu":
             xdot, _ = self.plant.derivatives(x, self.u)
-            ax = xdot[1] - x[3] * x[5]
-            ay = xdot[3] + x[1] * x[5]
+            ax, ay = specific_force(x, xdot)
             n = self.rng.gauss
             s = ImuSample(seq, t_us,
                           (n(0, a.gyro_noise), n(0, a.gyro_noise), x[5] + self.gyro_bias
