@@ -9,18 +9,18 @@ PACKAGE = "orca_estimator"
 # Executable name -> entry point. Each also has a wrapper in scripts/, installed to
 # lib/orca_estimator, because `ros2 run` looks only there (pip puts console scripts in bin/).
 EXECUTABLES = {
-    "orca_demo": "orca_estimator.demo:main",
+    "orca_demo": "orca_estimator.cli.demo:main",
     "estimator_node": "orca_estimator.nodes.estimator_node:main",
     "recorder": "orca_estimator.nodes.recorder:main",
     "orca_play": "orca_estimator.nodes.player:main",
     "bridge_node": "orca_estimator.nodes.bridge_node:main",
-    "firmware_sim": "orca_estimator.bridge.firmware_sim:main",
+    "firmware_sim": "orca_estimator.sim.firmware_sim:main",
     "sim_car": "orca_estimator.nodes.sim_car:main",
     "controller": "orca_estimator.nodes.controller:main",
     "orca_rig": "orca_estimator.nodes.rig:main",
-    "orca_replay": "orca_estimator.replay:main",
-    "orca_identify": "orca_estimator.identify:main",
-    "orca_sim_bag": "orca_estimator.simbag:main",
+    "orca_replay": "orca_estimator.offline.replay:main",
+    "orca_identify": "orca_estimator.offline.identify:main",
+    "orca_sim_bag": "orca_estimator.sim.sim_bag:main",
 }
 
 setup(

@@ -15,9 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from orca_estimator import fusion_benchmark as fb
-from orca_estimator import plots
-from orca_estimator.accuracy import (
+from orca_estimator.core.model import SingleTrackModel
+from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.eval import fusion_benchmark as fb
+from orca_estimator.eval.accuracy import (
     aggregate,
     default_estimators,
     goals,
@@ -26,9 +27,8 @@ from orca_estimator.accuracy import (
     open_loop_errors,
     run_benchmark,
 )
-from orca_estimator.model import SingleTrackModel
-from orca_estimator.params import default_params_path, load_params
-from orca_estimator.scenarios import SCENARIOS
+from orca_estimator.offline import plots
+from orca_estimator.sim.scenarios import SCENARIOS
 from orca_estimator.track import Track
 
 

@@ -19,12 +19,12 @@ import time
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from orca_estimator.angles import wrap
-from orca_estimator.ekf import ThesisEKF
-from orca_estimator.fusion import FusionEKF
-from orca_estimator.model import NX, SingleTrackModel
-from orca_estimator.params import default_params_path, load_params
-from orca_estimator.scenarios import make_scenario
+from orca_estimator.core.angles import wrap
+from orca_estimator.core.model import NX, SingleTrackModel
+from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.filters.fusion_ekf import FusionEKF
+from orca_estimator.filters.thesis_ekf import ThesisEKF
+from orca_estimator.sim.scenarios import make_scenario
 
 H = np.zeros((3, NX))
 H[0, 0] = H[1, 2] = H[2, 4] = 1.0

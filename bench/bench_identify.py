@@ -17,12 +17,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from orca_estimator.accuracy import aggregate, run_benchmark
-from orca_estimator.ekf import ThesisEKF
-from orca_estimator.identify import PARAMETERS, fit, write_params
-from orca_estimator.params import default_params_path, load_params
-from orca_estimator.scenarios import SCENARIOS, make_scenario
-from orca_estimator.simbag import write_run
+from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.eval.accuracy import aggregate, run_benchmark
+from orca_estimator.filters.thesis_ekf import ThesisEKF
+from orca_estimator.offline.identify import PARAMETERS, fit, write_params
+from orca_estimator.sim.scenarios import SCENARIOS, make_scenario
+from orca_estimator.sim.sim_bag import write_run
 
 SEED = 500
 

@@ -56,7 +56,7 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
     from msg_adapters.pose import quaternion_from_yaw
     from msg_adapters.time import from_sec, to_sec
     from orca_estimator.nodes.runner import make_executor
-    from orca_estimator.scenarios import make_scenario
+    from orca_estimator.sim.scenarios import make_scenario
 
     cars = [f"car{i}" for i in range(n_cars)]
     log = open(os.path.join(tmp, f"node_{n_cars}.log"), "w")

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from orca_estimator.params import default_params_path, load_params
-from orca_estimator.replay import replay
-from orca_estimator.scenarios import make_scenario
-from orca_estimator.simbag import write_run
+from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.offline.replay import replay
+from orca_estimator.sim.scenarios import make_scenario
+from orca_estimator.sim.sim_bag import write_run
 
 
 def main() -> None:

@@ -4,7 +4,7 @@ acceleration raised step by step. Prints and writes docs/closed_loop.md.
 
     python bench/closed_loop.py [--from 4] [--to 12] [--step 1] [--seeds 1]
 
-The controller (orca_estimator.closed_loop.controller_config) is the track driver with yaw-rate
+The controller (orca_estimator.eval.closed_loop.controller_config) is the track driver with yaw-rate
 feedback and a rear-slip throttle limiter: it uses the estimator's yaw rate and slip angle, as
 an MPC would. Flying laps (the second lap) on the simulated ORCA car; clean = the car's whole
 width stayed inside the track edges.
@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from orca_estimator.baseline import AppendixAFilter
-from orca_estimator.closed_loop import CONTROLLER, fastest_clean, run_lap
-from orca_estimator.ekf import ThesisEKF
-from orca_estimator.params import default_params_path, load_params
+from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.eval.closed_loop import CONTROLLER, fastest_clean, run_lap
+from orca_estimator.filters.appendix_a import AppendixAFilter
+from orca_estimator.filters.thesis_ekf import ThesisEKF
 from orca_estimator.pipeline import CarEstimator
 
 

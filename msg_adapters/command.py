@@ -8,7 +8,7 @@ import math
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from .time import is_zero, to_sec
+from msg_adapters.time import is_zero, to_sec
 
 COMMAND_TYPES = {"JointState": JointState, "Float64MultiArray": Float64MultiArray}
 THROTTLE, STEERING = "throttle", "steering"

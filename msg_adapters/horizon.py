@@ -13,10 +13,9 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from orca_estimator.horizon import Horizon
-
-from .geometry import xyzw_from_yaw
-from .time import fill_stamp, from_sec
+from msg_adapters.geometry import xyzw_from_yaw
+from msg_adapters.time import fill_stamp, from_sec
+from orca_estimator.filters.horizon import Horizon
 
 SLIP_FIELDS = "t_s,slip_angle_front_rad,slip_angle_rear_rad"
 

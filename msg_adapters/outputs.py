@@ -8,10 +8,9 @@ import numpy as np
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from orca_estimator.estimate import Estimate
-
-from . import ESTIMATE_TYRE_NAMES
-from .geometry import ros_covariances
+from msg_adapters import ESTIMATE_TYRE_NAMES
+from msg_adapters.geometry import ros_covariances
+from orca_estimator.core.estimate import Estimate
 
 
 def odometry(est: Estimate, stamp, frame_id: str, child_frame_id: str,
@@ -62,7 +61,7 @@ def tyres_from_msg(msg: JointState) -> dict[str, float]:
 
 def state_from_odometry(msg: Odometry) -> np.ndarray:
     """[Px, vx, Py, vy, psi, psi_dot] from a `state` message (psi wrapped)."""
-    from .pose import yaw_from_quaternion
+    from msg_adapters.pose import yaw_from_quaternion
 
     p, tw = msg.pose.pose, msg.twist.twist
     return np.array([p.position.x, tw.linear.x, p.position.y, tw.linear.y,

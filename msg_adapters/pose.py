@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion
 
-from .geometry import xyzw_from_yaw, yaw_from_xyzw
-from .time import to_sec
+from msg_adapters.geometry import xyzw_from_yaw, yaw_from_xyzw
+from msg_adapters.time import to_sec
 
 POSE_TYPES = {"PoseStamped": PoseStamped, "PoseWithCovarianceStamped": PoseWithCovarianceStamped}
 

@@ -8,7 +8,7 @@ import math
 
 from sensor_msgs.msg import Imu, JointState
 
-from .time import to_sec
+from msg_adapters.time import to_sec
 
 
 def imu_measurement(msg: Imu) -> tuple[float, float, float, float]:

@@ -24,10 +24,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .estimate import Estimate, UpdateStatus
-from .fusion import FusionEKF
-from .horizon import Horizon, predict_horizon
-from .params import EstimatorParams
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.params import EstimatorParams
+from orca_estimator.filters.fusion_ekf import FusionEKF
+from orca_estimator.filters.horizon import Horizon, predict_horizon
 
 
 @dataclass(frozen=True)

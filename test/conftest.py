@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from orca_estimator.model import SingleTrackModel
-from orca_estimator.params import EstimatorParams, default_params_path, load_params
+from orca_estimator.core.model import SingleTrackModel
+from orca_estimator.core.params import EstimatorParams, default_params_path, load_params
 
 
 @pytest.fixture

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from orca_estimator.angles import wrap
-from orca_estimator.model import SingleTrackModel
+from orca_estimator.core.angles import wrap
+from orca_estimator.core.model import SingleTrackModel
 
 
 def model_trajectory(model: SingleTrackModel, duration_s: float, rng: np.random.Generator,

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from orca_estimator.accuracy import aggregate, markdown_table, open_loop_errors, run_benchmark
-from orca_estimator.baseline import AppendixAFilter
-from orca_estimator.ekf import ThesisEKF
-from orca_estimator.evaluation import run_estimator, score
-from orca_estimator.scenarios import make_scenario
+from orca_estimator.eval.accuracy import aggregate, markdown_table, open_loop_errors, run_benchmark
+from orca_estimator.eval.evaluation import run_estimator, score
+from orca_estimator.filters.appendix_a import AppendixAFilter
+from orca_estimator.filters.thesis_ekf import ThesisEKF
+from orca_estimator.sim.scenarios import make_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

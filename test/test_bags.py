@@ -20,10 +20,10 @@ from rosbags.highlevel import AnyReader
 from orca_estimator.bag import BagError, BagReader, BagWriter
 from orca_estimator.bag.msgdef import full_definition
 from orca_estimator.nodes.recorder import message_class
+from orca_estimator.offline.replay import replay
 from orca_estimator.pipeline import CarEstimator
-from orca_estimator.replay import replay
-from orca_estimator.scenarios import make_scenario
-from orca_estimator.simbag import write_run
+from orca_estimator.sim.scenarios import make_scenario
+from orca_estimator.sim.sim_bag import write_run
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,9 @@ import math
 import numpy as np
 from helpers import model_trajectory, run_filter
 
-from orca_estimator.baseline import AppendixAFilter
-from orca_estimator.ekf import ThesisEKF
-from orca_estimator.estimate import Estimate, UpdateStatus
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.filters.appendix_a import AppendixAFilter
+from orca_estimator.filters.thesis_ekf import ThesisEKF
 
 
 def test_constant_velocity_line_is_estimated(params, rng):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from helpers import model_trajectory, run_filter
 
-from orca_estimator.angles import YawUnwrapper, wrap
-from orca_estimator.ekf import ThesisEKF
-from orca_estimator.estimate import UpdateStatus
+from orca_estimator.core.angles import YawUnwrapper, wrap
+from orca_estimator.core.estimate import UpdateStatus
+from orca_estimator.filters.thesis_ekf import ThesisEKF
 
 
 def test_converges_from_a_wrong_initial_state(params, model, rng):

@@ -27,7 +27,7 @@ from msg_adapters.diagnostics import values_of  # noqa: E402
 from msg_adapters.outputs import state_from_odometry, tyres_from_msg  # noqa: E402
 from msg_adapters.pose import quaternion_from_yaw  # noqa: E402
 from msg_adapters.time import from_sec, to_sec  # noqa: E402
-from orca_estimator.scenarios import make_scenario  # noqa: E402
+from orca_estimator.sim.scenarios import make_scenario  # noqa: E402
 
 pytestmark = pytest.mark.ros
 

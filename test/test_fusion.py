@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from orca_estimator.ekf import ThesisEKF
-from orca_estimator.estimate import UpdateStatus
-from orca_estimator.evaluation import run_estimator, run_pipeline, score, state_errors
-from orca_estimator.fusion import FusionEKF
+from orca_estimator.core.estimate import UpdateStatus
+from orca_estimator.eval.evaluation import run_estimator, run_pipeline, score, state_errors
+from orca_estimator.filters.fusion_ekf import FusionEKF
+from orca_estimator.filters.thesis_ekf import ThesisEKF
 from orca_estimator.pipeline import CarEstimator, PipelineConfig
-from orca_estimator.scenarios import make_scenario
+from orca_estimator.sim.scenarios import make_scenario
 
 IMU = {"sensors.imu_enabled": True}
 IMU_WHEEL = {"sensors.imu_enabled": True, "sensors.wheel_enabled": True}
@@ -215,7 +215,7 @@ def test_horizon_shape_stamps_and_accuracy(params, drift_run):
 
 
 def test_trapezoid_kinematics_cut_the_euler_lag_of_yaw_and_position():
-    from orca_estimator.model import _trapezoid_kinematics
+    from orca_estimator.core.model import _trapezoid_kinematics
 
     # a circular arc: speed 2 m/s, yaw rate 3 rad/s, over 20 ms steps; exact: chord of the arc
     v, r, h, n = 2.0, 3.0, 0.02, 10

@@ -8,12 +8,18 @@ import dataclasses
 import numpy as np
 import pytest
 
-from orca_estimator.identify import PARAMETERS, IdentificationError, fit, report, write_params
-from orca_estimator.params import default_params_path, load_params
-from orca_estimator.plant import FilterModelPlant
-from orca_estimator.replay import replay
-from orca_estimator.scenarios import make_scenario
-from orca_estimator.simbag import write_run
+from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.offline.identify import (
+    PARAMETERS,
+    IdentificationError,
+    fit,
+    report,
+    write_params,
+)
+from orca_estimator.offline.replay import replay
+from orca_estimator.sim.plant import FilterModelPlant
+from orca_estimator.sim.scenarios import make_scenario
+from orca_estimator.sim.sim_bag import write_run
 
 TRUE = {"tyres.cornering_stiffness_front_n_per_rad": 0.58,
         "tyres.cornering_stiffness_rear_n_per_rad": 0.55, "tyres.saturation_force_front_n": 0.17,
@@ -82,8 +88,8 @@ def test_a_too_short_bag_is_a_clear_error(tmp_path, params):
 def test_the_batch_model_is_the_filter_model(params, rng):
     """identify.py evaluates the filter's model over many windows at once; it must agree
     with model.py step for step, in every saturation regime."""
-    from orca_estimator.identify import BatchModel
-    from orca_estimator.model import SingleTrackModel
+    from orca_estimator.core.model import SingleTrackModel
+    from orca_estimator.offline.identify import BatchModel
 
     n = 500
     x = np.c_[rng.uniform(-2, 2, n), rng.uniform(-1, 3.5, n), rng.uniform(-2, 2, n),

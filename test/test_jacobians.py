@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from orca_estimator.model import NX, SingleTrackModel
+from orca_estimator.core.model import NX, SingleTrackModel
 
 
 def _regime(model: SingleTrackModel, x, u) -> tuple[bool, bool, bool]:

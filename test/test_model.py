@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from orca_estimator.model import PSI, PSI_DOT, PX, PY, VX, VY, SingleTrackModel
-from orca_estimator.tyres import friction_ellipse_factor, linear_saturated
+from orca_estimator.core.model import PSI, PSI_DOT, PX, PY, VX, VY, SingleTrackModel
+from orca_estimator.core.tyres import friction_ellipse_factor, linear_saturated
 
 
 def test_straight_line_has_no_lateral_motion(model):

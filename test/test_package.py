@@ -19,8 +19,9 @@ def _executables() -> dict[str, str]:
 
 
 def test_importing_the_core_does_not_import_rclpy():
-    code = ("import sys, orca_estimator, orca_estimator.ekf, orca_estimator.simulator, "
-            "orca_estimator.baseline, orca_estimator.evaluation; "
+    code = ("import sys, orca_estimator, orca_estimator.filters.thesis_ekf, "
+            "orca_estimator.sim.simulator, "
+            "orca_estimator.filters.appendix_a, orca_estimator.eval.evaluation; "
             "print('rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=ROOT, check=True)

@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from orca_estimator.params import (
+from orca_estimator.core.params import (
     EstimatorParams,
     ParameterError,
     default_params_path,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
-from orca_estimator.scenarios import make_scenario
+from orca_estimator.sim.scenarios import make_scenario
 
 
 @pytest.fixture(scope="module")

@@ -22,9 +22,9 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from msg_adapters.outputs import state_from_odometry  # noqa: E402
 from msg_adapters.time import from_sec, to_sec  # noqa: E402
 from orca_estimator.bag import BagReader  # noqa: E402
-from orca_estimator.replay import replay  # noqa: E402
-from orca_estimator.scenarios import make_scenario  # noqa: E402
-from orca_estimator.simbag import write_run  # noqa: E402
+from orca_estimator.offline.replay import replay  # noqa: E402
+from orca_estimator.sim.scenarios import make_scenario  # noqa: E402
+from orca_estimator.sim.sim_bag import write_run  # noqa: E402
 
 pytestmark = pytest.mark.ros
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from orca_estimator.driver import DriverConfig, TrackDriver
-from orca_estimator.plant import OrcaPlant, PlantParams
-from orca_estimator.simulator import CameraConfig, ImuConfig, SimConfig, WheelConfig, simulate
+from orca_estimator.sim.driver import DriverConfig, TrackDriver
+from orca_estimator.sim.plant import OrcaPlant, PlantParams
+from orca_estimator.sim.simulator import CameraConfig, ImuConfig, SimConfig, WheelConfig, simulate
 from orca_estimator.track import Track
 
 
@@ -138,7 +138,7 @@ def test_imu_bias_and_wheel_quantisation():
 
 
 def test_runs_are_reproducible_from_the_seed():
-    from orca_estimator.scenarios import make_scenario
+    from orca_estimator.sim.scenarios import make_scenario
 
     a = make_scenario("dropouts", 7, duration_s=3.0).run(7)
     b = make_scenario("dropouts", 7, duration_s=3.0).run(7)

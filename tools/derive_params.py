@@ -16,7 +16,7 @@ import argparse
 import numpy as np
 from scipy.optimize import least_squares
 
-from orca_estimator.scenarios import make_scenario
+from orca_estimator.sim.scenarios import make_scenario
 from orca_estimator.track import orca_model
 
 V_REF = 1.5  # [m/s] operating point for the motor expansion

@@ -19,15 +19,15 @@ import math
 
 import numpy as np
 
-from orca_estimator.angles import wrap
-from orca_estimator.ekf import ThesisEKF
-from orca_estimator.estimate import Estimate, UpdateStatus
-from orca_estimator.evaluation import run_estimator, score
-from orca_estimator.model import SingleTrackModel, TyreForces
-from orca_estimator.motor import motor_force
-from orca_estimator.params import EstimatorParams, default_params_path, load_params
-from orca_estimator.scenarios import make_scenario
-from orca_estimator.tyres import friction_ellipse_factor, linear_saturated
+from orca_estimator.core.angles import wrap
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.model import SingleTrackModel, TyreForces
+from orca_estimator.core.motor import motor_force
+from orca_estimator.core.params import EstimatorParams, default_params_path, load_params
+from orca_estimator.core.tyres import friction_ellipse_factor, linear_saturated
+from orca_estimator.eval.evaluation import run_estimator, score
+from orca_estimator.filters.thesis_ekf import ThesisEKF
+from orca_estimator.sim.scenarios import make_scenario
 
 
 class SlipDynamicsEKF:

@@ -18,12 +18,12 @@ import itertools
 
 import numpy as np
 
-from orca_estimator.ekf import ThesisEKF
-from orca_estimator.evaluation import run_estimator, score
-from orca_estimator.model import STATE_NAMES, SingleTrackModel
-from orca_estimator.params import EstimatorParams, default_params_path, load_params
-from orca_estimator.scenarios import make_scenario
-from orca_estimator.simulator import SimRun
+from orca_estimator.core.model import STATE_NAMES, SingleTrackModel
+from orca_estimator.core.params import EstimatorParams, default_params_path, load_params
+from orca_estimator.eval.evaluation import run_estimator, score
+from orca_estimator.filters.thesis_ekf import ThesisEKF
+from orca_estimator.sim.scenarios import make_scenario
+from orca_estimator.sim.simulator import SimRun
 
 KEYS = ("q_px_m2", "q_vx_m2_s2", "q_py_m2", "q_vy_m2_s2", "q_yaw_rad2", "q_yaw_rate_rad2_s2")
 SCENARIOS = ("nominal", "limit", "drift", "stop_and_go")

@@ -10,7 +10,7 @@ from pathlib import Path
 import yaml
 from mcap.writer import CompressionType, Writer
 
-from .msgdef import full_definition, normalise
+from orca_estimator.bag.msgdef import full_definition, normalise
 
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                "none": CompressionType.NONE}

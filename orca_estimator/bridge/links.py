@@ -8,7 +8,14 @@ from importlib import resources
 
 import serial
 
-from .protocol import Command, FirmwareStatus, FrameDecoder, ImuSample, WheelSample, encode_command
+from orca_estimator.bridge.protocol import (
+    Command,
+    FirmwareStatus,
+    FrameDecoder,
+    ImuSample,
+    WheelSample,
+    encode_command,
+)
 
 
 class LinkError(OSError):

@@ -1,5 +1,5 @@
 """`controller`: a stand-in for the lab's MPC. It subscribes the estimator's `state` and `tyres`,
-follows the ORCA track with a speed profile (orca_estimator.closed_loop.controller_config: a
+follows the ORCA track with a speed profile (orca_estimator.eval.closed_loop.controller_config: a
 Stanley path follower, speed PI, yaw-rate feedback and a rear-slip throttle limiter) and
 publishes `command` (sensor_msgs/JointState [throttle, steering]) on every state. It prints a
 line per completed lap: "controller: lap N T s".
@@ -16,9 +16,9 @@ from sensor_msgs.msg import JointState
 from msg_adapters.command import joint_state_command
 from msg_adapters.outputs import state_from_odometry, tyres_from_msg
 from msg_adapters.time import to_sec
-from orca_estimator.closed_loop import CONTROLLER, controller_config
-from orca_estimator.driver import TrackDriver
+from orca_estimator.eval.closed_loop import CONTROLLER, controller_config
 from orca_estimator.nodes.runner import run
+from orca_estimator.sim.driver import TrackDriver
 from orca_estimator.track import Track
 
 

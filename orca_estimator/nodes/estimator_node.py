@@ -43,8 +43,8 @@ from msg_adapters import horizon as horizon_adapter
 from msg_adapters.pose import POSE_TYPES, pose_measurement
 from msg_adapters.sensors import imu_measurement, wheel_measurement
 from msg_adapters.time import from_sec, to_sec
+from orca_estimator.core.params import ParameterError, field_specs, from_flat
 from orca_estimator.nodes.runner import run
-from orca_estimator.params import ParameterError, field_specs, from_flat
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
 
 # Node-level parameters: name -> (default, description, (min, max) or None, read_only)

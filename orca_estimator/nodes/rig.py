@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     env["PYTHONUNBUFFERED"] = "1"
     os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR",
                                              "ROS_DOMAIN_ID", "AMENT_PREFIX_PATH")})
-    from orca_estimator.params import default_params_path
+    from orca_estimator.core.params import default_params_path
 
     link = (out / "ttyORCA").resolve()
     bag = (out / "rig.mcap").resolve()
@@ -204,9 +204,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -> int:
     from orca_estimator.bag import BagReader
-    from orca_estimator.params import default_params_path, load_params
+    from orca_estimator.core.params import default_params_path, load_params
+    from orca_estimator.offline.replay import accuracy, plots, recorded_track, replay
     from orca_estimator.pipeline import PipelineConfig
-    from orca_estimator.replay import accuracy, plots, recorded_track, replay
 
     counts: dict[str, int] = {}
     if bag.exists():

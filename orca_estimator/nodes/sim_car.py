@@ -25,8 +25,8 @@ from sensor_msgs.msg import JointState
 from msg_adapters import TYRE_NAMES
 from msg_adapters.pose import quaternion_from_yaw
 from msg_adapters.time import from_sec
-from orca_estimator.bridge.firmware_sim import Firmware, PtyPort, parser
 from orca_estimator.nodes.runner import run
+from orca_estimator.sim.firmware_sim import Firmware, PtyPort, parser
 from orca_estimator.track import Track
 
 

@@ -16,10 +16,10 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import block_diag
 
-from .angles import wrap
-from .estimate import Estimate, UpdateStatus
-from .model import SingleTrackModel
-from .params import EstimatorParams
+from orca_estimator.core.angles import wrap
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.model import SingleTrackModel
+from orca_estimator.core.params import EstimatorParams
 
 
 class AppendixAFilter:

@@ -19,10 +19,10 @@ import math
 
 import numpy as np
 
-from .angles import wrap
-from .estimate import Estimate, UpdateStatus
-from .model import NX, SingleTrackModel
-from .params import EstimatorParams
+from orca_estimator.core.angles import wrap
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.model import NX, SingleTrackModel
+from orca_estimator.core.params import EstimatorParams
 
 CAM = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
 

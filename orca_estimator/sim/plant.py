@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .track import orca_model
-from .tyres import pacejka
+from orca_estimator.core.tyres import pacejka
+from orca_estimator.track import orca_model
 
 
 def specific_force(x, xdot) -> tuple[float, float]:
@@ -118,7 +118,7 @@ class FilterModelPlant:
     true parameters are known exactly, for validating identification."""
 
     def __init__(self, params) -> None:
-        from .model import SingleTrackModel
+        from orca_estimator.core.model import SingleTrackModel
 
         self.model = SingleTrackModel(params)
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import NX, PSI_DOT, VX, VY, SingleTrackModel
+from orca_estimator.core.model import NX, PSI_DOT, VX, VY, SingleTrackModel
 
 
 @dataclass(frozen=True)

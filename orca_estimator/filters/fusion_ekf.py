@@ -27,11 +27,11 @@ import math
 
 import numpy as np
 
-from .ekf import ThesisEKF, _inv_sym3_and_nis
-from .estimate import Estimate, UpdateStatus
-from .model import NX, PSI, PSI_DOT, VX, VY
-from .motor import motor_force
-from .params import EstimatorParams
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.model import NX, PSI, PSI_DOT, VX, VY
+from orca_estimator.core.motor import motor_force
+from orca_estimator.core.params import EstimatorParams
+from orca_estimator.filters.thesis_ekf import ThesisEKF, _inv_sym3_and_nis
 
 IMU_STATES = ("d_ax", "d_ay", "b_gz", "b_ax", "b_ay")
 DAX, DAY, BGZ, BAX, BAY = range(NX, NX + len(IMU_STATES))

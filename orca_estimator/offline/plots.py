@@ -10,9 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .evaluation import EstimateLog
-from .simulator import SimRun
-from .track import Track
+from orca_estimator.eval.evaluation import EstimateLog
+from orca_estimator.sim.simulator import SimRun
+from orca_estimator.track import Track
 
 TRUTH_STYLE = {"color": "k", "lw": 1.2, "label": "truth"}
 STYLES = [

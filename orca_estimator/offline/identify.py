@@ -33,11 +33,16 @@ from scipy.optimize import least_squares
 
 from msg_adapters import cdr
 from msg_adapters.geometry import yaw_from_xyzw
-
-from .bag import BagError, BagReader
-from .params import EstimatorParams, default_params_path, from_flat, load_params, to_flat
-from .pipeline import CarEstimator
-from .replay import check_topics
+from orca_estimator.bag import BagError, BagReader
+from orca_estimator.core.params import (
+    EstimatorParams,
+    default_params_path,
+    from_flat,
+    load_params,
+    to_flat,
+)
+from orca_estimator.offline.replay import check_topics
+from orca_estimator.pipeline import CarEstimator
 
 # name -> (params key, lower bound, upper bound)
 PARAMETERS = {

@@ -13,10 +13,10 @@ import math
 
 import numpy as np
 
-from .angles import wrap
-from .estimate import Estimate, UpdateStatus
-from .model import SingleTrackModel
-from .params import EstimatorParams
+from orca_estimator.core.angles import wrap
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.model import SingleTrackModel
+from orca_estimator.core.params import EstimatorParams
 
 
 class KinematicCVEKF:

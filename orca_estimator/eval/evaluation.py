@@ -10,9 +10,9 @@ from typing import Protocol
 import numpy as np
 from scipy.stats import chi2
 
-from .estimate import Estimate, UpdateStatus
-from .pipeline import CarEstimator
-from .simulator import SimRun
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.pipeline import CarEstimator
+from orca_estimator.sim.simulator import SimRun
 
 
 class Estimator(Protocol):

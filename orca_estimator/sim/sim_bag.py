@@ -20,10 +20,9 @@ import numpy as np
 
 from msg_adapters import TYRE_NAMES, cdr
 from msg_adapters.geometry import xyzw_from_yaw
-
-from .bag import BagWriter
-from .scenarios import EXTRA, SCENARIOS, make_scenario
-from .simulator import SimRun
+from orca_estimator.bag import BagWriter
+from orca_estimator.sim.scenarios import EXTRA, SCENARIOS, make_scenario
+from orca_estimator.sim.simulator import SimRun
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # runs start at a plausible wall-clock epoch
 COMMAND_DELAY_NS = 1_000_000  # the controller answers 1 ms after the frame

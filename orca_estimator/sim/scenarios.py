@@ -7,9 +7,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .driver import DriverConfig, TrackDriver
-from .simulator import CameraConfig, ImuConfig, SimConfig, SimRun, WheelConfig, simulate
-from .track import Track
+from orca_estimator.sim.driver import DriverConfig, TrackDriver
+from orca_estimator.sim.simulator import (
+    CameraConfig,
+    ImuConfig,
+    SimConfig,
+    SimRun,
+    WheelConfig,
+    simulate,
+)
+from orca_estimator.track import Track
 
 SCENARIOS = ("nominal", "limit", "drift", "stop_and_go", "dropouts")
 EXTRA = ("identification",)  # not in the accuracy benchmark

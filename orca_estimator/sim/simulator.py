@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .angles import wrap
-from .plant import OrcaPlant, specific_force
+from orca_estimator.core.angles import wrap
+from orca_estimator.sim.plant import OrcaPlant, specific_force
 
 Controller = Callable[[float, np.ndarray], tuple[float, float]]
 

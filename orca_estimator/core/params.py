@@ -293,7 +293,7 @@ def default_params_path(name: str = "dnano.yaml") -> Path:
     import os
     import sys
 
-    source = Path(__file__).resolve().parents[1]
+    source = Path(__file__).resolve().parents[2]
     if (source / "package.xml").is_file() and (source / "config" / name).is_file():
         return source / "config" / name
     prefixes = [sys.prefix, *os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)]

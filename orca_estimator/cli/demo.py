@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .baseline import AppendixAFilter
-from .ekf import ThesisEKF
-from .evaluation import run_estimator, score
-from .params import default_params_path, load_params
-from .plots import overview
-from .scenarios import SCENARIOS, make_scenario
+from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.eval.evaluation import run_estimator, score
+from orca_estimator.filters.appendix_a import AppendixAFilter
+from orca_estimator.filters.thesis_ekf import ThesisEKF
+from orca_estimator.offline.plots import overview
+from orca_estimator.sim.scenarios import SCENARIOS, make_scenario
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .angles import wrap
-from .model import TyreForces
+from orca_estimator.core.angles import wrap
+from orca_estimator.core.model import TyreForces
 
 
 class UpdateStatus(enum.Enum):

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .angles import wrap
-from .driver import DriverConfig, TrackDriver
-from .plant import OrcaPlant, specific_force
-from .track import Track
+from orca_estimator.core.angles import wrap
+from orca_estimator.sim.driver import DriverConfig, TrackDriver
+from orca_estimator.sim.plant import OrcaPlant, specific_force
+from orca_estimator.track import Track
 
 CAR_HALF_WIDTH_M = 0.015  # model.json car_w / 2
 

@@ -11,11 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .evaluation import EstimateLog, run_pipeline, score, state_errors
-from .params import EstimatorParams
-from .pipeline import CarEstimator, PipelineConfig
-from .scenarios import SCENARIOS, make_scenario
-from .simulator import SimRun
+from orca_estimator.core.params import EstimatorParams
+from orca_estimator.eval.evaluation import EstimateLog, run_pipeline, score, state_errors
+from orca_estimator.pipeline import CarEstimator, PipelineConfig
+from orca_estimator.sim.scenarios import SCENARIOS, make_scenario
+from orca_estimator.sim.simulator import SimRun
 
 LATE_MAX_S = 0.03
 HORIZON_STEPS = 10

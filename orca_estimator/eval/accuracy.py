@@ -9,14 +9,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .baseline import AppendixAFilter
-from .cv_ekf import KinematicCVEKF
-from .ekf import ThesisEKF
-from .evaluation import METRICS, EstimateLog, Estimator, run_estimator, score
-from .model import SingleTrackModel
-from .params import EstimatorParams, default_params_path, load_params
-from .scenarios import SCENARIOS, make_scenario
-from .simulator import SimRun
+from orca_estimator.core.model import SingleTrackModel
+from orca_estimator.core.params import EstimatorParams, default_params_path, load_params
+from orca_estimator.eval.evaluation import METRICS, EstimateLog, Estimator, run_estimator, score
+from orca_estimator.filters.appendix_a import AppendixAFilter
+from orca_estimator.filters.kinematic_cv import KinematicCVEKF
+from orca_estimator.filters.thesis_ekf import ThesisEKF
+from orca_estimator.sim.scenarios import SCENARIOS, make_scenario
+from orca_estimator.sim.simulator import SimRun
 
 EstimatorFactory = Callable[[], Estimator]
 

@@ -28,8 +28,7 @@ import tty
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..plant import OrcaPlant, specific_force
-from .protocol import (
+from orca_estimator.bridge.protocol import (
     Command,
     FirmwareStatus,
     FrameDecoder,
@@ -39,6 +38,7 @@ from .protocol import (
     encode_status,
     encode_wheel,
 )
+from orca_estimator.sim.plant import OrcaPlant, specific_force
 
 GRAVITY = 9.81
 WHEEL_RADIUS_M = 0.0105

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .motor import motor_force
-from .params import EstimatorParams
-from .tyres import friction_ellipse_factor, linear_saturated
+from orca_estimator.core.motor import motor_force
+from orca_estimator.core.params import EstimatorParams
+from orca_estimator.core.tyres import friction_ellipse_factor, linear_saturated
 
 PX, VX, PY, VY, PSI, PSI_DOT = range(6)
 STATE_NAMES = ("Px", "vx", "Py", "vy", "psi", "psi_dot")

@@ -26,12 +26,11 @@ import numpy as np
 
 from msg_adapters import ESTIMATE_TYRE_NAMES, TYRE_NAMES, cdr
 from msg_adapters.geometry import ros_covariances, xyzw_from_yaw, yaw_from_xyzw
-
-from .bag import BagError, BagReader, BagWriter
-from .baseline import AppendixAFilter
-from .fusion import FusionEKF
-from .params import EstimatorParams, default_params_path, load_params
-from .pipeline import CarEstimator, Counters, PipelineConfig
+from orca_estimator.bag import BagError, BagReader, BagWriter
+from orca_estimator.core.params import EstimatorParams, default_params_path, load_params
+from orca_estimator.filters.appendix_a import AppendixAFilter
+from orca_estimator.filters.fusion_ekf import FusionEKF
+from orca_estimator.pipeline import CarEstimator, Counters, PipelineConfig
 
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 COMMAND_TYPES = ("sensor_msgs/msg/JointState",)
@@ -347,9 +346,9 @@ def write_csv(summary: ReplaySummary, path: str | Path) -> None:
 
 def plots(summary: ReplaySummary, out_dir: str | Path) -> list[Path]:
     """Chapter 5 figures from the replayed tracks (and the bag's truth where present)."""
-    from . import plots as figs
-    from .evaluation import EstimateLog
-    from .simulator import SimRun
+    from orca_estimator.eval.evaluation import EstimateLog
+    from orca_estimator.offline import plots as figs
+    from orca_estimator.sim.simulator import SimRun
 
     logs = {}
     for name, tr in summary.tracks.items():
@@ -375,7 +374,7 @@ def plots(summary: ReplaySummary, out_dir: str | Path) -> list[Path]:
                      cam_t=np.zeros(0), cam_arrival=np.zeros(0), cam_z=np.zeros((0, 3)),
                      cam_valid=np.zeros(0, bool), cam_outlier=np.zeros(0, bool))
     ref.dt = float(np.median(np.diff(ref.t))) if len(ref.t) > 1 else 0.01
-    from .track import Track as OrcaTrack
+    from orca_estimator.track import Track as OrcaTrack
 
     out = Path(out_dir)
     return [

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .angles import wrap
-from .track import Track
+from orca_estimator.core.angles import wrap
+from orca_estimator.track import Track
 
 
 @dataclass
