@@ -18,9 +18,9 @@ EXECUTABLES = {
     "sim_car": "orca_estimator.nodes.sim_car:main",
     "controller": "orca_estimator.nodes.controller:main",
     "orca_rig": "orca_estimator.nodes.rig:main",
-    "orca_replay": "orca_estimator.offline.replay:main",
-    "orca_identify": "orca_estimator.offline.identify:main",
-    "orca_sim_bag": "orca_estimator.sim.sim_bag:main",
+    "orca_replay": "orca_estimator.cli.replay:main",
+    "orca_identify": "orca_estimator.cli.identify:main",
+    "orca_sim_bag": "orca_estimator.cli.sim_bag:main",
 }
 
 setup(

@@ -83,7 +83,7 @@ def time_ours(params, z, u) -> np.ndarray:
     for k in range(1, len(z)):
         t0 = clock()
         ekf.predict(u[k], 0.01)
-        ekf.update(z[k])
+        ekf.update_pose(z[k])
         out[k - 1] = clock() - t0
     return out, ekf.x
 
@@ -103,14 +103,14 @@ def time_fusion(params, z, u) -> tuple[np.ndarray, np.ndarray]:
             ekf.update_imu(0.0, 0.0, 0.0, u[k])
             imu[2 * (k - 1) + i] = clock() - t0
         t0 = clock()
-        ekf.update(z[k])
+        ekf.update_pose(z[k])
         cam[k - 1] = clock() - t0
     return imu, cam
 
 
 def time_filterpy(params, z, u, cls=FilterpyModelEKF) -> np.ndarray:
     ref = ThesisEKF(params)
-    ekf = cls(ref.model, 0.01, ref._q, ref.R)
+    ekf = cls(ref.model, 0.01, ref.Q, ref.R)
     ref.initialize(z[0])
     ekf.x, ekf.P = ref.x.copy(), ref.P.copy()
     out = np.empty(len(z) - 1)

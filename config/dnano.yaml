@@ -68,7 +68,6 @@
       ts_s: 0.01
       substeps: 1
       trapezoid_kinematics: false   # true: Px, Py, psi by the trapezoid rule (docs/fusion.md)
-      max_predict_dt_s: 1.0
       low_speed_vx_min_mps: 0.3
       init_std_vx_mps: 1.0
       init_std_vy_mps: 0.3

@@ -47,7 +47,6 @@
     filter:
       ts_s: 0.01
       substeps: 1
-      max_predict_dt_s: 1.0
       low_speed_vx_min_mps: 0.3
       init_std_vx_mps: 1.0
       init_std_vy_mps: 0.3

@@ -8,18 +8,17 @@ import math
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from msg_adapters.joints import STEERING, THROTTLE, command_values
 from msg_adapters.time import is_zero, to_sec
 
 COMMAND_TYPES = {"JointState": JointState, "Float64MultiArray": Float64MultiArray}
-THROTTLE, STEERING = "throttle", "steering"
 
 
 def command_from_joint_state(msg: JointState, now: float) -> tuple[float, float, float]:
     """(t, D, delta). The stamp, or `now` when the stamp is zero. Missing names give NaN,
     which the estimator refuses and counts."""
     t = now if is_zero(msg.header.stamp) else to_sec(msg.header.stamp)
-    values = dict(zip(msg.name, msg.position))
-    return t, float(values.get(THROTTLE, math.nan)), float(values.get(STEERING, math.nan))
+    return (t, *command_values(msg.name, msg.position))
 
 
 def command_from_array(msg: Float64MultiArray, now: float) -> tuple[float, float, float]:

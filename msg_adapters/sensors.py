@@ -4,10 +4,9 @@ CoG, x forward, z up); the accelerometer reads specific force without gravity's 
 
 from __future__ import annotations
 
-import math
-
 from sensor_msgs.msg import Imu, JointState
 
+from msg_adapters.joints import wheel_speed
 from msg_adapters.time import to_sec
 
 
@@ -18,10 +17,5 @@ def imu_measurement(msg: Imu) -> tuple[float, float, float, float]:
 
 
 def wheel_measurement(msg: JointState, names: tuple[str, ...] = ()) -> tuple[float, float]:
-    """(t [s], rear wheel speed [rad/s]): the mean of the named joints' velocities (all joints
-    when `names` is empty); NaN when none is there or finite, which the pipeline rejects."""
-    vals = [v for n, v in zip(msg.name, msg.velocity) if not names or n in names]
-    if not msg.name and msg.velocity:  # unnamed: take every velocity
-        vals = list(msg.velocity)
-    vals = [float(v) for v in vals if math.isfinite(v)]
-    return to_sec(msg.header.stamp), (sum(vals) / len(vals) if vals else math.nan)
+    """(t [s], rear wheel speed [rad/s]): joints.wheel_speed of the named joints."""
+    return to_sec(msg.header.stamp), wheel_speed(msg.name, msg.velocity, names)

@@ -1,14 +1,14 @@
 """One car's estimator as the node runs it, without ROS: timing from stamps, the command in
 effect, the order of measurements, and what each kind of bad input gets. The node and the offline
-replay both drive this class, so a bag replayed offline is estimated exactly as the live node
-would.
+replay both drive this class, so a bag replayed offline is estimated as the live node would.
 
 Measurements (camera, IMU, wheel speed) are applied at their own timestamps, in time order. The
 filter keeps a history of its state after each measurement over the last `history_s`; one that
 arrives older than the newest applied is inserted at its time and the filter re-runs from there
 (robot_localization's smooth_lagged_data). Older than the history: rejected and counted.
 
-Times are seconds (floats) on the stamps' clock.
+The filter is used only through filters.kalman.Filter. Times are seconds (floats) on the stamps'
+clock.
 """
 
 from __future__ import annotations
@@ -17,42 +17,84 @@ import bisect
 import collections
 import dataclasses
 import enum
-import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from orca_estimator.commands import CommandBuffer, Input
 from orca_estimator.core.estimate import Estimate, UpdateStatus
-from orca_estimator.core.params import EstimatorParams
+from orca_estimator.core.params import (
+    EstimatorParams,
+    ParameterError,
+    coerce_number,
+    load_section,
+    spec,
+    validate_fields,
+)
 from orca_estimator.filters.fusion_ekf import FusionEKF
 from orca_estimator.filters.horizon import Horizon, predict_horizon
+from orca_estimator.filters.kalman import (
+    CAMERA,
+    IMU,
+    INITIALISED,
+    WHEEL,
+    Filter,
+    FilterState,
+    Update,
+)
+
+PUBLISH_TIMES = ("measurement", "now")
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    camera_timeout_s: float = 0.5  # longer without an accepted frame: warn, re-initialise on return
-    command_timeout_s: float = 0.1  # older command: D = 0, delta = 0 (neutral), flagged
-    actuation_delay_s: float = 0.0  # the command acting at t is the latest stamped <= t - delay
-    time_jump_back_s: float = 1.0  # a stamp this far behind the last: the source restarted, reset
-    nis_reset_threshold: float = 50.0  # mean NIS over nis_window frames above this: reset
-    nis_window: int = 100
-    health_check_every: int = 10  # frames between positive-definiteness checks of P
-    history_s: float = 0.1  # late measurements up to this much older than the newest: inserted
-    camera_latency_s: float = 0.0  # a pose measures the car at its stamp minus this
-    publish_time: str = "measurement"  # or "now": the output predicted to the caller's now
-    wheel_timeout_s: float = 0.1  # older wheel speed: slip ratio from the model instead
+    """How the pipeline treats time and bad input. The node declares each field as a ROS
+    parameter of the same name, with this doc and range."""
+
+    camera_timeout_s: float = spec(
+        0.5, 0.02, 60.0, "no accepted frame for longer: WARN, re-initialise on return [s]")
+    command_timeout_s: float = spec(
+        0.1, 0.005, 60.0, "older command: neutral input (D 0, delta 0), flagged [s]")
+    actuation_delay_s: float = spec(
+        0.0, 0.0, 1.0, "a command acts this long after its stamp [s]")
+    time_jump_back_s: float = spec(
+        1.0, 0.01, 3600.0, "a stamp this far behind the newest: the source restarted, reset [s]")
+    nis_reset_threshold: float = spec(
+        50.0, 3.0, 1e9, "mean camera NIS over nis_window accepted frames above this: reset")
+    nis_window: int = field(default=100, metadata={
+        "min": 1, "max": 100000, "doc": "accepted frames in the mean NIS of divergence checks"})
+    health_check_every: int = field(default=10, metadata={
+        "min": 1, "max": 100000, "doc": "frames between positive-definiteness checks of P"})
+    history_s: float = spec(
+        0.1, 0.0, 5.0, "late measurements up to this much older than the newest are inserted "
+        "and the filter re-runs; older: rejected, counted [s]")
+    camera_latency_s: float = spec(
+        0.0, 0.0, 1.0, "a pose measured the car this long before its stamp [s]")
+    publish_time: str = field(default="measurement", metadata={
+        "choices": PUBLISH_TIMES, "doc": "measurement: the state at the frame's time; now: "
+        "predicted to the node's clock"})
+    wheel_timeout_s: float = spec(
+        0.1, 0.001, 60.0, "older wheel speed: slip ratio from the model instead [s]")
 
     def __post_init__(self) -> None:
-        if self.publish_time not in PUBLISH_TIMES:
-            raise ValueError(f"publish_time must be one of {PUBLISH_TIMES}, "
-                             f"got {self.publish_time!r}")
-        if not (self.history_s >= 0.0 and self.camera_latency_s >= 0.0):
-            raise ValueError("history_s and camera_latency_s must be >= 0")
+        try:
+            validate_fields("", self)
+        except ParameterError as exc:
+            raise ValueError(str(exc)) from None
 
-
-PUBLISH_TIMES = ("measurement", "now")
+    @classmethod
+    def from_params_file(cls, path: str | Path, node_name: str = "estimator_node",
+                         **overrides: Any) -> PipelineConfig:
+        """The node's pipeline settings in a params file (the defaults where it has none), so
+        the offline tools estimate as the node configured by the same file does."""
+        section = load_section(path, node_name)
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+        vals = {k: coerce_number(defaults[k], v) for k, v in section.items() if k in defaults}
+        return cls(**{**vals, **overrides})
 
 
 class Event(enum.Enum):
@@ -95,44 +137,51 @@ class _Applied:
     """A measurement the filter has fused, and its state afterwards (for re-runs)."""
 
     t: float
-    kind: str  # "camera", "imu" or "wheel"
+    kind: str  # CAMERA, IMU or WHEEL
     z: tuple
-    x: np.ndarray
-    P: np.ndarray
-    gated_in_a_row: int
-    wheel_kappa: float | None
+    state: FilterState
 
 
 @dataclass
 class PoseResult:
     event: Event
     estimate: Estimate | None = None  # None when the frame was rejected
-    command: tuple[float, float] = (0.0, 0.0)  # the input used over the step
+    command: Input = (0.0, 0.0)  # the input used over the step
     command_stale: bool = False
     log: str | None = None  # a line for the node's log, where something happened
     log_level: str = "warn"  # "info", "warn" or "error" (divergence)
-    stamp: float = math.nan  # time of the estimate: the measurement's, the newest's, or now
+    stamp: float = math.nan  # time of the estimate: the measurement's, or now
     late: bool = False  # the frame was older than the newest measurement: inserted
+
+
+@dataclass
+class _Frame:
+    """A camera frame that passed the checks, and what it asks of the filter."""
+
+    t: float  # measurement time (stamp - camera latency)
+    z: tuple[float, float, float]
+    reinit: bool = False
+    late: bool = False
+    log: str | None = None
 
 
 @dataclass
 class CarEstimator:
     params: EstimatorParams
     config: PipelineConfig = field(default_factory=PipelineConfig)
-    filter_factory: Callable = FusionEKF  # or ThesisEKF, AppendixAFilter (camera only)
+    filter_factory: Callable[[EstimatorParams], Filter] = FusionEKF
 
     def __post_init__(self) -> None:
-        self.ekf = self.filter_factory(self.params)
+        self.ekf: Filter = self.filter_factory(self.params)
         self.counters = Counters()
         self._t_head: float | None = None  # time of the newest measurement applied
         self._t_cam: float | None = None  # measurement time of the newest camera frame
         self._t_accepted: float | None = None
         self._t_wheel = -math.inf
         self._history: list[_Applied] = []
-        self._ordered = hasattr(self.ekf, "predict_update")  # else (baseline): no history
-        self._commands: collections.deque[tuple[float, float, float]] = collections.deque(
-            maxlen=256
-        )
+        c = self.config
+        self.commands = CommandBuffer(self.params.limits, c.actuation_delay_s,
+                                      c.command_timeout_s)
         self._nis: collections.deque[float] = collections.deque(maxlen=self.config.nis_window)
         self._reset_pending = False
         self.last_estimate: Estimate | None = None
@@ -144,147 +193,123 @@ class CarEstimator:
     # -- inputs --------------------------------------------------------------------------------
     def on_command(self, t: float, duty: float, steering: float) -> bool:
         """Store a command; out-of-range values are clamped and counted, NaN is refused."""
-        self.counters.commands += 1
-        if not (math.isfinite(t) and math.isfinite(duty) and math.isfinite(steering)):
-            self.counters.commands_rejected += 1
-            return False
-        lim = self.params.limits
-        d = min(max(duty, lim.duty_min), lim.duty_max)
-        s = min(max(steering, -lim.steering_max_rad), lim.steering_max_rad)
-        if d != duty or s != steering:
-            self.counters.commands_clamped += 1
-        self._commands.append((t, d, s))
-        return True
+        c = self.counters
+        c.commands += 1
+        accepted, clamped = self.commands.add(t, duty, steering)
+        c.commands_rejected += not accepted
+        c.commands_clamped += clamped
+        return accepted
 
-    def command_at(self, t: float) -> tuple[tuple[float, float], bool]:
+    def command_at(self, t: float) -> tuple[Input, bool]:
         """The input acting at t, and whether it is stale (then neutral: D = 0, delta = 0)."""
-        delay = self.config.actuation_delay_s
-        chosen = None
-        if delay <= 0.0:  # the latest stamped before t (left limit); clocks apart: the latest
-            for c in reversed(self._commands):
-                if c[0] < t:
-                    chosen = c
-                    break
-            else:
-                chosen = self._commands[-1] if self._commands else None
-        else:
-            for c in reversed(self._commands):
-                if c[0] <= t - delay:
-                    chosen = c
-                    break
-        if chosen is None or t - delay - chosen[0] > self.config.command_timeout_s:
-            return (0.0, 0.0), True
-        return (chosen[1], chosen[2]), False
+        return self.commands.at(t)
 
-    def input_segments(self, a: float, b: float) -> list[tuple[tuple[float, float], float]]:
-        """The input over (a, b] as (u, duration) pieces: each command acts from its stamp plus
-        the actuation delay until the next one; one older than the timeout gives the neutral
-        input. A command stamped later than b (clocks apart) acts from a."""
-        delay, timeout = self.config.actuation_delay_s, self.config.command_timeout_s
-        u: tuple[float, float] | None = None
-        since = -math.inf  # when u started to act
-        out, t = [], a
-        cmds = self._commands
-        j = max(len(cmds) - 1, 0)  # the newest command acting by a: older ones do not matter
-        while j > 0 and cmds[j][0] + delay > a:
-            j -= 1
-        for stamp, d, s in itertools.islice(cmds, j, None):
-            start = stamp + delay
-            if start <= a:
-                u, since = (d, s), start
-            elif start < b:
-                if u is None:
-                    u, since = (d, s), a  # nothing acted before: this one from the start
-                    continue
-                out.append((u, start - t))
-                u, since, t = (d, s), start, start
-        if u is None:  # no command at all, or only ones stamped beyond b
-            if not self._commands:
-                return [((0.0, 0.0), b - a)]
-            u, since = self._commands[-1][1:], a
-        t_stale = since + timeout
-        if t_stale < b:
-            if t_stale > t:
-                out.append((u, t_stale - t))
-            out.append(((0.0, 0.0), b - max(t, t_stale)))
-        else:
-            out.append((u, b - t))
-        return [(uu, dt) for uu, dt in out if dt > 0.0]
+    def input_segments(self, a: float, b: float) -> list[tuple[Input, float]]:
+        """The input over (a, b] as (u, duration) pieces (commands.CommandBuffer.segments)."""
+        return self.commands.segments(a, b)
 
     def request_reset(self) -> None:
-        """Re-initialise from the next camera frame (the node's ~/reset service)."""
+        """Re-initialise from the next camera frame (the node's reset service)."""
         self._reset_pending = True
 
     def on_pose(self, t: float, z: np.ndarray, now: float | None = None) -> PoseResult:
         """A camera frame stamped t with z = [x, y, yaw]. It measured the car at
         t - camera_latency_s. `now` (the caller's clock) is where publish_time "now" predicts
         the output to."""
+        self.counters.frames += 1
+        frame = self._classify(t, z)
+        if isinstance(frame, PoseResult):
+            return frame
+        if frame.reinit:
+            self._reset_filter()
+        u, stale = self._input_for_frame(frame.t)
+        est = self._fuse_frame(frame, u)
+        event = self._count(frame, est)
+        diverged, log = self._diverged(est)
+        level = "warn"
+        if diverged:
+            level = "error"
+            self.counters.divergences += 1
+            self.healthy = False
+            est, event = self._restart(frame, u), Event.REINITIALISED
+        else:
+            self.healthy = True
+        est, stamp = self._output(est, frame.t, now)
+        return PoseResult(event, est, u, stale, log or frame.log, level, stamp, frame.late)
+
+    def _classify(self, t: float, z: np.ndarray) -> _Frame | PoseResult:
+        """Refuse what cannot be fused (counted); decide whether the frame re-initialises
+        (a time jump, a camera timeout, a requested reset) or is inserted late."""
         c = self.counters
-        c.frames += 1
         zx, zy, zpsi = (float(v) for v in z)
         if not (math.isfinite(t) and math.isfinite(zx) and math.isfinite(zy)
                 and math.isfinite(zpsi)):
             c.rejected_nonfinite += 1
             return PoseResult(Event.REJECTED_NONFINITE)
-        tm = t - self.config.camera_latency_s
-        log = None
-        reinit = late = False
-        if self._t_head is not None:
-            if tm == self._t_cam or (tm < self._t_head and any(
-                    e.kind == "camera" and e.t == tm for e in self._history)):
+        frame = _Frame(t - self.config.camera_latency_s, (zx, zy, zpsi))
+        tm, head = frame.t, self._t_head
+        if head is not None:
+            if tm == self._t_cam or (tm < head and any(
+                    e.kind == CAMERA and e.t == tm for e in self._history)):
                 c.rejected_duplicate += 1
                 return PoseResult(Event.REJECTED_DUPLICATE)
-            if tm < self._t_head:
-                if self._t_head - tm >= self.config.time_jump_back_s:
+            if tm < head:
+                if head - tm >= self.config.time_jump_back_s:
                     c.time_jumps += 1
-                    reinit = True
-                    log = (f"time jumped back by {self._t_head - tm:.3f} s (a restarted source?): "
-                           "filter reset")
-                    self._commands.clear()
+                    frame.reinit = True
+                    frame.log = (f"time jumped back by {head - tm:.3f} s (a restarted source?): "
+                                 "filter reset")
+                    self.commands.clear()
                 elif not self._insertable(tm):
                     c.rejected_out_of_order += 1
                     return PoseResult(Event.REJECTED_OUT_OF_ORDER)
                 else:
-                    late = True
+                    frame.late = True
             elif self.camera_age(tm) > self.config.camera_timeout_s:
                 c.camera_timeouts += 1
-                reinit = True
-                log = f"no camera frame for {self.camera_age(tm):.3f} s: re-initialised"
+                frame.reinit = True
+                frame.log = f"no camera frame for {self.camera_age(tm):.3f} s: re-initialised"
         if self._reset_pending:
-            reinit, self._reset_pending, late = True, False, False
+            frame.reinit, frame.late, self._reset_pending = True, False, False
             c.resets += 1
-            log = log or "reset requested: re-initialised from this frame"
-        if reinit:
-            self._reset_filter()
+            frame.log = frame.log or "reset requested: re-initialised from this frame"
+        return frame
 
-        if (getattr(self.ekf, "wheel_kappa", None) is not None
-                and tm - self._t_wheel > self.config.wheel_timeout_s):
-            self.ekf.wheel_kappa = None  # the wheel went quiet: the model's slip ratio
+    def _input_for_frame(self, tm: float) -> tuple[Input, bool]:
+        if tm - self._t_wheel > self.config.wheel_timeout_s:
+            self.ekf.forget(WHEEL)
         u, stale = self.command_at(tm)
         if stale:
-            c.command_timeouts += 1
+            self.counters.command_timeouts += 1
         self.command_stale = stale
-        zz = np.array((zx, zy, zpsi))
-        if not self.ekf.initialized or not self._ordered:
-            dt = 0.0 if self._t_head is None or not self.ekf.initialized else tm - self._t_head
-            est = self.ekf.step(zz, np.array(u), dt)
-            self._t_head = tm
-            self._record(tm, "camera", (zx, zy, zpsi))
-            stamp = tm
+        return u, stale
+
+    def _fuse_frame(self, frame: _Frame, u: Input) -> Estimate:
+        """Initialise from the frame, or fuse it at its time (late: inserted, and the estimate
+        is the state at the frame's time, from the history)."""
+        tm = frame.t
+        if not self.ekf.initialized:
+            est = self._initialise(frame, u)
         else:
-            if late:
-                c.late_inserted += 1
-            status, nis, innovation = self._apply(tm, "camera", (zx, zy, zpsi))
-            stamp = tm
-            if late:  # the state at this frame's time, from the history, with its own NIS
-                est = dataclasses.replace(self._estimate_at(tm, np.array(u), status), nis=nis,
-                                          innovation=innovation)
-            else:
-                est = self.ekf.estimate(np.array(u), status)
+            if frame.late:
+                self.counters.late_inserted += 1
+            update = self._apply(tm, CAMERA, frame.z)
+            est = (self._estimate_at(tm, np.array(u), update) if frame.late
+                   else self.ekf.estimate(np.array(u), update))
         self._t_cam = tm if self._t_cam is None or tm > self._t_cam else self._t_cam
+        return est
+
+    def _initialise(self, frame: _Frame, u: Input) -> Estimate:
+        self.ekf.initialize(np.array(frame.z))
+        self._t_head = frame.t
+        self._record(frame.t, CAMERA, frame.z)
+        return self.ekf.estimate(np.array(u), INITIALISED)
+
+    def _count(self, frame: _Frame, est: Estimate) -> Event:
+        c, tm = self.counters, frame.t
         event = Event.ESTIMATED
         if est.status is UpdateStatus.INITIALISED:
-            event = Event.REINITIALISED if reinit else Event.INITIALISED
+            event = Event.REINITIALISED if frame.reinit else Event.INITIALISED
             self._t_accepted = tm
         elif est.status is UpdateStatus.ACCEPTED:
             c.accepted += 1
@@ -295,39 +320,41 @@ class CarEstimator:
             self.last_nis = est.nis
             if est.status is UpdateStatus.ACCEPTED:  # gated outliers are not the filter's fault
                 self._nis.append(est.nis)
+        return event
 
-        diverged = est.status is UpdateStatus.DIVERGED or not _finite(est)
-        if not diverged and c.frames % self.config.health_check_every == 0:
-            diverged = not self.ekf.healthy()
-        if not diverged and len(self._nis) == self._nis.maxlen:
+    def _diverged(self, est: Estimate) -> tuple[bool, str | None]:
+        """Divergence: a failed update, a non-finite output, a covariance no longer positive
+        definite (checked every health_check_every frames), or a mean NIS too large."""
+        if est.status is UpdateStatus.DIVERGED or not _finite(est):
+            return True, "covariance not positive definite or state not finite: filter reset"
+        if self.counters.frames % self.config.health_check_every == 0 and not self.ekf.healthy():
+            return True, "covariance not positive definite or state not finite: filter reset"
+        if len(self._nis) == self._nis.maxlen:
             mean_nis = sum(self._nis) / len(self._nis)
             if mean_nis > self.config.nis_reset_threshold:
-                diverged = True
-                log = f"mean NIS {mean_nis:.1f} over {len(self._nis)} frames: filter reset"
-        level = "warn"
-        if diverged:
-            level = "error"
-            c.divergences += 1
-            self.healthy = False
-            log = log or "covariance not positive definite or state not finite: filter reset"
-            self._reset_filter()
-            est = self.ekf.step(zz, np.array(u), 0.0)  # re-initialise from this frame
-            self._t_head = self._t_cam = stamp = tm
-            self._record(tm, "camera", (zx, zy, zpsi))
-            event = Event.REINITIALISED
-        else:
-            self.healthy = True
+                return True, f"mean NIS {mean_nis:.1f} over {len(self._nis)} frames: filter reset"
+        return False, None
+
+    def _restart(self, frame: _Frame, u: Input) -> Estimate:
+        """After a divergence: re-initialise from this frame."""
+        self._reset_filter()
+        est = self._initialise(frame, u)
+        self._t_cam = frame.t
+        return est
+
+    def _output(self, est: Estimate, tm: float, now: float | None) -> tuple[Estimate, float]:
+        stamp = tm
         if (self.config.publish_time == "now" and now is not None and now > stamp
                 and math.isfinite(now) and now - stamp < self.config.camera_timeout_s):
             est, stamp = self.predict_to(now, est.status), now
         self.last_estimate, self.last_stamp = est, stamp
-        return PoseResult(event, est, u, stale, log, level, stamp, late)
+        return est, stamp
 
     def on_imu(self, t: float, gyro_z: float, accel_x: float, accel_y: float) -> UpdateStatus:
         """An IMU sample stamped t (gyro z [rad/s], specific force x, y [m/s^2], car frame)."""
         c = self.counters
         c.imu_samples += 1
-        status = self._sensor(t, "imu", (gyro_z, accel_x, accel_y), "imu_enabled")
+        status = self._sensor(t, IMU, (gyro_z, accel_x, accel_y))
         if status is UpdateStatus.ACCEPTED:
             c.imu_fused += 1
         elif status is not None:
@@ -338,7 +365,7 @@ class CarEstimator:
         """A rear wheel speed [rad/s] stamped t."""
         c = self.counters
         c.wheel_samples += 1
-        status = self._sensor(t, "wheel", (omega,), "wheel_enabled")
+        status = self._sensor(t, WHEEL, (omega,))
         if status is UpdateStatus.ACCEPTED:
             c.wheel_fused += 1
             self._t_wheel = max(self._t_wheel, t)
@@ -346,10 +373,10 @@ class CarEstimator:
             c.wheel_rejected += 1
         return status
 
-    def _sensor(self, t: float, kind: str, z: tuple, enabled: str) -> UpdateStatus | None:
+    def _sensor(self, t: float, kind: str, z: tuple) -> UpdateStatus | None:
         """None: ignored (sensor off, or no camera frame yet); else the update's status, with
         REJECTED_TOO_OLD for a sample older than the history."""
-        if not getattr(self.ekf, enabled, False) or not self.ekf.initialized or not self._ordered:
+        if kind not in self.ekf.sensors or not self.ekf.initialized:
             self.counters.sensor_ignored += 1
             return None
         if not (math.isfinite(t) and all(math.isfinite(v) for v in z)):
@@ -363,7 +390,7 @@ class CarEstimator:
             if not self._insertable(t):
                 return UpdateStatus.REJECTED_TOO_OLD
             self.counters.late_inserted += 1
-        status = self._apply(t, kind, z)[0]
+        status = self._apply(t, kind, z).status
         if status is UpdateStatus.DIVERGED:
             self.request_reset()
         return status
@@ -376,10 +403,9 @@ class CarEstimator:
         return (self.config.history_s > 0.0 and bool(h) and h[0].t <= t
                 and self._t_head - t <= self.config.history_s)
 
-    def _apply(self, t: float, kind: str, z: tuple) -> tuple[UpdateStatus, float, np.ndarray]:
+    def _apply(self, t: float, kind: str, z: tuple) -> Update:
         """Fuse a measurement at t: in order, predict to t and update; late, go back to the
-        state before t, fuse it there and re-run every later measurement. Returns the update's
-        status, NIS and (camera) innovation."""
+        state before t, fuse it there and re-run every later measurement."""
         if t >= self._t_head:
             out = self._advance(self._t_head, t, kind, z)
             self._t_head = t
@@ -389,7 +415,7 @@ class CarEstimator:
         i = bisect.bisect_right([e.t for e in h], t) - 1
         anchor, redo = h[i], h[i + 1:]
         del h[i + 1:]
-        self._restore(anchor)
+        self.ekf.set_state(anchor.state)
         out = self._advance(anchor.t, t, kind, z)
         self._record(t, kind, z)
         t_prev = t
@@ -399,53 +425,37 @@ class CarEstimator:
             t_prev = e.t
         return out
 
-    def _advance(self, t0: float, t1: float, kind: str, z: tuple):
+    def _advance(self, t0: float, t1: float, kind: str, z: tuple) -> Update:
         """Predict from t0 to t1 through the commands, then fuse z (eqs. 2.1-2.7)."""
         ekf = self.ekf
         u = None
         if t1 > t0:
             for u, dt in self.input_segments(t0, t1):
                 ekf.predict(np.asarray(u, float), dt)
+        if kind == CAMERA:
+            return ekf.update_pose(np.asarray(z))
         u_now = np.asarray(u if u is not None else self.command_at(t1)[0], float)
-        if kind == "camera":
-            ekf.last_nis, ekf.last_innovation = math.nan, np.zeros(3)
-            status = ekf.update(np.asarray(z))
-            return status, ekf.last_nis, ekf.last_innovation
-        if kind == "imu":
-            status = ekf.update_imu(z[0], z[1], z[2], u_now)
-        else:
-            status = ekf.update_wheel(z[0], u_now)
-        return status, ekf.last_sensor_nis, np.zeros(3)
+        return ekf.update_sensor(kind, z, u_now)
 
     def _record(self, t: float, kind: str, z: tuple) -> None:
         hist_s = self.config.history_s
-        if hist_s <= 0.0 or not self._ordered:
+        if hist_s <= 0.0:
+            self.commands.prune(t)
             return
         h = self._history
-        h.append(self._snapshot(t, kind, z))
+        h.append(_Applied(t, kind, z, self.ekf.get_state()))
         limit = self._t_head - hist_s
         while len(h) >= 2 and h[1].t <= limit:  # keep one state at or before the limit
             h.pop(0)
+        self.commands.prune(h[0].t)
 
-    def _snapshot(self, t: float, kind: str, z: tuple) -> _Applied:
-        ekf = self.ekf
-        return _Applied(t, kind, z, ekf.x.copy(), ekf.P.copy(), ekf.gated_in_a_row,
-                        getattr(ekf, "wheel_kappa", None))
-
-    def _restore(self, e: _Applied) -> None:
-        ekf = self.ekf
-        ekf.x, ekf.P = e.x.copy(), e.P.copy()
-        ekf.gated_in_a_row = e.gated_in_a_row
-        if hasattr(ekf, "wheel_kappa"):
-            ekf.wheel_kappa = e.wheel_kappa
-
-    def _estimate_at(self, t: float, u: np.ndarray, status: UpdateStatus) -> Estimate:
+    def _estimate_at(self, t: float, u: np.ndarray, update: Update) -> Estimate:
         """The estimate after the measurement at t (kept in the history), not the newest."""
         entry = next(e for e in reversed(self._history) if e.t == t)
-        keep = self._snapshot(t, "", ())
-        self._restore(entry)
-        est = self.ekf.estimate(u, status)
-        self._restore(keep)
+        keep = self.ekf.get_state()
+        self.ekf.set_state(entry.state)
+        est = self.ekf.estimate(u, update)
+        self.ekf.set_state(keep)
         return est
 
     def _reset_filter(self) -> None:
@@ -460,12 +470,23 @@ class CarEstimator:
         """The newest estimate predicted on to t with the commands known; the filter itself is
         left as it was (latency compensation)."""
         ekf = self.ekf
-        x, P = ekf.x.copy(), ekf.P.copy()
+        keep = ekf.get_state()
         for u, dt in self.input_segments(self._t_head, t):
             ekf.predict(np.asarray(u, float), dt)
-        est = ekf.estimate(np.array(self.command_at(t)[0]), status)
-        ekf.x, ekf.P = x, P
+        est = ekf.estimate(np.array(self.command_at(t)[0]), Update(status))
+        ekf.set_state(keep)
         return est
+
+    def on_lost_frame(self, t: float) -> tuple[Estimate, float] | None:
+        """A frame that never came (or was refused): the newest state predicted to its time (or
+        to the newest measurement's, if that is later) becomes the output. None before the
+        first estimate."""
+        if self.last_estimate is None or not self.ekf.initialized:
+            return None
+        stamp = max(t, self._t_head)
+        est = self.predict_to(stamp, UpdateStatus.PREDICTED)
+        self.last_estimate, self.last_stamp = est, stamp
+        return est, stamp
 
     def horizon(self, steps: int) -> Horizon | None:
         """The last output predicted over `steps` steps of Ts with the latest command held
@@ -475,23 +496,33 @@ class CarEstimator:
             return None
         u = self.command_at(self.last_stamp)[0]
         f = self.params.filter
-        dist = getattr(self.ekf, "accel_disturbance", (0.0, 0.0))
         tau = self.params.sensors.accel_disturbance_tau_s
         return predict_horizon(self.ekf.model, est.x, self.last_stamp, u, steps, f.ts_s,
-                               f.substeps, dist, tau)
+                               f.substeps, self.ekf.accel_disturbance(), tau)
 
     # -- state ---------------------------------------------------------------------------------
+    @property
+    def newest_time(self) -> float | None:
+        """Time of the newest measurement applied (None before the first)."""
+        return self._t_head
+
     def camera_age(self, now: float) -> float:
         return math.inf if self._t_accepted is None else now - self._t_accepted
 
-    def update_params(self, params: EstimatorParams) -> None:
-        """New model or noise parameters; the state and covariance carry over."""
-        old = self.ekf
+    def update_params(self, params: EstimatorParams, config: PipelineConfig | None = None,
+                      ) -> None:
+        """New model, noise or pipeline parameters; the state and covariance carry over."""
+        old = self.ekf.get_state()
         self.params = params
+        if config is not None:
+            self.config = config
+            self._nis = collections.deque(self._nis, maxlen=config.nis_window)
+        c = self.config
+        self.commands.configure(params.limits, c.actuation_delay_s, c.command_timeout_s)
         self.ekf = self.filter_factory(params)
         self._history.clear()  # states of the old filter: late data before now is refused
-        if old.initialized and old.x.shape == self.ekf.x.shape:
-            self.ekf.x, self.ekf.P, self.ekf.initialized = old.x.copy(), old.P.copy(), True
+        if old.initialized and old.x.shape == self.ekf.get_state().x.shape:
+            self.ekf.set_state(FilterState(old.x, old.P, True))
         else:  # a sensor switched on or off: the state changed shape
             self._reset_filter()
 

@@ -84,7 +84,7 @@ def test_nonfinite_measurement_is_rejected_and_leaves_the_state_unchanged(params
     ekf.step(np.array([0.01, 0.0, 0.0]), np.array([0.3, 0.0]), 0.01)
     x, P = ekf.x.copy(), ekf.P.copy()
     for z in ([bad, 0.0, 0.0], [0.0, bad, 0.0], [0.0, 0.0, bad]):
-        assert ekf.update(np.array(z)) is UpdateStatus.REJECTED_NONFINITE
+        assert ekf.update_pose(np.array(z)).status is UpdateStatus.REJECTED_NONFINITE
         np.testing.assert_array_equal(ekf.x, x)
         np.testing.assert_array_equal(ekf.P, P)
     # Through step(), a bad frame counts as a lost one: prediction only, no NaN anywhere.

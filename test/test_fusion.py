@@ -112,7 +112,7 @@ def test_out_of_order_delivery_gives_the_in_order_result(params, over):
     # with the IMU, equal stamps may be applied in either order)
     tol = 0.0 if not over else 1e-3
     np.testing.assert_allclose(b.ekf.x, a.ekf.x, rtol=0, atol=tol)
-    assert a._t_head == b._t_head
+    assert a.newest_time == b.newest_time
 
 
 def test_a_late_frame_is_inserted_at_its_time(params):
@@ -130,7 +130,7 @@ def test_a_late_frame_is_inserted_at_its_time(params):
     n_late = sum(r.late for r in late)
     assert n_late > 10 and car.counters.late_inserted == n_late
     r = next(r for r in late if r.late)
-    assert r.stamp < car._t_head  # published at its own time
+    assert r.stamp < car.newest_time  # published at its own time
     np.testing.assert_allclose(car.ekf.x, ref.ekf.x, rtol=0, atol=1e-12)
 
 
@@ -139,7 +139,7 @@ def test_too_late_is_rejected_and_counted(params):
     car = CarEstimator(params.replace(**IMU), PipelineConfig(history_s=0.05))
     run_pipeline(car, run)
     x = car.ekf.x.copy()
-    t_head = car._t_head
+    t_head = car.newest_time
     ignored = car.counters.sensor_ignored
     assert car.on_imu(t_head - 0.08, 0.0, 0.0, 0.0) is UpdateStatus.REJECTED_TOO_OLD
     assert car.on_pose(t_head - 0.075, run.cam_z[-1]).event.value == "rejected_out_of_order"
@@ -153,7 +153,7 @@ def test_too_late_is_rejected_and_counted(params):
     # no history: every late measurement is refused
     none = CarEstimator(params.replace(**IMU), PipelineConfig(history_s=0.0))
     run_pipeline(none, run)
-    assert none.on_imu(none._t_head - 0.001, 0.0, 0.0, 0.0) is UpdateStatus.REJECTED_TOO_OLD
+    assert none.on_imu(none.newest_time - 0.001, 0.0, 0.0, 0.0) is UpdateStatus.REJECTED_TOO_OLD
 
 
 def test_sensor_samples_before_the_first_frame_are_ignored(params):

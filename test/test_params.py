@@ -3,6 +3,7 @@
 import dataclasses
 
 import pytest
+import yaml
 
 from orca_estimator.core.params import (
     EstimatorParams,
@@ -14,12 +15,32 @@ from orca_estimator.core.params import (
 )
 
 
-def test_shipped_configs_load_and_validate():
-    for name in ("dnano.yaml", "thesis.yaml"):
-        p = load_params(default_params_path(name))
-        assert p.vehicle.mass_kg == pytest.approx(0.041)
-    # thesis.yaml is the thesis' noise model: the code defaults
-    assert load_params(default_params_path("thesis.yaml")) == EstimatorParams()
+def test_the_defaults_are_config_dnano_yaml_exactly():
+    assert load_params(default_params_path("dnano.yaml")) == EstimatorParams()
+
+
+def test_thesis_yaml_differs_from_the_defaults_only_in_its_noise_model():
+    thesis = to_flat(load_params(default_params_path("thesis.yaml")))
+    default = to_flat(EstimatorParams())
+    differ = {k for k in default if thesis[k] != default[k]}
+    assert differ == {"noise.q_px_m2", "noise.q_vx_m2_s2", "noise.q_py_m2", "noise.q_vy_m2_s2",
+                      "noise.q_yaw_rad2", "noise.q_yaw_rate_rad2_s2", "filter.gate_chi2"}
+    assert thesis["noise.q_yaw_rad2"] == pytest.approx(0.045e-3)  # eq. 3.11
+
+
+def test_node_defaults_are_the_yaml_node_keys():
+    """The node without a params file runs config/dnano.yaml's pipeline and node settings."""
+    pytest.importorskip("rclpy")
+    from orca_estimator.nodes.estimator_node import NODE_PARAMS
+    from orca_estimator.pipeline import PipelineConfig
+
+    doc = yaml.safe_load(default_params_path("dnano.yaml").read_text())["/**"]["ros__parameters"]
+    node_keys = {k: v for k, v in doc.items() if not isinstance(v, dict)}
+    defaults = {**{k: v[0] for k, v in NODE_PARAMS.items()},
+                **dataclasses.asdict(PipelineConfig())}
+    assert set(node_keys) <= set(defaults), set(node_keys) - set(defaults)
+    for key, value in node_keys.items():
+        assert defaults[key] == value, key
 
 
 def test_every_field_has_a_doc_and_numbers_have_a_range():
@@ -43,8 +64,6 @@ def test_every_field_has_a_doc_and_numbers_have_a_range():
 def test_bad_values_are_refused_with_a_reason(tmp_path, key, value, match):
     sec, name = key.split(".")
     path = tmp_path / "p.yaml"
-    import yaml
-
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": {sec: {name: value}}}}))
     with pytest.raises(ParameterError, match=match):
         load_params(path)
@@ -52,10 +71,29 @@ def test_bad_values_are_refused_with_a_reason(tmp_path, key, value, match):
 
 def test_node_only_keys_are_ignored_and_node_section_wins(tmp_path):
     path = tmp_path / "p.yaml"
-    path.write_text("estimator_node:\n  ros__parameters:\n    cars: [car1]\n"
+    path.write_text("/**:\n  ros__parameters:\n    vehicle: {mass_kg: 0.07}\n"
+                    "estimator_node:\n  ros__parameters:\n    cars: [car1]\n"
                     "    vehicle: {mass_kg: 0.05}\n")
-    p = load_params(path, node_name="estimator_node")
-    assert p.vehicle.mass_kg == 0.05
+    assert load_params(path, node_name="estimator_node").vehicle.mass_kg == 0.05
+    assert load_params(path, node_name="other_node").vehicle.mass_kg == 0.07
+    assert load_params(path).vehicle.mass_kg == 0.07
+
+
+def test_numbers_ros_reads_as_doubles_load_too(tmp_path):
+    """YAML 1.1 reads 1e-7 (no dot) as a string; ROS's parameter parser reads a double."""
+    path = tmp_path / "p.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    noise: {q_px_m2: 1e-7, r_px_m2: 2E-8}\n"
+                    "    filter: {substeps: 2}\n")
+    p = load_params(path)
+    assert p.noise.q_px_m2 == 1e-7 and p.noise.r_px_m2 == 2e-8 and p.filter.substeps == 2
+    path.write_text("/**:\n  ros__parameters:\n    noise: {q_px_m2: 1e-7x}\n")
+    with pytest.raises(ParameterError, match="number"):
+        load_params(path)
+
+
+def test_cross_field_checks_live_in_the_params_object():
+    with pytest.raises(ParameterError, match="duty_min"):
+        EstimatorParams().replace(**{"limits.duty_min": 0.0, "limits.duty_max": 0.0})
 
 
 def test_replace_validates():
@@ -64,4 +102,3 @@ def test_replace_validates():
     with pytest.raises(ParameterError):
         p.replace(**{"vehicle.lf_m": 0.0})
     assert set(to_flat(p)) == set(field_specs())
-    assert dataclasses.is_dataclass(p)

@@ -130,8 +130,7 @@ def test_persistently_high_nis_resets(params, run):
     car = CarEstimator(params, PipelineConfig(nis_reset_threshold=5.0, nis_window=20))
     # A filter far too sure of itself: tiny process and measurement noise.
     car.ekf.R = car.ekf.R * 1e-4
-    car.ekf._r_diag = car.ekf._r_diag * 1e-4
-    car.ekf._q = car.ekf._q * 1e-6
+    car.ekf.Q = car.ekf.Q * 1e-6
     res = _feed(car, run, 0, 200)
     assert any(r.log and "mean NIS" in r.log for r in res)
 

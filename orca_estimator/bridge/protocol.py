@@ -4,7 +4,7 @@ Frame on the wire: 0x00 | COBS(body) | 0x00, with
 body = version u8 | type u8 | seq u16 | payload | crc u16, all little endian, and crc the
 CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) of version..payload. A 0x00 before and after each
 frame means a corrupted frame costs only itself; init 0xFFFF catches a flipped leading
-delimiter, which a zero-init CRC cannot see (../shared/notes/serial-can-bridge.md).
+delimiter, which a zero-init CRC cannot see.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from __future__ import annotations
 import binascii
 import struct
 from dataclasses import dataclass, field
+
+from cobs import cobs
 
 VERSION = 1
 DELIM = b"\x00"
@@ -47,41 +49,15 @@ def crc16(data: bytes) -> int:
 
 
 def cobs_encode(data: bytes) -> bytes:
-    """Consistent Overhead Byte Stuffing: the result has no 0x00."""
-    out = bytearray(b"\x00")
-    code_at, code = 0, 1
-    for byte in data:
-        if byte == 0:
-            out[code_at] = code
-            code_at, code = len(out), 1
-            out.append(0)
-        else:
-            out.append(byte)
-            code += 1
-            if code == 0xFF:
-                out[code_at] = code
-                code_at, code = len(out), 1
-                out.append(0)
-    out[code_at] = code
-    return bytes(out)
+    """Consistent Overhead Byte Stuffing (the `cobs` package): the result has no 0x00."""
+    return cobs.encode(data)
 
 
 def cobs_decode(data: bytes) -> bytes:
-    out = bytearray()
-    i, n = 0, len(data)
-    while i < n:
-        code = data[i]
-        if code == 0:
-            raise ProtocolError("zero byte inside a COBS frame")
-        i += 1
-        end = i + code - 1
-        if end > n:
-            raise ProtocolError("COBS block runs past the frame")
-        out += data[i:end]
-        i = end
-        if code < 0xFF and i < n:
-            out.append(0)
-    return bytes(out)
+    try:
+        return cobs.decode(data)
+    except cobs.DecodeError as exc:
+        raise ProtocolError(f"bad COBS frame: {exc}") from None
 
 
 def encode_frame(msg_type: int, seq: int, payload: bytes, version: int = VERSION) -> bytes:

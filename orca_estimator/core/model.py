@@ -60,7 +60,7 @@ class SingleTrackModel:
         self.vx_min = params.filter.low_speed_vx_min_mps
 
     # -- forces --------------------------------------------------------------------------------
-    def _forces(self, vx: float, vy: float, r: float, duty: float, delta: float):
+    def forces(self, vx: float, vy: float, r: float, duty: float, delta: float):
         """Slip angles, tyre forces and their partial derivatives (all floats)."""
         if vx > self.vx_min:
             s, ds = vx, 1.0
@@ -98,21 +98,21 @@ class SingleTrackModel:
         )
 
     def tyre_forces(self, x: np.ndarray, u: np.ndarray) -> TyreForces:
-        f = self._forces(float(x[VX]), float(x[VY]), float(x[PSI_DOT]), float(u[0]), float(u[1]))
+        f = self.forces(float(x[VX]), float(x[VY]), float(x[PSI_DOT]), float(u[0]), float(u[1]))
         return TyreForces(f[0], f[1], f[2], f[3], f[4])
 
     # -- dynamics ------------------------------------------------------------------------------
     def derivatives(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """dx/dt of eq. 3.1 (with the sign of the vy term in the global y velocity corrected)."""
-        xdot, _ = self._eval(np.asarray(x, float).tolist(), np.asarray(u, float).tolist(), False)
+        xdot, _ = self.evaluate(np.asarray(x, float).tolist(), np.asarray(u, float).tolist(), False)
         return np.array(xdot)
 
-    def _eval(self, x, u, jacobian: bool):
+    def evaluate(self, x, u, jacobian: bool):
         """x, u: sequences of floats (lists are fastest). Returns (xdot, partials or None)."""
         _, vx, _, vy, psi, r = x
         duty, delta = u
         (_, _, ffy, fry, frx, ff_vx, ff_vy, ff_r, ff_d, fr_vx, fr_vy, fr_r, fr_dd, frx_vx,
-         frx_d) = self._forces(vx, vy, r, duty, delta)
+         frx_d) = self.forces(vx, vy, r, duty, delta)
         m, iz, lf, lr = self.m, self.iz, self.lf, self.lr
         c, s = math.cos(psi), math.sin(psi)
         cd, sd = math.cos(delta), math.sin(delta)
@@ -147,7 +147,7 @@ class SingleTrackModel:
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Continuous-time A = df/dx (6x6) and B = df/du (6x2)."""
-        _, j = self._eval(np.asarray(x, float).tolist(), np.asarray(u, float).tolist(), True)
+        _, j = self.evaluate(np.asarray(x, float).tolist(), np.asarray(u, float).tolist(), True)
         a = np.zeros((NX, NX))
         a[PX, [VX, VY, PSI]] = j[0:3]
         a[PY, [VX, VY, PSI]] = j[3:6]
@@ -165,7 +165,7 @@ class SingleTrackModel:
         (Frx - Ffy sin d)/m, a_y = vy' + vx psi_dot = (Fry + Ffy cos d)/m (eq. 3.1 without the
         kinematic terms); and its partials d(a_x)/d(vx, vy, psi_dot), d(a_y)/d(vx, vy, psi_dot)."""
         xs = x.tolist()
-        xdot, j = self._eval(xs, u.tolist(), True)
+        xdot, j = self.evaluate(xs, u.tolist(), True)
         vx, vy, r = xs[1], xs[3], xs[5]
         a = (xdot[1] - vy * r, xdot[3] + vx * r)
         return a, ((j[6], j[7] - r, j[8] - vy), (j[9] + r, j[10], j[11] + vx))
@@ -177,7 +177,7 @@ class SingleTrackModel:
         us = np.asarray(u, float).tolist()
         h = dt / substeps
         for _ in range(substeps):
-            xdot, _ = self._eval(xs, us, jacobian=False)
+            xdot, _ = self.evaluate(xs, us, jacobian=False)
             xs = [a + h * b for a, b in zip(xs, xdot)]
         return np.array(xs)
 
@@ -193,7 +193,7 @@ class SingleTrackModel:
         h = dt / substeps
         xs, us = x.tolist(), u.tolist()
         for k in range(substeps):
-            xdot, j = self._eval(xs, us, jacobian=True)
+            xdot, j = self.evaluate(xs, us, jacobian=True)
             fk = f_out if k == 0 else _IDENTITY.copy()
             fk.ravel()[_F_FLAT] = (
                 h * j[0], h * j[1], h * j[2], h * j[3], h * j[4], h * j[5],

@@ -17,8 +17,11 @@ from typing import Any
 import yaml
 
 
-def _f(default: float, lo: float, hi: float, doc: str) -> Any:
+def spec(default: float, lo: float, hi: float, doc: str) -> Any:
+    """A numeric field with its valid range and its documentation (unit in the name or doc)."""
     return field(default=default, metadata={"min": lo, "max": hi, "doc": doc})
+
+
 
 
 @dataclass(frozen=True)
@@ -26,10 +29,10 @@ class VehicleParams:
     """Kyosho dNano / ORCA car. Figures from orca_estimator/data/orca_mpcc/model.json
     (alexliniger/MPCC, Apache-2.0, (C) 2018 ETH Zurich, K. Kuchera, A. Liniger)."""
 
-    mass_kg: float = _f(0.041, 1e-3, 10.0, "vehicle mass m [kg]")
-    inertia_z_kg_m2: float = _f(27.8e-6, 1e-8, 1.0, "yaw moment of inertia Iz [kg m^2]")
-    lf_m: float = _f(0.029, 1e-3, 1.0, "CoG to front axle l1 [m]")
-    lr_m: float = _f(0.033, 1e-3, 1.0, "CoG to rear axle l2 [m]")
+    mass_kg: float = spec(0.041, 1e-3, 10.0, "vehicle mass m [kg]")
+    inertia_z_kg_m2: float = spec(27.8e-6, 1e-8, 1.0, "yaw moment of inertia Iz [kg m^2]")
+    lf_m: float = spec(0.029, 1e-3, 1.0, "CoG to front axle l1 [m]")
+    lr_m: float = spec(0.033, 1e-3, 1.0, "CoG to rear axle l2 [m]")
 
 
 @dataclass(frozen=True)
@@ -40,14 +43,14 @@ class TyreParams:
     least-squares linear-saturated curve over the slip angles the car sees when driving.
     """
 
-    cornering_stiffness_front_n_per_rad: float = _f(0.5071, 1e-3, 100.0, "front C_alpha [N/rad]")
-    cornering_stiffness_rear_n_per_rad: float = _f(0.6368, 1e-3, 100.0, "rear C_alpha [N/rad]")
-    saturation_force_front_n: float = _f(0.1564, 1e-3, 100.0, "front Ffy_max [N]")
-    saturation_force_rear_n: float = _f(0.1513, 1e-3, 100.0, "rear Fry_max [N]")
+    cornering_stiffness_front_n_per_rad: float = spec(0.5071, 1e-3, 100.0, "front C_alpha [N/rad]")
+    cornering_stiffness_rear_n_per_rad: float = spec(0.6368, 1e-3, 100.0, "rear C_alpha [N/rad]")
+    saturation_force_front_n: float = spec(0.1564, 1e-3, 100.0, "front Ffy_max [N]")
+    saturation_force_rear_n: float = spec(0.1513, 1e-3, 100.0, "rear Fry_max [N]")
     rear_force_degradation: bool = field(
         default=True, metadata={"doc": "friction-ellipse degradation of Fry by Frx (eq. 3.10)"}
     )
-    friction_ellipse_ratio_max: float = _f(
+    friction_ellipse_ratio_max: float = spec(
         0.99, 0.5, 0.9999, "guard: |Frx|/Fx_max is clipped here so eta stays > 0 and smooth"
     )
 
@@ -61,11 +64,11 @@ class MotorParams:
     of unknown mass; docs/parameters.md keeps it.
     """
 
-    cm0_n: float = _f(0.2052, 0.0, 100.0, "motor force per unit duty CM0 [N]")
-    c0_n: float = _f(0.0301, 0.0, 100.0, "constant driveline resistance C0 [N]")
-    c1_n_s_per_m: float = _f(0.0150, 0.0, 100.0, "speed-proportional resistance C1 [N s/m]")
-    frx_max_n: float = _f(0.1833, 1e-3, 100.0, "Fx_max: Frx saturation and ellipse limit [N]")
-    c0_ramp_speed_mps: float = _f(
+    cm0_n: float = spec(0.2052, 0.0, 100.0, "motor force per unit duty CM0 [N]")
+    c0_n: float = spec(0.0301, 0.0, 100.0, "constant driveline resistance C0 [N]")
+    c1_n_s_per_m: float = spec(0.0150, 0.0, 100.0, "speed-proportional resistance C1 [N s/m]")
+    frx_max_n: float = spec(0.1833, 1e-3, 100.0, "Fx_max: Frx saturation and ellipse limit [N]")
+    c0_ramp_speed_mps: float = spec(
         0.05, 1e-4, 1.0, "C0 opposes motion: it ramps linearly to zero below this |vx| [m/s]"
     )
 
@@ -74,30 +77,31 @@ class MotorParams:
 class InputLimits:
     """Command bounds (ORCA bounds.json). Commands outside are clamped and counted."""
 
-    duty_min: float = _f(-0.1, -1.0, 0.0, "lowest motor duty D [-]")
-    duty_max: float = _f(1.0, 0.0, 1.0, "highest motor duty D [-]")
-    steering_max_rad: float = _f(0.35, 0.01, 1.0, "steering bound |delta| [rad]")
+    duty_min: float = spec(-0.1, -1.0, 0.0, "lowest motor duty D [-]")
+    duty_max: float = spec(1.0, 0.0, 1.0, "highest motor duty D [-]")
+    steering_max_rad: float = spec(0.35, 0.01, 1.0, "steering bound |delta| [rad]")
 
 
 @dataclass(frozen=True)
 class NoiseParams:
-    """Process noise per thesis eq. 3.11 (variances per Ts = 0.01 s step, scaled by dt/Ts for other
-    steps) and camera noise per eqs. 3.12-3.14. The yaw variance is cut off in the scan; see
-    docs/parameters.md for the chosen value."""
+    """Process noise Q (variances per Ts = 0.01 s step, scaled by dt/Ts for other steps) and
+    camera noise R per thesis eqs. 3.12-3.14 (the yaw variance is cut off in the scan; see
+    docs/parameters.md for the chosen value). Q is tuned from simulated truth
+    (tools/tune_noise.py); the thesis' eq. 3.11 values are config/thesis.yaml."""
 
-    q_px_m2: float = _f(0.0008e-3, 0.0, 1.0, "Q Px [m^2]")
-    q_vx_m2_s2: float = _f(0.0800e-3, 0.0, 1.0, "Q vx [(m/s)^2]")
-    q_py_m2: float = _f(0.0008e-3, 0.0, 1.0, "Q Py [m^2]")
-    q_vy_m2_s2: float = _f(0.0800e-3, 0.0, 1.0, "Q vy [(m/s)^2]")
-    q_yaw_rad2: float = _f(0.0450e-3, 0.0, 1.0, "Q psi [rad^2]")
-    q_yaw_rate_rad2_s2: float = _f(0.3200e-3, 0.0, 10.0, "Q psi_dot [(rad/s)^2]")
-    r_px_m2: float = _f(2.05e-8, 1e-14, 1.0, "R camera x [m^2] (eq. 3.12)")
-    r_py_m2: float = _f(5.3e-8, 1e-14, 1.0, "R camera y [m^2] (eq. 3.13)")
-    r_yaw_rad2: float = _f(4.1e-5, 1e-14, 1.0, "R camera yaw [rad^2] (eq. 3.14, value chosen)")
-    baseline_sigma_accel_mps2: float = _f(
+    q_px_m2: float = spec(7.251e-08, 0.0, 1.0, "Q Px [m^2]")
+    q_vx_m2_s2: float = spec(1.564e-05, 0.0, 1.0, "Q vx [(m/s)^2]")
+    q_py_m2: float = spec(7.537e-08, 0.0, 1.0, "Q Py [m^2]")
+    q_vy_m2_s2: float = spec(4.332e-05, 0.0, 1.0, "Q vy [(m/s)^2]")
+    q_yaw_rad2: float = spec(6.137e-06, 0.0, 1.0, "Q psi [rad^2]")
+    q_yaw_rate_rad2_s2: float = spec(3.107e-02, 0.0, 10.0, "Q psi_dot [(rad/s)^2]")
+    r_px_m2: float = spec(2.05e-8, 1e-14, 1.0, "R camera x [m^2] (eq. 3.12)")
+    r_py_m2: float = spec(5.3e-8, 1e-14, 1.0, "R camera y [m^2] (eq. 3.13)")
+    r_yaw_rad2: float = spec(4.1e-5, 1e-14, 1.0, "R camera yaw [rad^2] (eq. 3.14, value chosen)")
+    baseline_sigma_accel_mps2: float = spec(
         3.0, 1e-6, 1e3, "Appendix A filter: white-noise acceleration std, x and y [m/s^2]"
     )
-    baseline_sigma_yaw_accel_rad_s2: float = _f(
+    baseline_sigma_yaw_accel_rad_s2: float = spec(
         30.0, 1e-6, 1e4, "Appendix A filter: white-noise yaw acceleration std [rad/s^2]"
     )
 
@@ -106,7 +110,7 @@ class NoiseParams:
 class FilterParams:
     """Discretisation, initialisation, low-speed treatment and gating."""
 
-    ts_s: float = _f(0.01, 1e-4, 1.0, "nominal sample time Ts [s] (thesis: 100 Hz)")
+    ts_s: float = spec(0.01, 1e-4, 1.0, "nominal sample time Ts [s] (thesis: 100 Hz)")
     substeps: int = field(
         default=1, metadata={"min": 1, "max": 50, "doc": "Euler sub-steps per predict (1 = thesis)"}
     )
@@ -114,19 +118,20 @@ class FilterParams:
         default=False, metadata={"doc": "Px, Py, psi by the trapezoid rule over each step "
                                  "(false: Euler, thesis eq. 4.2)"},
     )
-    max_predict_dt_s: float = _f(1.0, 1e-3, 10.0, "longest gap predicted across [s]")
-    low_speed_vx_min_mps: float = _f(
+    low_speed_vx_min_mps: float = spec(
         0.3, 0.01, 2.0, "slip angles use max(|vx|, this) as speed (ORCA vx_zero) [m/s]"
     )
-    init_std_vx_mps: float = _f(1.0, 1e-3, 10.0, "initial std of vx [m/s]")
-    init_std_vy_mps: float = _f(0.3, 1e-3, 10.0, "initial std of vy [m/s]")
-    init_std_yaw_rate_rad_s: float = _f(2.0, 1e-3, 20.0, "initial std of yaw rate [rad/s]")
-    gate_chi2: float = _f(
-        0.0, 0.0, 1e9, "Mahalanobis gate on the 3-dof NIS; 0 disables (chi2(3) 99.99 % = 21.1)"
+    init_std_vx_mps: float = spec(1.0, 1e-3, 10.0, "initial std of vx [m/s]")
+    init_std_vy_mps: float = spec(0.3, 1e-3, 10.0, "initial std of vy [m/s]")
+    init_std_yaw_rate_rad_s: float = spec(2.0, 1e-3, 20.0, "initial std of yaw rate [rad/s]")
+    gate_chi2: float = spec(
+        40.0, 0.0, 1e9, "Mahalanobis gate on the camera's 3-dof NIS; 0 disables (chi2(3) "
+        "99.99 % = 21.1; clean frames stay below 26 in every simulated scenario)"
     )
     gate_max_consecutive: int = field(
         default=5, metadata={"min": 0, "max": 1000,
-                             "doc": "after this many gated frames in a row, fuse the next"},
+                             "doc": "after this many gated measurements in a row (per sensor), "
+                                    "fuse the next"},
     )
 
 
@@ -139,16 +144,16 @@ class SensorParams:
     imu_enabled: bool = field(
         default=False, metadata={"doc": "fuse gyro z and accelerometer x, y (adds 5 states)"}
     )
-    gyro_noise_rad_s: float = _f(0.02, 1e-5, 10.0, "gyro z white-noise std per sample [rad/s]")
-    accel_noise_mps2: float = _f(1.0, 1e-4, 100.0, "accelerometer std per sample [m/s^2]: "
+    gyro_noise_rad_s: float = spec(0.02, 1e-5, 10.0, "gyro z white-noise std per sample [rad/s]")
+    accel_noise_mps2: float = spec(1.0, 1e-4, 100.0, "accelerometer std per sample [m/s^2]: "
                                  "its white noise (0.3) plus the force model's linearisation error")
-    accel_disturbance_std_mps2: float = _f(
+    accel_disturbance_std_mps2: float = spec(
         0.5, 1e-4, 100.0, "std of the model's acceleration error d (a Gauss-Markov state) [m/s^2]"
     )
-    accel_disturbance_tau_s: float = _f(0.5, 1e-3, 100.0, "correlation time of d [s]")
+    accel_disturbance_tau_s: float = spec(0.5, 1e-3, 100.0, "correlation time of d [s]")
     # With the IMU on, d takes over the model's acceleration error and the gyro the yaw rate:
     # these replace noise.q_vx, q_vy, q_yaw (per Ts step; bench/accuracy.py chose them).
-    accel_max_velocity_std_mps: float = _f(
+    accel_max_velocity_std_mps: float = spec(
         0.2, 1e-3, 10.0, "the accelerometer is fused once the std of vx and vy is below this "
         "(after start-up: its model linearisation needs a velocity to linearise at) [m/s]"
     )
@@ -156,29 +161,29 @@ class SensorParams:
         default=True, metadata={"doc": "with the IMU on, Px, Py, psi by the trapezoid rule (as "
                                 "filter.trapezoid_kinematics)"},
     )
-    imu_q_vx_m2_s2: float = _f(5e-6, 0.0, 1.0, "Q vx with the IMU on [(m/s)^2]")
-    imu_q_vy_m2_s2: float = _f(1.5e-5, 0.0, 1.0, "Q vy with the IMU on [(m/s)^2]")
-    imu_q_yaw_rad2: float = _f(1e-6, 0.0, 1.0, "Q psi with the IMU on [rad^2]")
-    gyro_bias_init_std_rad_s: float = _f(0.1, 1e-6, 10.0, "initial std of the gyro bias [rad/s]")
-    accel_bias_init_std_mps2: float = _f(0.5, 1e-6, 100.0, "initial std of the accelerometer "
+    imu_q_vx_m2_s2: float = spec(5e-6, 0.0, 1.0, "Q vx with the IMU on [(m/s)^2]")
+    imu_q_vy_m2_s2: float = spec(1.5e-5, 0.0, 1.0, "Q vy with the IMU on [(m/s)^2]")
+    imu_q_yaw_rad2: float = spec(1e-6, 0.0, 1.0, "Q psi with the IMU on [rad^2]")
+    gyro_bias_init_std_rad_s: float = spec(0.1, 1e-6, 10.0, "initial std of the gyro bias [rad/s]")
+    accel_bias_init_std_mps2: float = spec(0.5, 1e-6, 100.0, "initial std of the accelerometer "
                                          "biases [m/s^2]")
-    gyro_bias_walk_rad_s_sqrt_s: float = _f(1e-3, 0.0, 1.0, "gyro bias random walk "
+    gyro_bias_walk_rad_s_sqrt_s: float = spec(1e-3, 0.0, 1.0, "gyro bias random walk "
                                             "[rad/s/sqrt(s)]")
-    accel_bias_walk_mps2_sqrt_s: float = _f(1e-2, 0.0, 10.0, "accelerometer bias random walk "
+    accel_bias_walk_mps2_sqrt_s: float = spec(1e-2, 0.0, 10.0, "accelerometer bias random walk "
                                             "[m/s^2/sqrt(s)]")
     wheel_enabled: bool = field(
         default=False, metadata={"doc": "fuse the rear wheel speed (sensor_msgs/JointState)"}
     )
-    wheel_radius_m: float = _f(0.0105, 1e-3, 1.0, "rear wheel radius [m]")
-    wheel_slip_stiffness_n: float = _f(
+    wheel_radius_m: float = spec(0.0105, 1e-3, 1.0, "rear wheel radius [m]")
+    wheel_slip_stiffness_n: float = spec(
         1.0, 1e-3, 1e3, "longitudinal slip stiffness C_kappa: Frx = C_kappa * kappa [N]"
     )
-    wheel_noise_rad_s: float = _f(10.0, 1e-3, 1e4, "wheel speed std per sample [rad/s] "
+    wheel_noise_rad_s: float = spec(10.0, 1e-3, 1e4, "wheel speed std per sample [rad/s] "
                                   "(32-count encoder at 100 Hz: about 8)")
-    slip_ratio_smoothing: float = _f(
+    slip_ratio_smoothing: float = spec(
         0.3, 0.01, 1.0, "gain of the exponential smoothing of the wheel's slip ratio per sample"
     )
-    gate_chi2: float = _f(0.0, 0.0, 1e9, "per-sample gate on the IMU and wheel NIS; 0 disables")
+    gate_chi2: float = spec(0.0, 0.0, 1e9, "per-sample gate on the IMU and wheel NIS; 0 disables")
 
 
 @dataclass(frozen=True)
@@ -192,8 +197,13 @@ class EstimatorParams:
     sensors: SensorParams = field(default_factory=SensorParams)
 
     def validate(self) -> EstimatorParams:
+        """Every field in its range, then the checks that involve several fields."""
         for section in dataclasses.fields(self):
-            _validate_section(section.name, getattr(self, section.name))
+            validate_fields(section.name, getattr(self, section.name))
+        lim = self.limits
+        if not lim.duty_min < lim.duty_max:
+            raise ParameterError(f"limits.duty_min ({lim.duty_min}) must be below "
+                                 f"limits.duty_max ({lim.duty_max})")
         return self
 
     def replace(self, **flat: Any) -> EstimatorParams:
@@ -205,10 +215,16 @@ class ParameterError(ValueError):
     """A parameter is unknown, of the wrong type, or out of its range."""
 
 
-def _validate_section(name: str, obj: Any) -> None:
+def validate_fields(name: str, obj: Any) -> None:
+    """Type and range of every field of a dataclass built with spec() fields."""
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
-        key = f"{name}.{f.name}"
+        key = f"{name}.{f.name}" if name else f.name
+        if isinstance(f.default, str):
+            choices = f.metadata.get("choices")
+            if not isinstance(value, str) or (choices and value not in choices):
+                raise ParameterError(f"{key} must be one of {choices}, got {value!r}")
+            continue
         if isinstance(f.default, bool):
             if not isinstance(value, bool):
                 raise ParameterError(f"{key} must be a bool, got {value!r}")
@@ -251,17 +267,34 @@ def from_flat(flat: dict[str, Any]) -> EstimatorParams:
     sections: dict[str, dict[str, Any]] = {}
     for key, value in flat.items():
         sec, name = key.split(".", 1)
-        if isinstance(specs[key].default, float) and isinstance(value, int) and not isinstance(
-            value, bool
-        ):
-            value = float(value)  # YAML "1" for a float field
-        sections.setdefault(sec, {})[name] = value
+        sections.setdefault(sec, {})[name] = coerce_number(specs[key].default, value)
     root = EstimatorParams()
     kwargs = {
         s.name: dataclasses.replace(getattr(root, s.name), **sections.get(s.name, {}))
         for s in dataclasses.fields(root)
     }
     return EstimatorParams(**kwargs).validate()
+
+
+def coerce_number(default: Any, value: Any) -> Any:
+    """A YAML value as the field's type where it is unambiguous: 1 for a float field, and the
+    numbers YAML 1.1 reads as strings ('1e-7': ROS's parser takes it as a double)."""
+    if isinstance(default, bool) or isinstance(value, bool):
+        return value
+    if isinstance(default, float):
+        if isinstance(value, int):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                return value
+    if isinstance(default, int) and isinstance(value, str):
+        try:
+            return int(value)
+        except ValueError:
+            return value
+    return value
 
 
 def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -304,11 +337,16 @@ def default_params_path(name: str = "dnano.yaml") -> Path:
     raise FileNotFoundError(f"no config/{name} in the source tree or installed")
 
 
+def load_section(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
+    """The flattened ros__parameters of a params file ('section.name' keys)."""
+    doc = yaml.safe_load(Path(path).read_text())
+    return _flatten(ros_parameters_section(doc, node_name))
+
+
 def load_params(path: str | Path, node_name: str | None = None) -> EstimatorParams:
     """Load the estimator parameters of a params file; keys of other parts of the node (topics,
     cars, ...) are ignored, keys inside the estimator's sections must be known."""
-    doc = yaml.safe_load(Path(path).read_text())
-    flat = _flatten(ros_parameters_section(doc, node_name))
+    flat = load_section(path, node_name)
     sections = {s.name for s in dataclasses.fields(EstimatorParams)}
     ours = {k: v for k, v in flat.items() if k.split(".", 1)[0] in sections}
     try:

@@ -5,22 +5,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 from scipy.stats import chi2
 
-from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.estimate import UpdateStatus
+from orca_estimator.filters.kalman import Filter, step
+from orca_estimator.offline import scoring
 from orca_estimator.pipeline import CarEstimator
 from orca_estimator.sim.simulator import SimRun
 
-
-class Estimator(Protocol):
-    name: str
-
-    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate: ...
-
-    def reset(self) -> None: ...
+Estimator = Filter  # what the benchmarks run: any filter of filters.kalman
 
 
 @dataclass
@@ -58,7 +53,7 @@ def run_estimator(est: Estimator, run: SimRun, actuation_delay_s: float = 0.0,
         u = run.cmd_u[ci - 1] if ci > 0 else np.zeros(2)
         valid = run.cam_valid[k] if camera_mask is None else camera_mask[k]
         z = run.cam_z[k] if valid else None
-        e = est.step(z, u, dt)
+        e = step(est, z, u, dt)
         tf = e.tyres
         X[k], P[k] = e.x, e.P
         T[k] = (tf.slip_angle_front, tf.slip_angle_rear, tf.Ffy, tf.Fry, tf.Frx)
@@ -116,11 +111,10 @@ starts from the same first frames in order). At every camera capture time an
             else:
                 e, stamp = None, t
             if e is None:  # lost or rejected: the state predicted to the frame's time
-                if car.last_estimate is None or not car.ekf.initialized:
+                lost = car.on_lost_frame(t)
+                if lost is None:
                     continue
-                stamp = max(t, car._t_head)
-                e = car.predict_to(stamp, UpdateStatus.PREDICTED)
-                car.last_estimate, car.last_stamp = e, stamp
+                e, stamp = lost
             tf = e.tyres
             T.append(stamp)
             X.append(e.x)
@@ -153,38 +147,19 @@ UNITS = {
 
 def state_errors(log: EstimateLog, run: SimRun) -> np.ndarray:
     """Estimate minus truth at the frame times, yaw error wrapped. [K, 6]"""
-    truth = run.x[run.truth_index(log.t)]
-    err = log.x - truth
-    err[:, 4] = (err[:, 4] + np.pi) % (2 * np.pi) - np.pi
-    return err
+    return scoring.state_errors(log.x, run.x[run.truth_index(log.t)])
 
 
 def score(log: EstimateLog, run: SimRun, warmup_s: float = 1.0,
-          slip_min_speed_mps: float = 0.3) -> dict[str, float]:
-    """Accuracy and consistency after `warmup_s`. Slip-angle errors count where the true speed
-    is at least slip_min_speed_mps: below it a slip angle is not defined to any useful degree."""
+          slip_min_speed_mps: float = scoring.SLIP_MIN_SPEED_MPS) -> dict[str, float]:
+    """Accuracy and consistency after `warmup_s` (offline.scoring.rmse_table, NEES)."""
     idx = run.truth_index(log.t)
     keep = log.t >= warmup_s
     err = state_errors(log, run)[keep]
-    tyres = log.tyres[keep]
-    truth_idx = idx[keep]
-    moving = np.abs(run.x[truth_idx, 1]) >= slip_min_speed_mps
-
-    def rmse(a: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(a**2))) if a.size else math.nan
-
-    out = {
-        "rmse_vx": rmse(err[:, 1]),
-        "rmse_vy": rmse(err[:, 3]),
-        "rmse_yaw_rate": rmse(err[:, 5]),
-        "rmse_slip_front_deg": math.degrees(
-            rmse((tyres[:, 0] - run.slip_angle_front[truth_idx])[moving])),
-        "rmse_slip_rear_deg": math.degrees(
-            rmse((tyres[:, 1] - run.slip_angle_rear[truth_idx])[moving])),
-        "rmse_Ffy": rmse(tyres[:, 2] - run.Ffy[truth_idx]),
-        "rmse_Fry": rmse(tyres[:, 3] - run.Fry[truth_idx]),
-        "rmse_pos": rmse(np.hypot(err[:, 0], err[:, 2])),
-    }
+    ti = idx[keep]
+    ref = np.stack([run.slip_angle_front[ti], run.slip_angle_rear[ti], run.Ffy[ti], run.Fry[ti],
+                    run.Frx[ti]], axis=1)
+    out = scoring.rmse_table(err, log.tyres[keep], ref, run.x[ti, 1], slip_min_speed_mps)
     nees = _nees(err, log.P[keep])
     lo, hi = chi2.ppf(0.025, 6), chi2.ppf(0.975, 6)
     finite = np.isfinite(nees)

@@ -4,7 +4,9 @@ State [X, Xdot, Y, Ydot, phi, phi_dot] in the track frame (eq. A.1); process noi
 discrete white-noise-acceleration block per axis (eq. A.2, whose last entry the scan prints
 as Ts sigma^2; the standard form Ts^2 sigma^2 is used). The measurement is the camera pose
 (eqs. A.3, A.4). Car-frame velocities, slip angles and tyre forces are derived from the
-estimate with the same single-track formulas as the EKF, so both share one interface.
+estimate with the same single-track formulas as the EKF, so both share one interface
+(filters.kalman.Filter). The update is filterpy's KalmanFilter, as a filterpy user builds
+the baseline: the shared kalman_update is for this package's own filters.
 """
 
 from __future__ import annotations
@@ -20,10 +22,18 @@ from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
+from orca_estimator.filters.kalman import (
+    NONFINITE,
+    FilterState,
+    Update,
+    positive_definite,
+    step,
+)
 
 
 class AppendixAFilter:
     name = "appendix_a"
+    sensors: frozenset[str] = frozenset()
 
     def __init__(self, params: EstimatorParams) -> None:
         self.params = params
@@ -37,18 +47,22 @@ class AppendixAFilter:
         kf.R = np.diag([n.r_px_m2, n.r_py_m2, n.r_yaw_rad2])
         self.kf = kf
         self._dt = math.nan
-        self.initialized = False
+        self._initialized = False
         self._f = params.filter
 
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
+
     def reset(self) -> None:
-        self.initialized = False
+        self._initialized = False
 
     def initialize(self, z: np.ndarray) -> None:
         f = self._f
         self.kf.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0], dtype=float)
         self.kf.P = np.diag([self.kf.R[0, 0], f.init_std_vx_mps**2, self.kf.R[1, 1],
                              f.init_std_vx_mps**2, self.kf.R[2, 2], f.init_std_yaw_rate_rad_s**2])
-        self.initialized = True
+        self._initialized = True
 
     def _set_dt(self, dt: float) -> None:
         if dt == self._dt:
@@ -58,33 +72,43 @@ class AppendixAFilter:
         self.kf.Q = block_diag(*(Q_discrete_white_noise(2, dt, s * s) for s in self._sigmas))
         self._dt = dt
 
-    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
-        nis, eps = math.nan, np.zeros(3)
-        if not self.initialized:
-            if z is None or not np.all(np.isfinite(z)):
-                return self.estimate(u, UpdateStatus.PREDICTED if z is None
-                                     else UpdateStatus.REJECTED_NONFINITE, nis, eps)
-            self.initialize(z)
-            return self.estimate(u, UpdateStatus.INITIALISED, nis, eps)
+    def predict(self, u: np.ndarray, dt: float) -> None:
+        """Constant velocity over dt (the input is not used: Appendix A has no model)."""
         if dt > 0.0:
             self._set_dt(dt)
             self.kf.predict()
-        if z is None:
-            status = UpdateStatus.PREDICTED
-        elif not np.all(np.isfinite(z)):
-            status = UpdateStatus.REJECTED_NONFINITE
-        else:
-            kf = self.kf
-            # Unwrap the measured yaw next to the prediction (Appendix B's phase jump).
-            zu = np.array([z[0], z[1], kf.x[4] + wrap(z[2] - kf.x[4])])
-            kf.update(zu)
-            eps = kf.y.copy()
-            nis = float(eps @ kf.SI @ eps)
-            status = UpdateStatus.ACCEPTED
-        return self.estimate(u, status, nis, eps)
+
+    def update_pose(self, z: np.ndarray) -> Update:
+        if not np.all(np.isfinite(z)):
+            return NONFINITE
+        kf = self.kf
+        # Unwrap the measured yaw next to the prediction (Appendix B's phase jump).
+        zu = np.array([z[0], z[1], kf.x[4] + wrap(z[2] - kf.x[4])])
+        kf.update(zu)
+        eps = kf.y.copy()
+        return Update(UpdateStatus.ACCEPTED, float(eps @ kf.SI @ eps), eps)
+
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
+        raise ValueError(f"{self.name} fuses no {kind} measurements")
+
+    def forget(self, kind: str) -> None:
+        """Nothing is derived from other sensors here."""
+
+    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
+        return step(self, z, u, dt)
+
+    def get_state(self) -> FilterState:
+        return FilterState(self.kf.x.copy(), self.kf.P.copy(), self._initialized)
+
+    def set_state(self, state: FilterState) -> None:
+        self.kf.x, self.kf.P = state.x.copy(), state.P.copy()
+        self._initialized = state.initialized
 
     def healthy(self) -> bool:
-        return bool(np.all(np.isfinite(self.kf.x)) and np.all(np.isfinite(self.kf.P)))
+        return positive_definite(self.kf.x, self.kf.P)
+
+    def accel_disturbance(self) -> tuple[float, float]:
+        return (0.0, 0.0)
 
     def state_car_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """The estimate as the EKF's state [Px, vx, Py, vy, psi, psi_dot] and its covariance."""
@@ -97,8 +121,7 @@ class AppendixAFilter:
         J[3] = [0.0, -s, 0.0, c, -x[1], 0.0]
         return x, J @ self.kf.P @ J.T
 
-    def estimate(self, u: np.ndarray, status: UpdateStatus, nis: float,
-                 eps: np.ndarray) -> Estimate:
-        x, P = self.state_car_frame() if self.initialized else (np.zeros(6), np.eye(6))
-        return Estimate(x=x, P=P, tyres=self.model.tyre_forces(x, u), status=status, nis=nis,
-                        innovation=eps)
+    def estimate(self, u: np.ndarray, update: Update) -> Estimate:
+        x, P = self.state_car_frame() if self._initialized else (np.zeros(6), np.eye(6))
+        return Estimate(x=x, P=P, tyres=self.model.tyre_forces(x, u), status=update.status,
+                        nis=update.nis, innovation=update.innovation)

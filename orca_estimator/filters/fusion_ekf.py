@@ -1,6 +1,6 @@
 """The thesis EKF with the on-car sensors of chapter 6.2: gyro yaw rate, accelerometer with bias
 states, and the rear wheel speed. Each sensor is optional (params.sensors); with both off this is
-ekf.ThesisEKF, state and arithmetic unchanged.
+filters.thesis_ekf.ThesisEKF, state and arithmetic unchanged.
 
 State with the IMU on (11): [Px, vx, Py, vy, psi, psi_dot, d_ax, d_ay, b_gz, b_ax, b_ay]
   d_ax, d_ay  the single-track model's acceleration error [m/s^2]: vx' = f_vx + d_ax,
@@ -31,7 +31,17 @@ from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import NX, PSI, PSI_DOT, VX, VY
 from orca_estimator.core.motor import motor_force
 from orca_estimator.core.params import EstimatorParams
-from orca_estimator.filters.thesis_ekf import ThesisEKF, _inv_sym3_and_nis
+from orca_estimator.filters.kalman import (
+    IMU,
+    NONFINITE,
+    WHEEL,
+    FilterState,
+    Gate,
+    Update,
+    kalman_update,
+    substep_count,
+)
+from orca_estimator.filters.thesis_ekf import ThesisEKF
 
 IMU_STATES = ("d_ax", "d_ay", "b_gz", "b_ax", "b_ay")
 DAX, DAY, BGZ, BAX, BAY = range(NX, NX + len(IMU_STATES))
@@ -47,31 +57,33 @@ class FusionEKF(ThesisEKF):
         super().__init__(params)
         s = params.sensors
         self.imu_enabled, self.wheel_enabled = s.imu_enabled, s.wheel_enabled
+        self.sensors = frozenset(k for k, on in ((IMU, s.imu_enabled), (WHEEL, s.wheel_enabled))
+                                 if on)
         self.nx = NX + (len(IMU_STATES) if self.imu_enabled else 0)
         self._R_imu = np.diag([s.gyro_noise_rad_s**2, s.accel_noise_mps2**2,
                                s.accel_noise_mps2**2])
-        self._r_wheel = s.wheel_noise_rad_s**2
+        self._R_wheel = np.array([[s.wheel_noise_rad_s**2]])
         self._tau = s.accel_disturbance_tau_s
         self._var_d = s.accel_disturbance_std_mps2**2
         self._walk = np.array([s.gyro_bias_walk_rad_s_sqrt_s, s.accel_bias_walk_mps2_sqrt_s,
                                s.accel_bias_walk_mps2_sqrt_s]) ** 2
         self._init_bias = np.array([s.gyro_bias_init_std_rad_s, s.accel_bias_init_std_mps2,
                                     s.accel_bias_init_std_mps2]) ** 2
-        self._sensor_gate = s.gate_chi2
+        self.sensor_gate = Gate(s.gate_chi2, params.filter.gate_max_consecutive)
         self._accel_var_max = s.accel_max_velocity_std_mps**2
         self._radius = s.wheel_radius_m
         self._c_kappa = s.wheel_slip_stiffness_n
-        self._q6 = np.diag(self._q).copy()
+        self._q6 = np.diag(self.Q).copy()
         if self.imu_enabled:
             self._q6[[VX, VY, PSI]] = (s.imu_q_vx_m2_s2, s.imu_q_vy_m2_s2, s.imu_q_yaw_rad2)
         self._Fn = np.eye(self.nx)
-        self._trapezoid = params.filter.trapezoid_kinematics or (
+        self._F6 = np.eye(NX)
+        self.trapezoid = params.filter.trapezoid_kinematics or (
             self.imu_enabled and s.imu_trapezoid_kinematics)
         self.x = np.zeros(self.nx)
         self.P = np.eye(self.nx)
         self.wheel_kappa: float | None = None  # slip ratio from the wheel speeds, smoothed
         self._kappa_gain = s.slip_ratio_smoothing
-        self.last_sensor_nis = math.nan
 
     def initialize(self, z: np.ndarray) -> None:
         super().initialize(z)
@@ -84,6 +96,10 @@ class FusionEKF(ThesisEKF):
         P[BGZ:, BGZ:] = np.diag(self._init_bias)
         self.x, self.P = x, P
 
+    def reset(self) -> None:
+        super().reset()
+        self.sensor_gate.in_a_row = 0
+
     # -- time update ---------------------------------------------------------------------------
     def predict(self, u: np.ndarray, dt: float) -> None:
         if not self.imu_enabled:
@@ -91,19 +107,19 @@ class FusionEKF(ThesisEKF):
             return
         if dt <= 0.0:
             return
-        n = self._substeps * max(1, math.ceil(dt / self._ts - 1e-3))
+        n = substep_count(dt, self.ts_s, self.substeps)
         h = dt / n
         phi = math.exp(-h / self._tau)
-        q = np.concatenate([self._q6 * (h / self._ts), [self._var_d * (1.0 - phi * phi)] * 2,
+        q = np.concatenate([self._q6 * (h / self.ts_s), [self._var_d * (1.0 - phi * phi)] * 2,
                             self._walk * h])
         u = np.asarray(u, float)
-        F, F6 = self._Fn, self._F
+        F, F6 = self._Fn, self._F6
         F[VX, DAX] = F[VY, DAY] = h
         F[DAX, DAX] = F[DAY, DAY] = phi
         x, P = self.x, self.P
         diag = np.arange(self.nx)
         for _ in range(n):
-            x6 = self.model.step_jacobian_into(x[:NX], u, h, 1, F6, self._trapezoid)
+            x6 = self.model.step_jacobian_into(x[:NX], u, h, 1, F6, self.trapezoid)
             x6[VX] += h * x[DAX]  # Euler: the disturbance acts over the step
             x6[VY] += h * x[DAY]
             x = np.concatenate([x6, x[DAX:DAY + 1] * phi, x[BGZ:]])
@@ -113,14 +129,24 @@ class FusionEKF(ThesisEKF):
         self.x, self.P = x, P
 
     # -- measurement updates -------------------------------------------------------------------
-    def update_imu(self, gyro_z: float, accel_x: float, accel_y: float,
-                   u: np.ndarray) -> UpdateStatus:
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
+        if kind == IMU and self.imu_enabled:
+            return self.update_imu(z[0], z[1], z[2], u)
+        if kind == WHEEL and self.wheel_enabled:
+            return self.update_wheel(z[0], u)
+        raise ValueError(f"{self.name} does not fuse {kind} (sensors: {sorted(self.sensors)})")
+
+    def update_imu(self, gyro_z: float, accel_x: float, accel_y: float, u: np.ndarray) -> Update:
         """One IMU sample: z = [psi_dot + b_gz, a_x + d_ax + b_ax, a_y + d_ay + b_ay]."""
-        if not self.imu_enabled:
-            raise RuntimeError("update_imu with sensors.imu_enabled false")
         z = np.array((gyro_z, accel_x, accel_y), float)
         if not np.all(np.isfinite(z)):
-            return UpdateStatus.REJECTED_NONFINITE
+            return NONFINITE
+        H, e, R = self.imu_measurement(z, np.asarray(u, float))
+        return self._fuse(H, e, R)
+
+    def imu_measurement(self, z: np.ndarray, u: np.ndarray,
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(H, innovation, R) of an IMU sample at the current state."""
         x, P = self.x, self.P
         if P[VX, VX] > self._accel_var_max or P[VY, VY] > self._accel_var_max:
             # start-up: the velocity is not known well enough to linearise the tyre and motor
@@ -128,9 +154,8 @@ class FusionEKF(ThesisEKF):
             # C0 ramp and collapse its variance). The gyro alone until the camera has settled.
             H = np.zeros((1, self.nx))
             H[0, PSI_DOT] = H[0, BGZ] = 1.0
-            e = np.array([z[0] - x[PSI_DOT] - x[BGZ]])
-            return self._fuse(H, e, self._R_imu[:1, :1])
-        (ax, ay), (jx, jy) = self.model.specific_force(x[:NX], np.asarray(u, float))
+            return H, np.array([z[0] - x[PSI_DOT] - x[BGZ]]), self._R_imu[:1, :1]
+        (ax, ay), (jx, jy) = self.model.specific_force(x[:NX], u)
         H = np.zeros((3, self.nx))
         H[0, PSI_DOT] = H[0, BGZ] = 1.0
         if abs(x[VX]) > self.model.vx_min:
@@ -140,59 +165,54 @@ class FusionEKF(ThesisEKF):
             H[2, [VX, VY, PSI_DOT]] = jy
         H[1, DAX] = H[1, BAX] = H[2, DAY] = H[2, BAY] = 1.0
         pred = (x[PSI_DOT] + x[BGZ], ax + x[DAX] + x[BAX], ay + x[DAY] + x[BAY])
-        return self._fuse(H, z - pred, self._R_imu)
+        return H, z - pred, self._R_imu
 
-    def update_wheel(self, omega: float, u: np.ndarray) -> UpdateStatus:
+    def update_wheel(self, omega: float, u: np.ndarray) -> Update:
         """Rear wheel speed [rad/s]: z = vx (1 + Frx / C_kappa) / R."""
-        if not self.wheel_enabled:
-            raise RuntimeError("update_wheel with sensors.wheel_enabled false")
         if not math.isfinite(omega):
-            return UpdateStatus.REJECTED_NONFINITE
+            return NONFINITE
+        H, e = self.wheel_measurement(omega, u)
+        update = self._fuse(H, e, self._R_wheel)
+        if update.status is UpdateStatus.ACCEPTED:
+            # one encoder sample resolves kappa to about +-0.1 (2 pi / 32 counts in 10 ms):
+            # smoothed over a few samples, it is a measurement of the slip; thesis footnote 3
+            vx = float(self.x[VX])
+            kappa = (omega * self._radius - vx) / max(abs(vx), self.model.vx_min)
+            k0 = self.wheel_kappa
+            self.wheel_kappa = kappa if k0 is None else k0 + self._kappa_gain * (kappa - k0)
+        return update
+
+    def wheel_measurement(self, omega: float, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(H, innovation) of a rear wheel speed at the current state."""
         m = self.model
         vx = float(self.x[VX])
         frx, _, frx_vx = motor_force(float(u[0]), vx, m.cm0, m.c0, m.c1, m.frx_max, m.c0_ramp)
         ck, r = self._c_kappa, self._radius
         H = np.zeros((1, self.nx))
         H[0, VX] = (1.0 + frx / ck + vx * frx_vx / ck) / r
-        status = self._fuse(H, np.array([omega - vx * (1.0 + frx / ck) / r]),
-                            np.array([[self._r_wheel]]))
-        if status is UpdateStatus.ACCEPTED:
-            # one encoder sample resolves kappa to about +-0.1 (2 pi / 32 counts in 10 ms):
-            # smoothed over a few samples, it is a measurement of the slip; thesis footnote 3
-            vx = float(self.x[VX])
-            kappa = (omega * r - vx) / max(abs(vx), m.vx_min)
-            k0 = self.wheel_kappa
-            self.wheel_kappa = kappa if k0 is None else k0 + self._kappa_gain * (kappa - k0)
-        return status
+        return H, np.array([omega - vx * (1.0 + frx / ck) / r])
 
-    def _fuse(self, H: np.ndarray, e: np.ndarray, R: np.ndarray) -> UpdateStatus:
-        """Eqs. 2.1-2.5 with a dense H (the IMU and wheel rows are not selections)."""
-        P = self.P
-        PHt = P.dot(H.T)
-        S = H.dot(PHt) + R
-        try:
-            if len(e) == 3:  # np.linalg.inv costs more than the rest of the update at 3x3
-                S = 0.5 * (S + S.T)
-                Sinv, nis = _inv_sym3_and_nis(S, *e.tolist())
-            else:
-                Sinv = np.linalg.inv(S)
-                nis = float(e.dot(Sinv).dot(e))
-        except np.linalg.LinAlgError:
-            return UpdateStatus.DIVERGED
-        self.last_sensor_nis = nis
-        if not math.isfinite(nis):
-            return UpdateStatus.DIVERGED
-        if self._sensor_gate > 0.0 and nis > self._sensor_gate:
-            return UpdateStatus.GATED
-        K = PHt.dot(Sinv)
-        self.x = self.x + K.dot(e)
-        A = np.eye(self.nx) - K.dot(H)
-        P = A.dot(P).dot(A.T) + K.dot(R).dot(K.T)  # Joseph form
-        self.P = 0.5 * (P + P.T)
-        return UpdateStatus.ACCEPTED
+    def _fuse(self, H: np.ndarray, e: np.ndarray, R: np.ndarray) -> Update:
+        self.x, self.P, nis, status = kalman_update(self.x, self.P, e, R, H, self.sensor_gate)
+        return Update(status, nis)
+
+    def forget(self, kind: str) -> None:
+        if kind == WHEEL:
+            self.wheel_kappa = None  # the wheel went quiet: the model's slip ratio
+
+    # -- state ---------------------------------------------------------------------------------
+    def get_state(self) -> FilterState:
+        return FilterState(self.x.copy(), self.P.copy(), self.initialized,
+                           (self.camera_gate.in_a_row, self.sensor_gate.in_a_row,
+                            self.wheel_kappa))
+
+    def set_state(self, state: FilterState) -> None:
+        super().set_state(state)
+        memory = state.memory + (0, 0, None)[len(state.memory):]
+        _, self.sensor_gate.in_a_row, self.wheel_kappa = memory[:3]
 
     # -- outputs -------------------------------------------------------------------------------
-    def estimate(self, u: np.ndarray, status: UpdateStatus) -> Estimate:
+    def estimate(self, u: np.ndarray, update: Update) -> Estimate:
         x6 = self.x[:NX].copy()
         tyres = self.model.tyre_forces(x6, u)
         # thesis footnote 3's ratio (vx / R) / omega is 1 / (1 + kappa)
@@ -204,17 +224,15 @@ class FusionEKF(ThesisEKF):
             x=x6,
             P=self.P[:NX, :NX].copy(),
             tyres=tyres,
-            status=status,
-            nis=self.last_nis,
-            innovation=self.last_innovation,
+            status=update.status,
+            nis=update.nis,
+            innovation=update.innovation,
             slip_ratio_rear=kappa,
             slip_ratio_rear_wheel=kappa if self.wheel_kappa is None else self.wheel_kappa,
             imu_bias=bias,
         )
 
-    @property
     def accel_disturbance(self) -> tuple[float, float]:
         if not self.imu_enabled:
             return (0.0, 0.0)
         return (float(self.x[DAX]), float(self.x[DAY]))
-

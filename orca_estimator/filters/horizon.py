@@ -42,11 +42,11 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
     h = ts / substeps
     for k in range(steps + 1):
         X[k] = x
-        alpha[k] = model._forces(x[VX], x[VY], x[PSI_DOT], us[0], us[1])[:2]
+        alpha[k] = model.forces(x[VX], x[VY], x[PSI_DOT], us[0], us[1])[:2]
         if k == steps:
             break
         for _ in range(substeps):
-            xdot, _ = model._eval(x, us, False)
+            xdot, _ = model.evaluate(x, us, False)
             x = [a + h * b for a, b in zip(x, xdot)]
         if dx or dy:
             x[VX] += ts * dx

@@ -14,13 +14,23 @@ import math
 import numpy as np
 
 from orca_estimator.core.angles import wrap
-from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.estimate import Estimate
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
+from orca_estimator.filters.kalman import (
+    NONFINITE,
+    FilterState,
+    Update,
+    kalman_update,
+    positive_definite,
+    step,
+)
+from orca_estimator.filters.thesis_ekf import CAM
 
 
 class KinematicCVEKF:
     name = "kinematic_cv_ekf"
+    sensors: frozenset[str] = frozenset()
 
     def __init__(self, params: EstimatorParams) -> None:
         n = params.noise
@@ -32,17 +42,23 @@ class KinematicCVEKF:
         self.Q = np.diag([0.05, a, 0.05, a, 0.06, ay])
         self.x = np.zeros(6)
         self.P = np.eye(6)
-        self.initialized = False
+        self._initialized = False
+
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
 
     def reset(self) -> None:
-        self.initialized = False
+        self._initialized = False
 
     def initialize(self, z: np.ndarray) -> None:
         self.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0])
         self.P = np.diag([self.R[0, 0], 1.0, self.R[1, 1], 1.0, self.R[2, 2], 1.0])
-        self.initialized = True
+        self._initialized = True
 
-    def predict(self, dt: float) -> None:
+    def predict(self, u: np.ndarray, dt: float) -> None:
+        if dt <= 0.0:
+            return
         px, vx, py, vy, psi, r = self.x
         c, s = math.cos(psi), math.sin(psi)
         self.x = np.array([px + (vx * c - vy * s) * dt, vx, py + (vx * s + vy * c) * dt, vy,
@@ -53,32 +69,34 @@ class KinematicCVEKF:
         F[4, 5] = dt
         self.P = F @ self.P @ F.T + self.Q * dt
 
-    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
-        nis, eps = math.nan, np.zeros(3)
-        if not self.initialized:
-            if z is None or not np.all(np.isfinite(z)):
-                st = UpdateStatus.PREDICTED if z is None else UpdateStatus.REJECTED_NONFINITE
-                return self._estimate(u, st, nis, eps)
-            self.initialize(z)
-            return self._estimate(u, UpdateStatus.INITIALISED, nis, eps)
-        if dt > 0:
-            self.predict(dt)
-        if z is None:
-            return self._estimate(u, UpdateStatus.PREDICTED, nis, eps)
+    def update_pose(self, z: np.ndarray) -> Update:
         if not np.all(np.isfinite(z)):
-            return self._estimate(u, UpdateStatus.REJECTED_NONFINITE, nis, eps)
+            return NONFINITE
         eps = np.array([z[0] - self.x[0], z[1] - self.x[2], wrap(z[2] - self.x[4])])
-        PHt = self.P[:, ::2]
-        S = PHt[::2] + self.R
-        Sinv = np.linalg.inv(S)
-        K = PHt @ Sinv
-        nis = float(eps @ Sinv @ eps)
-        self.x = self.x + K @ eps
-        A = np.eye(6)
-        A[:, ::2] -= K
-        self.P = A @ self.P @ A.T + K @ self.R @ K.T
-        return self._estimate(u, UpdateStatus.ACCEPTED, nis, eps)
+        self.x, self.P, nis, status = kalman_update(self.x, self.P, eps, self.R, CAM)
+        return Update(status, nis, eps)
 
-    def _estimate(self, u, status, nis, eps) -> Estimate:
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
+        raise ValueError(f"{self.name} fuses no {kind} measurements")
+
+    def forget(self, kind: str) -> None:
+        """Nothing is derived from other sensors here."""
+
+    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
+        return step(self, z, u, dt)
+
+    def get_state(self) -> FilterState:
+        return FilterState(self.x.copy(), self.P.copy(), self._initialized)
+
+    def set_state(self, state: FilterState) -> None:
+        self.x, self.P, self._initialized = state.x.copy(), state.P.copy(), state.initialized
+
+    def healthy(self) -> bool:
+        return positive_definite(self.x, self.P)
+
+    def accel_disturbance(self) -> tuple[float, float]:
+        return (0.0, 0.0)
+
+    def estimate(self, u: np.ndarray, update: Update) -> Estimate:
         return Estimate(x=self.x.copy(), P=self.P.copy(), tyres=self.model.tyre_forces(self.x, u),
-                        status=status, nis=nis, innovation=eps)
+                        status=update.status, nis=update.nis, innovation=update.innovation)

@@ -12,9 +12,10 @@ car's topics sit under a/ and b/):
               tyres        sensor_msgs/JointState (slip angles, Ffy, Fry, Frx, slip ratios)
               horizon/path         nav_msgs/Path (horizon_steps > 0)
               horizon/slip_angles  std_msgs/Float64MultiArray (msg_adapters/horizon.py)
-  service     reset        std_srvs/Trigger (and ~/reset for every car)
-and /diagnostics (diagnostic_msgs/DiagnosticArray) at about 1 Hz. The node only wires ROS to
-orca_estimator.pipeline.CarEstimator; msg_adapters does every conversion.
+  service     reset        std_srvs/Trigger: re-initialise this car from its next frame
+and ~/reset (every car of the node) and /diagnostics (diagnostic_msgs/DiagnosticArray) at
+about 1 Hz. The node only wires ROS to orca_estimator.pipeline.CarEstimator; msg_adapters does
+every conversion. Without a params file, every parameter has config/dnano.yaml's value.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from std_srvs.srv import Trigger
 from msg_adapters import command as command_adapter
 from msg_adapters import diagnostics, outputs
 from msg_adapters import horizon as horizon_adapter
+from msg_adapters.joints import REAR_WHEEL_JOINTS
 from msg_adapters.pose import POSE_TYPES, pose_measurement
 from msg_adapters.sensors import imu_measurement, wheel_measurement
 from msg_adapters.time import from_sec, to_sec
@@ -47,7 +49,8 @@ from orca_estimator.core.params import ParameterError, field_specs, from_flat
 from orca_estimator.nodes.runner import run
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
 
-# Node-level parameters: name -> (default, description, (min, max) or None, read_only)
+# Parameters of the node itself: name -> (default, description, (min, max) or None, read_only).
+# The pipeline's (PipelineConfig) and the filter's (EstimatorParams) come from their dataclasses.
 NODE_PARAMS = {
     "cars": ([""], "car names; each gets its own filter and topics under <name>/", None, True),
     "pose_type": ("PoseStamped", "PoseStamped or PoseWithCovarianceStamped", None, True),
@@ -56,31 +59,14 @@ NODE_PARAMS = {
                         "publisher) or reliable", None, True),
     "frame_id": ("track", "frame of the camera poses and of state's pose", None, False),
     "child_frame_id": ("base_link", "car frame of state's twist", None, False),
-    "camera_timeout_s": (0.5, "no frame for longer: WARN, re-initialise on return [s]",
-                         (0.02, 60.0), False),
-    "command_timeout_s": (0.1, "older command: neutral input (D 0, delta 0), flagged [s]",
-                          (0.005, 60.0), False),
-    "actuation_delay_s": (0.0, "the command acting at t is the latest stamped <= t - delay [s]",
-                          (0.0, 1.0), False),
-    "time_jump_back_s": (1.0, "stamps this far back mean a restarted source: reset [s]",
-                         (0.01, 3600.0), False),
-    "nis_reset_threshold": (50.0, "mean NIS over 100 frames above this: reset (divergence)",
-                            (3.0, 1e9), False),
     "diagnostics_period_s": (1.0, "period of /diagnostics [s]", (0.05, 60.0), True),
-    "history_s": (0.1, "late measurements up to this much older than the newest are inserted "
-                  "and the filter re-runs; older: rejected, counted [s]", (0.0, 5.0), False),
-    "camera_latency_s": (0.0, "a pose measured the car this long before its stamp [s]",
-                         (0.0, 1.0), False),
-    "publish_time": ("measurement", "measurement: state at the frame's time; now: predicted "
-                     "to the node's clock", None, False),
     "horizon_steps": (10, "steps of Ts in horizon/*, last command held; 0: not published",
                       (0, 1000), True),
-    "wheel_joint_names": (["rear_left_wheel_joint", "rear_right_wheel_joint"],
+    "wheel_joint_names": (list(REAR_WHEEL_JOINTS),
                           "wheel_speeds joints averaged into the rear wheel speed", None, True),
 }
-PIPELINE_KEYS = ("camera_timeout_s", "command_timeout_s", "actuation_delay_s",
-                 "time_jump_back_s", "nis_reset_threshold", "history_s", "camera_latency_s",
-                 "publish_time")
+PIPELINE_FIELDS = {f.name: f for f in dataclasses.fields(PipelineConfig)}
+PIPELINE_KEYS = tuple(PIPELINE_FIELDS)
 # switching a sensor adds or drops subscriptions and filter states: only at start
 START_ONLY = ("sensors.imu_enabled", "sensors.wheel_enabled")
 
@@ -130,8 +116,7 @@ class Car:
             self.path_pub = node.create_publisher(Path, f"{prefix}horizon/path", 10)
             self.slip_pub = node.create_publisher(Float64MultiArray,
                                                   f"{prefix}horizon/slip_angles", 10)
-        if name:
-            self.reset_srv = node.create_service(Trigger, f"{prefix}reset", self.on_reset)
+        self.reset_srv = node.create_service(Trigger, f"{prefix}reset", self.on_reset)
         self._odom, self._tyres = Odometry(), outputs.tyres_message()  # refilled per frame
         self._path: Path | None = None
         self.poses_in_period = 0
@@ -233,9 +218,10 @@ class EstimatorNode(Node):
             integer = isinstance(default, int) and not isinstance(default, bool)
             self.declare_parameter(key, default, _descriptor(doc, rng, ro, integer))
         self._specs = field_specs()
-        for key, f in self._specs.items():
+        for key, f in {**PIPELINE_FIELDS, **self._specs}.items():
             integer = isinstance(f.default, int) and not isinstance(f.default, bool)
-            rng = None if isinstance(f.default, bool) else (f.metadata["min"], f.metadata["max"])
+            rng = (None if isinstance(f.default, (bool, str))
+                   else (f.metadata["min"], f.metadata["max"]))
             self.declare_parameter(key, f.default, _descriptor(f.metadata["doc"], rng, False,
                                                                integer))
         try:
@@ -311,15 +297,11 @@ class EstimatorNode(Node):
                 pipeline[p.name] = p.value
         try:
             params = from_flat(flat)
-            lim = params.limits
-            if lim.duty_min >= lim.duty_max:
-                raise ParameterError("limits.duty_min must be below limits.duty_max")
             config = self._pipeline_config(pipeline)
         except (ParameterError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         for car in self.cars:
-            car.estimator.update_params(params)
-            car.estimator.config = config
+            car.estimator.update_params(params, config)
         for p in changes:
             if p.name in ("frame_id", "child_frame_id"):
                 setattr(self, p.name, p.value)

@@ -205,8 +205,10 @@ def main(argv: list[str] | None = None) -> int:
 def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -> int:
     from orca_estimator.bag import BagReader
     from orca_estimator.core.params import default_params_path, load_params
-    from orca_estimator.offline.replay import accuracy, plots, recorded_track, replay
+    from orca_estimator.offline.replay import accuracy, recorded_track, replay
+    from orca_estimator.offline.report import plots
     from orca_estimator.pipeline import PipelineConfig
+    from orca_estimator.track import Track
 
     counts: dict[str, int] = {}
     if bag.exists():
@@ -220,7 +222,7 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
     if s:  # the live node's own estimates, as recorded, beside the offline replays
         s.tracks = {"live EKF": recorded_track(bag, "/state", "/tyres"), **s.tracks}
     acc = accuracy(s) if s else {}
-    figs = [str(p) for p in plots(s, out / "plots")] if s else []
+    figs = [str(p) for p in plots(s, out / "plots", Track.orca())] if s else []
     car = _find(procs["sim_car"].lines, r"published (\d+) camera frames \((\d+) dropped.*"
                 r"received (\d+) commands")
     ctl = _find(procs["controller"].lines, r"received (\d+) states, sent (\d+) commands")

@@ -1,17 +1,13 @@
-"""`orca_identify`: fit the filter model's parameters to a recorded run.
-
-    orca_identify BAG [--pose-topic /camera/pose] [--command-topic /command]
-                  [--params config/dnano.yaml] [--out out/identified.yaml]
-                  [--report out/identify] [--fit-inertia] [--fit-ellipse]
+"""Fit the filter model's parameters to a recorded run (the `orca_identify` tool).
 
 Method: multi-step prediction error over short windows (thesis eq. 4.2 model, Euler at the
 frame period). Each window starts from the EKF's estimate at its first frame and runs the model
-open loop with the recorded commands for `--window` seconds; the residuals are the predicted
+open loop with the recorded commands for `window_s` seconds; the residuals are the predicted
 minus measured camera poses, scaled by their noise. scipy's least_squares (trust region, bounds)
 fits front and rear cornering stiffness and saturation forces and CM0, C0, C1 (optionally the
 inertia and the friction-ellipse limit); the EKF is re-run with the new values and the fit
-repeated. One window in five is held back and scored only. Uncertainties: the Gauss-Newton
-covariance s^2 (J^T J)^-1 at the solution.
+repeated. One window in HELD_BACK_EVERY is held back and scored only. Uncertainties: the
+Gauss-Newton covariance s^2 (J^T J)^-1 at the solution.
 
 A parameter the run cannot identify (the tyres never saturate, speed and throttle move together
 so the motor terms trade off, ...) is not fitted: it keeps its prior and the report says which
@@ -20,9 +16,7 @@ and why.
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,14 +25,11 @@ import numpy as np
 import yaml
 from scipy.optimize import least_squares
 
-from msg_adapters import cdr
-from msg_adapters.geometry import yaw_from_xyzw
-from orca_estimator.bag import BagError, BagReader
+from msg_adapters import cdr, serialized
+from orca_estimator.bag import BagReader
 from orca_estimator.core.params import (
     EstimatorParams,
-    default_params_path,
     from_flat,
-    load_params,
     to_flat,
 )
 from orca_estimator.offline.replay import check_topics
@@ -58,6 +49,16 @@ PARAMETERS = {
 }
 POS_SIGMA_M = 1e-3  # residual scales: about the model's 10-frame prediction error
 YAW_SIGMA_RAD = 0.01
+MIN_RUN_S = 2.0  # shortest run worth fitting
+MIN_FRAMES = 50  # and at least this many camera frames, whatever the rate
+MOVING_SPEED_MPS = 0.3  # frames slower than this say nothing about the slip angles
+COAST_DUTY = 0.02  # at or below: braking or coasting, where the driveline resistance shows
+MIN_EXCITATION_SHARE = 0.02  # of the moving frames, for a parameter to be identifiable
+MAX_RELATIVE_STD = 0.3  # a fitted value less certain than this is not reported
+HELD_BACK_EVERY = 5  # one window in this many is held back and only scored
+# bounds of each window's fitted initial correction (vx [m/s], vy [m/s], yaw rate [rad/s])
+INITIAL_CORRECTION_MAX = (1.0, 0.5, 5.0)
+MAX_EVALUATIONS = 100  # of the residuals, per least-squares pass
 
 
 class IdentificationError(RuntimeError):
@@ -73,26 +74,26 @@ class Run:
 
 
 def load_run(bag: str | Path, pose_topic: str, command_topic: str) -> tuple[np.ndarray, ...]:
+    """Camera frames (stamps, poses) and commands (t, D, delta) of a bag, decoded as the node
+    decodes them (msg_adapters.serialized)."""
     reader = BagReader(bag)
     check_topics(reader.topics(), pose_topic, command_topic)
     t, z, cmds = [], [], []
     for m in reader.messages({pose_topic, command_topic}):
         try:
             if m.topic == pose_topic:
-                stamp, p = cdr.decode_pose_stamped(m.data)
-                z.append((p[0], p[1], yaw_from_xyzw(p[3], p[4], p[5], p[6])))
-                t.append(stamp * 1e-9)
+                stamp, pose = serialized.pose(m.data)
+                t.append(stamp)
+                z.append(pose)
             else:
-                stamp, names, pos = cdr.decode_joint_state(m.data)
-                v = dict(zip(names, pos))
-                cmds.append((stamp * 1e-9, v.get("throttle", math.nan), v.get("steering",
-                                                                             math.nan)))
+                cmds.append(serialized.command(m.data, m.log_time_ns * 1e-9))
         except cdr.CdrError:
             continue
-    if len(t) < 200:
-        raise IdentificationError(f"{bag}: only {len(t)} camera frames; need a run of 2 s or "
-                                  "more")
-    return np.array(t), np.array(z), np.array(cmds)
+    span = t[-1] - t[0] if t else 0.0
+    if len(t) < MIN_FRAMES or span < MIN_RUN_S:
+        raise IdentificationError(f"{bag}: {len(t)} camera frames over {span:.1f} s; need a "
+                                  f"run of {MIN_RUN_S:g} s or more")
+    return np.array(t), np.array(z), np.array(cmds).reshape(-1, 3)
 
 
 def estimate_states(t, z, cmds, params: EstimatorParams) -> tuple[np.ndarray, np.ndarray]:
@@ -218,10 +219,10 @@ def _sparsity(n_windows: int, length: int, k: int):
 
 
 def identifiability(model: BatchModel, run: Run, p: dict[str, float], names: list[str],
-                    min_share: float = 0.02) -> dict[str, str]:
+                    min_share: float = MIN_EXCITATION_SHARE) -> dict[str, str]:
     """Parameters the run cannot identify, each with the reason."""
     af, ar, _, _, frx = model.forces(run.x_est, run.u, p)
-    moving = np.abs(run.x_est[:, 1]) > 0.3
+    moving = np.abs(run.x_est[:, 1]) > MOVING_SPEED_MPS
     why = {}
     for name, alpha, stiff, fmax, axle in (("Ff_max", af, p["Cf"], p["Ff_max"], "front"),
                                            ("Fr_max", ar, p["Cr"], p["Fr_max"], "rear")):
@@ -238,10 +239,10 @@ def identifiability(model: BatchModel, run: Run, p: dict[str, float], names: lis
         why["Fx_max"] = "the rear never reaches its longitudinal limit (no full throttle or brake)"
     duty = run.u[:, 0]
     if {"C0", "C1", "CM0"} & set(names):
-        if float(np.mean(duty[moving] <= 0.02)) < min_share:
+        if float(np.mean(duty[moving] <= COAST_DUTY)) < min_share:
             for name in ("C0", "C1"):
                 if name in names:
-                    why[name] = ("no braking or coasting (D <= 0.02 in under "
+                    why[name] = (f"no braking or coasting (D <= {COAST_DUTY:g} in under "
                                  f"{100 * min_share:.0f} % of the moving frames): the driveline "
                                  "resistance cannot be told apart from the motor gain CM0")
     return why
@@ -250,19 +251,16 @@ def identifiability(model: BatchModel, run: Run, p: dict[str, float], names: lis
 def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
         command_topic: str = "/command", window_s: float = 0.5, every_s: float = 0.25,
         fit_inertia: bool = False, fit_ellipse: bool = False, passes: int = 2) -> Fit:
+    """Identify the model parameters of a bag's run (the module docstring has the method)."""
     t0 = time.perf_counter()
     t, z, cmds = load_run(bag, pose_topic, command_topic)
     z[:, 2] = np.unwrap(z[:, 2])
     names = ["Cf", "Cr", "Ff_max", "Fr_max", "CM0", "C0", "C1"]
-    if fit_inertia:
-        names.append("Iz")
-    if fit_ellipse:
-        names.append("Fx_max")
+    names += ["Iz"] * fit_inertia + ["Fx_max"] * fit_ellipse
     ts = float(np.median(np.diff(t)))
     length, every = max(5, int(round(window_s / ts))), max(1, int(round(every_s / ts)))
-    current = params
     prior = BatchModel(params).base
-    x_est, u = estimate_states(t, z, cmds, current)
+    x_est, u = estimate_states(t, z, cmds, params)
     run = Run(t, z, u, x_est)
     model = BatchModel(params)
     not_identified = identifiability(model, run, prior, names)
@@ -271,39 +269,13 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
         raise IdentificationError("nothing can be identified from this run: " + "; ".join(
             f"{k}: {v}" for k, v in not_identified.items()))
     starts = windows(len(t), length, every)
-    held = starts[::5]
-    train = np.array([s for s in starts if s not in set(held)])
-    base = dict(prior)
-    theta = np.array([base[n] for n in free])
-    lo = np.array([PARAMETERS[n][1] for n in free])
-    hi = np.array([PARAMETERS[n][2] for n in free])
-    sol = None
-    nw, k = len(train), len(free)
-    sparsity = _sparsity(nw, length, k)
-    corr_lo, corr_hi = np.tile([-1.0, -0.5, -5.0], nw), np.tile([1.0, 0.5, 5.0], nw)
-    for _ in range(passes):
-        x0 = np.concatenate([np.clip(theta, lo, hi), np.zeros(3 * nw)])
-        sol = least_squares(residuals, x0, bounds=(np.concatenate([lo, corr_lo]),
-                                                   np.concatenate([hi, corr_hi])),
-                            args=(free, model, run, train, length, base, True),
-                            jac_sparsity=sparsity, x_scale="jac", method="trf", max_nfev=100)
-        theta = sol.x[:k]
-        fitted = {**base, **dict(zip(free, theta))}
-        current = current.replace(**{PARAMETERS[n][0]: float(v) for n, v in fitted.items()
-                                     if n in free})
-        run.x_est, run.u = estimate_states(t, z, cmds, current)
-    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else sol.jac
-    dof = max(1, len(sol.fun) - len(sol.x))
-    s2 = float(sol.fun @ sol.fun) / dof
-    try:
-        cov = np.linalg.pinv(J.T @ J) * s2  # all parameters, initial corrections included
-        std = np.sqrt(np.maximum(np.diag(cov)[:k], 0.0))
-    except np.linalg.LinAlgError:
-        std = np.full(k, np.inf)
+    held = starts[::HELD_BACK_EVERY]
+    train = np.setdiff1d(starts, held)
+    sol = _solve(model, run, (t, z, cmds), params, free, prior, train, length, passes)
+    theta, std = sol.x[:len(free)], _std(sol, len(free))
     values = {**prior, **dict(zip(free, theta))}
-    # weakly determined even though excitation looked sufficient: do not report a number
-    for n, v, sd in zip(free, theta, std):
-        if not np.isfinite(sd) or sd > 0.3 * max(abs(v), 1e-9):
+    for n, v, sd in zip(free, theta, std):  # weakly determined although excited: no number
+        if not np.isfinite(sd) or sd > MAX_RELATIVE_STD * max(abs(v), 1e-9):
             not_identified[n] = (f"determined only to +-{100 * sd / max(abs(v), 1e-9):.0f} % by "
                                  "this run (it trades off against the others)")
             values[n] = prior[n]
@@ -314,12 +286,47 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
         r = residuals([p_dict[n] for n in names], names, model, run, starts_, length, p_dict)
         return float(np.sqrt(np.mean(r**2)))
 
-    paths = []
-    for s in held[:: max(1, len(held) // 4)][:4]:
-        paths.append(_paths(model, run, s, length * 4, fitted_p, prior))
+    paths = [_paths(model, run, s, length * 4, fitted_p, prior)
+             for s in held[:: max(1, len(held) // 4)][:4]]
     return Fit(good, values, dict(zip(free, std)), prior, not_identified,
                rms(fitted_p, train), rms(fitted_p, held), rms(prior, held), len(starts),
                time.perf_counter() - t0, paths)
+
+
+def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: list[str],
+           prior: dict[str, float], train: np.ndarray, length: int, passes: int):
+    """Multiple-shooting least squares over the training windows; between passes the EKF
+    re-estimates the window starts with the parameters found."""
+    theta = np.array([prior[n] for n in free])
+    lo = np.array([PARAMETERS[n][1] for n in free])
+    hi = np.array([PARAMETERS[n][2] for n in free])
+    nw, k = len(train), len(free)
+    sparsity = _sparsity(nw, length, k)
+    corr = np.tile(INITIAL_CORRECTION_MAX, nw)
+    bounds = (np.concatenate([lo, -corr]), np.concatenate([hi, corr]))
+    current, sol = params, None
+    for _ in range(passes):
+        x0 = np.concatenate([np.clip(theta, lo, hi), np.zeros(3 * nw)])
+        sol = least_squares(residuals, x0, bounds=bounds,
+                            args=(free, model, run, train, length, prior, True),
+                            jac_sparsity=sparsity, x_scale="jac", method="trf",
+                            max_nfev=MAX_EVALUATIONS)
+        theta = sol.x[:k]
+        current = current.replace(**{PARAMETERS[n][0]: float(v) for n, v in zip(free, theta)})
+        run.x_est, run.u = estimate_states(*data, current)
+    return sol
+
+
+def _std(sol, k: int) -> np.ndarray:
+    """Gauss-Newton standard deviations s^2 (J^T J)^-1 of the first k unknowns."""
+    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else sol.jac
+    dof = max(1, len(sol.fun) - len(sol.x))
+    s2 = float(sol.fun @ sol.fun) / dof
+    try:
+        cov = np.linalg.pinv(J.T @ J) * s2  # all unknowns, initial corrections included
+        return np.sqrt(np.maximum(np.diag(cov)[:k], 0.0))
+    except np.linalg.LinAlgError:
+        return np.full(k, np.inf)
 
 
 def _paths(model, run, s, length, fitted, prior):
@@ -393,37 +400,3 @@ def report(fit_: Fit, out_dir: Path) -> Path:
         fig.savefig(out_dir / "held_back_paths.png", dpi=100)
         plt.close(fig)
     return out_dir / "report.md"
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="orca_identify", description=__doc__.split("\n\n")[0])
-    ap.add_argument("bag")
-    ap.add_argument("--pose-topic", default="/camera/pose")
-    ap.add_argument("--command-topic", default="/command")
-    ap.add_argument("--params", default=None)
-    ap.add_argument("--out", default="out/identified.yaml")
-    ap.add_argument("--report", default="out/identify")
-    ap.add_argument("--window", type=float, default=0.5, help="prediction window [s]")
-    ap.add_argument("--fit-inertia", action="store_true")
-    ap.add_argument("--fit-ellipse", action="store_true")
-    args = ap.parse_args(argv)
-    base_path = Path(args.params) if args.params else default_params_path()
-    params = load_params(base_path)
-    try:
-        f = fit(args.bag, params, args.pose_topic, args.command_topic, args.window,
-                fit_inertia=args.fit_inertia, fit_ellipse=args.fit_ellipse)
-    except (BagError, IdentificationError) as exc:
-        print(f"orca_identify: {exc}", file=sys.stderr)
-        return 2
-    write_params(f, base_path, Path(args.out), params)
-    rep = report(f, Path(args.report))
-    print(rep.read_text())
-    for n, why in f.not_identified.items():
-        print(f"not identified: {n}: {why}", file=sys.stderr)
-    print(f"wrote {args.out} and {rep}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
-

@@ -1,8 +1,12 @@
-"""The thesis' chapter 5 figures, against ground truth where there is one (matplotlib, Agg)."""
+"""The thesis' chapter 5 figures, against a reference where there is one (matplotlib, Agg).
+
+The reference is the simulator's truth (sim.simulator.SimRun) or a bag's truth topics; an
+estimate is drawn alone where there is neither, and the track only where it is known."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, Protocol
 
 import matplotlib
 
@@ -10,10 +14,27 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from orca_estimator.eval.evaluation import EstimateLog
-from orca_estimator.sim.simulator import SimRun
 from orca_estimator.track import Track
 
+
+class Series(Protocol):
+    """An estimator's output over time (eval.evaluation.Series is one)."""
+
+    t: np.ndarray  # [K] [s]
+    x: np.ndarray  # [K, 6] [Px, vx, Py, vy, psi, psi_dot]
+    tyres: np.ndarray  # [K, 5] slip_angle_front, slip_angle_rear, Ffy, Fry, Frx
+
+
+class Reference(Protocol):
+    """The true motion (sim.simulator.SimRun is one)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    slip_angle_front: np.ndarray
+    slip_angle_rear: np.ndarray
+
+
+SimulatedRun = Any  # sim.simulator.SimRun: for the figures of simulated runs only
 TRUTH_STYLE = {"color": "k", "lw": 1.2, "label": "truth"}
 STYLES = [
     {"color": "tab:blue", "lw": 1.0, "ls": "--"},
@@ -22,7 +43,7 @@ STYLES = [
 ]
 
 
-def _truth(run: SimRun, log: EstimateLog) -> np.ndarray:
+def _truth(run: SimulatedRun, log: Series) -> np.ndarray:
     return run.truth_index(log.t)
 
 
@@ -34,13 +55,14 @@ def _track(ax, track: Track | None) -> None:
         ax.plot(closed[:, 0], closed[:, 1], color="0.75", lw=0.8)
 
 
-def fig_path(run: SimRun, logs: dict[str, EstimateLog], track: Track | None,
+def fig_path(run: Reference | None, logs: dict[str, Series], track: Track | None,
              ax=None) -> plt.Figure:
     """Fig. 5.1: estimated against true path."""
     fig = None if ax is not None else plt.figure(figsize=(6, 6))
     ax = ax or fig.gca()
     _track(ax, track)
-    ax.plot(run.x[:, 0], run.x[:, 2], **TRUTH_STYLE)
+    if run is not None:
+        ax.plot(run.x[:, 0], run.x[:, 2], **TRUTH_STYLE)
     for (name, log), st in zip(logs.items(), STYLES):
         ax.plot(log.x[:, 0], log.x[:, 2], label=name, **st)
     ax.set_aspect("equal")
@@ -51,14 +73,15 @@ def fig_path(run: SimRun, logs: dict[str, EstimateLog], track: Track | None,
     return fig or ax.figure
 
 
-def fig_speeds(run: SimRun, logs: dict[str, EstimateLog], axes=None) -> plt.Figure:
+def fig_speeds(run: Reference | None, logs: dict[str, Series], axes=None) -> plt.Figure:
     """Fig. 5.2: longitudinal and lateral speed."""
     fig = None
     if axes is None:
         fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     for i, (col, label) in enumerate(((1, "vx [m/s]"), (3, "vy [m/s]"))):
         ax = axes[i]
-        ax.plot(run.t, run.x[:, col], **TRUTH_STYLE)
+        if run is not None:
+            ax.plot(run.t, run.x[:, col], **TRUTH_STYLE)
         for (name, log), st in zip(logs.items(), STYLES):
             ax.plot(log.t, log.x[:, col], label=name, **st)
         ax.set_ylabel(label)
@@ -68,16 +91,16 @@ def fig_speeds(run: SimRun, logs: dict[str, EstimateLog], axes=None) -> plt.Figu
     return fig or axes[0].figure
 
 
-def fig_slip(run: SimRun, logs: dict[str, EstimateLog], axes=None) -> plt.Figure:
+def fig_slip(run: Reference | None, logs: dict[str, Series], axes=None) -> plt.Figure:
     """Fig. 5.3: front and rear slip angles."""
     fig = None
     if axes is None:
         fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    for i, (truth, label) in enumerate(
-        ((run.slip_angle_front, "front slip [deg]"), (run.slip_angle_rear, "rear slip [deg]"))
-    ):
+    for i, label in enumerate(("front slip [deg]", "rear slip [deg]")):
         ax = axes[i]
-        ax.plot(run.t, np.degrees(truth), **TRUTH_STYLE)
+        if run is not None:
+            truth = run.slip_angle_front if i == 0 else run.slip_angle_rear
+            ax.plot(run.t, np.degrees(truth), **TRUTH_STYLE)
         for (name, log), st in zip(logs.items(), STYLES):
             ax.plot(log.t, np.degrees(log.tyres[:, i]), label=name, **st)
         ax.set_ylabel(label)
@@ -87,7 +110,7 @@ def fig_slip(run: SimRun, logs: dict[str, EstimateLog], axes=None) -> plt.Figure
     return fig or axes[0].figure
 
 
-def fig_open_loop(run: SimRun, paths: dict[str, tuple[np.ndarray, np.ndarray]],
+def fig_open_loop(run: SimulatedRun, paths: dict[str, tuple[np.ndarray, np.ndarray]],
                   track: Track | None, marks_s: float = 1.0) -> plt.Figure:
     """Figs. 5.4 and 5.5: the filter's model driven open loop by the recorded inputs, against
     the true path over the same time span."""
@@ -108,7 +131,7 @@ def fig_open_loop(run: SimRun, paths: dict[str, tuple[np.ndarray, np.ndarray]],
     return fig
 
 
-def fig_corner(run: SimRun, logs: dict[str, EstimateLog], t0: float, t1: float) -> plt.Figure:
+def fig_corner(run: SimulatedRun, logs: dict[str, Series], t0: float, t1: float) -> plt.Figure:
     """Figs. 5.6 and 5.7: rear lateral force and lateral speed through a corner."""
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     sel = (run.t >= t0) & (run.t <= t1)
@@ -126,7 +149,7 @@ def fig_corner(run: SimRun, logs: dict[str, EstimateLog], t0: float, t1: float) 
     return fig
 
 
-def overview(run: SimRun, logs: dict[str, EstimateLog], track: Track | None,
+def overview(run: SimulatedRun, logs: dict[str, Series], track: Track | None,
              path: str | Path) -> Path:
     """One page: path, speeds and slip angles."""
     fig = plt.figure(figsize=(13, 8))
@@ -146,8 +169,8 @@ def save(fig: plt.Figure, path: str | Path) -> Path:
     return path
 
 
-def fig_bias(run: SimRun, log: EstimateLog, title: str = "") -> plt.Figure:
-    """The IMU bias estimates against the simulated biases over a run (issue 7)."""
+def fig_bias(run: SimulatedRun, log: Series, title: str = "") -> plt.Figure:
+    """The IMU bias estimates against the simulated biases over a run."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     est = log.extras["imu_bias"]
     names = ("gyro z [rad/s]", "accel x [m/s^2]", "accel y [m/s^2]")

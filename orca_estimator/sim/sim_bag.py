@@ -1,5 +1,5 @@
-"""`orca_sim_bag`: write a simulated run as an MCAP bag, as the rig would record it, plus the
-simulator's ground truth:
+"""A simulated run as an MCAP bag, as the rig would record it, plus the simulator's ground truth
+(the `orca_sim_bag` tool):
 
   <ns>/camera/pose   geometry_msgs/PoseStamped   camera frames (lost ones absent)
   <ns>/command       sensor_msgs/JointState      the controller's [throttle, steering]
@@ -7,27 +7,22 @@ simulator's ground truth:
   <ns>/wheel_speeds  sensor_msgs/JointState      rear wheel speed (velocity) [rad/s]
   <ns>/truth/state   nav_msgs/Odometry           true state at each frame time
   <ns>/truth/tyres   sensor_msgs/JointState      true slip angles, Ffy, Fry, Frx
-
-    orca_sim_bag out/run.mcap [--scenario nominal] [--seed 0] [--duration 20] [--ns /car1]
 """
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
-
-import numpy as np
 
 from msg_adapters import TYRE_NAMES, cdr
 from msg_adapters.geometry import xyzw_from_yaw
+from msg_adapters.joints import REAR_WHEEL_JOINTS
 from orca_estimator.bag import BagWriter
-from orca_estimator.sim.scenarios import EXTRA, SCENARIOS, make_scenario
 from orca_estimator.sim.simulator import SimRun
 
 T0_NS = 1_700_000_000 * 1_000_000_000  # runs start at a plausible wall-clock epoch
 COMMAND_DELAY_NS = 1_000_000  # the controller answers 1 ms after the frame
 SENSOR_DELAY_NS = 500_000  # IMU and wheel samples reach the PC 0.5 ms after sampling
-WHEEL_JOINTS = ("rear_left_wheel_joint", "rear_right_wheel_joint")
+WHEEL_JOINTS = REAR_WHEEL_JOINTS
 
 
 def _ns(t: float) -> int:
@@ -90,24 +85,3 @@ def write_run(run: SimRun, path: str | Path, ns: str = "", truth: bool = True,
         for log_ns, _, topic, data, stamp in events:
             bag.write(topic, data, log_ns, stamp)
     return Path(path)
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="orca_sim_bag", description=__doc__.split("\n\n")[0])
-    ap.add_argument("out", help="a .mcap file, or a folder name for a rosbag2 bag folder")
-    ap.add_argument("--scenario", default="nominal", choices=SCENARIOS + EXTRA)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--duration", type=float, default=20.0)
-    ap.add_argument("--ns", default="", help="topic namespace, e.g. /car1")
-    ap.add_argument("--no-truth", action="store_true", help="leave out the truth topics")
-    args = ap.parse_args(argv)
-    run = make_scenario(args.scenario, args.seed, duration_s=args.duration).run(args.seed)
-    path = write_run(run, args.out, args.ns, truth=not args.no_truth)
-    n_frames = int(np.sum(run.cam_valid))
-    print(f"wrote {path}: {args.scenario} seed {args.seed}, {args.duration:g} s, "
-          f"{n_frames} camera frames, {len(run.cmd_t)} commands")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,0 +1,115 @@
+"""The commands a car received, and the input (D, delta) they give over time.
+
+Each command acts from its stamp plus the actuation delay until the next one. A command older
+than the timeout gives the neutral input (D = 0, delta = 0): the car's failsafe. The pipeline
+prunes the buffer to what a re-run of its state history can still ask for.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import math
+
+from orca_estimator.core.params import InputLimits
+
+Input = tuple[float, float]  # (D [-], delta [rad])
+NEUTRAL: Input = (0.0, 0.0)
+# A hard bound on memory when stamps stop advancing (a frozen clock): ~10 s at 500 Hz.
+MAX_COMMANDS = 5000
+# Kept beyond what the state history can ask for: command and camera clocks a little apart
+# still find the command acting at a frame.
+SLACK_S = 1.0
+
+
+class CommandBuffer:
+    """Commands in arrival order, clamped to the input limits."""
+
+    def __init__(self, limits: InputLimits, actuation_delay_s: float, timeout_s: float) -> None:
+        self._cmds: collections.deque[tuple[float, float, float]] = collections.deque(
+            maxlen=MAX_COMMANDS)
+        self.configure(limits, actuation_delay_s, timeout_s)
+
+    def configure(self, limits: InputLimits, actuation_delay_s: float, timeout_s: float) -> None:
+        """New limits and timing; the commands stored stay (as they were clamped)."""
+        self.limits = limits
+        self.delay = actuation_delay_s
+        self.timeout = timeout_s
+
+    def prune(self, t_oldest: float) -> None:
+        """Drop the commands no query from t_oldest on can ask for: all but the one acting at
+        t_oldest (and SLACK_S before it) and those after."""
+        cmds, limit = self._cmds, t_oldest - self.delay - SLACK_S
+        while len(cmds) >= 2 and cmds[1][0] <= limit:
+            cmds.popleft()
+
+    def __len__(self) -> int:
+        return len(self._cmds)
+
+    def clear(self) -> None:
+        self._cmds.clear()
+
+    def add(self, t: float, duty: float, steering: float) -> tuple[bool, bool]:
+        """Store a command. Returns (accepted, clamped): NaN/Inf is refused, a value outside
+        the limits is clamped."""
+        if not (math.isfinite(t) and math.isfinite(duty) and math.isfinite(steering)):
+            return False, False
+        lim = self.limits
+        d = min(max(duty, lim.duty_min), lim.duty_max)
+        s = min(max(steering, -lim.steering_max_rad), lim.steering_max_rad)
+        self._cmds.append((t, d, s))
+        return True, d != duty or s != steering
+
+    def at(self, t: float) -> tuple[Input, bool]:
+        """The input acting at t, and whether it is stale (then neutral)."""
+        delay = self.delay
+        chosen = None
+        if delay <= 0.0:  # the latest stamped before t (left limit); clocks apart: the latest
+            for c in reversed(self._cmds):
+                if c[0] < t:
+                    chosen = c
+                    break
+            else:
+                chosen = self._cmds[-1] if self._cmds else None
+        else:
+            for c in reversed(self._cmds):
+                if c[0] <= t - delay:
+                    chosen = c
+                    break
+        if chosen is None or t - delay - chosen[0] > self.timeout:
+            return NEUTRAL, True
+        return (chosen[1], chosen[2]), False
+
+    def segments(self, a: float, b: float) -> list[tuple[Input, float]]:
+        """The input over (a, b] as (u, duration) pieces. A command stamped later than b
+        (clocks apart) acts from a."""
+        delay, timeout = self.delay, self.timeout
+        u: Input | None = None
+        since = -math.inf  # when u started to act
+        out, t = [], a
+        cmds = self._cmds
+        j = max(len(cmds) - 1, 0)  # the newest command acting by a: older ones do not matter
+        while j > 0 and cmds[j][0] + delay > a:
+            j -= 1
+        for stamp, d, s in itertools.islice(cmds, j, None):
+            start = stamp + delay
+            if start <= a:
+                u, since = (d, s), start
+            elif start < b:
+                if u is None:
+                    u, since = (d, s), a  # nothing acted before: this one from the start
+                    continue
+                out.append((u, start - t))
+                u, since, t = (d, s), start, start
+        if u is None:  # no command at all, or only ones stamped beyond b
+            if not cmds:
+                return [(NEUTRAL, b - a)]
+            u, since = cmds[-1][1:], a
+        t_stale = since + timeout
+        if t_stale < b:
+            if t_stale > t:
+                out.append((u, t_stale - t))
+            out.append((NEUTRAL, b - max(t, t_stale)))
+        else:
+            out.append((u, b - t))
+        return [(uu, dt) for uu, dt in out if dt > 0.0]

@@ -1,0 +1,207 @@
+"""The interface every filter offers the pipeline, and the one Kalman measurement update that the
+filters share.
+
+The update is the thesis' eqs. 2.1-2.5 (Riccati form, Joseph covariance update):
+    S = H P H^T + R                                         (2.1, the printed text omits + R)
+    K = P H^T S^-1                                          (2.2)
+    x+ = x + K e                                            (2.3, 2.4)
+    P+ = (I - K H) P (I - K H)^T + K R K^T                  (2.5 in Joseph form)
+H is either a dense matrix or a selection of state rows (the camera measures Px, Py, psi
+directly): then H P H^T is a slice of P and no H products are formed. A 3-row S is inverted by
+cofactors: in floats, np.linalg.inv costs more than the rest of the update at that size.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.model import SingleTrackModel
+
+CAMERA, IMU, WHEEL = "camera", "imu", "wheel"
+_NO_INNOVATION = np.zeros(3)
+_NO_INNOVATION.flags.writeable = False
+
+
+@dataclass(frozen=True)
+class Update:
+    """What one measurement update did."""
+
+    status: UpdateStatus
+    nis: float = math.nan  # normalised innovation squared (nan: no update was formed)
+    # camera [dx, dy, dyaw]; else zeros (one shared, read-only array)
+    innovation: np.ndarray = field(default_factory=lambda: _NO_INNOVATION)
+
+
+PREDICTED = Update(UpdateStatus.PREDICTED)
+INITIALISED = Update(UpdateStatus.INITIALISED)
+NONFINITE = Update(UpdateStatus.REJECTED_NONFINITE)
+
+
+@dataclass(frozen=True)
+class FilterState:
+    """Everything a filter needs to continue from a point in time (the pipeline's history)."""
+
+    x: np.ndarray
+    P: np.ndarray
+    initialized: bool
+    memory: tuple = ()  # filter-specific: gate counters, smoothed sensor values
+
+
+class Gate:
+    """Mahalanobis gate on the NIS (chi2 <= 0: off). An outlier is refused; a run of more than
+    `max_consecutive` means the filter, not the sensor, is off (after a long dropout, say): then
+    the next measurement is fused anyway."""
+
+    __slots__ = ("chi2", "in_a_row", "max_consecutive")
+
+    def __init__(self, chi2: float, max_consecutive: int) -> None:
+        self.chi2, self.max_consecutive, self.in_a_row = chi2, max_consecutive, 0
+
+    def admits(self, nis: float) -> bool:
+        if self.chi2 > 0.0 and nis > self.chi2:
+            self.in_a_row += 1
+            if self.in_a_row <= self.max_consecutive:
+                return False
+        self.in_a_row = 0
+        return True
+
+
+def inv_sym3_and_nis(S: np.ndarray, e0: float, e1: float, e2: float) -> tuple[np.ndarray, float]:
+    """Inverse of a symmetric positive-definite 3x3 (upper triangle read) by cofactors, and
+    e^T S^-1 e."""
+    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * A + b * B + c * C
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    if not det > 0.0 or not math.isfinite(det):
+        raise np.linalg.LinAlgError(f"innovation covariance not positive definite (det {det})")
+    i = 1.0 / det
+    A, B, C, D, E, F = A * i, B * i, C * i, D * i, E * i, F * i
+    nis = A * e0 * e0 + D * e1 * e1 + F * e2 * e2 + 2.0 * (B * e0 * e1 + C * e0 * e2 + E * e1 * e2)
+    return np.array(((A, B, C), (B, D, E), (C, E, F))), nis
+
+
+def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
+                  H: np.ndarray | slice, gate: Gate | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, float, UpdateStatus]:
+    """Fuse innovation e = z - h(x) with measurement covariance R (eqs. 2.1-2.5).
+
+    H: the measurement Jacobian, or a slice of state rows (then R must be diagonal).
+    Returns (x+, P+, NIS, status): ACCEPTED; GATED (x, P unchanged); DIVERGED (S not positive
+    definite or the NIS not finite: the caller must reset)."""
+    rows = H if isinstance(H, slice) else None
+    if rows is not None:
+        PHt = P[:, rows]
+        S = PHt[rows] + R
+    else:
+        PHt = P.dot(H.T)
+        S = H.dot(PHt) + R
+        S = 0.5 * (S + S.T)
+    try:
+        if len(e) == 3:
+            Sinv, nis = inv_sym3_and_nis(S, *e.tolist())
+        else:
+            Sinv = np.linalg.inv(S)
+            nis = float(e.dot(Sinv).dot(e))
+    except np.linalg.LinAlgError:
+        return x, P, math.nan, UpdateStatus.DIVERGED
+    if not math.isfinite(nis):
+        return x, P, nis, UpdateStatus.DIVERGED
+    if gate is not None and not gate.admits(nis):
+        return x, P, nis, UpdateStatus.GATED
+    K = PHt.dot(Sinv)
+    x = x + K.dot(e)
+    if rows is not None:
+        # Joseph form with H a row selection and R diagonal: AP = P - K H P,
+        # AP A^T = AP - (AP H^T) K^T, so P+ = AP + (K R - AP H^T) K^T.
+        AP = P - K.dot(PHt.T)
+        M = K * R.diagonal()
+        M -= AP[:, rows]
+        AP += M.dot(K.T)
+        AP += AP.T.copy()  # remove rounding asymmetry
+        AP *= 0.5
+        return x, AP, nis, UpdateStatus.ACCEPTED
+    A = np.eye(len(x)) - K.dot(H)
+    P = A.dot(P).dot(A.T) + K.dot(R).dot(K.T)
+    return x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED
+
+
+def positive_definite(x: np.ndarray, P: np.ndarray) -> bool:
+    """Finite state, and a covariance that is finite, symmetric and positive definite."""
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+        return False
+    try:
+        np.linalg.cholesky(0.5 * (P + P.T))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+@runtime_checkable
+class Filter(Protocol):
+    """What pipeline.CarEstimator asks of a filter, and all it asks.
+
+    State x and covariance P are the filter's own (their layout is its business); estimate()
+    turns them into the car-frame Estimate every filter reports."""
+
+    name: str
+    model: SingleTrackModel
+    sensors: frozenset[str]  # measurement kinds besides the camera that it fuses (IMU, WHEEL)
+
+    @property
+    def initialized(self) -> bool: ...
+
+    def reset(self) -> None:
+        """Forget the state: the next camera pose initialises."""
+
+    def initialize(self, z: np.ndarray) -> None:
+        """Start at the camera pose z = [Px, Py, psi]."""
+
+    def predict(self, u: np.ndarray, dt: float) -> None:
+        """Time update over dt [s] with the input u = [D, delta] held."""
+
+    def update_pose(self, z: np.ndarray) -> Update:
+        """Fuse a camera pose z = [Px, Py, psi]."""
+
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
+        """Fuse one sample of an on-car sensor (a kind in `sensors`), with the input acting."""
+
+    def forget(self, kind: str) -> None:
+        """The sensor `kind` went quiet: drop what was derived from it."""
+
+    def estimate(self, u: np.ndarray, update: Update) -> Estimate:
+        """The current state as an Estimate, with the tyre forces at input u."""
+
+    def get_state(self) -> FilterState: ...
+
+    def set_state(self, state: FilterState) -> None: ...
+
+    def healthy(self) -> bool:
+        """Finite state and a positive-definite covariance."""
+
+    def accel_disturbance(self) -> tuple[float, float]:
+        """The model's current acceleration error (x, y) [m/s^2] (zeros without an IMU)."""
+
+
+def step(f: Filter, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
+    """One camera frame: initialise from the first usable pose, else predict over dt with u and
+    fuse z (None: a dropped frame, prediction only)."""
+    if not f.initialized:
+        if z is None or not np.all(np.isfinite(z)):
+            return f.estimate(u, PREDICTED if z is None else NONFINITE)
+        f.initialize(z)
+        return f.estimate(u, INITIALISED)
+    f.predict(u, dt)
+    return f.estimate(u, PREDICTED if z is None else f.update_pose(z))
+
+
+def substep_count(dt: float, ts: float, substeps: int) -> int:
+    """Integration steps over dt: `substeps` per Ts, and a longer gap (a dropout) cut into steps
+    of at most Ts, so Euler stays stable. The 0.1 % slack keeps stamp jitter (float seconds at
+    epoch times resolve 0.24 us) from doubling the steps of a nominal frame."""
+    return substeps * max(1, math.ceil(dt / ts - 1e-3))
