@@ -15,6 +15,9 @@ SOURCES := $(shell find orca_estimator msg_adapters -name '*.py' -o -name '*.jso
 
 .PHONY: demo demo-offline test lint bench accuracy closed-loop clean
 
+# Foxglove's own bag decoders (npm), for the test that our bags open in Foxglove
+FOXGLOVE := test/foxglove
+
 $(VENV)/.deps: requirements.txt requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade "pip>=23"
@@ -34,7 +37,12 @@ demo: $(VENV)/.installed
 demo-offline: $(VENV)/.installed
 	$(BIN)/orca_demo
 
-test: $(VENV)/.installed
+$(FOXGLOVE)/node_modules/.installed: $(FOXGLOVE)/package.json $(FOXGLOVE)/package-lock.json
+	@if command -v npm >/dev/null; then \
+		npm ci --prefix $(FOXGLOVE) --no-audit --no-fund --loglevel=error && touch $@; \
+	else echo "npm not found: test_foxglove.py will be skipped"; fi
+
+test: $(VENV)/.installed $(FOXGLOVE)/node_modules/.installed
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
@@ -51,4 +59,4 @@ closed-loop: $(VENV)/.installed
 	$(BIN)/python bench/closed_loop.py
 
 clean:
-	rm -rf $(VENV) build out *.egg-info
+	rm -rf $(VENV) build out *.egg-info $(FOXGLOVE)/node_modules

@@ -23,8 +23,8 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
 
-  <!-- Python libraries (rosdep keys; filterpy and mcap come from pip on the lab PC:
-       pip install -r requirements.txt) -->
+  <!-- Python libraries (rosdep keys; the -pip keys and cobs, tqdm come from pip on the lab
+       PC: pip install -r requirements-lab.txt) -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
@@ -34,6 +34,7 @@
   <exec_depend>python3-cantools-pip</exec_depend>
   <exec_depend>python3-filterpy-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -137,7 +137,7 @@ def main() -> None:
         "|---|---|---:|---:|",
         *[f"| {s} | {d} | {e1:.3f} | {e3:.3f} |" for s, d, e1, e3 in open_rows],
         "",
-        "## IMU, wheel speed, late data and the horizon (issue 7)",
+        "## IMU, wheel speed, late data and the horizon",
         "",
         "The estimator as the node runs it (`CarEstimator`, config/dnano.yaml, camera timeout "
         "2 s so it coasts through every dropout as the rows above do), fed commands, camera "

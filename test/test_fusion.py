@@ -1,4 +1,4 @@
-"""Issue 7 without ROS: the IMU and wheel-speed updates against the simulator's truth (Pacejka
+"""Sensor fusion without ROS: the IMU and wheel-speed updates against the simulator's truth (Pacejka
 plant, not the filter's model), time order and late data, latency and the horizon."""
 
 import math
@@ -37,7 +37,7 @@ def test_sensors_off_is_the_thesis_ekf(params, drift_run):
     b = run_estimator(FusionEKF(params), drift_run)
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.P, b.P)
-    # and through the pipeline (no dropouts in this run): the same numbers as #2's EKF
+    # and through the pipeline (no dropouts in this run): the same numbers as the thesis EKF
     c = run_pipeline(CarEstimator(params), drift_run)
     np.testing.assert_allclose(c.x, a.x, rtol=0, atol=1e-12)
 
@@ -90,13 +90,22 @@ def test_wheel_speed_corrects_a_wrong_motor_model_in_a_dropout(params, dropout_r
     assert err["wheel"] < 0.7 * err["cam"]
 
 
-def test_slip_ratio_follows_the_truth(params, drift_run):
-    log = run_pipeline(CarEstimator(params.replace(**IMU_WHEEL)), drift_run)
-    keep = log.t > 1.0
-    truth = drift_run.Frx[drift_run.truth_index(log.t)] / 1.0  # simulator: kappa = Frx / 1 N
-    model, wheel = log.extras["slip_ratio_rear"][keep].T
-    assert _rmse(model - truth[keep]) < 0.3 * _rmse(truth[keep])
-    assert _rmse(wheel - truth[keep]) < 0.8 * _rmse(truth[keep])
+def test_the_encoder_measures_the_slip_ratio_the_model_gets_wrong(params, drift_run):
+    """The simulated tyre slips kappa = Frx / 1 N. The model's slip ratio Frx / C_kappa is only
+    as right as C_kappa; the one from the encoder does not depend on it."""
+    err = {}
+    for c_kappa in (1.0, 4.0):
+        p = params.replace(**IMU_WHEEL, **{"sensors.wheel_slip_stiffness_n": c_kappa})
+        log = run_pipeline(CarEstimator(p), drift_run)
+        keep = log.t > 1.0
+        truth = drift_run.Frx[drift_run.truth_index(log.t)][keep] / 1.0
+        model, wheel = log.extras["slip_ratio_rear"][keep].T
+        err[c_kappa] = (_rmse(model - truth), _rmse(wheel - truth), _rmse(truth))
+    (model1, wheel1, scale), (model4, wheel4, _) = err[1.0], err[4.0]
+    assert model1 < 0.3 * scale  # right stiffness: the model's ratio follows the truth
+    assert model4 > 0.6 * scale  # a quarter of it: the model's ratio cannot
+    assert wheel4 < 0.8 * scale and wheel4 < 0.8 * model4  # the encoder still can
+    assert abs(wheel4 - wheel1) < 0.3 * wheel1
 
 
 @pytest.mark.parametrize("over", [{}, IMU_WHEEL], ids=["camera", "imu+wheel"])

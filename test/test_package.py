@@ -7,6 +7,8 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -48,7 +50,7 @@ def test_package_xml_is_format_3_ament_python():
 def test_installed_layout_in_this_venv():
     prefix = Path(sys.prefix)
     if prefix == Path(sys.base_prefix):
-        return  # not in a venv: nothing installed to check
+        pytest.skip("not run from a venv: `make test` installs the package into .venv")
     share = prefix / "share"
     assert (share / "ament_index/resource_index/packages/orca_estimator").is_file()
     assert (share / "orca_estimator/package.xml").is_file()

@@ -1,6 +1,8 @@
 """Complete message definitions in rosbag2's `ros2msg` encoding: the type's .msg text, then
-each dependency's, each after a line of 80 '=' and a line 'MSG: pkg/msg/Type'. The .msg
-files come from the installed interface packages (share/<pkg>/msg/<Type>.msg)."""
+each dependency's, each after a line of 80 '=' and a line 'MSG: pkg/Type' (the name as the
+fields write it, which is how rosbag2's LocalMessageDefinitionSource names it and what
+Foxglove's parser matches). The .msg files come from the installed interface packages
+(share/<pkg>/msg/<Type>.msg)."""
 
 from __future__ import annotations
 
@@ -90,5 +92,6 @@ def full_definition(msgtype: str) -> str:
         stack.extend(reversed(dependencies(dep)))
     parts = [msg_text(msgtype).rstrip("\n")]
     for dep in order:
-        parts.append(f"{DELIMITER}\nMSG: {dep}\n{msg_text(dep).rstrip(chr(10))}")
+        pkg, _, name = dep.split("/")
+        parts.append(f"{DELIMITER}\nMSG: {pkg}/{name}\n{msg_text(dep).rstrip(chr(10))}")
     return "\n".join(parts) + "\n"

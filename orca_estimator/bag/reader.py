@@ -102,6 +102,21 @@ class BagReader:
                                        "before its first complete chunk") from None
         return out
 
+    def qos_profiles(self) -> dict[str, str]:
+        """topic -> its offered_qos_profiles metadata (rosbag2's YAML), where the summary has
+        the channel and the channel has it."""
+        out: dict[str, str] = {}
+        for f in self.files:
+            with open(f, "rb") as stream:
+                try:
+                    summary = make_reader(stream).get_summary()
+                except (McapError, EOFError, OSError, ValueError):
+                    continue
+                for ch in (summary.channels.values() if summary else ()):
+                    if "offered_qos_profiles" in ch.metadata:
+                        out[ch.topic] = ch.metadata["offered_qos_profiles"]
+        return out
+
     def message_count(self) -> int | None:
         """From the files' statistics records, where every file has one."""
         total = 0

@@ -5,12 +5,14 @@ optionally a bag folder with metadata.yaml."""
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import yaml
 from mcap.writer import CompressionType, Writer
 
 from orca_estimator.bag.msgdef import full_definition, normalise
+from orca_estimator.bag.qos import DEFAULT_OFFER, OfferedQos, offered_qos_yaml
 
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                "none": CompressionType.NONE}
@@ -36,13 +38,17 @@ class BagWriter:
         self._writer.start(profile="ros2", library="orca_estimator")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}
+        self._qos: dict[str, str] = {}
         self.counts: dict[str, int] = {}
         self.first_ns: int | None = None
         self.last_ns: int | None = None
         self.closed = False
 
-    def add_topic(self, topic: str, msgtype: str, qos_yaml: str = "") -> None:
-        """Register a topic (idempotent). msgtype like 'nav_msgs/msg/Odometry'."""
+    def add_topic(self, topic: str, msgtype: str, offers: Sequence[OfferedQos] = (),
+                  qos_yaml: str | None = None) -> None:
+        """Register a topic (idempotent). msgtype like 'nav_msgs/msg/Odometry'. The QoS its
+        publishers offered (offers; none known: a default ROS publisher's), or qos_yaml
+        verbatim (copied from another bag), goes into offered_qos_profiles."""
         msgtype = normalise(msgtype)
         if topic in self._channels:
             if self._channels[topic][1] != msgtype:
@@ -51,10 +57,13 @@ class BagWriter:
         if msgtype not in self._schemas:
             self._schemas[msgtype] = self._writer.register_schema(
                 name=msgtype, encoding="ros2msg", data=full_definition(msgtype).encode())
-        meta = {"offered_qos_profiles": qos_yaml} if qos_yaml else {}
+        if qos_yaml is None:
+            qos_yaml = offered_qos_yaml(list(offers) or [DEFAULT_OFFER])
         cid = self._writer.register_channel(topic=topic, message_encoding="cdr",
-                                            schema_id=self._schemas[msgtype], metadata=meta)
+                                            schema_id=self._schemas[msgtype],
+                                            metadata={"offered_qos_profiles": qos_yaml})
         self._channels[topic] = (cid, msgtype)
+        self._qos[topic] = qos_yaml
         self.counts[topic] = 0
 
     def write(self, topic: str, data: bytes, log_time_ns: int,
@@ -94,7 +103,8 @@ class BagWriter:
             "topics_with_message_count": [
                 {"topic_metadata": {"name": topic, "type": msgtype,
                                     "serialization_format": "cdr",
-                                    "offered_qos_profiles": "", "type_description_hash": ""},
+                                    "offered_qos_profiles": self._qos[topic],
+                                    "type_description_hash": ""},
                  "message_count": self.counts[topic]}
                 for topic, (_, msgtype) in self._channels.items()
             ],

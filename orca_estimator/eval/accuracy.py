@@ -105,7 +105,7 @@ def markdown_table(agg: dict[str, dict[str, dict[str, float]]]) -> str:
 
 
 def goals(agg, ekf: str = "thesis EKF (Q tuned)", baseline: str = "Appendix A") -> list[tuple]:
-    """(goal, measured, met) for the issue's targets."""
+    """(goal, measured, met) for the accuracy targets."""
     out = []
     if "nominal" in agg:
         m = agg["nominal"][ekf]

@@ -1,4 +1,4 @@
-"""Issue 7's rows of the accuracy benchmark: the estimator as the node runs it (pipeline) with the
+"""The sensor-fusion rows of the accuracy benchmark: the estimator as the node runs it (pipeline) with the
 camera alone, with the IMU, with IMU and wheel speed, each with in-order and late delivery; the
 bias error over time, the position error growth in a 0.5 s camera dropout, the horizon's
 prediction error and the slip ratio. Used by bench/accuracy.py and the test suite (smoke)."""
@@ -31,7 +31,7 @@ ROWS = (
     ("EKF + IMU + wheel, late", {"sensors.imu_enabled": True, "sensors.wheel_enabled": True},
      True),
 )
-# the pipeline coasts through every dropout (as #3's rows do) instead of re-initialising
+# the pipeline coasts through every dropout (as the camera-only rows do) instead of re-initialising
 CONFIG = PipelineConfig(camera_timeout_s=2.0)
 
 

@@ -22,6 +22,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from msg_adapters import cdr
+from msg_adapters.qos import offered_qos
 from orca_estimator.bag import BagWriter
 from orca_estimator.nodes.runner import run
 
@@ -83,7 +84,7 @@ class Recorder(Node):
                 i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
             qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
                              else ReliabilityPolicy.BEST_EFFORT)
-            self.writer.add_topic(topic, msgtype)
+            self.writer.add_topic(topic, msgtype, [offered_qos(i.qos_profile) for i in infos])
             self._has_header[topic] = "header" in cls.get_fields_and_field_types()
             self.subs[topic] = self.create_subscription(
                 cls, topic, lambda data, t=topic: self.on_message(t, data), qos, raw=True)

@@ -254,8 +254,9 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
     cars = {name: CarEstimator(params, config, FILTERS[name]) for name in estimators}
     writer = BagWriter(out) if out is not None else None
     if writer is not None:
+        qos = reader.qos_profiles()
         for topic, msgtype in available.items():
-            writer.add_topic(topic, msgtype)
+            writer.add_topic(topic, msgtype, qos_yaml=qos.get(topic))
     outputs = {name: _Output(writer, prefix if name == "ekf" else f"{prefix}{name}/")
                for name in estimators}
     session = _Session(topics, cars, outputs, keep_tracks, wheel_joint_names)
