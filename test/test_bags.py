@@ -45,10 +45,10 @@ def test_schema_text_is_rosbag2s_complete_definition():
     text = full_definition("nav_msgs/msg/Odometry")
     assert text.startswith("# This represents an estimate of a position and velocity")
     deps = [line for line in text.splitlines() if line.startswith("MSG: ")]
-    assert "MSG: geometry_msgs/msg/PoseWithCovariance" in deps
-    assert "MSG: builtin_interfaces/msg/Time" in deps
+    assert "MSG: geometry_msgs/PoseWithCovariance" in deps  # as the fields name it
+    assert "MSG: builtin_interfaces/Time" in deps
     assert len(deps) == len(set(deps))
-    assert ("=" * 80 + "\nMSG: std_msgs/msg/Header\n") in text
+    assert ("=" * 80 + "\nMSG: std_msgs/Header\n") in text
 
 
 def test_two_independent_readers_see_every_message_equal(bag_folder):

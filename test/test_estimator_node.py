@@ -108,11 +108,11 @@ class Probe:
         self.node.destroy_node()
 
 
-def start_node(env, tmp, name, *ros_args) -> Process:
+def start_node(env, tmp, name, *ros_args, params_file: bool = True) -> Process:
     e, _ = env
-    cfg = ROOT / "config" / "dnano.yaml"
-    return Process(["estimator_node", "--ros-args", "--params-file", str(cfg),
-                    "-p", "diagnostics_period_s:=0.2", *ros_args], e, tmp / f"{name}.log")
+    cfg = ["--params-file", str(ROOT / "config" / "dnano.yaml")] if params_file else []
+    return Process(["estimator_node", "--ros-args", *cfg, "-p", "diagnostics_period_s:=0.2",
+                    *ros_args], e, tmp / f"{name}.log")
 
 
 def _matched_errors(states, run):
@@ -122,8 +122,14 @@ def _matched_errors(states, run):
     return t, x, truth
 
 
-def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path):
-    proc = start_node(env, tmp_path, "node")
+_BAD_INPUT_RUNS: dict[bool, tuple[dict, dict]] = {}
+
+
+@pytest.mark.parametrize("params_file", [True, False], ids=["dnano.yaml", "no params file"])
+def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path, params_file):
+    """Without a params file the node is config/dnano.yaml's: the same bad input gets the same
+    treatment, with the same accuracy; a 10 cm outlier is gated."""
+    proc = start_node(env, tmp_path, "node", params_file=params_file)
     probe = Probe()
     try:
         probe.wait_connected()
@@ -146,7 +152,8 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path):
         d0 = probe.diag()
         base = {k: int(d0[k]) for k in ("rejected_nonfinite", "rejected_duplicate",
                                         "rejected_out_of_order", "gated", "commands_clamped",
-                                        "camera_timeouts", "time_jumps", "command_timeouts")}
+                                        "camera_timeouts", "time_jumps", "command_timeouts",
+                                        "divergences")}
         assert d0["level"] == 0 and int(d0["accepted"]) >= 480
 
         t_end, z_end = run.cam_t[-1], run.cam_z[-1]
@@ -158,7 +165,7 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path):
         probe.send("", t_end + 0.01, z_end, cmd)  # duplicate stamp
         probe.send("", t_end - 0.25, z_end, cmd)  # older than the state history (0.1 s)
         probe.send("", t_end + 0.02, z_end, (t_end + 0.01, 2.0, -1.0))  # out-of-range command
-        outlier = np.array(z_end) + [0.03, 0.0, 0.0]
+        outlier = np.array(z_end) + [0.10, 0.0, 0.0]
         probe.send("", t_end + 0.03, outlier, (t_end + 0.02, 0.2, 0.0))
         spin_for(probe.ex, 0.3)
         for k in range(1, 31):  # commands stop: 0.3 s of frames with a stale command
@@ -178,6 +185,16 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path):
         assert grew["command_timeouts"] >= 20
         assert grew["camera_timeouts"] == 1
         assert grew["time_jumps"] == 1
+        rmse = {"vx": float(np.sqrt(np.mean((x[:, 1] - truth[:, 1]) ** 2))),
+                "vy": float(np.sqrt(np.mean((x[:, 3] - truth[:, 3]) ** 2)))}
+        _BAD_INPUT_RUNS[params_file] = (grew, rmse)
+        if len(_BAD_INPUT_RUNS) == 2:  # the same filter without a params file: same treatment
+            (g1, r1), (g2, r2) = _BAD_INPUT_RUNS[True], _BAD_INPUT_RUNS[False]
+            same = ("rejected_nonfinite", "rejected_duplicate", "rejected_out_of_order",
+                    "commands_clamped", "camera_timeouts", "time_jumps", "divergences")
+            assert {k: g1[k] for k in same} == {k: g2[k] for k in same}
+            for k in r1:
+                assert abs(r1[k] - r2[k]) <= 0.1 * r1[k] + 1e-4, (k, r1, r2)
         for m in probe.states[""]:
             assert np.all(np.isfinite(state_from_odometry(m)))
             assert np.all(np.isfinite(m.pose.covariance))
@@ -273,6 +290,29 @@ def test_parameters_from_yaml_refused_values_and_the_reset_service(env, tmp_path
         probe.feed("", run, 100, 150)
         d = probe.diag()
         assert int(d["resets"]) == 1
+        assert probe.call(Trigger, "/reset", Trigger.Request()).success  # the car's own
+        probe.feed("", run, 150, 200)
+        assert int(probe.diag()["resets"]) == 2
+        assert proc.stop()[1] == 0
+    finally:
+        probe.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
+def test_a_namespaced_car_has_the_documented_reset_services(env, tmp_path):
+    """`-r __ns:=/car1` with one unnamed car: /car1/reset (this car) and
+    /car1/estimator_node/reset (every car of the node) both exist and reset."""
+    proc = start_node(env, tmp_path, "ns", "-r", "__ns:=/car1")
+    probe = Probe(cars=("/car1",))
+    try:
+        probe.wait_connected()
+        run = make_scenario("nominal", 8, duration_s=2.0).run(8)
+        probe.feed("/car1", run, 0, 60)
+        for k, name in enumerate(("/car1/reset", "/car1/estimator_node/reset")):
+            assert probe.call(Trigger, name, Trigger.Request()).success, name
+            probe.feed("/car1", run, 60 + 20 * k, 80 + 20 * k)
+        assert int(probe.diag()["resets"]) == 2
         assert proc.stop()[1] == 0
     finally:
         probe.close()

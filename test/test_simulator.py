@@ -19,7 +19,7 @@ def test_zero_input_without_resistance_conserves_momentum():
     plant = OrcaPlant(PlantParams.orca(Cr0=0.0, Cr2=0.0))
     x = [0.0, 1.5, 0.0, 0.0, 0.4, 0.0]
     for _ in range(2000):
-        x = plant.rk4(x, (0.0, 0.0), 0.001)
+        x = plant.step(x, (0.0, 0.0), 0.001)
     assert x[1] == pytest.approx(1.5, abs=1e-12)
     assert x[0] == pytest.approx(2 * 1.5 * math.cos(0.4), rel=1e-9)
     assert x[2] == pytest.approx(2 * 1.5 * math.sin(0.4), rel=1e-9)
@@ -31,7 +31,7 @@ def test_zero_input_tyres_only_dissipate_energy():
     x = [0.0, 1.5, 0.0, 0.4, 0.0, 6.0]  # sliding and spinning
     e = [_energy(p, x)]
     for _ in range(3000):
-        x = plant.rk4(x, (0.0, 0.0), 0.001)
+        x = plant.step(x, (0.0, 0.0), 0.001)
         e.append(_energy(p, x))
     e = np.array(e)
     assert np.all(np.diff(e) <= 1e-12 * e[0])  # never gains energy
@@ -48,7 +48,7 @@ def test_steady_state_circle_matches_the_analytic_yaw_rate():
     for _ in range(6000):
         integ += 0.001 * (v_ref - x[1])
         duty = 0.2 + 1.0 * (v_ref - x[1]) + 2.0 * integ
-        x = plant.rk4(x, (duty, delta), 0.001)
+        x = plant.step(x, (duty, delta), 0.001)
     cf, cr = p.Bf * p.Cf * p.Df, p.Br * p.Cr * p.Dr
     L = p.lf + p.lr
     k_us = p.m / L * (p.lr / cf - p.lf / cr)

@@ -106,7 +106,7 @@ def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int
             if (abs(x[1]) < 0.05 and t > 3.0) or abs(x[5]) > 15.0:
                 spun = True  # stopped or spinning: give up
                 break
-        x = plant.rk4(x, u, h)
+        x = plant.step(x, u, h)
     return LapResult(name, a_lat, lap_time, clean and not math.isnan(lap_time), worst,
                      math.degrees(slip_max), spun)
 

@@ -1,7 +1,8 @@
-"""The sensor-fusion rows of the accuracy benchmark: the estimator as the node runs it (pipeline) with the
-camera alone, with the IMU, with IMU and wheel speed, each with in-order and late delivery; the
-bias error over time, the position error growth in a 0.5 s camera dropout, the horizon's
-prediction error and the slip ratio. Used by bench/accuracy.py and the test suite (smoke)."""
+"""The sensor-fusion rows of the accuracy benchmark: the estimator as the node runs it (pipeline)
+with the camera alone, with the IMU, with IMU and wheel speed, each with in-order and late
+delivery; the bias error over time, the position error growth in a 0.5 s camera dropout, the
+horizon's prediction error and the slip ratio. Used by bench/accuracy.py and the test suite
+(smoke)."""
 
 from __future__ import annotations
 

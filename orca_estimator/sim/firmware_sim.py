@@ -211,7 +211,7 @@ class Firmware:
                 self.u = (0.0, 0.0)
                 self.record("failsafe", active=True)
             while t_plant < now:
-                self.x = self.plant.rk4(self.x, self.u, dt_plant)
+                self.x = self.plant.step(self.x, self.u, dt_plant)
                 t_plant += dt_plant
                 if self.capture_period_s > 0 and t_plant >= next_capture - 1e-9:
                     self.captures.append((t_plant, self.x, self.u))

@@ -104,7 +104,8 @@ class OrcaPlant:
         ]
         return xdot, f
 
-    def rk4(self, x: list[float], u, h: float) -> list[float]:
+    def step(self, x: list[float], u, h: float) -> list[float]:
+        """One classic Runge-Kutta (RK4) step of h [s]."""
         k1, _ = self.derivatives(x, u)
         k2, _ = self.derivatives([a + 0.5 * h * b for a, b in zip(x, k1)], u)
         k3, _ = self.derivatives([a + 0.5 * h * b for a, b in zip(x, k2)], u)
@@ -129,5 +130,7 @@ class FilterModelPlant:
     def derivatives(self, x, u) -> tuple[list[float], PlantForces]:
         return list(self.model.derivatives(x, u)), self.forces(x, u)
 
-    def rk4(self, x, u, h: float) -> list[float]:
+    def step(self, x, u, h: float) -> list[float]:
+        """One step of the filter's own integrator (Euler, thesis eq. 4.2): data whose model
+        is exactly the filter's."""
         return list(self.model.step(x, u, h, substeps=1))

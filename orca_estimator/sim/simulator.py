@@ -129,7 +129,7 @@ def simulate(cfg: SimConfig, controller: Controller, seed: int = 0,
         X[k] = x
         U[k] = u_plant
         A[k] = specific_force(x, xdot)
-        x = plant.rk4(x, u_plant, h)
+        x = plant.step(x, u_plant, h)
 
     run = SimRun(
         t=t, x=X, u_applied=U, slip_angle_front=F[:, 0], slip_angle_rear=F[:, 1], Ffy=F[:, 2],
