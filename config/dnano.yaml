@@ -18,6 +18,8 @@
     time_jump_back_s: 1.0
     nis_reset_threshold: 50.0
     diagnostics_period_s: 1.0
+    max_input_lag_s: 0.05         # shed input that waited longer in the node's queues
+    input_queue_depth: 10
     history_s: 0.1                # late measurements within this of the newest: inserted, re-run
     camera_latency_s: 0.0         # stamps are capture times (the rig's camera); else its latency
     publish_time: measurement     # or now: the state predicted to the node's clock

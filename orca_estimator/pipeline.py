@@ -177,6 +177,7 @@ class CarEstimator:
         self._t_head: float | None = None  # time of the newest measurement applied
         self._t_cam: float | None = None  # measurement time of the newest camera frame
         self._t_accepted: float | None = None
+        self._t_shed = -math.inf  # newest frame the node shed as too late (the camera is alive)
         self._t_wheel = -math.inf
         self._history: list[_Applied] = []
         c = self.config
@@ -207,6 +208,12 @@ class CarEstimator:
     def input_segments(self, a: float, b: float) -> list[tuple[Input, float]]:
         """The input over (a, b] as (u, duration) pieces (commands.CommandBuffer.segments)."""
         return self.commands.segments(a, b)
+
+    def on_shed_frame(self, t: float) -> None:
+        """The node dropped a frame stamped t because it arrived too late to be worth fusing
+        (realtime.LagGate): the camera is alive, so the gap it leaves is no camera timeout."""
+        if math.isfinite(t):
+            self._t_shed = max(self._t_shed, t - self.config.camera_latency_s)
 
     def request_reset(self) -> None:
         """Re-initialise from the next camera frame (the node's reset service)."""
@@ -463,7 +470,7 @@ class CarEstimator:
         self._nis.clear()
         self._history.clear()
         self._t_head = self._t_cam = None
-        self._t_wheel = -math.inf
+        self._t_wheel = self._t_shed = -math.inf
 
     # -- outputs for the MPC -------------------------------------------------------------------
     def predict_to(self, t: float, status: UpdateStatus) -> Estimate:
@@ -507,7 +514,10 @@ class CarEstimator:
         return self._t_head
 
     def camera_age(self, now: float) -> float:
-        return math.inf if self._t_accepted is None else now - self._t_accepted
+        """Time since the newest accepted frame, or the newest shed one if that is later."""
+        if self._t_accepted is None:
+            return math.inf
+        return now - max(self._t_accepted, self._t_shed)
 
     def update_params(self, params: EstimatorParams, config: PipelineConfig | None = None,
                       ) -> None:

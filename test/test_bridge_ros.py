@@ -4,6 +4,7 @@ test process plays the controller over DDS on loopback. Faults are injected by t
 from __future__ import annotations
 
 import json
+import re
 import signal
 import time
 
@@ -160,9 +161,16 @@ def test_unplug_replug_and_firmware_reset(env, tmp_path):
     try:
         spin_for(rig.ex, 6.0)
         log = rig.fw_log()
-        replug = next(r["t"] for r in log if r["kind"] == "replug")
-        resumed = [t for t, _ in rig.imu if t > _wall(replug)]
-        assert resumed and resumed[0] - _wall(replug) < 0.5  # back within 0.5 s
+        replug = _wall(next(r["t"] for r in log if r["kind"] == "replug"))
+        # What the bridge controls: it reopens the port within 0.5 s of its return (backoff
+        # capped at 0.4 s), by its own log's clock. How soon this process then sees IMU
+        # messages depends on the machine's load as well: it must see them, within 3 s.
+        ups = [float(m) for m in re.findall(r"\[INFO\] \[([0-9.]+)\] \[bridge_node\]: link up",
+                                            rig.bridge.output())]
+        after = [t for t in ups if t > replug - 0.05]
+        assert after and after[0] - replug < 0.5, (ups, replug)
+        resumed = [t for t, _ in rig.imu if t > replug]
+        assert resumed and resumed[0] - replug < 3.0
         d = rig.last_diag()
         assert int(d["disconnects"]) >= 1 and int(d["reconnects"]) >= 2
         assert int(d["firmware_resets"]) >= 1

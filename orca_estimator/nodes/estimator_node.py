@@ -48,6 +48,7 @@ from msg_adapters.time import from_sec, to_sec
 from orca_estimator.core.params import ParameterError, field_specs, from_flat
 from orca_estimator.nodes.runner import run
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
+from orca_estimator.realtime import LagGate
 
 # Parameters of the node itself: name -> (default, description, (min, max) or None, read_only).
 # The pipeline's (PipelineConfig) and the filter's (EstimatorParams) come from their dataclasses.
@@ -60,6 +61,11 @@ NODE_PARAMS = {
     "frame_id": ("track", "frame of the camera poses and of state's pose", None, False),
     "child_frame_id": ("base_link", "car frame of state's twist", None, False),
     "diagnostics_period_s": (1.0, "period of /diagnostics [s]", (0.05, 60.0), True),
+    "max_input_lag_s": (0.05, "a pose, IMU or wheel message that waited longer than this in "
+                        "the node's queues is shed (counted), so a node that fell behind answers "
+                        "the newest data; 0: never shed [s]", (0.0, 10.0), True),
+    "input_queue_depth": (10, "subscription depth of poses and wheel speeds (IMU: twice this, "
+                          "commands: five times)", (1, 1000), True),
     "horizon_steps": (10, "steps of Ts in horizon/*, last command held; 0: not published",
                       (0, 1000), True),
     "wheel_joint_names": (list(REAR_WHEEL_JOINTS),
@@ -89,7 +95,10 @@ class Car:
     def __init__(self, node: EstimatorNode, name: str, estimator: CarEstimator) -> None:
         self.node, self.name, self.estimator = node, name, estimator
         prefix = f"{name}/" if name else ""
-        qos_in = QoSProfile(depth=100, reliability=node.input_reliability)  # 0.5 s backlog
+        depth = node.input_queue_depth
+        qos_in = QoSProfile(depth=depth, reliability=node.input_reliability)
+        lag = node.max_input_lag_s
+        self.pose_gate, self.imu_gate, self.wheel_gate = LagGate(lag), LagGate(lag), LagGate(lag)
         pose_cls = POSE_TYPES[node.pose_type]
         self.pose_sub = node.create_subscription(pose_cls, f"{prefix}camera/pose", self.on_pose,
                                                  qos_in)
@@ -99,12 +108,13 @@ class Car:
             if cmd_cls is JointState
             else command_adapter.command_from_array
         )
-        self.cmd_sub = node.create_subscription(cmd_cls, f"{prefix}command", self.on_command,
-                                                qos_in)
+        self.cmd_sub = node.create_subscription(
+            cmd_cls, f"{prefix}command", self.on_command,
+            QoSProfile(depth=5 * depth, reliability=node.input_reliability))
         sensors = estimator.params.sensors
         if sensors.imu_enabled:
             self.imu_sub = node.create_subscription(Imu, f"{prefix}imu/data_raw", self.on_imu,
-                                                    QoSProfile(depth=200,
+                                                    QoSProfile(depth=2 * depth,
                                                                reliability=node.input_reliability))
         if sensors.wheel_enabled:
             self.wheel_sub = node.create_subscription(JointState, f"{prefix}wheel_speeds",
@@ -131,16 +141,24 @@ class Car:
                                         throttle_duration_sec=1.0)
 
     def on_imu(self, msg: Imu) -> None:
-        self.estimator.on_imu(*imu_measurement(msg))
+        sample = imu_measurement(msg)
+        if self.imu_gate.fresh(self.node.now_sec(), sample[0]):
+            self.estimator.on_imu(*sample)
 
     def on_wheel(self, msg: JointState) -> None:
-        self.estimator.on_wheel(*wheel_measurement(msg, self.node.wheel_joint_names))
+        t, omega = wheel_measurement(msg, self.node.wheel_joint_names)
+        if self.wheel_gate.fresh(self.node.now_sec(), t):
+            self.estimator.on_wheel(t, omega)
 
     def on_pose(self, msg) -> None:
         self.poses_in_period += 1
         self.last_pose_wall = time.monotonic()
         t, z = pose_measurement(msg)
-        result = self.estimator.on_pose(t, z, now=self.node.now_sec())
+        now = self.node.now_sec()
+        if not self.pose_gate.fresh(now, t):
+            self.estimator.on_shed_frame(t)
+            return
+        result = self.estimator.on_pose(t, z, now=now)
         if result.log:
             self._log(result.log_level, f"{self.label}: {result.log}")
         if result.estimate is None:
@@ -183,8 +201,12 @@ class Car:
         wall_age = (float("inf") if self.last_pose_wall is None
                     else time.monotonic() - self.last_pose_wall)
         cfg = est.config
+        shed = (self.pose_gate.stats.shed_in_period + self.imu_gate.stats.shed_in_period
+                + self.wheel_gate.stats.shed_in_period)
         if not est.healthy:
             level, message = "ERROR", "filter diverged: reset"
+        elif shed:
+            level, message = "WARN", f"behind: shed {shed} stale input messages"
         elif wall_age > cfg.camera_timeout_s:
             level, message = "WARN", f"no camera frame for {wall_age:.1f} s"
         elif est.command_stale:
@@ -202,7 +224,14 @@ class Car:
             "command_stale": est.command_stale,
             "filter_healthy": est.healthy,
             "camera_age_s": wall_age,
+            "shed_frames": self.pose_gate.stats.shed,
+            "shed_imu": self.imu_gate.stats.shed,
+            "shed_wheel": self.wheel_gate.stats.shed,
+            "input_lag_s": max(g.stats.worst_excess_s
+                               for g in (self.pose_gate, self.imu_gate, self.wheel_gate)),
         }
+        for g in (self.pose_gate, self.imu_gate, self.wheel_gate):
+            g.stats.reset_period()
         if last is not None and last.imu_bias is not None:
             values.update(gyro_bias_z_rad_s=last.imu_bias[0], accel_bias_x_mps2=last.imu_bias[1],
                           accel_bias_y_mps2=last.imu_bias[2])
@@ -246,6 +275,8 @@ class EstimatorNode(Node):
         if len(set(cars)) != len(cars):
             raise SystemExit(f"estimator_node: car names must be unique, got {cars}")
         self.horizon_steps = int(self.get_parameter("horizon_steps").value)
+        self.max_input_lag_s = float(self.get_parameter("max_input_lag_s").value)
+        self.input_queue_depth = int(self.get_parameter("input_queue_depth").value)
         self.wheel_joint_names = tuple(n for n in self.get_parameter("wheel_joint_names").value
                                        if n)
         try:
