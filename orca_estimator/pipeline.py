@@ -48,6 +48,10 @@ from orca_estimator.filters.kalman import (
 )
 
 PUBLISH_TIMES = ("measurement", "now")
+# Measurements with equal stamps are applied in this order, whatever order they arrive in, so
+# that any delivery order gives the same state (the order of arrival when each comes on time:
+# the IMU and wheel at their stamp, the camera after its latency).
+KIND_ORDER = {IMU: 0, WHEEL: 1, CAMERA: 2}
 
 
 @dataclass(frozen=True)
@@ -175,6 +179,7 @@ class CarEstimator:
         self.ekf: Filter = self.filter_factory(self.params)
         self.counters = Counters()
         self._t_head: float | None = None  # time of the newest measurement applied
+        self._t_init = -math.inf  # time of the frame the filter was initialised from
         self._t_cam: float | None = None  # measurement time of the newest camera frame
         self._t_accepted: float | None = None
         self._t_shed = -math.inf  # newest frame the node shed as too late (the camera is alive)
@@ -260,14 +265,14 @@ class CarEstimator:
                     e.kind == CAMERA and e.t == tm for e in self._history)):
                 c.rejected_duplicate += 1
                 return PoseResult(Event.REJECTED_DUPLICATE)
-            if tm < head:
+            if tm < head or (tm == head and not self._after_head(tm, CAMERA)):
                 if head - tm >= self.config.time_jump_back_s:
                     c.time_jumps += 1
                     frame.reinit = True
                     frame.log = (f"time jumped back by {head - tm:.3f} s (a restarted source?): "
                                  "filter reset")
                     self.commands.clear()
-                elif not self._insertable(tm):
+                elif not self._insertable(tm, CAMERA):
                     c.rejected_out_of_order += 1
                     return PoseResult(Event.REJECTED_OUT_OF_ORDER)
                 else:
@@ -308,7 +313,7 @@ class CarEstimator:
 
     def _initialise(self, frame: _Frame, u: Input) -> Estimate:
         self.ekf.initialize(np.array(frame.z))
-        self._t_head = frame.t
+        self._t_head = self._t_init = frame.t
         self._record(frame.t, CAMERA, frame.z)
         return self.ekf.estimate(np.array(u), INITIALISED)
 
@@ -383,8 +388,9 @@ class CarEstimator:
     def _sensor(self, t: float, kind: str, z: tuple) -> UpdateStatus | None:
         """None: ignored (sensor off, or no camera frame yet); else the update's status, with
         REJECTED_TOO_OLD for a sample older than the history."""
-        if kind not in self.ekf.sensors or not self.ekf.initialized:
-            self.counters.sensor_ignored += 1
+        if (kind not in self.ekf.sensors or not self.ekf.initialized
+                or (t, KIND_ORDER[kind]) < (self._t_init, KIND_ORDER[CAMERA])):
+            self.counters.sensor_ignored += 1  # (also: at the first frame's time, sorting before)
             return None
         if not (math.isfinite(t) and all(math.isfinite(v) for v in z)):
             return UpdateStatus.REJECTED_NONFINITE
@@ -393,8 +399,8 @@ class CarEstimator:
                 break
             if e.t == t and e.kind == kind:
                 return UpdateStatus.REJECTED_DUPLICATE
-        if t < self._t_head:
-            if not self._insertable(t):
+        if not self._after_head(t, kind):
+            if not self._insertable(t, kind):
                 return UpdateStatus.REJECTED_TOO_OLD
             self.counters.late_inserted += 1
         status = self._apply(t, kind, z).status
@@ -403,23 +409,32 @@ class CarEstimator:
         return status
 
     # -- time order ----------------------------------------------------------------------------
-    def _insertable(self, t: float) -> bool:
+    def _insertable(self, t: float, kind: str) -> bool:
         """A late measurement at t can be inserted: within history_s of the newest, and after
         the oldest state kept."""
         h = self._history
-        return (self.config.history_s > 0.0 and bool(h) and h[0].t <= t
+        return (self.config.history_s > 0.0 and bool(h)
+                and (h[0].t, KIND_ORDER[h[0].kind]) <= (t, KIND_ORDER[kind])
                 and self._t_head - t <= self.config.history_s)
+
+    def _after_head(self, t: float, kind: str) -> bool:
+        """A measurement at t goes after the newest applied one (else it is inserted)."""
+        if t != self._t_head or not self._history:
+            return t >= self._t_head
+        return KIND_ORDER[kind] >= KIND_ORDER[self._history[-1].kind]
 
     def _apply(self, t: float, kind: str, z: tuple) -> Update:
         """Fuse a measurement at t: in order, predict to t and update; late, go back to the
-        state before t, fuse it there and re-run every later measurement."""
-        if t >= self._t_head:
+        state before t (and before the measurements at t that sort after it), fuse it there and
+        re-run every later measurement."""
+        if self._after_head(t, kind):
             out = self._advance(self._t_head, t, kind, z)
             self._t_head = t
             self._record(t, kind, z)
             return out
         h = self._history
-        i = bisect.bisect_right([e.t for e in h], t) - 1
+        key = (t, KIND_ORDER[kind])
+        i = bisect.bisect_right([(e.t, KIND_ORDER[e.kind]) for e in h], key) - 1
         anchor, redo = h[i], h[i + 1:]
         del h[i + 1:]
         self.ekf.set_state(anchor.state)

@@ -6,6 +6,11 @@ smallest delay seen recently (the lower envelope, as the bridge maps the PCB clo
 over it is the time the message waited in this process's queues. A message whose excess is above
 the bound is shed (counted, not fused): a node that fell behind answers the newest frames at
 once instead of working through a backlog. The offline replay sheds nothing.
+
+With shallow KEEP_LAST queues a real backlog is a few hundred milliseconds at most: an excess
+above `jump_s` is the sender's clock jumping (a restarted source, a replayed bag), not lateness.
+Then the envelope starts again from this message, which goes on to the pipeline (that handles
+the jump).
 """
 
 from __future__ import annotations
@@ -34,8 +39,10 @@ class LagGate:
     """Decides per message whether it is fresh enough to process. Not thread-safe (one per
     input stream, called from the node's executor)."""
 
-    def __init__(self, max_lag_s: float, window_s: float = ENVELOPE_WINDOW_S) -> None:
+    def __init__(self, max_lag_s: float, jump_s: float = 1.0,
+                 window_s: float = ENVELOPE_WINDOW_S) -> None:
         self.max_lag_s = max_lag_s
+        self.jump_s = jump_s
         self.window_s = window_s
         self._env: collections.deque[tuple[float, float]] = collections.deque()  # (now, delay)
         self.stats = LagStats()
@@ -55,6 +62,10 @@ class LagGate:
         while env[0][0] < now - self.window_s:
             env.popleft()
         excess = delay - env[0][1]
+        if excess >= self.jump_s:  # the sender's clock jumped back: start again from here
+            env.clear()
+            env.append((now, delay))
+            excess = 0.0
         st.last_excess_s = excess
         st.worst_excess_s = max(st.worst_excess_s, excess)
         if excess > self.max_lag_s:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -103,20 +105,45 @@ class Probe:
         assert spin_until(self.ex, fut.done, timeout)
         return fut.result()
 
+    def feed_realtime(self, car, run, seconds: float, actions=None) -> float:
+        """Publish the run's frames and commands paced in real time and stamped on this
+        process's clock, as a camera does; actions: {seconds into the feed: callable}.
+        Returns the offset of the stamps from the run's times."""
+        actions = dict(actions or {})
+        t0 = time.time() - run.cam_t[0]
+        k = 0
+        while k < len(run.cam_t) and run.cam_t[k] - run.cam_t[0] < seconds:
+            for at in [a for a in actions if a <= run.cam_t[k] - run.cam_t[0]]:
+                actions.pop(at)()
+            wait = t0 + run.cam_t[k] - time.time()
+            if wait > 0:
+                spin_for(self.ex, wait)
+            cmd = (t0 + run.cmd_t[k - 1], *run.cmd_u[k - 1]) if k else None
+            if run.cam_valid[k]:
+                self.send(car, t0 + run.cam_t[k], run.cam_z[k], cmd)
+            k += 1
+        return t0
+
     def close(self) -> None:
         self.ex.shutdown()
         self.node.destroy_node()
 
 
-def start_node(env, tmp, name, *ros_args, params_file: bool = True) -> Process:
+def start_node(env, tmp, name, *ros_args, params_file: bool = True,
+               realtime: bool = False) -> Process:
+    """The node under test. Probe.feed sends a run faster than real time and then pauses, so its
+    stamps fall behind the node's clock as a late frame's would, and it bursts more than a
+    camera's queue holds: unless the test feeds in real time, the node keeps every frame
+    (max_input_lag_s 0, a deep queue)."""
     e, _ = env
     cfg = ["--params-file", str(ROOT / "config" / "dnano.yaml")] if params_file else []
+    lag = [] if realtime else ["-p", "max_input_lag_s:=0.0", "-p", "input_queue_depth:=100"]
     return Process(["estimator_node", "--ros-args", *cfg, "-p", "diagnostics_period_s:=0.2",
-                    *ros_args], e, tmp / f"{name}.log")
+                    *lag, *ros_args], e, tmp / f"{name}.log")
 
 
-def _matched_errors(states, run):
-    t = np.array([to_sec(m.header.stamp) for m in states])
+def _matched_errors(states, run, offset: float = 0.0):
+    t = np.array([to_sec(m.header.stamp) for m in states]) - offset
     x = np.array([state_from_odometry(m) for m in states])
     truth = run.x[run.truth_index(t)]
     return t, x, truth
@@ -151,7 +178,8 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path, params_fil
         assert {to_sec(m.header.stamp) for m in states} <= sent  # stamped with its frame
         d0 = probe.diag()
         base = {k: int(d0[k]) for k in ("rejected_nonfinite", "rejected_duplicate",
-                                        "rejected_out_of_order", "gated", "commands_clamped",
+                                        "rejected_out_of_order", "shed_frames", "gated",
+                                        "commands_clamped",
                                         "camera_timeouts", "time_jumps", "command_timeouts",
                                         "divergences")}
         assert d0["level"] == 0 and int(d0["accepted"]) >= 480
@@ -191,6 +219,7 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path, params_fil
         if len(_BAD_INPUT_RUNS) == 2:  # the same filter without a params file: same treatment
             (g1, r1), (g2, r2) = _BAD_INPUT_RUNS[True], _BAD_INPUT_RUNS[False]
             same = ("rejected_nonfinite", "rejected_duplicate", "rejected_out_of_order",
+                    "shed_frames",
                     "commands_clamped", "camera_timeouts", "time_jumps", "divergences")
             assert {k: g1[k] for k in same} == {k: g2[k] for k in same}
             for k in r1:
@@ -262,7 +291,8 @@ def test_parameters_from_yaml_refused_values_and_the_reset_service(env, tmp_path
     path.write_text(yaml.safe_dump(custom))
     e, _ = env
     proc = Process(["estimator_node", "--ros-args", "--params-file", str(path),
-                    "-p", "diagnostics_period_s:=0.2"], e, tmp_path / "params.log")
+                    "-p", "diagnostics_period_s:=0.2", "-p", "max_input_lag_s:=0.0",
+                    "-p", "input_queue_depth:=100"], e, tmp_path / "params.log")
     probe = Probe()
     try:
         probe.wait_connected()
@@ -317,6 +347,35 @@ def test_a_namespaced_car_has_the_documented_reset_services(env, tmp_path):
     finally:
         probe.close()
         if proc.proc.poll() is None:
+            proc.stop()
+
+
+def test_a_node_that_was_frozen_sheds_the_backlog_and_answers_the_newest(env, tmp_path):
+    """Frames at 100 Hz in real time; the node is stopped (SIGSTOP) for 0.6 s, as a starved
+    process would be. When it runs again it sheds what waited too long, counts it and reports
+    it, answers fresh frames, and does not reset the filter."""
+    proc = start_node(env, tmp_path, "frozen", realtime=True)
+    probe = Probe()
+    pid = proc.proc.pid
+    try:
+        probe.wait_connected()
+        run = make_scenario("nominal", 10, duration_s=5.0).run(10)
+        t0 = probe.feed_realtime("", run, 4.5, {1.5: lambda: os.kill(pid, signal.SIGSTOP),
+                                                2.1: lambda: os.kill(pid, signal.SIGCONT)})
+        spin_for(probe.ex, 0.3)
+        d = probe.diag()
+        assert int(d["shed_frames"]) > 0, d
+        assert int(d["resets"]) == int(d["divergences"]) == int(d["camera_timeouts"]) == 0, d
+        after = [m for m in probe.states[""] if to_sec(m.header.stamp) - t0 > 2.2]
+        assert len(after) > 180  # of 230 frames sent after the resume
+        settled = [m for m in probe.states[""] if to_sec(m.header.stamp) - t0 > 3.5]
+        _, x, truth = _matched_errors(settled, run, offset=t0)
+        assert np.sqrt(np.mean((x[:, 1] - truth[:, 1]) ** 2)) < 0.05  # vx right again
+        assert proc.stop(signal.SIGINT)[1] == 0
+    finally:
+        probe.close()
+        if proc.proc.poll() is None:
+            os.kill(pid, signal.SIGCONT)
             proc.stop()
 
 

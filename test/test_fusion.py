@@ -117,10 +117,10 @@ def test_out_of_order_delivery_gives_the_in_order_result(params, over):
     run_pipeline(b, run, late_max_s=0.03, seed=5)  # every measurement up to 30 ms late
     assert b.counters.late_inserted > 50
     assert b.counters.rejected_out_of_order == 0 and b.counters.imu_rejected == 0
-    # once everything has arrived the state is the in-order one (exact with the camera alone;
-    # with the IMU, equal stamps may be applied in either order)
-    tol = 0.0 if not over else 1e-3
-    np.testing.assert_allclose(b.ekf.x, a.ekf.x, rtol=0, atol=tol)
+    # once everything has arrived the state is the in-order one, exactly: measurements with
+    # equal stamps are applied in one order whatever order they came in
+    np.testing.assert_array_equal(b.ekf.x, a.ekf.x)
+    np.testing.assert_array_equal(b.ekf.P, a.ekf.P)
     assert a.newest_time == b.newest_time
 
 

@@ -46,6 +46,15 @@ def test_the_envelope_follows_a_drifting_clock():
     assert shed == 0
 
 
+def test_a_restarted_source_is_a_jump_not_lateness():
+    gate = LagGate(0.05, jump_s=1.0)
+    for k in range(100):
+        assert gate.fresh(100.0 + 0.01 * k, 0.01 * k)
+    assert gate.fresh(101.0, -3.0)  # stamps 4 s back: passed on, for the pipeline's time jump
+    assert gate.fresh(101.01, -2.99)  # and the envelope follows the new clock
+    assert gate.stats.shed == 0
+
+
 def test_disabled_and_nonfinite_pass():
     assert LagGate(0.0).fresh(100.0, 0.0)
     assert LagGate(0.05).fresh(1.0, float("nan"))

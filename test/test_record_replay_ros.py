@@ -130,7 +130,10 @@ def test_live_replay_gives_the_offline_estimates(env, tmp_path, params):
     off = {round(t, 6): x for t, x in zip(offline.tracks["ekf"].t, offline.tracks["ekf"].x)}
     node_proc = Process(["estimator_node", "--ros-args", "--params-file",
                          str(ROOT / "config/dnano.yaml"), "-p", "use_sim_time:=true",
-                         "-p", "qos_reliability:=reliable"], e, tmp_path / "node.log")
+                         "-p", "qos_reliability:=reliable",
+                         # every frame, as the offline replay: nothing shed on a busy machine
+                         "-p", "max_input_lag_s:=0.0", "-p", "input_queue_depth:=100"], e,
+                        tmp_path / "node.log")
     probe = rclpy.create_node("live_probe")
     ex = SingleThreadedExecutor()
     ex.add_node(probe)

@@ -97,8 +97,8 @@ class Car:
         prefix = f"{name}/" if name else ""
         depth = node.input_queue_depth
         qos_in = QoSProfile(depth=depth, reliability=node.input_reliability)
-        lag = node.max_input_lag_s
-        self.pose_gate, self.imu_gate, self.wheel_gate = LagGate(lag), LagGate(lag), LagGate(lag)
+        lag, jump = node.max_input_lag_s, estimator.config.time_jump_back_s
+        self.pose_gate, self.imu_gate, self.wheel_gate = (LagGate(lag, jump) for _ in range(3))
         pose_cls = POSE_TYPES[node.pose_type]
         self.pose_sub = node.create_subscription(pose_cls, f"{prefix}camera/pose", self.on_pose,
                                                  qos_in)
