@@ -46,6 +46,11 @@
       c1_n_s_per_m: 0.0150
       frx_max_n: 0.1833   # E_eps * Dr / E_long: the rear friction ellipse at zero lateral force
       c0_ramp_speed_mps: 0.05
+    marker:
+      # where the camera's marker sits relative to the CoG (car frame); the rig measures the CoG
+      x_m: 0.0
+      y_m: 0.0
+      yaw_offset_rad: 0.0   # the car's yaw = the measured yaw + this
     limits:
       duty_min: -0.1
       duty_max: 1.0
@@ -76,6 +81,8 @@
       init_std_yaw_rate_rad_s: 2.0
       gate_chi2: 40.0          # NIS of clean frames stays below 26 in every scenario
       gate_max_consecutive: 5
+      max_speed_mps: 15.0      # sanity bounds: beyond them the filter has diverged and restarts
+      max_yaw_rate_rad_s: 40.0
     sensors:
       # The on-car sensor PCB through bridge_node (imu/data_raw, wheel_speeds). Off: the thesis'
       # camera-only EKF exactly. docs/fusion.md has the model; bench/accuracy.py the figures.

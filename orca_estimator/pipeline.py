@@ -35,6 +35,7 @@ from orca_estimator.core.params import (
     spec,
     validate_fields,
 )
+from orca_estimator.core.stability import integration
 from orca_estimator.filters.fusion_ekf import FusionEKF
 from orca_estimator.filters.horizon import Horizon, predict_horizon
 from orca_estimator.filters.kalman import (
@@ -48,10 +49,6 @@ from orca_estimator.filters.kalman import (
 )
 
 PUBLISH_TIMES = ("measurement", "now")
-# Measurements with equal stamps are applied in this order, whatever order they arrive in, so
-# that any delivery order gives the same state (the order of arrival when each comes on time:
-# the IMU and wheel at their stamp, the camera after its latency).
-KIND_ORDER = {IMU: 0, WHEEL: 1, CAMERA: 2}
 
 
 @dataclass(frozen=True)
@@ -177,9 +174,10 @@ class CarEstimator:
 
     def __post_init__(self) -> None:
         self.ekf: Filter = self.filter_factory(self.params)
+        self.integration = integration(self.params)
+        self._substeps = self.integration.substeps
         self.counters = Counters()
         self._t_head: float | None = None  # time of the newest measurement applied
-        self._t_init = -math.inf  # time of the frame the filter was initialised from
         self._t_cam: float | None = None  # measurement time of the newest camera frame
         self._t_accepted: float | None = None
         self._t_shed = -math.inf  # newest frame the node shed as too late (the camera is alive)
@@ -265,14 +263,14 @@ class CarEstimator:
                     e.kind == CAMERA and e.t == tm for e in self._history)):
                 c.rejected_duplicate += 1
                 return PoseResult(Event.REJECTED_DUPLICATE)
-            if tm < head or (tm == head and not self._after_head(tm, CAMERA)):
+            if tm < head:
                 if head - tm >= self.config.time_jump_back_s:
                     c.time_jumps += 1
                     frame.reinit = True
                     frame.log = (f"time jumped back by {head - tm:.3f} s (a restarted source?): "
                                  "filter reset")
                     self.commands.clear()
-                elif not self._insertable(tm, CAMERA):
+                elif not self._insertable(tm):
                     c.rejected_out_of_order += 1
                     return PoseResult(Event.REJECTED_OUT_OF_ORDER)
                 else:
@@ -313,7 +311,7 @@ class CarEstimator:
 
     def _initialise(self, frame: _Frame, u: Input) -> Estimate:
         self.ekf.initialize(np.array(frame.z))
-        self._t_head = self._t_init = frame.t
+        self._t_head = frame.t
         self._record(frame.t, CAMERA, frame.z)
         return self.ekf.estimate(np.array(u), INITIALISED)
 
@@ -339,6 +337,11 @@ class CarEstimator:
         definite (checked every health_check_every frames), or a mean NIS too large."""
         if est.status is UpdateStatus.DIVERGED or not _finite(est):
             return True, "covariance not positive definite or state not finite: filter reset"
+        f = self.params.filter
+        vx, vy, r = float(est.x[1]), float(est.x[3]), float(est.x[5])
+        if max(abs(vx), abs(vy)) > f.max_speed_mps or abs(r) > f.max_yaw_rate_rad_s:
+            return True, (f"state out of physical bounds (vx {vx:.2f}, vy {vy:.2f} m/s, yaw rate "
+                          f"{r:.2f} rad/s): filter reset")
         if self.counters.frames % self.config.health_check_every == 0 and not self.ekf.healthy():
             return True, "covariance not positive definite or state not finite: filter reset"
         if len(self._nis) == self._nis.maxlen:
@@ -388,9 +391,8 @@ class CarEstimator:
     def _sensor(self, t: float, kind: str, z: tuple) -> UpdateStatus | None:
         """None: ignored (sensor off, or no camera frame yet); else the update's status, with
         REJECTED_TOO_OLD for a sample older than the history."""
-        if (kind not in self.ekf.sensors or not self.ekf.initialized
-                or (t, KIND_ORDER[kind]) < (self._t_init, KIND_ORDER[CAMERA])):
-            self.counters.sensor_ignored += 1  # (also: at the first frame's time, sorting before)
+        if kind not in self.ekf.sensors or not self.ekf.initialized:
+            self.counters.sensor_ignored += 1
             return None
         if not (math.isfinite(t) and all(math.isfinite(v) for v in z)):
             return UpdateStatus.REJECTED_NONFINITE
@@ -399,8 +401,8 @@ class CarEstimator:
                 break
             if e.t == t and e.kind == kind:
                 return UpdateStatus.REJECTED_DUPLICATE
-        if not self._after_head(t, kind):
-            if not self._insertable(t, kind):
+        if t < self._t_head:
+            if not self._insertable(t):
                 return UpdateStatus.REJECTED_TOO_OLD
             self.counters.late_inserted += 1
         status = self._apply(t, kind, z).status
@@ -409,32 +411,23 @@ class CarEstimator:
         return status
 
     # -- time order ----------------------------------------------------------------------------
-    def _insertable(self, t: float, kind: str) -> bool:
+    def _insertable(self, t: float) -> bool:
         """A late measurement at t can be inserted: within history_s of the newest, and after
         the oldest state kept."""
         h = self._history
-        return (self.config.history_s > 0.0 and bool(h)
-                and (h[0].t, KIND_ORDER[h[0].kind]) <= (t, KIND_ORDER[kind])
+        return (self.config.history_s > 0.0 and bool(h) and h[0].t <= t
                 and self._t_head - t <= self.config.history_s)
-
-    def _after_head(self, t: float, kind: str) -> bool:
-        """A measurement at t goes after the newest applied one (else it is inserted)."""
-        if t != self._t_head or not self._history:
-            return t >= self._t_head
-        return KIND_ORDER[kind] >= KIND_ORDER[self._history[-1].kind]
 
     def _apply(self, t: float, kind: str, z: tuple) -> Update:
         """Fuse a measurement at t: in order, predict to t and update; late, go back to the
-        state before t (and before the measurements at t that sort after it), fuse it there and
-        re-run every later measurement."""
-        if self._after_head(t, kind):
+        state before t, fuse it there and re-run every later measurement."""
+        if t >= self._t_head:
             out = self._advance(self._t_head, t, kind, z)
             self._t_head = t
             self._record(t, kind, z)
             return out
         h = self._history
-        key = (t, KIND_ORDER[kind])
-        i = bisect.bisect_right([(e.t, KIND_ORDER[e.kind]) for e in h], key) - 1
+        i = bisect.bisect_right([e.t for e in h], t) - 1
         anchor, redo = h[i], h[i + 1:]
         del h[i + 1:]
         self.ekf.set_state(anchor.state)
@@ -520,7 +513,7 @@ class CarEstimator:
         f = self.params.filter
         tau = self.params.sensors.accel_disturbance_tau_s
         return predict_horizon(self.ekf.model, est.x, self.last_stamp, u, steps, f.ts_s,
-                               f.substeps, self.ekf.accel_disturbance(), tau)
+                               self._substeps, self.ekf.accel_disturbance(), tau)
 
     # -- state ---------------------------------------------------------------------------------
     @property
@@ -545,6 +538,8 @@ class CarEstimator:
         c = self.config
         self.commands.configure(params.limits, c.actuation_delay_s, c.command_timeout_s)
         self.ekf = self.filter_factory(params)
+        self.integration = integration(params)
+        self._substeps = self.integration.substeps
         self._history.clear()  # states of the old filter: late data before now is refused
         if old.initialized and old.x.shape == self.ekf.get_state().x.shape:
             self.ekf.set_state(FilterState(old.x, old.P, True))

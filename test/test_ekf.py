@@ -1,5 +1,6 @@
 """The thesis EKF: convergence, consistency of P, yaw wrap, low speed and bad input."""
 
+import copy
 import math
 
 import numpy as np
@@ -146,3 +147,29 @@ def test_after_a_long_gap_the_gate_lets_frames_back_in(params, model, rng):
     assert first <= params.filter.gate_max_consecutive
     assert all(s is UpdateStatus.ACCEPTED for s in statuses[first + 3:])
     assert np.hypot(ekf.x[0] - X[329, 0], ekf.x[2] - X[329, 2]) < 2e-3
+
+
+def test_a_marker_off_the_cog_is_taken_out_by_the_measurement_model(params):
+    """The camera measures a marker 3 cm ahead of and 1 cm right of the CoG, and a yaw 0.05 rad
+    off the car's axis: told where the marker is, the filter estimates the CoG as well as with a
+    camera at the CoG; not told, its position is off by the lever arm."""
+    from orca_estimator.eval.evaluation import run_estimator, state_errors
+    from orca_estimator.sim.scenarios import make_scenario
+
+    run = make_scenario("nominal", 2, duration_s=6.0).run(2)
+    mx, my, off = 0.03, -0.01, 0.05
+    psi = run.cam_z[:, 2]  # the car's yaw as the camera sees it
+    marked = np.column_stack([run.cam_z[:, 0] + np.cos(psi) * mx - np.sin(psi) * my,
+                              run.cam_z[:, 1] + np.sin(psi) * mx + np.cos(psi) * my,
+                              psi - off])
+
+    def pos_rmse(p, z):
+        r = copy.copy(run)
+        r.cam_z = z
+        err = state_errors(run_estimator(ThesisEKF(p), r), run)[100:]
+        return float(np.sqrt(np.mean(err[:, 0] ** 2 + err[:, 2] ** 2)))
+
+    told = params.replace(**{"marker.x_m": mx, "marker.y_m": my, "marker.yaw_offset_rad": off})
+    at_cog = pos_rmse(params, run.cam_z)
+    assert pos_rmse(told, marked) < 1.2 * at_cog + 1e-4
+    assert pos_rmse(params, marked) > 0.02  # untold: about the 3.2 cm lever arm

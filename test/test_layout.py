@@ -13,13 +13,15 @@ SHIPPING = {
     "filters": {"core", "filters"},
     "track": set(),
     "commands": {"core"},
+    "realtime": set(),
     "pipeline": {"core", "filters", "commands"},
     "bag": {"bag"},
     "bridge": {"bridge"},
     "msg_adapters": {"core", "filters", "bag", "msg_adapters"},
     "offline": {"core", "filters", "commands", "pipeline", "bag", "offline", "track",
                 "msg_adapters"},
-    "nodes.estimator_node": {"core", "filters", "commands", "pipeline", "msg_adapters", "nodes"},
+    "nodes.estimator_node": {"core", "filters", "commands", "pipeline", "realtime",
+                             "msg_adapters", "nodes"},
     "nodes.recorder": {"bag", "msg_adapters", "nodes"},
     "nodes.player": {"bag", "msg_adapters", "nodes"},
     "nodes.bridge_node": {"bridge", "msg_adapters", "nodes"},
@@ -118,3 +120,24 @@ def test_the_checker_sees_a_forbidden_import(tmp_path):
         assert {"sim", "eval"} <= found
     finally:
         fake.unlink()
+
+
+def test_no_file_narrates_history():
+    """Comments and docs say why, not when: no issue numbers or release history."""
+    import re
+
+    pattern = re.compile(r"\bissues? #?\d+|\(#\d+\)|#\d+'s|\bprevious release|\bfirst release"
+                         r"|\bused to diverge|\bre-measured for\b", re.IGNORECASE)
+    skip = {".git", ".venv", "node_modules", "out", "build", ".pytest_cache", ".ruff_cache"}
+    hits = []
+    for path in ROOT.rglob("*"):
+        if skip & set(path.relative_to(ROOT).parts) or not path.is_file():
+            continue
+        if path.suffix not in {".py", ".md", ".yaml", ".txt", ".toml", ".cfg"}:
+            continue
+        if path.name == "test_layout.py":
+            continue
+        for n, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+            if pattern.search(line):
+                hits.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
+    assert not hits, "\n".join(hits)

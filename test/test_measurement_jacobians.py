@@ -98,3 +98,21 @@ def test_wheel_jacobian(fusion, rng, duty):
         H, _ = fusion.wheel_measurement(100.0, u)
         fd = _fd(_h(fusion, lambda: fusion.wheel_measurement(100.0, u), np.array([100.0])), x)
         np.testing.assert_allclose(H, fd, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("mx,my,off", [(0.022, -0.01, 0.00769), (-0.05, 0.03, -0.2)])
+def test_marker_camera_jacobian_and_its_inverse(rng, mx, my, off):
+    from orca_estimator.core.params import MarkerParams
+    from orca_estimator.filters.camera import cog_pose, marker_measurement
+
+    marker = MarkerParams(mx, my, off)
+    z = np.array([0.3, -0.2, 2.9])
+    for x in _states(rng, 6):
+        _, H = marker_measurement(x, z, marker)
+        fd = _fd(lambda s: z - marker_measurement(s, z, marker)[0], x)
+        np.testing.assert_allclose(H, fd, rtol=1e-6, atol=1e-8)
+    # cog_pose inverts h at the measured yaw: the CoG pose gives back the measured marker pose
+    cog = cog_pose(z, marker)
+    x = np.zeros(NX)
+    x[[PX, PY, PSI]] = cog
+    np.testing.assert_allclose(marker_measurement(x, z, marker)[0], 0.0, atol=1e-12)

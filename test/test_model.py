@@ -116,3 +116,29 @@ def test_standing_car_stays_standing(model):
     x = np.array([0.1, 0.0, 0.2, 0.0, 0.3, 0.0])
     x_end = model.step(x, np.zeros(2), 5.0, substeps=500)
     np.testing.assert_allclose(x_end, x, atol=1e-9)
+
+
+def test_euler_substeps_follow_the_fastest_mode(params):
+    """The dNano is stable with Euler at Ts (the thesis' one step); a 1.6 kg car with stiff
+    tyres is not at low speed: the filter takes more sub-steps and stays bounded, where one
+    Euler step per Ts diverges."""
+    from orca_estimator.core.stability import integration
+    from orca_estimator.filters.thesis_ekf import ThesisEKF
+
+    assert integration(params).substeps == 1 == ThesisEKF(params).substeps
+    stiff = params.replace(**{"vehicle.mass_kg": 1.58, "vehicle.inertia_z_kg_m2": 0.0048,
+                              "vehicle.lf_m": 0.08, "vehicle.lr_m": 0.094,
+                              "tyres.cornering_stiffness_front_n_per_rad": 40.0,
+                              "tyres.cornering_stiffness_rear_n_per_rad": 40.0,
+                              "tyres.saturation_force_front_n": 8.0,
+                              "tyres.saturation_force_rear_n": 8.0})
+    info = integration(stiff)
+    assert info.substeps >= 3 and "raised" in info.line(0.01)
+    assert ThesisEKF(stiff).substeps == info.substeps
+    model = SingleTrackModel(stiff)
+    x0 = np.array([0.0, 0.35, 0.0, 0.02, 0.0, 0.3])
+    for n, bounded in ((1, False), (info.substeps, True)):
+        x = x0.copy()
+        for _ in range(100):
+            x = model.step(x, np.zeros(2), 0.01, n)
+        assert bool(np.all(np.abs(x[[3, 5]]) < 1.0)) is bounded, (n, x)

@@ -178,3 +178,16 @@ def test_input_segments_without_commands_and_from_the_newest_acting(params):
     segs = car.input_segments(1.955, 1.975)
     assert [round(dt, 9) for _, dt in segs] == [0.005, 0.01, 0.005]
     assert [u[0] for u, _ in segs] == pytest.approx([0.195, 0.196, 0.197])
+
+
+def test_a_state_beyond_the_physical_bounds_is_a_divergence_never_published(params, run):
+    car = CarEstimator(params)
+    _feed(car, run, 0, 100)
+    car.ekf.x[1] = 3e7  # the blow-up seen when Euler was unstable
+    car.on_command(run.cmd_t[99], *run.cmd_u[99])
+    r = car.on_pose(run.cam_t[100], run.cam_z[100])
+    assert r.event is Event.REINITIALISED and r.log_level == "error"
+    assert "physical bounds" in r.log and car.counters.divergences == 1
+    assert abs(r.estimate.x[1]) < params.filter.max_speed_mps  # the restarted state is published
+    res = _feed(car, run, 101, 200)
+    assert all(abs(x.estimate.x[1]) < 5.0 for x in res if x.estimate is not None)

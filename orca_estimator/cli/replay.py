@@ -21,6 +21,7 @@ from orca_estimator.core.params import (
     load_params,
     load_section,
 )
+from orca_estimator.core.stability import integration
 from orca_estimator.offline.replay import replay
 from orca_estimator.offline.report import plots, summary_lines, write_csv
 from orca_estimator.pipeline import PipelineConfig
@@ -58,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"orca_replay: {exc}", file=sys.stderr)
         return 2
     names = ("ekf", "baseline") if args.estimator == "both" else (args.estimator,)
+    print(integration(params).line(params.filter.ts_s))
     try:
         s = replay(args.bag, params, args.pose_topic, args.command_topic, args.out, names,
                    keep_tracks=True if (args.csv or args.plots) else None,

@@ -74,6 +74,22 @@ class MotorParams:
 
 
 @dataclass(frozen=True)
+class MarkerParams:
+    """Where the camera's (motion-capture) marker sits on the car. The camera measures the
+    marker's position and a yaw; the filter estimates the CoG and the car's axis. Zeros: the
+    camera measures the CoG and the car's yaw directly (the dNano rig)."""
+
+    x_m: float = spec(0.0, -1.0, 1.0, "marker ahead of the CoG, along the car's x [m]")
+    y_m: float = spec(0.0, -1.0, 1.0, "marker left of the CoG, along the car's y [m]")
+    yaw_offset_rad: float = spec(
+        0.0, -3.2, 3.2, "the car's yaw is the measured yaw plus this [rad]")
+
+    @property
+    def at_cog(self) -> bool:
+        return self.x_m == 0.0 and self.y_m == 0.0 and self.yaw_offset_rad == 0.0
+
+
+@dataclass(frozen=True)
 class InputLimits:
     """Command bounds (ORCA bounds.json). Commands outside are clamped and counted."""
 
@@ -128,6 +144,10 @@ class FilterParams:
         40.0, 0.0, 1e9, "Mahalanobis gate on the camera's 3-dof NIS; 0 disables (chi2(3) "
         "99.99 % = 21.1; clean frames stay below 26 in every simulated scenario)"
     )
+    max_speed_mps: float = spec(
+        15.0, 0.1, 200.0, "sanity bound on |vx| and |vy|: beyond it the filter has diverged [m/s]")
+    max_yaw_rate_rad_s: float = spec(
+        40.0, 0.1, 1000.0, "sanity bound on |yaw rate|: beyond it the filter has diverged [rad/s]")
     gate_max_consecutive: int = field(
         default=5, metadata={"min": 0, "max": 1000,
                              "doc": "after this many gated measurements in a row (per sensor), "
@@ -192,6 +212,7 @@ class EstimatorParams:
     tyres: TyreParams = field(default_factory=TyreParams)
     motor: MotorParams = field(default_factory=MotorParams)
     limits: InputLimits = field(default_factory=InputLimits)
+    marker: MarkerParams = field(default_factory=MarkerParams)
     noise: NoiseParams = field(default_factory=NoiseParams)
     filter: FilterParams = field(default_factory=FilterParams)
     sensors: SensorParams = field(default_factory=SensorParams)

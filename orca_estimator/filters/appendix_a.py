@@ -22,6 +22,7 @@ from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
+from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import (
     NONFINITE,
     FilterState,
@@ -59,6 +60,7 @@ class AppendixAFilter:
 
     def initialize(self, z: np.ndarray) -> None:
         f = self._f
+        z = cog_pose(z, self.params.marker)  # the marker's pose moved to the CoG
         self.kf.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0], dtype=float)
         self.kf.P = np.diag([self.kf.R[0, 0], f.init_std_vx_mps**2, self.kf.R[1, 1],
                              f.init_std_vx_mps**2, self.kf.R[2, 2], f.init_std_yaw_rate_rad_s**2])
@@ -81,6 +83,7 @@ class AppendixAFilter:
     def update_pose(self, z: np.ndarray) -> Update:
         if not np.all(np.isfinite(z)):
             return NONFINITE
+        z = cog_pose(z, self.params.marker)
         kf = self.kf
         # Unwrap the measured yaw next to the prediction (Appendix B's phase jump).
         zu = np.array([z[0], z[1], kf.x[4] + wrap(z[2] - kf.x[4])])

@@ -17,6 +17,7 @@ from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
+from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import (
     NONFINITE,
     FilterState,
@@ -52,6 +53,7 @@ class KinematicCVEKF:
         self._initialized = False
 
     def initialize(self, z: np.ndarray) -> None:
+        z = cog_pose(z, self.params.marker)  # the marker's pose moved to the CoG
         self.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0])
         self.P = np.diag([self.R[0, 0], 1.0, self.R[1, 1], 1.0, self.R[2, 2], 1.0])
         self._initialized = True
@@ -72,6 +74,7 @@ class KinematicCVEKF:
     def update_pose(self, z: np.ndarray) -> Update:
         if not np.all(np.isfinite(z)):
             return NONFINITE
+        z = cog_pose(z, self.params.marker)
         eps = np.array([z[0] - self.x[0], z[1] - self.x[2], wrap(z[2] - self.x[4])])
         self.x, self.P, nis, status = kalman_update(self.x, self.P, eps, self.R, CAM)
         return Update(status, nis, eps)

@@ -17,6 +17,8 @@ from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import NX, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
+from orca_estimator.core.stability import stable_substeps
+from orca_estimator.filters.camera import cog_pose, marker_measurement
 from orca_estimator.filters.kalman import (
     NONFINITE,
     FilterState,
@@ -47,9 +49,10 @@ class ThesisEKF:
         )
         self.R = np.diag([n.r_px_m2, n.r_py_m2, n.r_yaw_rad2])
         self.ts_s = f.ts_s
-        self.substeps = f.substeps
+        self.substeps = stable_substeps(params)  # filter.substeps, more if Euler needs them
         self.trapezoid = f.trapezoid_kinematics
         self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive)
+        self.marker = params.marker
         self._F = np.eye(NX)  # the state-transition Jacobian, refilled by each predict
         self.x = np.zeros(NX)
         self.P = np.eye(NX)
@@ -67,6 +70,7 @@ class ThesisEKF:
     def initialize(self, z: np.ndarray) -> None:
         """Start at the measured pose, at rest, with a broad velocity prior (cf. Appendix B)."""
         f = self.params.filter
+        z = cog_pose(z, self.marker)
         self.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0], dtype=float)
         self.P = np.diag(
             [
@@ -99,6 +103,11 @@ class ThesisEKF:
         zx, zy, zpsi = float(z[0]), float(z[1]), float(z[2])
         if not (np.isfinite(zx) and np.isfinite(zy) and np.isfinite(zpsi)):
             return NONFINITE
+        if not self.marker.at_cog:  # the marker's lever arm: a dense H (filters/camera.py)
+            eps, H = marker_measurement(self.x, np.array((zx, zy, zpsi)), self.marker)
+            self.x, self.P, nis, status = kalman_update(self.x, self.P, eps, self.R, H,
+                                                        self.camera_gate)
+            return Update(status, nis, eps)
         px, py, psi = self.x[CAM].tolist()
         eps = np.array((zx - px, zy - py, wrap(zpsi - psi)))
         self.x, self.P, nis, status = kalman_update(self.x, self.P, eps, self.R, CAM,

@@ -292,6 +292,7 @@ class EstimatorNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.get_logger().info(
             f"estimating {len(cars)} car(s): {', '.join(c.label for c in self.cars)}")
+        self.get_logger().info(self.cars[0].estimator.integration.line(params.filter.ts_s))
 
     def _pipeline_config(self, overrides: dict | None = None) -> PipelineConfig:
         vals = {k: self.get_parameter(k).value for k in PIPELINE_KEYS}

@@ -1,0 +1,43 @@
+"""The camera's measurement model: the pose of a marker fixed on the car.
+
+    h(x) = [Px + cos(psi) mx - sin(psi) my,  Py + sin(psi) mx + cos(psi) my,  psi - yaw_offset]
+
+with (mx, my) the marker in the car frame relative to the CoG (params.marker). With the marker
+at the CoG and no offset, H selects Px, Py and psi (the thesis' camera).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from orca_estimator.core.angles import wrap
+from orca_estimator.core.model import PSI, PX, PY
+from orca_estimator.core.params import MarkerParams
+
+
+def marker_measurement(x: np.ndarray, z: np.ndarray, marker: MarkerParams,
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """(innovation z - h(x), yaw wrapped; H, 3 x len(x)) for a measured marker pose z."""
+    psi = float(x[PSI])
+    c, s = math.cos(psi), math.sin(psi)
+    mx, my = marker.x_m, marker.y_m
+    h = (x[PX] + c * mx - s * my, x[PY] + s * mx + c * my, psi - marker.yaw_offset_rad)
+    e = np.array((z[0] - h[0], z[1] - h[1], wrap(z[2] - h[2])))
+    H = np.zeros((3, len(x)))
+    H[0, PX] = H[1, PY] = H[2, PSI] = 1.0
+    H[0, PSI] = -s * mx - c * my
+    H[1, PSI] = c * mx - s * my
+    return e, H
+
+
+def cog_pose(z: np.ndarray, marker: MarkerParams) -> np.ndarray:
+    """The CoG's pose [x, y, yaw] from a measured marker pose (the inverse of h at the
+    measured yaw): to start a filter, and for filters with no measurement model of their own."""
+    if marker.at_cog:
+        return np.asarray(z, float)
+    psi = float(z[2]) + marker.yaw_offset_rad
+    c, s = math.cos(psi), math.sin(psi)
+    mx, my = marker.x_m, marker.y_m
+    return np.array((z[0] - (c * mx - s * my), z[1] - (s * mx + c * my), psi))
