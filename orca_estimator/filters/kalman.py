@@ -14,8 +14,8 @@ cofactors: in floats, np.linalg.inv costs more than the rest of the update at th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -27,14 +27,12 @@ _NO_INNOVATION = np.zeros(3)
 _NO_INNOVATION.flags.writeable = False
 
 
-@dataclass(frozen=True)
-class Update:
-    """What one measurement update did."""
+class Update(NamedTuple):
+    """What one measurement update did (a NamedTuple: made once per measurement, cheaply)."""
 
     status: UpdateStatus
     nis: float = math.nan  # normalised innovation squared (nan: no update was formed)
-    # camera [dx, dy, dyaw]; else zeros (one shared, read-only array)
-    innovation: np.ndarray = field(default_factory=lambda: _NO_INNOVATION)
+    innovation: np.ndarray = _NO_INNOVATION  # camera [dx, dy, dyaw]; else zeros (read-only)
 
 
 PREDICTED = Update(UpdateStatus.PREDICTED)

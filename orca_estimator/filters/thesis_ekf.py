@@ -11,6 +11,8 @@ model.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from orca_estimator.core.angles import wrap
@@ -101,7 +103,7 @@ class ThesisEKF:
     def update_pose(self, z: np.ndarray) -> Update:
         """Measurement update with a camera pose z = [Px, Py, psi] (eqs. 2.1-2.5)."""
         zx, zy, zpsi = float(z[0]), float(z[1]), float(z[2])
-        if not (np.isfinite(zx) and np.isfinite(zy) and np.isfinite(zpsi)):
+        if not (math.isfinite(zx) and math.isfinite(zy) and math.isfinite(zpsi)):
             return NONFINITE
         if not self.marker.at_cog:  # the marker's lever arm: a dense H (filters/camera.py)
             eps, H = marker_measurement(self.x, np.array((zx, zy, zpsi)), self.marker)
