@@ -25,16 +25,15 @@ from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import (
     NONFINITE,
+    CameraFilter,
     FilterState,
     Update,
     positive_definite,
-    step,
 )
 
 
-class AppendixAFilter:
+class AppendixAFilter(CameraFilter):
     name = "appendix_a"
-    sensors: frozenset[str] = frozenset()
 
     def __init__(self, params: EstimatorParams) -> None:
         self.params = params
@@ -51,9 +50,6 @@ class AppendixAFilter:
         self._initialized = False
         self._f = params.filter
 
-    @property
-    def initialized(self) -> bool:
-        return self._initialized
 
     def reset(self) -> None:
         self._initialized = False
@@ -91,14 +87,8 @@ class AppendixAFilter:
         eps = kf.y.copy()
         return Update(UpdateStatus.ACCEPTED, float(eps @ kf.SI @ eps), eps)
 
-    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
-        raise ValueError(f"{self.name} fuses no {kind} measurements")
 
-    def forget(self, kind: str) -> None:
-        """Nothing is derived from other sensors here."""
 
-    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
-        return step(self, z, u, dt)
 
     def get_state(self) -> FilterState:
         return FilterState(self.kf.x.copy(), self.kf.P.copy(), self._initialized)
@@ -110,8 +100,6 @@ class AppendixAFilter:
     def healthy(self) -> bool:
         return positive_definite(self.kf.x, self.kf.P)
 
-    def accel_disturbance(self) -> tuple[float, float]:
-        return (0.0, 0.0)
 
     def state_car_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """The estimate as the EKF's state [Px, vx, Py, vy, psi, psi_dot] and its covariance."""

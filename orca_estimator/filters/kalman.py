@@ -186,6 +186,32 @@ class Filter(Protocol):
         """The model's current acceleration error (x, y) [m/s^2] (zeros without an IMU)."""
 
 
+class CameraFilter:
+    """What a filter that fuses the camera alone has in common: no sensors, no disturbance, the
+    start-up and step of step(). FusionEKF overrides the sensor parts."""
+
+    name = "camera_filter"
+    sensors: frozenset[str] = frozenset()
+    _initialized = False
+
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
+
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
+        raise ValueError(f"{self.name} fuses no {kind} measurements")
+
+    def forget(self, kind: str) -> None:
+        """Nothing is derived from other sensors here."""
+
+    def accel_disturbance(self) -> tuple[float, float]:
+        return (0.0, 0.0)
+
+    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
+        """Predict over dt with input u, then fuse z if given. z None means a dropped frame."""
+        return step(self, z, u, dt)
+
+
 def step(f: Filter, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
     """One camera frame: initialise from the first usable pose, else predict over dt with u and
     fuse z (None: a dropped frame, prediction only)."""

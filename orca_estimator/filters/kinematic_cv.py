@@ -20,18 +20,17 @@ from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import (
     NONFINITE,
+    CameraFilter,
     FilterState,
     Update,
     kalman_update,
     positive_definite,
-    step,
 )
 from orca_estimator.filters.thesis_ekf import CAM
 
 
-class KinematicCVEKF:
+class KinematicCVEKF(CameraFilter):
     name = "kinematic_cv_ekf"
-    sensors: frozenset[str] = frozenset()
 
     def __init__(self, params: EstimatorParams) -> None:
         n = params.noise
@@ -45,9 +44,6 @@ class KinematicCVEKF:
         self.P = np.eye(6)
         self._initialized = False
 
-    @property
-    def initialized(self) -> bool:
-        return self._initialized
 
     def reset(self) -> None:
         self._initialized = False
@@ -79,14 +75,8 @@ class KinematicCVEKF:
         self.x, self.P, nis, status = kalman_update(self.x, self.P, eps, self.R, CAM)
         return Update(status, nis, eps)
 
-    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
-        raise ValueError(f"{self.name} fuses no {kind} measurements")
 
-    def forget(self, kind: str) -> None:
-        """Nothing is derived from other sensors here."""
 
-    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
-        return step(self, z, u, dt)
 
     def get_state(self) -> FilterState:
         return FilterState(self.x.copy(), self.P.copy(), self._initialized)
@@ -97,8 +87,6 @@ class KinematicCVEKF:
     def healthy(self) -> bool:
         return positive_definite(self.x, self.P)
 
-    def accel_disturbance(self) -> tuple[float, float]:
-        return (0.0, 0.0)
 
     def estimate(self, u: np.ndarray, update: Update) -> Estimate:
         return Estimate(x=self.x.copy(), P=self.P.copy(), tyres=self.model.tyre_forces(self.x, u),

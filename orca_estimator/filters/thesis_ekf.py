@@ -23,23 +23,22 @@ from orca_estimator.core.stability import stable_substeps
 from orca_estimator.filters.camera import cog_pose, marker_measurement
 from orca_estimator.filters.kalman import (
     NONFINITE,
+    CameraFilter,
     FilterState,
     Gate,
     Update,
     kalman_update,
     positive_definite,
-    step,
     substep_count,
 )
 
 CAM = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
 
 
-class ThesisEKF:
+class ThesisEKF(CameraFilter):
     """State [Px, vx, Py, vy, psi, psi_dot]; measurement [Px, Py, psi] from the camera."""
 
     name = "thesis_ekf"
-    sensors: frozenset[str] = frozenset()
 
     def __init__(self, params: EstimatorParams) -> None:
         self.params = params
@@ -61,9 +60,6 @@ class ThesisEKF:
         self._initialized = False
 
     # -- lifecycle -----------------------------------------------------------------------------
-    @property
-    def initialized(self) -> bool:
-        return self._initialized
 
     def reset(self) -> None:
         self._initialized = False
@@ -116,15 +112,8 @@ class ThesisEKF:
                                                     self.camera_gate)
         return Update(status, nis, eps)
 
-    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
-        raise ValueError(f"{self.name} fuses no {kind} measurements")
 
-    def forget(self, kind: str) -> None:
-        """Nothing is derived from other sensors here."""
 
-    def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
-        """Predict over dt with input u, then fuse z if given. z None means a dropped frame."""
-        return step(self, z, u, dt)
 
     def estimate(self, u: np.ndarray, update: Update) -> Estimate:
         return Estimate(
@@ -148,8 +137,6 @@ class ThesisEKF:
     def healthy(self) -> bool:
         return positive_definite(self.x, self.P)
 
-    def accel_disturbance(self) -> tuple[float, float]:
-        return (0.0, 0.0)
 
 
 __all__ = ["CAM", "ThesisEKF", "UpdateStatus"]
