@@ -5,6 +5,7 @@ linearised model's eigenvalues need, over a range of operating points, and says 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -49,8 +50,10 @@ def _modes(model: SingleTrackModel, speeds) -> list[tuple[complex, float]]:
     return out
 
 
+@functools.lru_cache(maxsize=64)
 def integration(params: EstimatorParams) -> Integration:
-    """The sub-steps per Ts that keep h |lambda| <= H_LAMBDA_MAX for every mode."""
+    """The sub-steps per Ts that keep h |lambda| <= H_LAMBDA_MAX for every mode. Cached: the
+    filter and the pipeline both ask, at every start and parameter change (params are frozen)."""
     model = SingleTrackModel(params)
     speeds = (params.filter.low_speed_vx_min_mps, *SPEEDS_MPS)
     modes = _modes(model, speeds)

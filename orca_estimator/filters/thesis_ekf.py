@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from orca_estimator.core.angles import wrap
-from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.estimate import Estimate
 from orca_estimator.core.model import NX, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.core.stability import stable_substeps
@@ -138,5 +138,3 @@ class ThesisEKF(CameraFilter):
         return positive_definite(self.x, self.P)
 
 
-
-__all__ = ["CAM", "ThesisEKF", "UpdateStatus"]
