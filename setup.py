@@ -21,6 +21,7 @@ EXECUTABLES = {
     "orca_replay": "orca_estimator.cli.replay:main",
     "orca_identify": "orca_estimator.cli.identify:main",
     "orca_sim_bag": "orca_estimator.cli.sim_bag:main",
+    "orca_import_csv": "orca_estimator.cli.import_csv:main",
 }
 
 setup(

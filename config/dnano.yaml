@@ -46,6 +46,9 @@
       c1_n_s_per_m: 0.0150
       frx_max_n: 0.1833   # E_eps * Dr / E_long: the rear friction ellipse at zero lateral force
       c0_ramp_speed_mps: 0.05
+      cm1_n_s_per_m: 0.0        # no back-EMF term (thesis eq. 3.4)
+      duty_deadzone: 0.0
+      drive_share_front: 0.0    # rear-wheel drive
     marker:
       # where the camera's marker sits relative to the CoG (car frame); the rig measures the CoG
       x_m: 0.0
@@ -55,6 +58,8 @@
       duty_min: -0.1
       duty_max: 1.0
       steering_max_rad: 0.35
+      duty_time_constant_s: 0.0     # actuator lags: none on the rig
+      steering_time_constant_s: 0.0
     noise:
       # Q from simulated truth (tools/tune_noise.py, tuning seeds 100-102, not the benchmark's):
       # the model's one-step error variance, times the factor (5) that makes the mean NEES ~6.
@@ -81,6 +86,11 @@
       init_std_yaw_rate_rad_s: 2.0
       gate_chi2: 40.0          # NIS of clean frames stays below 26 in every scenario
       gate_max_consecutive: 5
+      imm_enabled: false       # true: blend with a kinematic EKF where the model does not fit
+      imm_switch_probability: 0.02
+      imm_dynamic_prior: 0.5
+      imm_sigma_accel_mps2: 3.0
+      imm_sigma_yaw_accel_rad_s2: 30.0
       max_speed_mps: 15.0      # sanity bounds: beyond them the filter has diverged and restarts
       max_yaw_rate_rad_s: 40.0
     sensors:

@@ -26,10 +26,15 @@
       c1_n_s_per_m: 0.0150
       frx_max_n: 0.1833   # E_eps * Dr / E_long: the rear friction ellipse at zero lateral force
       c0_ramp_speed_mps: 0.05
+      cm1_n_s_per_m: 0.0        # no back-EMF term (thesis eq. 3.4)
+      duty_deadzone: 0.0
+      drive_share_front: 0.0    # rear-wheel drive
     limits:
       duty_min: -0.1
       duty_max: 1.0
       steering_max_rad: 0.35
+      duty_time_constant_s: 0.0     # actuator lags: none on the rig
+      steering_time_constant_s: 0.0
     noise:
       # Q: thesis eq. 3.11 (per 0.01 s step)
       q_px_m2: 0.0008e-3
@@ -53,3 +58,8 @@
       init_std_yaw_rate_rad_s: 2.0
       gate_chi2: 0.0
       gate_max_consecutive: 5
+      imm_enabled: false       # true: blend with a kinematic EKF where the model does not fit
+      imm_switch_probability: 0.02
+      imm_dynamic_prior: 0.5
+      imm_sigma_accel_mps2: 3.0
+      imm_sigma_yaw_accel_rad_s2: 30.0

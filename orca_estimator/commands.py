@@ -1,8 +1,11 @@
 """The commands a car received, and the input (D, delta) they give over time.
 
 Each command acts from its stamp plus the actuation delay until the next one. A command older
-than the timeout gives the neutral input (D = 0, delta = 0): the car's failsafe. The pipeline
-prunes the buffer to what a re-run of its state history can still ask for.
+than the timeout gives the neutral input (D = 0, delta = 0): the car's failsafe. Where the limits
+give the actuators a first-order lag, the input is the lag's output (exact for the piecewise
+constant commands; each command keeps the lag's value when it starts, so any re-run of the
+history sees the same input). The pipeline prunes the buffer to what a re-run of its state
+history can still ask for.
 """
 
 from __future__ import annotations
@@ -20,13 +23,16 @@ MAX_COMMANDS = 5000
 # Kept beyond what the state history can ask for: command and camera clocks a little apart
 # still find the command acting at a frame.
 SLACK_S = 1.0
+# With a lag, the input is averaged over pieces of at most this (the filter's usual step).
+LAG_PIECE_S = 0.01
 
 
 class CommandBuffer:
     """Commands in arrival order, clamped to the input limits."""
 
     def __init__(self, limits: InputLimits, actuation_delay_s: float, timeout_s: float) -> None:
-        self._cmds: collections.deque[tuple[float, float, float]] = collections.deque(
+        # (stamp, D, delta, the lagged input when it starts to act)
+        self._cmds: collections.deque[tuple[float, float, float, Input]] = collections.deque(
             maxlen=MAX_COMMANDS)
         self.configure(limits, actuation_delay_s, timeout_s)
 
@@ -35,6 +41,8 @@ class CommandBuffer:
         self.limits = limits
         self.delay = actuation_delay_s
         self.timeout = timeout_s
+        self._tau = (limits.duty_time_constant_s, limits.steering_time_constant_s)
+        self._lagged = self._tau != (0.0, 0.0)
 
     def prune(self, t_oldest: float) -> None:
         """Drop the commands no query from t_oldest on can ask for: all but the one acting at
@@ -57,7 +65,8 @@ class CommandBuffer:
         lim = self.limits
         d = min(max(duty, lim.duty_min), lim.duty_max)
         s = min(max(steering, -lim.steering_max_rad), lim.steering_max_rad)
-        self._cmds.append((t, d, s))
+        y = self._lagged_at(t + self.delay) if self._lagged and self._cmds else (d, s)
+        self._cmds.append((t, d, s, y))
         return True, d != duty or s != steering
 
     def at(self, t: float) -> tuple[Input, bool]:
@@ -76,13 +85,45 @@ class CommandBuffer:
                 if c[0] <= t - delay:
                     chosen = c
                     break
-        if chosen is None or t - delay - chosen[0] > self.timeout:
+        stale = chosen is None or t - delay - chosen[0] > self.timeout
+        if self._lagged and self._cmds:
+            return self._lagged_at(t), stale
+        if stale:
             return NEUTRAL, True
         return (chosen[1], chosen[2]), False
 
     def segments(self, a: float, b: float) -> list[tuple[Input, float]]:
-        """The input over (a, b] as (u, duration) pieces. A command stamped later than b
-        (clocks apart) acts from a."""
+        """The input over (a, b] as (u, duration) pieces: the commands', or with a lag its
+        output, averaged over pieces of at most LAG_PIECE_S."""
+        pieces = self._command_segments(a, b)
+        if not self._lagged or not self._cmds:
+            return pieces
+        y, out = self._lagged_at(a), []
+        for u, dt in pieces:
+            n = max(1, math.ceil(dt / LAG_PIECE_S - 1e-6))
+            for _ in range(n):
+                y, mean = _lag(y, u, dt / n, self._tau)
+                out.append((mean, dt / n))
+        return out
+
+    def _lagged_at(self, t: float) -> Input:
+        """The lag's output at t: from its value where the command acting at t started, through
+        the commands' input since."""
+        cmds, delay = self._cmds, self.delay
+        j = len(cmds) - 1
+        while j > 0 and cmds[j][0] + delay > t:
+            j -= 1
+        start = cmds[j][0] + delay
+        if start >= t:
+            return cmds[j][3]
+        y = cmds[j][3]
+        for u, dt in self._command_segments(start, t):
+            y, _ = _lag(y, u, dt, self._tau)
+        return y
+
+    def _command_segments(self, a: float, b: float) -> list[tuple[Input, float]]:
+        """The commands' input over (a, b] as (u, duration) pieces. A command stamped later
+        than b (clocks apart) acts from a."""
         delay, timeout = self.delay, self.timeout
         u: Input | None = None
         since = -math.inf  # when u started to act
@@ -91,7 +132,7 @@ class CommandBuffer:
         j = max(len(cmds) - 1, 0)  # the newest command acting by a: older ones do not matter
         while j > 0 and cmds[j][0] + delay > a:
             j -= 1
-        for stamp, d, s in itertools.islice(cmds, j, None):
+        for stamp, d, s, _ in itertools.islice(cmds, j, None):
             start = stamp + delay
             if start <= a:
                 u, since = (d, s), start
@@ -104,7 +145,7 @@ class CommandBuffer:
         if u is None:  # no command at all, or only ones stamped beyond b
             if not cmds:
                 return [(NEUTRAL, b - a)]
-            u, since = cmds[-1][1:], a
+            u, since = cmds[-1][1:3], a
         t_stale = since + timeout
         if t_stale < b:
             if t_stale > t:
@@ -113,3 +154,17 @@ class CommandBuffer:
         else:
             out.append((u, b - t))
         return [(uu, dt) for uu, dt in out if dt > 0.0]
+
+
+def _lag(y: Input, u: Input, dt: float, tau: tuple[float, float]) -> tuple[Input, Input]:
+    """First-order lags y' = (u - y)/tau over dt with u held: (y at the end, mean of y)."""
+    end, mean = [], []
+    for yi, ui, ti in zip(y, u, tau):
+        if ti <= 0.0 or dt <= 0.0:
+            end.append(ui if ti <= 0.0 else yi)
+            mean.append(ui if ti <= 0.0 else yi)
+            continue
+        decay = math.exp(-dt / ti)
+        end.append(ui + (yi - ui) * decay)
+        mean.append(ui + (yi - ui) * ti / dt * (1.0 - decay))
+    return (end[0], end[1]), (mean[0], mean[1])

@@ -36,7 +36,7 @@ from orca_estimator.core.params import (
     validate_fields,
 )
 from orca_estimator.core.stability import integration
-from orca_estimator.filters.fusion_ekf import FusionEKF
+from orca_estimator.filters.factory import make_ekf
 from orca_estimator.filters.horizon import Horizon, predict_horizon
 from orca_estimator.filters.kalman import (
     CAMERA,
@@ -170,7 +170,7 @@ class _Frame:
 class CarEstimator:
     params: EstimatorParams
     config: PipelineConfig = field(default_factory=PipelineConfig)
-    filter_factory: Callable[[EstimatorParams], Filter] = FusionEKF
+    filter_factory: Callable[[EstimatorParams], Filter] = make_ekf
 
     def __post_init__(self) -> None:
         self.ekf: Filter = self.filter_factory(self.params)

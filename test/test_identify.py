@@ -12,6 +12,7 @@ from orca_estimator.core.params import default_params_path, load_params
 from orca_estimator.offline.identify import (
     PARAMETERS,
     IdentificationError,
+    bounds_from_prior,
     fit,
     report,
     write_params,
@@ -43,7 +44,7 @@ def test_recovers_every_parameter_within_5_percent(tmp_path, params):
     f = fit(bag, params)  # starts from the defaults, 5 to 40 % away
     assert not f.not_identified, f.not_identified
     for name in f.names:
-        key = PARAMETERS[name][0]
+        key = PARAMETERS[name]
         sec, field = key.split(".")
         true = getattr(getattr(truth, sec), field)
         assert f.values[name] == pytest.approx(true, rel=0.05), name
@@ -100,3 +101,40 @@ def test_the_batch_model_is_the_filter_model(params, rng):
     model = SingleTrackModel(params)
     ref = np.array([model.step(x[k], u[k], 0.01) for k in range(n)])
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+
+
+def test_fits_the_actuation_delay_and_bounds_come_from_the_prior(tmp_path, params):
+    """Commands that act 60 ms after their stamps: the delay fit finds it; and the bounds are
+    10x the prior of any car (not the dNano's)."""
+    truth = params.replace(**TRUE)
+    sc = make_scenario("identification", 3, duration_s=20.0)
+    sc.config = dataclasses.replace(sc.config, dt_s=0.01)
+    run = sc.run(3, plant=FilterModelPlant(truth))
+    run.cmd_t = np.asarray(run.cmd_t) - 0.06  # stamped 60 ms before they act
+    bag = write_run(run, tmp_path / "delayed.mcap", truth=False)
+    f = fit(bag, params, fit_delay=True, passes=1)
+    assert f.delay_s == pytest.approx(0.06, abs=0.021), f.delay_rms
+    assert min(f.delay_rms.values()) < f.delay_rms[0.0]
+    lo, hi = bounds_from_prior({"Cf": 40.0, "CM0": 25.0, "C0": 0.0}, ["Cf", "C0"])
+    assert list(lo) == [4.0, 0.0] and list(hi) == [400.0, 12.5]
+
+
+def test_the_batch_model_integrates_as_the_filter_does(params, rng):
+    """Sub-steps and a dropped frame's longer interval, on a four-wheel-drive car."""
+    from orca_estimator.core.model import SingleTrackModel
+    from orca_estimator.filters.kalman import substep_count
+    from orca_estimator.offline.identify import BatchModel
+
+    awd = params.replace(**{"motor.drive_share_front": 0.5, "motor.duty_deadzone": 0.1,
+                            "motor.cm1_n_s_per_m": 0.05, "filter.substeps": 2})
+    n = 300
+    x = np.c_[rng.uniform(-2, 2, n), rng.uniform(-1, 3.5, n), rng.uniform(-2, 2, n),
+              rng.uniform(-1, 1, n), rng.uniform(-7, 7, n), rng.uniform(-8, 8, n)]
+    u = np.c_[rng.uniform(-0.1, 1, n), rng.uniform(-0.35, 0.35, n)]
+    dt = rng.choice([0.01, 0.02, 0.08], n)
+    batch = BatchModel(awd)
+    got = batch.step(x, u, dt, batch.base)
+    model = SingleTrackModel(awd)
+    ref = np.array([model.step(x[k], u[k], dt[k], substep_count(dt[k], 0.01, batch.substeps))
+                    for k in range(n)])
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10)

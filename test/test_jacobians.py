@@ -5,12 +5,20 @@ import pytest
 
 from orca_estimator.core.model import NX, SingleTrackModel
 
+# A four-wheel-drive car with a motor dead zone and back-EMF, beside the dNano's defaults
+AWD = {"motor.drive_share_front": 0.54, "motor.duty_deadzone": 0.05, "motor.cm1_n_s_per_m": 0.04}
+
+
+@pytest.fixture(params=["rear drive", "four-wheel drive"])
+def model(request, params) -> SingleTrackModel:
+    return SingleTrackModel(params.replace(**AWD) if request.param != "rear drive" else params)
+
 
 def _regime(model: SingleTrackModel, x, u) -> tuple[bool, bool, bool]:
     tf = model.tyre_forces(x, u)
     front = abs(model.cf * tf.slip_angle_front) > model.ff_max
     rear = abs(model.cr * tf.slip_angle_rear) > model.fr_max
-    return front, rear, abs(tf.Frx) >= model.frx_max
+    return front, rear, abs(tf.Frx + tf.Ffx) >= model.frx_max
 
 
 def _near_kink(model, x, u, h) -> bool:
@@ -28,8 +36,10 @@ def _near_kink(model, x, u, h) -> bool:
                 return True
             if (abs(xp[1]) > model.c0_ramp) != (abs(x[1]) > model.c0_ramp):
                 return True
-            rho = model.tyre_forces(xp, up).Frx / model.frx_max
-            rho0 = model.tyre_forces(x, u).Frx / model.frx_max
+            if (abs(up[0]) > model.deadzone) != (abs(u[0]) > model.deadzone):
+                return True
+            tp, t0 = model.tyre_forces(xp, up), model.tyre_forces(x, u)
+            rho, rho0 = (tp.Frx + tp.Ffx) / model.frx_max, (t0.Frx + t0.Ffx) / model.frx_max
             if (abs(rho) >= model.ratio_max) != (abs(rho0) >= model.ratio_max):
                 return True
     return False

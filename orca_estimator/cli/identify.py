@@ -2,7 +2,10 @@
 
     orca_identify BAG [--pose-topic /camera/pose] [--command-topic /command]
                   [--params config/dnano.yaml] [--out out/identified.yaml]
-                  [--report out/identify] [--fit-inertia] [--fit-ellipse]
+                  [--report out/identify] [--fit-inertia] [--fit-ellipse] [--fit-delay]
+
+Exit status: 0 written; 2 bad input; 3 the quality gate kept the prior (the fit predicted the
+held-back data worse than the prior did): nothing written.
 
 orca_estimator.offline.identify has the method.
 """
@@ -14,8 +17,9 @@ import sys
 from pathlib import Path
 
 from orca_estimator.bag import BagError
-from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.core.params import ParameterError, default_params_path, load_params
 from orca_estimator.offline.identify import IdentificationError, fit, report, write_params
+from orca_estimator.pipeline import PipelineConfig
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,20 +33,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window", type=float, default=0.5, help="prediction window [s]")
     ap.add_argument("--fit-inertia", action="store_true")
     ap.add_argument("--fit-ellipse", action="store_true")
+    ap.add_argument("--fit-delay", action="store_true",
+                    help="fit the actuation delay (0 to 0.2 s) before the parameters")
     args = ap.parse_args(argv)
     base_path = Path(args.params) if args.params else default_params_path()
-    params = load_params(base_path)
     try:
+        params = load_params(base_path)
+        config = PipelineConfig.from_params_file(base_path)
         f = fit(args.bag, params, args.pose_topic, args.command_topic, args.window,
-                fit_inertia=args.fit_inertia, fit_ellipse=args.fit_ellipse)
-    except (BagError, IdentificationError) as exc:
+                fit_inertia=args.fit_inertia, fit_ellipse=args.fit_ellipse, config=config,
+                fit_delay=args.fit_delay)
+    except (BagError, IdentificationError, ParameterError, ValueError) as exc:
         print(f"orca_identify: {exc}", file=sys.stderr)
         return 2
-    write_params(f, base_path, Path(args.out), params)
     rep = report(f, Path(args.report))
     print(rep.read_text())
     for n, why in f.not_identified.items():
         print(f"not identified: {n}: {why}", file=sys.stderr)
+    if f.kept_prior:
+        print(f"orca_identify: quality gate: held-back residual {f.rms_held:.3f} is not below "
+              f"the prior's {f.rms_held_prior:.3f}; the prior is kept, {args.out} not written",
+              file=sys.stderr)
+        return 3
+    write_params(f, base_path, Path(args.out), params)
     print(f"wrote {args.out} and {rep}")
     return 0
 

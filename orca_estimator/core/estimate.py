@@ -36,6 +36,7 @@ class Estimate:
     slip_ratio_rear: float = 0.0
     slip_ratio_rear_wheel: float = 0.0
     imu_bias: tuple[float, float, float] | None = None  # gyro z, accel x, y (with the IMU on)
+    model_probability: float = 1.0  # the dynamic model's IMM mode probability (filters/imm.py)
 
     @property
     def yaw(self) -> float:

@@ -36,6 +36,7 @@ class TyreForces:
     Ffy: float  # front lateral force [N]
     Fry: float  # rear lateral force [N]
     Frx: float  # rear longitudinal force [N]
+    Ffx: float = 0.0  # front longitudinal force, along the wheel [N]: the drive's front share
 
 
 class SingleTrackModel:
@@ -57,6 +58,8 @@ class SingleTrackModel:
         self.cm0, self.c0, self.c1 = mo.cm0_n, mo.c0_n, mo.c1_n_s_per_m
         self.frx_max = mo.frx_max_n
         self.c0_ramp = mo.c0_ramp_speed_mps
+        self.cm1, self.deadzone = mo.cm1_n_s_per_m, mo.duty_deadzone
+        self.drive_front = mo.drive_share_front
         self.vx_min = params.filter.low_speed_vx_min_mps
 
     # -- forces --------------------------------------------------------------------------------
@@ -78,28 +81,39 @@ class SingleTrackModel:
         af_vx, af_vy, af_r = nf * df * ds, -s * df, -self.lf * s * df
         ar_vx, ar_vy, ar_r = -nr * dr * ds, -s * dr, self.lr * s * dr
 
-        frx, frx_d, frx_vx = motor_force(
-            duty, vx, self.cm0, self.c0, self.c1, self.frx_max, self.c0_ramp
+        fx, fx_d, fx_vx = motor_force(
+            duty, vx, self.cm0, self.c0, self.c1, self.frx_max, self.c0_ramp, self.cm1,
+            self.deadzone,
         )
+        k = self.drive_front  # the drive force split between the axles
+        frx, frx_d, frx_vx = (1.0 - k) * fx, (1.0 - k) * fx_d, (1.0 - k) * fx_vx
+        ffx, ffx_d, ffx_vx = k * fx, k * fx_d, k * fx_vx
         ffy, kf = linear_saturated(alpha_f, self.cf, self.ff_max)
         fry0, kr = linear_saturated(alpha_r, self.cr, self.fr_max)
-        if self.degradation:  # thesis eq. 3.10
-            eta, deta = friction_ellipse_factor(frx, self.frx_max, self.ratio_max)
+        if self.degradation:  # thesis eq. 3.10; the rear's share of the limit as of the force
+            eta, deta = friction_ellipse_factor(fx, self.frx_max, self.ratio_max)
         else:
             eta, deta = 1.0, 0.0
         fry = eta * fry0
-        g = deta * fry0  # dFry/dFrx
+        g = deta * fry0  # dFry/dFx
         kr *= eta
         return (
-            alpha_f, alpha_r, ffy, fry, frx,
+            alpha_f, alpha_r, ffy, fry, frx, ffx,
             kf * af_vx, kf * af_vy, kf * af_r, kf,  # dFfy/d(vx, vy, r, delta)
-            kr * ar_vx + g * frx_vx, kr * ar_vy, kr * ar_r, g * frx_d,  # dFry/d(vx, vy, r, D)
-            frx_vx, frx_d,
+            kr * ar_vx + g * fx_vx, kr * ar_vy, kr * ar_r, g * fx_d,  # dFry/d(vx, vy, r, D)
+            frx_vx, frx_d, ffx_vx, ffx_d,
         )
+
+    def rear_drive_force(self, duty: float, vx: float) -> tuple[float, float]:
+        """The rear axle's share of the drive force Frx and dFrx/dvx."""
+        fx, _, fx_vx = motor_force(duty, vx, self.cm0, self.c0, self.c1, self.frx_max,
+                                   self.c0_ramp, self.cm1, self.deadzone)
+        k = 1.0 - self.drive_front
+        return k * fx, k * fx_vx
 
     def tyre_forces(self, x: np.ndarray, u: np.ndarray) -> TyreForces:
         f = self.forces(float(x[VX]), float(x[VY]), float(x[PSI_DOT]), float(u[0]), float(u[1]))
-        return TyreForces(f[0], f[1], f[2], f[3], f[4])
+        return TyreForces(f[0], f[1], f[2], f[3], f[4], f[5])
 
     # -- dynamics ------------------------------------------------------------------------------
     def derivatives(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -111,18 +125,19 @@ class SingleTrackModel:
         """x, u: sequences of floats (lists are fastest). Returns (xdot, partials or None)."""
         _, vx, _, vy, psi, r = x
         duty, delta = u
-        (_, _, ffy, fry, frx, ff_vx, ff_vy, ff_r, ff_d, fr_vx, fr_vy, fr_r, fr_dd, frx_vx,
-         frx_d) = self.forces(vx, vy, r, duty, delta)
+        (_, _, ffy, fry, frx, ffx, ff_vx, ff_vy, ff_r, ff_d, fr_vx, fr_vy, fr_r, fr_dd, frx_vx,
+         frx_d, ffx_vx, ffx_d) = self.forces(vx, vy, r, duty, delta)
         m, iz, lf, lr = self.m, self.iz, self.lf, self.lr
         c, s = math.cos(psi), math.sin(psi)
         cd, sd = math.cos(delta), math.sin(delta)
+        # the front drive force Ffx acts along the steered wheel, like Ffy across it
         xdot = (
             vx * c - vy * s,
-            (frx - ffy * sd) / m + vy * r,
+            (frx + ffx * cd - ffy * sd) / m + vy * r,
             vx * s + vy * c,
-            (fry + ffy * cd) / m - vx * r,
+            (fry + ffx * sd + ffy * cd) / m - vx * r,
             r,
-            (lf * ffy * cd - lr * fry) / iz,
+            (lf * ffy * cd + lf * ffx * sd - lr * fry) / iz,
         )
         if not jacobian:
             return xdot, None
@@ -132,16 +147,18 @@ class SingleTrackModel:
             # d(Py')/d(vx, vy, psi)
             s, c, vx * c - vy * s,
             # d(vx')/d(vx, vy, r)
-            (frx_vx - sd * ff_vx) / m, -sd * ff_vy / m + r, -sd * ff_r / m + vy,
+            (frx_vx + cd * ffx_vx - sd * ff_vx) / m, -sd * ff_vy / m + r, -sd * ff_r / m + vy,
             # d(vy')/d(vx, vy, r)
-            (fr_vx + cd * ff_vx) / m - r, (fr_vy + cd * ff_vy) / m, (fr_r + cd * ff_r) / m - vx,
+            (fr_vx + sd * ffx_vx + cd * ff_vx) / m - r, (fr_vy + cd * ff_vy) / m,
+            (fr_r + cd * ff_r) / m - vx,
             # d(psi_dot')/d(vx, vy, r)
-            (lf * cd * ff_vx - lr * fr_vx) / iz, (lf * cd * ff_vy - lr * fr_vy) / iz,
-            (lf * cd * ff_r - lr * fr_r) / iz,
+            (lf * cd * ff_vx + lf * sd * ffx_vx - lr * fr_vx) / iz,
+            (lf * cd * ff_vy - lr * fr_vy) / iz, (lf * cd * ff_r - lr * fr_r) / iz,
             # input partials: d(vx', vy', psi_dot')/dD and /d delta
-            frx_d / m, fr_dd / m, -lr * fr_dd / iz,
-            (-cd * ffy - sd * ff_d) / m, (-sd * ffy + cd * ff_d) / m,
-            lf * (-sd * ffy + cd * ff_d) / iz,
+            (frx_d + cd * ffx_d) / m, (fr_dd + sd * ffx_d) / m,
+            (lf * sd * ffx_d - lr * fr_dd) / iz,
+            (-cd * ffy - sd * ff_d - sd * ffx) / m, (-sd * ffy + cd * ff_d + cd * ffx) / m,
+            lf * (-sd * ffy + cd * ff_d + cd * ffx) / iz,
         )
         return xdot, jac
 

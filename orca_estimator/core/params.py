@@ -57,7 +57,10 @@ class TyreParams:
 
 @dataclass(frozen=True)
 class MotorParams:
-    """Frx = CM0*D - C0 - C1*vx (thesis eq. 3.4), saturated at +-frx_max (Appendix B).
+    """Fx = (CM0 - CM1*vx)*D' - C0 - C1*vx (thesis eq. 3.4, with Liniger's back-EMF term CM1),
+    saturated at +-frx_max (Appendix B). D' is the duty beyond a dead zone. The drive force is
+    split between the axles: the front share along the steered wheel, the rest at the rear.
+    The thesis' car: CM1 = 0, no dead zone, rear-wheel drive.
 
     Defaults: first-order expansion of the ORCA drivetrain about steady driving at 1.5 m/s
     (docs/parameters.md). The thesis' own table 3.1 (0.1298, 0.0096, 0.0193) belongs to a car
@@ -67,10 +70,18 @@ class MotorParams:
     cm0_n: float = spec(0.2052, 0.0, 100.0, "motor force per unit duty CM0 [N]")
     c0_n: float = spec(0.0301, 0.0, 100.0, "constant driveline resistance C0 [N]")
     c1_n_s_per_m: float = spec(0.0150, 0.0, 100.0, "speed-proportional resistance C1 [N s/m]")
-    frx_max_n: float = spec(0.1833, 1e-3, 100.0, "Fx_max: Frx saturation and ellipse limit [N]")
+    frx_max_n: float = spec(
+        0.1833, 1e-3, 100.0, "Fx_max: the drive force's saturation and the friction ellipse's "
+        "limit [N]")
     c0_ramp_speed_mps: float = spec(
         0.05, 1e-4, 1.0, "C0 opposes motion: it ramps linearly to zero below this |vx| [m/s]"
     )
+    cm1_n_s_per_m: float = spec(
+        0.0, 0.0, 100.0, "back-EMF: the motor force per unit duty falls by CM1 per m/s [N s/m]")
+    duty_deadzone: float = spec(
+        0.0, 0.0, 0.9, "|D| below this drives nothing; D' = D -+ dead zone beyond it [-]")
+    drive_share_front: float = spec(
+        0.0, 0.0, 1.0, "share of the drive force at the front axle: 0 rear-wheel drive [-]")
 
 
 @dataclass(frozen=True)
@@ -91,11 +102,16 @@ class MarkerParams:
 
 @dataclass(frozen=True)
 class InputLimits:
-    """Command bounds (ORCA bounds.json). Commands outside are clamped and counted."""
+    """Command bounds (ORCA bounds.json): commands outside are clamped and counted. And the
+    actuators' first-order lags, applied to the commands before the model sees them."""
 
     duty_min: float = spec(-0.1, -1.0, 0.0, "lowest motor duty D [-]")
     duty_max: float = spec(1.0, 0.0, 1.0, "highest motor duty D [-]")
     steering_max_rad: float = spec(0.35, 0.01, 1.0, "steering bound |delta| [rad]")
+    duty_time_constant_s: float = spec(
+        0.0, 0.0, 2.0, "first-order lag of the duty the motor sees after a command [s]; 0: none")
+    steering_time_constant_s: float = spec(
+        0.0, 0.0, 2.0, "first-order lag of the steering servo [s]; 0: none")
 
 
 @dataclass(frozen=True)
@@ -148,6 +164,17 @@ class FilterParams:
         15.0, 0.1, 200.0, "sanity bound on |vx| and |vy|: beyond it the filter has diverged [m/s]")
     max_yaw_rate_rad_s: float = spec(
         40.0, 0.1, 1000.0, "sanity bound on |yaw rate|: beyond it the filter has diverged [rad/s]")
+    imm_enabled: bool = field(
+        default=False, metadata={"doc": "camera only: blend the dynamic EKF with a kinematic one "
+                                 "by how well each explains the camera (filters/imm.py)"})
+    imm_switch_probability: float = spec(
+        0.02, 1e-6, 0.5, "IMM: probability per frame that the other mode takes over [-]")
+    imm_dynamic_prior: float = spec(
+        0.5, 0.01, 0.99, "IMM: the dynamic mode's probability at start-up [-]")
+    imm_sigma_accel_mps2: float = spec(
+        3.0, 1e-6, 1e3, "IMM kinematic mode: white-noise acceleration std, x and y [m/s^2]")
+    imm_sigma_yaw_accel_rad_s2: float = spec(
+        30.0, 1e-6, 1e4, "IMM kinematic mode: white-noise yaw acceleration std [rad/s^2]")
     gate_max_consecutive: int = field(
         default=5, metadata={"min": 0, "max": 1000,
                              "doc": "after this many gated measurements in a row (per sensor), "

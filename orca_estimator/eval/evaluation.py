@@ -40,6 +40,7 @@ def run_estimator(est: Estimator, run: SimRun, actuation_delay_s: float = 0.0,
     P = np.zeros((n, 6, 6))
     T = np.zeros((n, 5))
     nis = np.full(n, np.nan)
+    mode = np.full(n, np.nan)
     status: list[UpdateStatus] = []
     t_prev = None
     ci = 0
@@ -58,9 +59,10 @@ def run_estimator(est: Estimator, run: SimRun, actuation_delay_s: float = 0.0,
         X[k], P[k] = e.x, e.P
         T[k] = (tf.slip_angle_front, tf.slip_angle_rear, tf.Ffy, tf.Fry, tf.Frx)
         nis[k] = e.nis
+        mode[k] = e.model_probability
         status.append(e.status)
         t_prev = tk
-    return EstimateLog(run.cam_t.copy(), X, P, T, status, nis)
+    return EstimateLog(run.cam_t.copy(), X, P, T, status, nis, {"model_probability": mode})
 
 
 def run_pipeline(car: CarEstimator, run: SimRun, imu: bool = True, wheel: bool = True,

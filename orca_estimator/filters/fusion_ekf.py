@@ -29,7 +29,6 @@ import numpy as np
 
 from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import NX, PSI, PSI_DOT, VX, VY
-from orca_estimator.core.motor import motor_force
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.kalman import (
     IMU,
@@ -186,7 +185,7 @@ class FusionEKF(ThesisEKF):
         """(H, innovation) of a rear wheel speed at the current state."""
         m = self.model
         vx = float(self.x[VX])
-        frx, _, frx_vx = motor_force(float(u[0]), vx, m.cm0, m.c0, m.c1, m.frx_max, m.c0_ramp)
+        frx, frx_vx = m.rear_drive_force(float(u[0]), vx)
         ck, r = self._c_kappa, self._radius
         H = np.zeros((1, self.nx))
         H[0, VX] = (1.0 + frx / ck + vx * frx_vx / ck) / r

@@ -16,6 +16,7 @@ and why.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -32,21 +33,30 @@ from orca_estimator.core.params import (
     from_flat,
     to_flat,
 )
+from orca_estimator.core.stability import stable_substeps
+from orca_estimator.filters.camera import cog_pose
+from orca_estimator.filters.kalman import substep_count
 from orca_estimator.offline.replay import check_topics
-from orca_estimator.pipeline import CarEstimator
+from orca_estimator.pipeline import CarEstimator, PipelineConfig
 
-# name -> (params key, lower bound, upper bound)
+# name -> params key. Bounds come from the prior (any car): a factor BOUND_FACTOR either way,
+# and for a term whose prior is zero, [0, ZERO_PRIOR_SCALE x the motor gain CM0].
 PARAMETERS = {
-    "Cf": ("tyres.cornering_stiffness_front_n_per_rad", 0.02, 20.0),
-    "Cr": ("tyres.cornering_stiffness_rear_n_per_rad", 0.02, 20.0),
-    "Ff_max": ("tyres.saturation_force_front_n", 0.01, 5.0),
-    "Fr_max": ("tyres.saturation_force_rear_n", 0.01, 5.0),
-    "CM0": ("motor.cm0_n", 0.005, 5.0),
-    "C0": ("motor.c0_n", 0.0, 1.0),
-    "C1": ("motor.c1_n_s_per_m", 0.0, 1.0),
-    "Iz": ("vehicle.inertia_z_kg_m2", 1e-6, 1e-3),
-    "Fx_max": ("motor.frx_max_n", 0.02, 5.0),
+    "Cf": "tyres.cornering_stiffness_front_n_per_rad",
+    "Cr": "tyres.cornering_stiffness_rear_n_per_rad",
+    "Ff_max": "tyres.saturation_force_front_n",
+    "Fr_max": "tyres.saturation_force_rear_n",
+    "CM0": "motor.cm0_n",
+    "C0": "motor.c0_n",
+    "C1": "motor.c1_n_s_per_m",
+    "Iz": "vehicle.inertia_z_kg_m2",
+    "Fx_max": "motor.frx_max_n",
 }
+BOUND_FACTOR = 10.0
+ZERO_PRIOR_SCALE = 0.5
+AT_BOUND = 1e-3  # relative distance to a bound at which a value is "at its bound"
+ROBUST_SCALE = 3.0  # soft-L1 loss: residuals beyond ~3 noise scales count linearly (outliers)
+DELAYS_S = tuple(0.02 * k for k in range(11))  # actuation delays tried: 0 to 0.2 s
 POS_SIGMA_M = 1e-3  # residual scales: about the model's 10-frame prediction error
 YAW_SIGMA_RAD = 0.01
 MIN_RUN_S = 2.0  # shortest run worth fitting
@@ -58,6 +68,7 @@ MAX_RELATIVE_STD = 0.3  # a fitted value less certain than this is not reported
 HELD_BACK_EVERY = 5  # one window in this many is held back and only scored
 # bounds of each window's fitted initial correction (vx [m/s], vy [m/s], yaw rate [rad/s])
 INITIAL_CORRECTION_MAX = (1.0, 0.5, 5.0)
+BLOWN_UP = 1e6  # residual of a window whose prediction is not finite
 MAX_EVALUATIONS = 100  # of the residuals, per least-squares pass
 
 
@@ -96,9 +107,27 @@ def load_run(bag: str | Path, pose_topic: str, command_topic: str) -> tuple[np.n
     return np.array(t), np.array(z), np.array(cmds).reshape(-1, 3)
 
 
-def estimate_states(t, z, cmds, params: EstimatorParams) -> tuple[np.ndarray, np.ndarray]:
-    """EKF estimates at every frame and the input over each frame interval, as the node uses."""
-    car = CarEstimator(params)
+def bounds_from_prior(prior: dict[str, float], names: list[str]
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Each parameter within BOUND_FACTOR of its prior (module constants): the car's scale,
+    whatever the car."""
+    lo, hi = [], []
+    for n in names:
+        v = prior[n]
+        if v > 0.0:
+            lo.append(v / BOUND_FACTOR)
+            hi.append(v * BOUND_FACTOR)
+        else:
+            lo.append(0.0)
+            hi.append(ZERO_PRIOR_SCALE * prior["CM0"])
+    return np.array(lo), np.array(hi)
+
+
+def estimate_states(t, z, cmds, params: EstimatorParams, config: PipelineConfig | None = None,
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """EKF estimates at every frame and the input over each frame interval, as the node uses
+    (its actuation delay and the actuators' lags included)."""
+    car = CarEstimator(params, config or PipelineConfig())
     x = np.zeros((len(t), 6))
     u = np.zeros((len(t), 2))
     ci = 0
@@ -132,7 +161,10 @@ class BatchModel:
         self.degradation = ty.rear_force_degradation
         self.ratio_max = ty.friction_ellipse_ratio_max
         self.c0_ramp = mo.c0_ramp_speed_mps
+        self.cm1, self.deadzone = mo.cm1_n_s_per_m, mo.duty_deadzone
+        self.drive_front = mo.drive_share_front
         self.vx_min = f.low_speed_vx_min_mps
+        self.ts, self.substeps = f.ts_s, stable_substeps(params)  # the filter's integrator
 
     def forces(self, x, u, p):
         vx, vy, r = x[:, 1], x[:, 3], x[:, 5]
@@ -141,23 +173,37 @@ class BatchModel:
         alpha_f = delta - np.arctan2(vy + self.lf * r, s)
         alpha_r = np.arctan2(self.lr * r - vy, s)
         ramp = np.clip(vx / self.c0_ramp, -1.0, 1.0)
-        frx = np.clip(p["CM0"] * duty - p["C0"] * ramp - p["C1"] * vx, -p["Fx_max"], p["Fx_max"])
+        dz = self.deadzone
+        d_eff = np.where(duty > dz, duty - dz, np.where(duty < -dz, duty + dz, 0.0))
+        fx = np.clip((p["CM0"] - self.cm1 * vx) * d_eff - p["C0"] * ramp - p["C1"] * vx,
+                     -p["Fx_max"], p["Fx_max"])
         ffy = np.clip(p["Cf"] * alpha_f, -p["Ff_max"], p["Ff_max"])
         fry = np.clip(p["Cr"] * alpha_r, -p["Fr_max"], p["Fr_max"])
         if self.degradation:
-            rho = np.minimum(np.abs(frx) / p["Fx_max"], self.ratio_max)
+            rho = np.minimum(np.abs(fx) / p["Fx_max"], self.ratio_max)
             fry = fry * np.sqrt(1.0 - rho * rho)
-        return alpha_f, alpha_r, ffy, fry, frx
+        k = self.drive_front
+        return alpha_f, alpha_r, ffy, fry, (1.0 - k) * fx, k * fx
 
     def step(self, x, u, dt, p):
-        _, _, ffy, fry, frx = self.forces(x, u, p)
+        """The filter's integrator over dt (per row): substep_count Euler steps, so a dropped
+        frame's longer interval is cut as the filter cuts it."""
+        n = np.array([substep_count(d, self.ts, self.substeps) for d in dt.tolist()])
+        h = dt / n
+        for j in range(int(n.max())):
+            active = (j < n)[:, None]
+            x = np.where(active, x + h[:, None] * self.derivatives(x, u, p), x)
+        return x
+
+    def derivatives(self, x, u, p):
+        _, _, ffy, fry, frx, ffx = self.forces(x, u, p)
         vx, vy, psi, r = x[:, 1], x[:, 3], x[:, 4], x[:, 5]
         c, s = np.cos(psi), np.sin(psi)
         cd, sd = np.cos(u[:, 1]), np.sin(u[:, 1])
-        xdot = np.stack([vx * c - vy * s, (frx - ffy * sd) / self.m + vy * r, vx * s + vy * c,
-                         (fry + ffy * cd) / self.m - vx * r, r,
-                         (self.lf * ffy * cd - self.lr * fry) / p["Iz"]], axis=1)
-        return x + dt[:, None] * xdot
+        return np.stack([vx * c - vy * s, (frx + ffx * cd - ffy * sd) / self.m + vy * r,
+                         vx * s + vy * c, (fry + ffx * sd + ffy * cd) / self.m - vx * r, r,
+                         (self.lf * ffy * cd + self.lf * ffx * sd - self.lr * fry) / p["Iz"]],
+                        axis=1)
 
 
 @dataclass
@@ -171,6 +217,9 @@ class Fit:
     rms_held: float
     rms_held_prior: float
     windows: int
+    delay_s: float  # the actuation delay chosen (the prior's when not fitted)
+    delay_rms: dict[float, float]  # delay tried -> residual RMS with the prior parameters
+    kept_prior: bool  # the quality gate: the fit predicted held-back data worse than the prior
     seconds: float
     paths: list  # (measured [N,2], predicted [N,2], prior-predicted [N,2]) on held-back windows
 
@@ -200,7 +249,9 @@ def residuals(theta, names, model: BatchModel, run: Run, starts, length, base,
         zk = run.z[k + 1]
         out.append(np.stack([(x[:, 0] - zk[:, 0]) / POS_SIGMA_M, (x[:, 2] - zk[:, 1]) / POS_SIGMA_M,
                              (x[:, 4] - zk[:, 2]) / YAW_SIGMA_RAD], axis=1))
-    return np.concatenate(out, axis=0).ravel()
+    r = np.concatenate(out, axis=0).ravel()
+    # a window the model blows up in (an unstable trial parameter): a large, finite residual
+    return np.nan_to_num(r, nan=BLOWN_UP, posinf=BLOWN_UP, neginf=-BLOWN_UP)
 
 
 def _sparsity(n_windows: int, length: int, k: int):
@@ -221,7 +272,8 @@ def _sparsity(n_windows: int, length: int, k: int):
 def identifiability(model: BatchModel, run: Run, p: dict[str, float], names: list[str],
                     min_share: float = MIN_EXCITATION_SHARE) -> dict[str, str]:
     """Parameters the run cannot identify, each with the reason."""
-    af, ar, _, _, frx = model.forces(run.x_est, run.u, p)
+    af, ar, _, _, frx, ffx = model.forces(run.x_est, run.u, p)
+    frx = frx + ffx
     moving = np.abs(run.x_est[:, 1]) > MOVING_SPEED_MPS
     why = {}
     for name, alpha, stiff, fmax, axle in (("Ff_max", af, p["Cf"], p["Ff_max"], "front"),
@@ -250,32 +302,50 @@ def identifiability(model: BatchModel, run: Run, p: dict[str, float], names: lis
 
 def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
         command_topic: str = "/command", window_s: float = 0.5, every_s: float = 0.25,
-        fit_inertia: bool = False, fit_ellipse: bool = False, passes: int = 2) -> Fit:
+        fit_inertia: bool = False, fit_ellipse: bool = False, passes: int = 2,
+        config: PipelineConfig | None = None, fit_delay: bool = False) -> Fit:
     """Identify the model parameters of a bag's run (the module docstring has the method)."""
     t0 = time.perf_counter()
+    config = config or PipelineConfig()
     t, z, cmds = load_run(bag, pose_topic, command_topic)
+    z = np.array([cog_pose(zz, params.marker) for zz in z])  # the model's poses are the CoG's
     z[:, 2] = np.unwrap(z[:, 2])
     names = ["Cf", "Cr", "Ff_max", "Fr_max", "CM0", "C0", "C1"]
     names += ["Iz"] * fit_inertia + ["Fx_max"] * fit_ellipse
     ts = float(np.median(np.diff(t)))
     length, every = max(5, int(round(window_s / ts))), max(1, int(round(every_s / ts)))
-    prior = BatchModel(params).base
-    x_est, u = estimate_states(t, z, cmds, params)
-    run = Run(t, z, u, x_est)
     model = BatchModel(params)
+    prior = model.base
+    starts = windows(len(t), length, every)
+    held = starts[::HELD_BACK_EVERY]
+    train = np.setdiff1d(starts, held)
+    delay_rms: dict[float, float] = {}
+    if fit_delay:  # the delay that lets the prior model predict the training windows best
+        for d in DELAYS_S:
+            cfg = dataclasses.replace(config, actuation_delay_s=d)
+            run_d = Run(t, z, *reversed(estimate_states(t, z, cmds, params, cfg)))
+            r = residuals([prior[n] for n in names], names, model, run_d, train, length, prior)
+            delay_rms[d] = float(np.sqrt(np.mean(r**2)))
+        config = dataclasses.replace(config, actuation_delay_s=min(delay_rms,
+                                                                   key=delay_rms.get))
+    x_est, u = estimate_states(t, z, cmds, params, config)
+    run = Run(t, z, u, x_est)
     not_identified = identifiability(model, run, prior, names)
     free = [n for n in names if n not in not_identified]
     if not free:
         raise IdentificationError("nothing can be identified from this run: " + "; ".join(
             f"{k}: {v}" for k, v in not_identified.items()))
-    starts = windows(len(t), length, every)
-    held = starts[::HELD_BACK_EVERY]
-    train = np.setdiff1d(starts, held)
-    sol = _solve(model, run, (t, z, cmds), params, free, prior, train, length, passes)
+    sol = _solve(model, run, (t, z, cmds, config), params, free, prior, train, length, passes)
     theta, std = sol.x[:len(free)], _std(sol, len(free))
     values = {**prior, **dict(zip(free, theta))}
-    for n, v, sd in zip(free, theta, std):  # weakly determined although excited: no number
-        if not np.isfinite(sd) or sd > MAX_RELATIVE_STD * max(abs(v), 1e-9):
+    lo, hi = bounds_from_prior(prior, free)
+    for n, v, sd, a, b in zip(free, theta, std, lo, hi):
+        if v - a <= AT_BOUND * (b - a) or b - v <= AT_BOUND * (b - a):
+            not_identified[n] = (f"the fit ran to its bound ({v:.4g}, bounds {a:.4g} to "
+                                 f"{b:.4g} from the prior): the data do not determine it")
+            values[n] = prior[n]
+        elif not np.isfinite(sd) or sd > MAX_RELATIVE_STD * max(abs(v), 1e-9):
+            # weakly determined although excited: no number
             not_identified[n] = (f"determined only to +-{100 * sd / max(abs(v), 1e-9):.0f} % by "
                                  "this run (it trades off against the others)")
             values[n] = prior[n]
@@ -288,9 +358,14 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
 
     paths = [_paths(model, run, s, length * 4, fitted_p, prior)
              for s in held[:: max(1, len(held) // 4)][:4]]
+    rms_held, rms_prior = rms(fitted_p, held), rms(prior, held)
+    kept_prior = not rms_held < rms_prior  # the quality gate
+    if kept_prior:
+        good, values = [], dict(prior)
     return Fit(good, values, dict(zip(free, std)), prior, not_identified,
-               rms(fitted_p, train), rms(fitted_p, held), rms(prior, held), len(starts),
-               time.perf_counter() - t0, paths)
+               rms(fitted_p, train), rms_held, rms_prior, len(starts),
+               config.actuation_delay_s, delay_rms, kept_prior, time.perf_counter() - t0,
+               paths)
 
 
 def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: list[str],
@@ -298,8 +373,7 @@ def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: lis
     """Multiple-shooting least squares over the training windows; between passes the EKF
     re-estimates the window starts with the parameters found."""
     theta = np.array([prior[n] for n in free])
-    lo = np.array([PARAMETERS[n][1] for n in free])
-    hi = np.array([PARAMETERS[n][2] for n in free])
+    lo, hi = bounds_from_prior(prior, free)
     nw, k = len(train), len(free)
     sparsity = _sparsity(nw, length, k)
     corr = np.tile(INITIAL_CORRECTION_MAX, nw)
@@ -310,10 +384,11 @@ def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: lis
         sol = least_squares(residuals, x0, bounds=bounds,
                             args=(free, model, run, train, length, prior, True),
                             jac_sparsity=sparsity, x_scale="jac", method="trf",
-                            max_nfev=MAX_EVALUATIONS)
+                            loss="soft_l1", f_scale=ROBUST_SCALE, max_nfev=MAX_EVALUATIONS)
         theta = sol.x[:k]
-        current = current.replace(**{PARAMETERS[n][0]: float(v) for n, v in zip(free, theta)})
-        run.x_est, run.u = estimate_states(*data, current)
+        current = current.replace(**{PARAMETERS[n]: float(v) for n, v in zip(free, theta)})
+        t, z, cmds, config = data
+        run.x_est, run.u = estimate_states(t, z, cmds, current, config)
     return sol
 
 
@@ -347,13 +422,15 @@ def _paths(model, run, s, length, fitted, prior):
 def write_params(fit_: Fit, base_path: Path, out: Path, params: EstimatorParams) -> EstimatorParams:
     flat = to_flat(params)
     for n in fit_.names:
-        flat[PARAMETERS[n][0]] = float(fit_.values[n])
+        flat[PARAMETERS[n]] = float(fit_.values[n])
+    section_extra = {"actuation_delay_s": float(fit_.delay_s)} if fit_.delay_rms else {}
     new = from_flat(flat)
     doc = yaml.safe_load(base_path.read_text())
     section = doc["/**"]["ros__parameters"] if "/**" in doc else doc
     for key, value in to_flat(new).items():
         sec, name = key.split(".", 1)
         section.setdefault(sec, {})[name] = value
+    section.update(section_extra)
     out.parent.mkdir(parents=True, exist_ok=True)
     header = ["# Identified by orca_identify from a recorded run; unchanged keys come from",
               f"# {base_path}. Fitted: {', '.join(fit_.names) or 'none'}."]
@@ -370,11 +447,18 @@ def report(fit_: Fit, out_dir: Path) -> Path:
              f"the noise scales ({POS_SIGMA_M * 1e3:g} mm, {YAW_SIGMA_RAD:g} rad): fit windows "
              f"{fit_.rms_fit:.3f}; held-back windows {fit_.rms_held:.3f} (prior parameters: "
              f"{fit_.rms_held_prior:.3f}).", "",
+             f"Actuation delay: {fit_.delay_s:.3f} s" + (
+                 " (fitted: " + ", ".join(f"{d:.2f} s {r:.2f}" for d, r in
+                                           fit_.delay_rms.items()) + ")"
+                 if fit_.delay_rms else " (the params file's; not fitted)."), "",
+             *(["**Quality gate: the identified parameters predict the held-back windows worse "
+                "than the prior does. The prior is kept; nothing was written.**", ""]
+               if fit_.kept_prior else []),
              "| parameter | key | prior | identified | std | |", "|---|---|---:|---:|---:|---|"]
     for n in fit_.prior:
         if n not in fit_.std and n not in fit_.not_identified:
             continue
-        key = PARAMETERS[n][0]
+        key = PARAMETERS[n]
         if n in fit_.not_identified:
             lines.append(f"| {n} | {key} | {fit_.prior[n]:.5g} | - | - | not identified: "
                          f"{fit_.not_identified[n]} |")

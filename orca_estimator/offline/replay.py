@@ -25,11 +25,11 @@ from orca_estimator.bag import BagError, BagReader, BagWriter
 from orca_estimator.bag.reader import BagMessage
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.appendix_a import AppendixAFilter
-from orca_estimator.filters.fusion_ekf import FusionEKF
+from orca_estimator.filters.factory import make_ekf
 from orca_estimator.offline import scoring
 from orca_estimator.pipeline import CarEstimator, Counters, PipelineConfig
 
-FILTERS = {"ekf": FusionEKF, "baseline": AppendixAFilter}  # FusionEKF: ThesisEKF + sensors
+FILTERS = {"ekf": make_ekf, "baseline": AppendixAFilter}  # the thesis EKF (+ sensors, or IMM)
 LABELS = {"ekf": "thesis EKF", "baseline": "Appendix A"}
 WARMUP_S = 1.0  # the accuracy is scored after the first second of estimates
 

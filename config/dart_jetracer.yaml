@@ -1,0 +1,118 @@
+# DART JetRacer Pro (1:10, four-wheel drive, TU Delft's Vicon hall): a params file for a car that
+# is not the dNano. Copy it for a new car and follow docs/new_car.md. Geometry, marker and the
+# motor's form: as DART publishes them (github.com/Lorenzo-Lyons/DART, MIT licence, (c) 2024
+# Lorenzo Lyons; ../shared/data/dart/README.md). Tyres, motor gains, delay and noise: see the
+# comments; docs/real_data.md has how they were found and what they give.
+/**:
+  ros__parameters:
+    # estimator_node (read only: cars, pose_type, command_type, qos_reliability)
+    cars: [""]                    # one car in the node's namespace; e.g. [car1, car2] for two
+    pose_type: PoseStamped        # or PoseWithCovarianceStamped
+    command_type: JointState      # or Float64MultiArray ([D, delta])
+    qos_reliability: best_effort  # subscriptions: best_effort matches any publisher
+    frame_id: track
+    child_frame_id: base_link
+    camera_timeout_s: 0.5
+    command_timeout_s: 0.3       # the car-side stream logs commands at ~10 Hz
+    actuation_delay_s: 0.1       # steering vs yaw rate correlate best 0.1 s after the stamp
+    time_jump_back_s: 1.0
+    nis_reset_threshold: 50.0
+    diagnostics_period_s: 1.0
+    max_input_lag_s: 0.05         # shed input that waited longer in the node's queues
+    input_queue_depth: 10
+    history_s: 0.1                # late measurements within this of the newest: inserted, re-run
+    camera_latency_s: 0.0         # stamps are capture times (the rig's camera); else its latency
+    publish_time: measurement     # or now: the state predicted to the node's clock
+    horizon_steps: 10             # horizon/path and horizon/slip_angles: 10 x Ts = 100 ms
+    wheel_joint_names: [rear_left_wheel_joint, rear_right_wheel_joint]
+    vehicle:
+      mass_kg: 1.58
+      inertia_z_kg_m2: 4.806e-3   # m (l^2 + w^2) / 12, DART's box approximation
+      lf_m: 0.08049                # l = 0.1735, loads 0.847 kg front, 0.733 kg rear
+      lr_m: 0.09301
+    tyres:
+      # prior: stiffness ~5 x the axle load per rad, saturation at mu ~0.7 of the load;
+      # orca_identify replaces what the recordings determine (docs/real_data.md)
+      cornering_stiffness_front_n_per_rad: 40.0
+      cornering_stiffness_rear_n_per_rad: 36.0
+      saturation_force_front_n: 5.8
+      saturation_force_rear_n: 5.0
+      rear_force_degradation: true
+      friction_ellipse_ratio_max: 0.99
+    motor:
+      # DART's fit: Fx = (25.358 - 4.8153 vx)(tau - 0.16378) for tau above 0.16378, rolling
+      # resistance 1.266 tanh(7.67 vx) + 0.7393 vx; the drive split by the axle loads
+      cm0_n: 25.358
+      c0_n: 1.266
+      c1_n_s_per_m: 0.7393
+      frx_max_n: 10.8      # mu ~0.7 of the weight
+      c0_ramp_speed_mps: 0.15
+      cm1_n_s_per_m: 4.8153
+      duty_deadzone: 0.16378
+      drive_share_front: 0.536
+    marker:
+      # Vicon marker 0.115 m ahead of the rear axle (0.022 m ahead of the CoG), 0.01 m right
+      x_m: 0.02199
+      y_m: -0.01
+      yaw_offset_rad: 0.00769   # the car's yaw = the Vicon yaw + this
+    limits:
+      duty_min: 0.0
+      duty_max: 1.0
+      steering_max_rad: 0.52    # DART's curve at s = +-1
+      duty_time_constant_s: 0.084   # DART's throttle lag
+      steering_time_constant_s: 0.0
+    noise:
+      # Vicon: 0.1 mm and 1 mrad (residuals about a 7-frame smoothing of the poses); Q small:
+      # the kinematic mode's white-noise accelerations below carry what the model misses.
+      # Chosen on car_1_2024-09-16_10_02_28 only (bench/real_data.py scores the others).
+      q_px_m2: 1.0e-8
+      q_vx_m2_s2: 1.0e-4
+      q_py_m2: 1.0e-8
+      q_vy_m2_s2: 1.0e-4
+      q_yaw_rad2: 1.0e-7
+      q_yaw_rate_rad2_s2: 1.0e-2
+      r_px_m2: 1.0e-8
+      r_py_m2: 1.0e-8
+      r_yaw_rad2: 1.0e-6
+      baseline_sigma_accel_mps2: 3.0
+      baseline_sigma_yaw_accel_rad_s2: 30.0
+    filter:
+      ts_s: 0.01
+      substeps: 1
+      trapezoid_kinematics: false   # true: Px, Py, psi by the trapezoid rule (docs/fusion.md)
+      low_speed_vx_min_mps: 0.3
+      init_std_vx_mps: 1.0
+      init_std_vy_mps: 0.3
+      init_std_yaw_rate_rad_s: 2.0
+      gate_chi2: 40.0          # NIS of clean frames stays below 26 in every scenario
+      gate_max_consecutive: 5
+      imm_enabled: true        # the model is a prior until identified: blend with a kinematic EKF
+      imm_switch_probability: 0.02
+      imm_dynamic_prior: 0.5
+      imm_sigma_accel_mps2: 0.5     # chosen on the tuning run (docs/real_data.md)
+      imm_sigma_yaw_accel_rad_s2: 5.0
+      max_speed_mps: 15.0      # sanity bounds: beyond them the filter has diverged and restarts
+      max_yaw_rate_rad_s: 40.0
+    sensors:
+      # The on-car sensor PCB through bridge_node (imu/data_raw, wheel_speeds). Off: the thesis'
+      # camera-only EKF exactly. docs/fusion.md has the model; bench/accuracy.py the figures.
+      imu_enabled: false
+      gyro_noise_rad_s: 0.1        # the gyro against the poses' yaw rate: 0.08 to 0.13 RMS
+      accel_noise_mps2: 1.0            # white noise 0.3 plus the force model's error
+      accel_disturbance_std_mps2: 0.5
+      accel_disturbance_tau_s: 0.5
+      accel_max_velocity_std_mps: 0.2
+      imu_trapezoid_kinematics: true   # with the IMU, Euler's yaw lag is the largest error left
+      imu_q_vx_m2_s2: 5.0e-6
+      imu_q_vy_m2_s2: 1.5e-5
+      imu_q_yaw_rad2: 1.0e-6
+      gyro_bias_init_std_rad_s: 0.1
+      accel_bias_init_std_mps2: 0.5
+      gyro_bias_walk_rad_s_sqrt_s: 1.0e-3
+      accel_bias_walk_mps2_sqrt_s: 1.0e-2
+      wheel_enabled: false
+      wheel_radius_m: 0.0325    # config/csv_dart.yaml writes the encoder at this radius
+      wheel_slip_stiffness_n: 1.0
+      wheel_noise_rad_s: 10.0
+      slip_ratio_smoothing: 0.3
+      gate_chi2: 0.0

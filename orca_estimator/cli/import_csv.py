@@ -1,0 +1,32 @@
+"""orca_import_csv: a motion-capture CSV log -> an MCAP bag for orca_replay and orca_identify."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from orca_estimator.offline.csv_import import ColumnMap, CsvImportError, import_csv
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("csv", type=Path, help="the log")
+    ap.add_argument("bag", type=Path, help="the MCAP file to write")
+    ap.add_argument("--columns", type=Path, required=True,
+                    help="column map YAML (config/csv_dart.yaml is the DART rig's)")
+    ap.add_argument("--ns", default="", help="topic namespace, e.g. /car1")
+    args = ap.parse_args(argv)
+    try:
+        report = import_csv(args.csv, ColumnMap.load(args.columns), args.bag, args.ns)
+    except (CsvImportError, OSError) as exc:
+        print(f"orca_import_csv: {exc}", file=sys.stderr)
+        return 2
+    for line in report.lines():
+        print(line)
+    print(f"wrote {args.bag}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

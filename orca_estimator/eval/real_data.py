@@ -1,0 +1,199 @@
+"""Scoring on real recordings, which have no ground truth (bench/real_data.py).
+
+Reference: a smoothing (non-causal) derivative of the CoG poses over the uniform frame grid: a
+Savitzky-Golay fit, cubic, over REFERENCE_WINDOW frames. The camera's marker poses are moved to
+the CoG with the params file's marker section. No estimator sees the future, so the reference is
+better than any of them where the poses are clean.
+
+Estimators scored, all from the same bag:
+- the EKF as the node runs it (pipeline), camera only and with the IMU and encoder;
+- the Appendix A filter;
+- causal differencing: backward differences of consecutive CoG poses, rotated into the car
+  frame, the simplest estimate a user has.
+The horizon: the EKF's 100 ms prediction against constant-turn-rate-and-velocity (CTRV)
+extrapolation of the same estimate, both scored on the reference CoG position.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from msg_adapters import cdr, serialized
+from orca_estimator.bag import BagReader
+from orca_estimator.core.params import EstimatorParams, MarkerParams
+from orca_estimator.filters.appendix_a import AppendixAFilter
+from orca_estimator.filters.camera import cog_pose
+from orca_estimator.filters.factory import make_ekf
+from orca_estimator.offline.replay import in_stamp_order
+from orca_estimator.pipeline import CarEstimator, PipelineConfig
+
+REFERENCE_WINDOW = 15  # frames (0.15 s at 100 Hz)
+MOVING_MPS = 0.5  # slip angles are scored where the reference speed is above this
+WARMUP_S = 1.0
+HORIZON_STEPS = 10
+HORIZON_EVERY = 5  # frames between horizon starts
+STATES = ("vx", "vy", "yaw_rate", "slip_rear")
+
+
+@dataclass
+class Recording:
+    t: np.ndarray  # frame stamps [s]
+    z: np.ndarray  # [K, 3] marker poses as recorded
+    cog: np.ndarray  # [K, 3] CoG x, y and the car's yaw (unwrapped)
+    messages: list = field(default_factory=list)  # (topic, stamp ns, data) for the estimators
+
+
+def load(bag: str | Path, marker: MarkerParams, ns: str = "") -> Recording:
+    reader = BagReader(bag)
+    pose_topic = f"{ns}/camera/pose"
+    msgs = list(in_stamp_order(reader.messages(), {pose_topic, f"{ns}/command",
+                                                   f"{ns}/imu/data_raw", f"{ns}/wheel_speeds"},
+                               int(1e9)))
+    t, z = [], []
+    for m in msgs:
+        if m.topic == pose_topic:
+            try:
+                stamp, pose = serialized.pose(m.data)
+            except cdr.CdrError:
+                continue
+            if np.all(np.isfinite(pose)):
+                t.append(stamp)
+                z.append(pose)
+    z_arr = np.array(z)
+    cog = np.array([cog_pose(zz, marker) for zz in z_arr])
+    cog[:, 2] = np.unwrap(cog[:, 2])
+    return Recording(np.array(t), z_arr, cog, msgs)
+
+
+def car_frame(t: np.ndarray, cog: np.ndarray, gvel: np.ndarray, yaw: np.ndarray,
+              r: np.ndarray, lr: float, vx_min: float) -> np.ndarray:
+    """[vx, vy, yaw rate, rear slip] from global velocities and yaw (the model's slip, eq. 3.3)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx = c * gvel[:, 0] + s * gvel[:, 1]
+    vy = -s * gvel[:, 0] + c * gvel[:, 1]
+    slip = np.arctan2(lr * r - vy, np.maximum(np.abs(vx), vx_min))
+    return np.stack([vx, vy, r, slip], axis=1)
+
+
+def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
+    """[K, 4] vx, vy, yaw rate, rear slip by the smoothing derivative (module docstring)."""
+    dt = float(np.median(np.diff(rec.t)))
+    grid = np.round((rec.t - rec.t[0]) / dt).astype(int)
+    full = np.arange(grid[-1] + 1)
+    pos = np.stack([np.interp(full, grid, rec.cog[:, i]) for i in range(3)], axis=1)
+    w = REFERENCE_WINDOW
+    smooth = savgol_filter(pos, w, 3, axis=0)
+    deriv = savgol_filter(pos, w, 3, deriv=1, delta=dt, axis=0)
+    out = car_frame(rec.t, smooth, deriv[:, :2], smooth[:, 2], deriv[:, 2],
+                    params.vehicle.lr_m, params.filter.low_speed_vx_min_mps)
+    return out[grid]
+
+
+def causal_difference(rec: Recording, params: EstimatorParams) -> np.ndarray:
+    """[K, 4] from backward differences of consecutive CoG poses (the first row repeats)."""
+    d = np.diff(rec.cog, axis=0)
+    dt = np.diff(rec.t)[:, None]
+    v = np.vstack([d[:1] / dt[:1], d / dt])
+    return car_frame(rec.t, rec.cog, v[:, :2], rec.cog[:, 2], v[:, 2],
+                     params.vehicle.lr_m, params.filter.low_speed_vx_min_mps)
+
+
+@dataclass
+class EstimatorRun:
+    states: np.ndarray  # [K, 4] as reference()
+    resets: int
+    divergences: int
+    gated: int
+    horizon_err: np.ndarray | None = None  # [M] position error at the horizon's end [m]
+    ctrv_err: np.ndarray | None = None
+
+
+def run_estimator(rec: Recording, params: EstimatorParams, config: PipelineConfig,
+                  baseline: bool = False, ns: str = "", horizon: bool = False,
+                  wheel_joints: tuple[str, ...] = ()) -> EstimatorRun:
+    """The pipeline over the recording, as the node runs it. States at every frame (NaN where a
+    frame gave none)."""
+    car = CarEstimator(params, config, AppendixAFilter if baseline else make_ekf)
+    index = {t: k for k, t in enumerate(rec.t)}
+    out = np.full((len(rec.t), 4), np.nan)
+    starts: list[tuple[int, np.ndarray, tuple]] = []
+    lr, vx_min = params.vehicle.lr_m, params.filter.low_speed_vx_min_mps
+    frames = 0
+    for m in rec.messages:
+        topic = m.topic[len(ns):]
+        try:
+            if topic == "/camera/pose":
+                stamp, pose = serialized.pose(m.data)
+                res = car.on_pose(stamp, pose)
+                k = index.get(stamp)
+                if res.estimate is None or k is None:
+                    continue
+                x = res.estimate.x
+                slip = math.atan2(lr * x[5] - x[3], max(abs(x[1]), vx_min))
+                out[k] = (x[1], x[3], x[5], slip)
+                frames += 1
+                if horizon and frames % HORIZON_EVERY == 0:
+                    h = car.horizon(HORIZON_STEPS)
+                    if h is not None:
+                        starts.append((k, h.x[-1].copy(), tuple(x)))
+            elif topic == "/command":
+                car.on_command(*serialized.command(m.data, m.log_time_ns * 1e-9))
+            elif topic == "/imu/data_raw" and params.sensors.imu_enabled:
+                car.on_imu(*serialized.imu(m.data))
+            elif topic == "/wheel_speeds" and params.sensors.wheel_enabled:
+                car.on_wheel(*serialized.wheel(m.data, wheel_joints))
+        except cdr.CdrError:
+            continue
+    c = car.counters
+    run = EstimatorRun(out, c.resets + c.time_jumps + c.camera_timeouts, c.divergences, c.gated)
+    if horizon:
+        run.horizon_err, run.ctrv_err = _horizon_errors(rec, starts, params)
+    return run
+
+
+def _horizon_errors(rec: Recording, starts, params: EstimatorParams):
+    """Position error of the EKF's horizon end and of CTRV from the same state, against the
+    reference CoG position HORIZON_STEPS frames later."""
+    ts = params.filter.ts_s
+    T = HORIZON_STEPS * ts
+    dt = float(np.median(np.diff(rec.t)))
+    grid = np.round((rec.t - rec.t[0]) / dt).astype(int)
+    full = np.arange(grid[-1] + 1)
+    pos = np.stack([np.interp(full, grid, rec.cog[:, i]) for i in range(2)], axis=1)
+    ref = savgol_filter(pos, REFERENCE_WINDOW, 3, axis=0)
+    he, ce = [], []
+    for k, x_end, x0 in starts:
+        g = grid[k] + HORIZON_STEPS
+        if g >= len(ref) or rec.t[k] - rec.t[0] < WARMUP_S:
+            continue
+        he.append(math.hypot(x_end[0] - ref[g, 0], x_end[2] - ref[g, 1]))
+        px, vx, py, vy, psi, r = x0
+        if abs(r) > 1e-6:  # CTRV: speed and course rate held
+            course = psi + math.atan2(vy, vx)
+            v = math.hypot(vx, vy)
+            ex = px + v / r * (math.sin(course + r * T) - math.sin(course))
+            ey = py - v / r * (math.cos(course + r * T) - math.cos(course))
+        else:
+            ex = px + T * (vx * math.cos(psi) - vy * math.sin(psi))
+            ey = py + T * (vx * math.sin(psi) + vy * math.cos(psi))
+        ce.append(math.hypot(ex - ref[g, 0], ey - ref[g, 1]))
+    return np.array(he), np.array(ce)
+
+
+def rmse(est: np.ndarray, ref: np.ndarray, t: np.ndarray) -> dict[str, float]:
+    """RMSE of each of STATES after the warm-up; slip only where the car moves."""
+    ok = (t - t[0] >= WARMUP_S) & np.all(np.isfinite(est), axis=1)
+    moving = ok & (ref[:, 0] > MOVING_MPS)
+    out = {}
+    for i, name in enumerate(STATES):
+        sel = moving if name == "slip_rear" else ok
+        e = est[sel, i] - ref[sel, i]
+        out[name] = float(np.sqrt(np.mean(e**2))) if sel.any() else math.nan
+    out["max_speed_err"] = float(np.nanmax(np.abs(est[ok, :2] - ref[ok, :2]))) if ok.any() \
+        else math.nan
+    return out

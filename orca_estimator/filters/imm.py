@@ -1,0 +1,220 @@
+"""Interacting multiple models (IMM, Blom and Bar-Shalom 1988): the thesis' dynamic EKF and a
+kinematic constant-velocity EKF, run side by side on the camera and blended by how well each
+explains it.
+
+Why: the single-track model's lateral modes are fast (tens to hundreds of 1/s), so within a
+frame the dynamic filter's vy and yaw rate follow what the model makes of the inputs. Where the
+model fits (the identified car, within its envelope), that is what makes it better than any
+kinematic estimate. Where it does not (a spin, a slide, a car not yet identified), the model
+drags the estimate away, the camera's innovations grow, and the kinematic mode takes over: the
+estimate is never worse than a kinematic filter's, and returns to the model once it fits again.
+
+Cycle per camera frame (Bar-Shalom, Li, Kirubarajan 2001, ch. 11.6):
+    mixing      c_j = sum_i pi_ij mu_i,  mu_i|j = pi_ij mu_i / c_j,
+                x0_j = sum_i mu_i|j x_i,  P0_j = sum_i mu_i|j (P_i + (x_i - x0_j)(.)^T)
+    predict and update each mode with its own model
+    mode update mu_j = c_j L_j / sum,  L_j = N(e_j; 0, S_j)
+    output      x = sum_j mu_j x_j,  P = sum_j mu_j (P_j + (x_j - x)(.)^T)
+Both modes share the state [Px, vx, Py, vy, psi, psi_dot] and the camera model (marker lever
+arm). Camera only: with the IMU on, the pipeline runs the fusion EKF.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from orca_estimator.core.angles import wrap
+from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.model import NX, PSI, PSI_DOT, PX, PY, VX, VY
+from orca_estimator.core.params import EstimatorParams
+from orca_estimator.filters.camera import marker_measurement
+from orca_estimator.filters.kalman import (
+    NONFINITE,
+    CameraFilter,
+    FilterState,
+    Gate,
+    Update,
+    kalman_update,
+    positive_definite,
+)
+from orca_estimator.filters.thesis_ekf import ThesisEKF
+
+DYNAMIC, KINEMATIC = 0, 1
+MIN_PROBABILITY = 1e-4  # a mode never dies: it must be able to take over again
+_LOG_NORM = 1.5 * math.log(2.0 * math.pi)  # of a 3-d Gaussian
+
+
+class KinematicMode(ThesisEKF):
+    """Constant car-frame velocity and yaw rate; white-noise accelerations (filter.imm_sigma_*)
+    scaled by dt. The same camera model and gate as the dynamic mode."""
+
+    name = "kinematic_mode"
+
+    def __init__(self, params: EstimatorParams) -> None:
+        super().__init__(params)
+        n, f = params.noise, params.filter
+        a, ar = f.imm_sigma_accel_mps2**2, f.imm_sigma_yaw_accel_rad_s2**2
+        self._q_rate = np.diag([n.q_px_m2 / self.ts_s, a, n.q_py_m2 / self.ts_s, a,
+                                n.q_yaw_rad2 / self.ts_s, ar])
+
+    def predict(self, u: np.ndarray, dt: float) -> None:
+        if dt <= 0.0:
+            return
+        px, vx, py, vy, psi, r = self.x.tolist()
+        c, s = math.cos(psi), math.sin(psi)
+        self.x = np.array([px + (vx * c - vy * s) * dt, vx, py + (vx * s + vy * c) * dt, vy,
+                           psi + r * dt, r])
+        F = np.eye(NX)
+        F[PX, VX], F[PX, VY], F[PX, PSI] = c * dt, -s * dt, (-vx * s - vy * c) * dt
+        F[PY, VX], F[PY, VY], F[PY, PSI] = s * dt, c * dt, (vx * c - vy * s) * dt
+        F[PSI, PSI_DOT] = dt
+        self.P = F.dot(self.P).dot(F.T) + self._q_rate * dt
+
+
+class IMMFilter(CameraFilter):
+    """The dynamic and the kinematic mode, blended (module docstring)."""
+
+    name = "imm"
+
+    def __init__(self, params: EstimatorParams) -> None:
+        self.params = params
+        self.modes = (ThesisEKF(params), KinematicMode(params))
+        self.model = self.modes[DYNAMIC].model
+        self.substeps = self.modes[DYNAMIC].substeps
+        f = params.filter
+        p = f.imm_switch_probability
+        self.PI = np.array([[1.0 - p, p], [p, 1.0 - p]])  # pi_ij: from mode i to mode j
+        self.mu0 = np.array([f.imm_dynamic_prior, 1.0 - f.imm_dynamic_prior])
+        self.mu = self.mu0.copy()
+        self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive)
+        self.marker = params.marker
+        self.R = self.modes[DYNAMIC].R
+        self.x = np.zeros(NX)
+        self.P = np.eye(NX)
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        self._initialized = False
+        self.camera_gate.in_a_row = 0
+        for m in self.modes:
+            m.reset()
+
+    def initialize(self, z: np.ndarray) -> None:
+        for m in self.modes:
+            m.initialize(z)
+        self.mu = self.mu0.copy()
+        self._combine()
+        self._initialized = True
+
+    # -- filter --------------------------------------------------------------------------------
+    def predict(self, u: np.ndarray, dt: float) -> None:
+        for m in self.modes:
+            m.predict(u, dt)
+        self._combine()
+
+    def update_pose(self, z: np.ndarray) -> Update:
+        zz = np.asarray(z, float)
+        if not np.all(np.isfinite(zz)):
+            return NONFINITE
+        # one gate for the car: the frame is an outlier when even the best mode cannot explain it
+        fused = []
+        for m in self.modes:
+            e, H = marker_measurement(m.x, zz, self.marker)
+            S = H.dot(m.P).dot(H.T) + self.R
+            fused.append((e, H, S))
+        nis = [float(e.dot(np.linalg.solve(S, e))) for e, _, S in fused]
+        best = int(np.argmin(nis))
+        if not all(math.isfinite(v) for v in nis):
+            return Update(UpdateStatus.DIVERGED, math.nan)
+        if not self.camera_gate.admits(nis[best]):
+            return Update(UpdateStatus.GATED, nis[best], fused[best][0])
+        log_l = np.empty(2)
+        for j, (m, (e, H, S)) in enumerate(zip(self.modes, fused)):
+            m.x, m.P, _, status = kalman_update(m.x, m.P, e, self.R, H)
+            if status is UpdateStatus.DIVERGED:
+                return Update(status, math.nan)
+            log_l[j] = -0.5 * nis[j] - 0.5 * math.log(np.linalg.det(S)) - _LOG_NORM
+        c = self.PI.T.dot(self.mu)  # predicted mode probabilities c_j
+        w = np.log(np.maximum(c, 1e-300)) + log_l
+        w = np.exp(w - w.max())
+        self.mu = np.maximum(w / w.sum(), MIN_PROBABILITY)
+        self.mu /= self.mu.sum()
+        self._combine()
+        self._mix()
+        # the NIS reported (and averaged for divergence checks) is the blend's own
+        e, H = marker_measurement(self.x, zz, self.marker)
+        S = H.dot(self.P).dot(H.T) + self.R
+        return Update(UpdateStatus.ACCEPTED, float(e.dot(np.linalg.solve(S, e))), e)
+
+    def _mix(self) -> None:
+        """Each mode starts the next cycle from its mixed prior (x0_j, P0_j)."""
+        mu, PI = self.mu, self.PI
+        c = PI.T.dot(mu)
+        xs = [m.x.copy() for m in self.modes]
+        Ps = [m.P.copy() for m in self.modes]
+        for j, mj in enumerate(self.modes):
+            wts = PI[:, j] * mu / c[j]
+            x0 = _mean(xs, wts)
+            P0 = np.zeros((NX, NX))
+            for w, x, P in zip(wts, xs, Ps):
+                d = _diff(x, x0)
+                P0 += w * (P + np.outer(d, d))
+            mj.x, mj.P = x0, P0
+
+    def _combine(self) -> None:
+        xs = [m.x for m in self.modes]
+        self.x = _mean(xs, self.mu)
+        P = np.zeros((NX, NX))
+        for w, m in zip(self.mu, self.modes):
+            d = _diff(m.x, self.x)
+            P += w * (m.P + np.outer(d, d))
+        self.P = P
+
+    # -- outputs and state ---------------------------------------------------------------------
+    @property
+    def dynamic_probability(self) -> float:
+        return float(self.mu[DYNAMIC])
+
+    def estimate(self, u: np.ndarray, update: Update) -> Estimate:
+        return Estimate(x=self.x.copy(), P=self.P.copy(),
+                        tyres=self.model.tyre_forces(self.x, u), status=update.status,
+                        nis=update.nis, innovation=update.innovation,
+                        model_probability=self.dynamic_probability)
+
+    def get_state(self) -> FilterState:
+        modes = tuple(m.get_state() for m in self.modes)
+        return FilterState(self.x.copy(), self.P.copy(), self._initialized,
+                           (self.camera_gate.in_a_row, self.mu.copy(), modes))
+
+    def set_state(self, state: FilterState) -> None:
+        self.x, self.P, self._initialized = state.x.copy(), state.P.copy(), state.initialized
+        if len(state.memory) == 3:
+            self.camera_gate.in_a_row, mu, modes = state.memory
+            self.mu = mu.copy()
+            for m, s in zip(self.modes, modes):
+                m.set_state(s)
+        else:  # a bare state (parameters changed): both modes start from it
+            for m in self.modes:
+                m.set_state(FilterState(state.x, state.P, state.initialized))
+
+    def healthy(self) -> bool:
+        return positive_definite(self.x, self.P) and all(m.healthy() for m in self.modes)
+
+
+def _diff(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    d = x - ref
+    d[PSI] = wrap(float(d[PSI]))
+    return d
+
+
+def _mean(xs: list[np.ndarray], w: np.ndarray) -> np.ndarray:
+    """Weighted mean of states, the yaw averaged as offsets from the first (no wrap jump)."""
+    ref = xs[0]
+    out = ref.copy()
+    out[:] = 0.0
+    for wi, x in zip(w, xs):
+        out += wi * _diff(x, ref)
+    out += ref
+    return out

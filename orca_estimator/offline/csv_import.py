@@ -1,0 +1,281 @@
+"""Motion-capture CSV logs -> an MCAP bag that replay and identification take (`orca_import_csv`).
+
+A log has one row per motion-capture frame. Some columns are the camera's (receive time, marker
+x, y, yaw); the others come from the car (its clock, IMU, encoder, the commands it applied) and
+are held between the car's own, slower updates. A column map in YAML names the columns
+(config/csv_dart.yaml is the DART rig's). The bag has the topics of the lab's rig:
+
+  camera/pose   geometry_msgs/PoseStamped  the marker's pose as recorded (the params file's
+                                           marker section takes it to the CoG)
+  command       sensor_msgs/JointState     [throttle, steering] -> D [-], delta [rad]
+  imu/data_raw  sensor_msgs/Imu            gyro z [rad/s]; specific force x, y [m/s^2]
+  wheel_speeds  sensor_msgs/JointState     encoder speed / wheel radius [rad/s]
+
+Time:
+- Camera frames: the logged times are receive times that jitter around the frame period, so
+  the stamps are rebuilt on the period's grid (a robust fit of index to receive time; a missing
+  frame leaves its grid slot empty).
+- The car's samples: a new sample wherever the car clock changes. Its offset to the camera
+  clock is estimated from the data: the gyro against the yaw rate that the poses give, over a
+  window of offsets around the arrival offset. The report gives the offset and how well the
+  two agree.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from msg_adapters import cdr
+from msg_adapters.geometry import xyzw_from_yaw
+from msg_adapters.joints import REAR_WHEEL_JOINTS, STEERING, THROTTLE
+from orca_estimator.bag import BagWriter
+
+GRAVITY_MPS2 = 9.80665  # sensor_msgs/Imu carries gravity (REP-145): added back where removed
+OFFSET_SEARCH_S = 0.5  # the car clock's offset is searched this far around the arrival offset
+OFFSET_STEP_S = 0.002
+MIN_MOVING_YAW_RATE = 0.2  # rad/s: rows that say something about the gyro's timing
+EPOCH_NS = 1_700_000_000 * 1_000_000_000  # a log whose times start near 0 is moved here
+
+
+class CsvImportError(ValueError):
+    """A log that does not fit its column map (missing columns, no rows, no frames)."""
+
+
+@dataclass(frozen=True)
+class SteeringMap:
+    """Command -> front wheel angle [rad]. kind "linear": gain_rad * s. kind "dart_tanh":
+    DART's fitted curve (docs/new_car.md)."""
+
+    kind: str = "linear"
+    gain_rad: float = 1.0
+    coefficients: dict[str, float] = field(default_factory=dict)
+
+    def angle(self, s: np.ndarray) -> np.ndarray:
+        if self.kind == "linear":
+            return self.gain_rad * s
+        if self.kind == "dart_tanh":
+            k = self.coefficients
+            a, b, c, d, e = (float(k[n]) for n in "abcde")
+            w = 0.5 * (np.tanh(30.0 * (s + c)) + 1.0)
+            return w * b * np.tanh(a * (s + c)) + (1.0 - w) * d * np.tanh(e * (s + c))
+        raise CsvImportError(f"steering_map.kind {self.kind!r}: use linear or dart_tanh")
+
+
+@dataclass(frozen=True)
+class ColumnMap:
+    camera_time: str
+    x: str
+    y: str
+    yaw: str
+    frame_rate_hz: float
+    car_time: str | None = None
+    gyro_z: str | None = None
+    accel_x: str | None = None
+    accel_y: str | None = None
+    wheel_speed_mps: str | None = None
+    duty: str | None = None
+    steering: str | None = None
+    duty_scale: float = 1.0
+    steering_map: SteeringMap = field(default_factory=SteeringMap)
+    wheel_radius_m: float = 0.03
+    accel_includes_gravity: bool = False
+    frame_id: str = "track"
+
+    @classmethod
+    def load(cls, path: str | Path) -> ColumnMap:
+        doc = yaml.safe_load(Path(path).read_text()) or {}
+        try:
+            cam, car = doc["camera"], doc.get("car", {}) or {}
+            sm = doc.get("steering_map", {}) or {}
+            return cls(
+                camera_time=cam["time"], x=cam["x"], y=cam["y"], yaw=cam["yaw"],
+                frame_rate_hz=float(cam["rate_hz"]), frame_id=cam.get("frame_id", "track"),
+                car_time=car.get("time"), gyro_z=car.get("gyro_z"),
+                accel_x=car.get("accel_x"), accel_y=car.get("accel_y"),
+                wheel_speed_mps=car.get("wheel_speed_mps"), duty=car.get("duty"),
+                steering=car.get("steering"), duty_scale=float(car.get("duty_scale", 1.0)),
+                wheel_radius_m=float(car.get("wheel_radius_m", 0.03)),
+                accel_includes_gravity=bool(car.get("accel_includes_gravity", False)),
+                steering_map=SteeringMap(sm.get("kind", "linear"), float(sm.get("gain_rad", 1.0)),
+                                         {k: float(v) for k, v in sm.items()
+                                          if k not in ("kind", "gain_rad")}),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CsvImportError(f"{path}: column map needs camera.time/x/y/yaw/rate_hz and "
+                               f"numbers where numbers go ({exc})") from None
+
+
+@dataclass
+class ImportReport:
+    frames: int
+    frames_missing: int
+    stamp_jitter_s: float  # RMS of receive time minus the rebuilt stamp
+    car_samples: int
+    car_offset_s: float  # camera time = car time + this
+    arrival_offset_s: float  # the same offset taken from when the samples reached the log
+    gyro_agreement_rms: float  # rad/s: gyro vs the poses' yaw rate at the offset found
+    notes: list[str]
+
+    def lines(self) -> list[str]:
+        out = [f"camera: {self.frames} frames on a {self.frames + self.frames_missing}-slot grid "
+               f"({self.frames_missing} missing); receive-time jitter "
+               f"{1e3 * self.stamp_jitter_s:.2f} ms RMS"]
+        if self.car_samples:
+            out.append(f"car: {self.car_samples} samples; clock offset {self.car_offset_s:.4f} s "
+                       f"(arrival {self.arrival_offset_s:.4f} s), gyro vs pose yaw rate "
+                       f"{self.gyro_agreement_rms:.3f} rad/s RMS")
+        return out + self.notes
+
+
+def read_columns(path: str | Path, wanted: list[str]) -> dict[str, np.ndarray]:
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = [h.strip() for h in next(reader, [])]
+        missing = [w for w in wanted if w not in header]
+        if missing:
+            raise CsvImportError(f"{path}: no column(s) {missing}; it has {header}")
+        idx = [header.index(w) for w in wanted]
+        rows = []
+        for row in reader:
+            try:
+                rows.append([float(row[i]) for i in idx])
+            except (ValueError, IndexError):
+                continue  # a truncated or corrupt row: skipped
+    if not rows:
+        raise CsvImportError(f"{path}: no complete rows")
+    arr = np.array(rows)
+    return {w: arr[:, i] for i, w in enumerate(wanted)}
+
+
+def grid_stamps(t_recv: np.ndarray, period: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frame stamps on the period's grid: (each kept frame's slot, its stamp, which rows were
+    kept). The stamps are a median line through receive time against slot, so jitter and a
+    late frame do not move it."""
+    slot = np.round((t_recv - t_recv[0]) / period).astype(np.int64)
+    # frames in the same slot (a burst after a stall): keep the first
+    keep = np.concatenate([[True], np.diff(slot) > 0])
+    slot, t_recv = slot[keep], t_recv[keep]
+    offset = float(np.median(t_recv - slot * period))
+    return slot, offset + slot * period, keep
+
+
+def _car_samples(cols: dict[str, np.ndarray], cmap: ColumnMap) -> np.ndarray:
+    """Rows where the car clock changes (a new car-side sample), past the stream's start."""
+    tc = cols[cmap.car_time]
+    new = np.concatenate([[tc[0] > 0], (np.diff(tc) != 0) & (tc[1:] > 0)])
+    return np.flatnonzero(new)
+
+
+def _pose_yaw_rate(t: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Central-difference yaw rate of the unwrapped yaw on the camera grid."""
+    return np.gradient(np.unwrap(yaw), t)
+
+
+def estimate_car_offset(t_car: np.ndarray, gyro: np.ndarray, t_cam: np.ndarray,
+                        yaw: np.ndarray, guess: float) -> tuple[float, float]:
+    """The offset o (camera time = car time + o) at which the gyro best matches the poses' yaw
+    rate, searched around `guess`; and the RMS mismatch there (after the gyro's mean bias)."""
+    rate = _pose_yaw_rate(t_cam, yaw)
+    best = (math.inf, guess)
+    for o in np.arange(guess - OFFSET_SEARCH_S, guess + OFFSET_SEARCH_S + 1e-9, OFFSET_STEP_S):
+        ref = np.interp(t_car + o, t_cam, rate, left=np.nan, right=np.nan)
+        ok = np.isfinite(ref) & (np.abs(ref) > MIN_MOVING_YAW_RATE)
+        if ok.sum() < 20:
+            continue
+        d = gyro[ok] - ref[ok]
+        cost = float(np.sqrt(np.mean((d - np.median(d)) ** 2)))
+        if cost < best[0]:
+            best = (cost, float(o))
+    if not math.isfinite(best[0]):
+        return guess, math.nan
+    return best[1], best[0]
+
+
+def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
+               ns: str = "") -> ImportReport:
+    """Write the bag; returns what was found about the clocks."""
+    car_cols = [c for c in (cmap.car_time, cmap.gyro_z, cmap.accel_x, cmap.accel_y,
+                            cmap.wheel_speed_mps, cmap.duty, cmap.steering) if c]
+    cols = read_columns(csv_path, [cmap.camera_time, cmap.x, cmap.y, cmap.yaw, *car_cols])
+    t_recv = cols[cmap.camera_time]
+    finite = np.isfinite(t_recv)
+    if finite.sum() < 2 or np.any(np.diff(t_recv[finite]) < 0):
+        raise CsvImportError(f"{csv_path}: camera times must be finite and not decrease")
+    period = 1.0 / cmap.frame_rate_hz
+    slot, t_cam, keep = grid_stamps(t_recv, period)
+    rows = np.flatnonzero(keep)
+    notes: list[str] = []
+    shift = 0.0
+    if t_cam[0] < 1e6:  # a log with relative times: give the bag a plausible epoch
+        shift = EPOCH_NS * 1e-9
+    x, y, yaw = cols[cmap.x][rows], cols[cmap.y][rows], cols[cmap.yaw][rows]
+    jitter = float(np.sqrt(np.mean((t_recv[rows] - t_cam) ** 2)))
+    report = ImportReport(len(rows), int(slot[-1] + 1 - len(rows)), jitter, 0, math.nan,
+                          math.nan, math.nan, notes)
+    ns = ns.rstrip("/")
+    events: list[tuple[int, int, str, bytes, int]] = []
+    for k in range(len(rows)):
+        stamp = int(round((t_cam[k] + shift) * 1e9))
+        # a frame reaches the log at its receive time; the stamp is the grid's
+        recv = max(stamp, int(round((t_recv[rows[k]] + shift) * 1e9)))
+        pose = (x[k], y[k], 0.0, *xyzw_from_yaw(float(yaw[k])))
+        events.append((recv, 0, f"{ns}/camera/pose",
+                       cdr.encode_pose_stamped(stamp, cmap.frame_id, pose), stamp))
+    topics = {f"{ns}/camera/pose": "geometry_msgs/msg/PoseStamped"}
+    if cmap.car_time:
+        _car_events(cols, cmap, t_recv, t_cam, yaw, shift, ns, events, topics, report)
+    events.sort(key=lambda e: (e[0], e[1]))
+    with BagWriter(out) as bag:
+        for topic, msgtype in topics.items():
+            bag.add_topic(topic, msgtype)
+        for log_ns, _, topic, data, stamp in events:
+            bag.write(topic, data, log_ns, stamp)
+    return report
+
+
+def _car_events(cols, cmap: ColumnMap, t_recv, t_cam, yaw, shift, ns, events, topics,
+                report: ImportReport) -> None:
+    idx = _car_samples(cols, cmap)
+    if len(idx) == 0:
+        report.notes.append("car: the car clock never starts; no IMU, encoder or commands")
+        return
+    t_car = cols[cmap.car_time][idx]
+    arrival = float(np.median(t_recv[idx] - t_car))
+    offset, agreement = arrival, math.nan
+    if cmap.gyro_z:
+        offset, agreement = estimate_car_offset(t_car, cols[cmap.gyro_z][idx], t_cam, yaw,
+                                                arrival)
+        if not math.isfinite(agreement):
+            report.notes.append("car: too little turning to time the gyro; offset from arrival")
+    report.car_samples, report.car_offset_s = len(idx), offset
+    report.arrival_offset_s, report.gyro_agreement_rms = arrival, agreement
+    stamps = np.round((t_car + offset + shift) * 1e9).astype(np.int64)
+    recv = np.maximum(stamps, np.round((t_recv[idx] + shift) * 1e9).astype(np.int64))
+    if cmap.duty and cmap.steering:
+        topics[f"{ns}/command"] = "sensor_msgs/msg/JointState"
+        duty = cols[cmap.duty][idx] * cmap.duty_scale
+        delta = cmap.steering_map.angle(cols[cmap.steering][idx])
+        for s, r, d, a in zip(stamps, recv, duty, delta):
+            events.append((int(r), 1, f"{ns}/command", cdr.encode_joint_state(
+                int(s), "", (THROTTLE, STEERING), (float(d), float(a))), int(s)))
+    if cmap.gyro_z and cmap.accel_x and cmap.accel_y:
+        topics[f"{ns}/imu/data_raw"] = "sensor_msgs/msg/Imu"
+        g = 0.0 if cmap.accel_includes_gravity else GRAVITY_MPS2
+        for s, r, gz, ax, ay in zip(stamps, recv, cols[cmap.gyro_z][idx],
+                                    cols[cmap.accel_x][idx], cols[cmap.accel_y][idx]):
+            events.append((int(r), 2, f"{ns}/imu/data_raw", cdr.encode_imu(
+                int(s), "imu_link", (0.0, 0.0, float(gz)), (float(ax), float(ay), g)), int(s)))
+    if cmap.wheel_speed_mps:
+        topics[f"{ns}/wheel_speeds"] = "sensor_msgs/msg/JointState"
+        for s, r, v in zip(stamps, recv, cols[cmap.wheel_speed_mps][idx]):
+            w = float(v) / cmap.wheel_radius_m
+            events.append((int(r), 3, f"{ns}/wheel_speeds", cdr.encode_joint_state(
+                int(s), "", REAR_WHEEL_JOINTS, (), (w, w)), int(s)))
+

@@ -1,0 +1,58 @@
+"""The command buffer: actuation delay, timeout and the actuators' first-order lag."""
+
+import math
+
+import pytest
+
+from orca_estimator.commands import CommandBuffer
+from orca_estimator.core.params import InputLimits
+
+TAU_D, TAU_S = 0.084, 0.03
+
+
+def _lagged(delay: float = 0.0) -> CommandBuffer:
+    limits = InputLimits(duty_time_constant_s=TAU_D, steering_time_constant_s=TAU_S)
+    return CommandBuffer(limits, delay, timeout_s=1.0)
+
+
+def test_a_step_command_reaches_the_model_through_the_lag():
+    buf = _lagged()
+    buf.add(0.0, 0.0, 0.0)
+    buf.add(1.0, 0.5, 0.2)
+    for dt in (0.005, 0.05, 0.3):
+        (d, s), stale = buf.at(1.0 + dt)
+        assert not stale
+        assert d == pytest.approx(0.5 * (1 - math.exp(-dt / TAU_D)), rel=1e-9)
+        assert s == pytest.approx(0.2 * (1 - math.exp(-dt / TAU_S)), rel=1e-9)
+
+
+def test_the_lagged_input_is_the_same_whatever_the_query_order():
+    buf = _lagged(delay=0.06)
+    for k in range(60):  # 10 Hz commands, as a car-side stream gives them
+        buf.add(0.1 * k, 0.3 + 0.2 * math.sin(k), 0.1 * math.cos(k))
+    forward = [buf.segments(2.0 + 0.01 * i, 2.01 + 0.01 * i) for i in range(200)]
+    backward = [buf.segments(2.0 + 0.01 * i, 2.01 + 0.01 * i) for i in reversed(range(200))]
+    assert forward == backward[::-1]
+    # the piece means integrate the output: their mean over 0.2 s equals the lag's average
+    pieces = [p for seg in forward for p in seg]
+    y0, y1 = buf.at(2.0)[0][0], buf.at(4.0)[0][0]
+    mean_input = sum(u[0] * dt for u, dt in pieces) / 2.0
+    target = sum(u[0] * dt for u, dt in buf._command_segments(2.0, 4.0)) / 2.0
+    # y' = (u - y)/tau integrated: mean(y) = mean(u) - tau (y1 - y0) / T
+    assert mean_input == pytest.approx(target - TAU_D * (y1 - y0) / 2.0, abs=1e-9)
+
+
+def test_without_a_lag_the_input_is_the_command():
+    buf = CommandBuffer(InputLimits(), 0.0, 1.0)
+    buf.add(0.0, 0.4, 0.1)
+    buf.add(0.05, 0.6, -0.1)
+    assert buf.segments(0.0, 0.1) == [((0.4, 0.1), 0.05), ((0.6, -0.1), 0.05)]
+    assert buf.at(0.2) == ((0.6, -0.1), False)
+
+
+def test_a_stale_command_decays_to_neutral():
+    buf = _lagged()
+    buf.add(0.0, 0.8, 0.3)  # the first command: no history, the lag starts at its value
+    (d, _), stale = buf.at(1.0 + 0.5)  # stale since t = 1.0: the lag runs down from 0.8
+    assert stale
+    assert d == pytest.approx(0.8 * math.exp(-0.5 / TAU_D), rel=1e-9)

@@ -1,0 +1,91 @@
+"""orca_import_csv: a motion-capture log (DART's layout) -> a bag that replay takes, with the
+camera stamps rebuilt on the frame grid and the car clock's offset found from the gyro."""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from orca_estimator.cli.import_csv import main as import_main
+from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.offline.csv_import import ColumnMap, CsvImportError, import_csv
+from orca_estimator.offline.replay import replay
+
+EPOCH = 1726473600.0
+CAR_CLOCK = 0.5  # the car's clock reads this at the log's start
+LATENCY = 0.05  # a car sample reaches the log this long after it was measured
+COLUMNS = ["elapsed time sensors", "acc x (IMU)", "acc y (IMU)", "W (IMU)", "vel encoder",
+           "throttle", "steering", "vicon time", "vicon x", "vicon y", "vicon yaw"]
+
+
+def _write_log(path, rng, seconds=20.0, corrupt_row=True):
+    """A car on a wavy circle, logged as DART logs: 100 Hz Vicon rows with jittered receive
+    times; car-side columns at 10 Hz, held, on their own clock."""
+    t = np.arange(int(seconds * 100)) * 0.01
+    r = 1.0 + 0.8 * np.sin(0.9 * t)  # yaw rate
+    yaw = np.cumsum(r) * 0.01
+    v = 1.2
+    x, y = np.cumsum(v * np.cos(yaw)) * 0.01, np.cumsum(v * np.sin(yaw)) * 0.01
+    recv = EPOCH + t + rng.normal(0.0, 3e-4, len(t))
+    rows = []
+    for k, tk in enumerate(t):
+        j = math.floor((tk - LATENCY) / 0.1 + 1e-9)  # newest car sample that has arrived
+        tj = j * 0.1
+        car = [tj + CAR_CLOCK, 0.1, v * np.interp(tj, t, r),
+               np.interp(tj, t, r), v, 0.3, 0.1] if j >= 0 else [0.0] * 7
+        rows.append([*car, recv[k], x[k], y[k], math.remainder(yaw[k], 2 * math.pi)])
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS)
+        w.writerows(rows[:500])
+        if corrupt_row:
+            f.write("0.1,0.2,not-a-number\n")
+        w.writerows(rows[500:])
+    return t, recv
+
+
+@pytest.fixture
+def cmap(tmp_path):
+    doc = yaml.safe_load(open(default_params_path().parent / "csv_dart.yaml"))
+    return ColumnMap.load(default_params_path().parent / "csv_dart.yaml"), doc
+
+
+def test_import_rebuilds_the_clocks_and_replays(tmp_path, rng, cmap):
+    t, _recv = _write_log(tmp_path / "log.csv", rng)
+    bag = tmp_path / "log.mcap"
+    rep = import_csv(tmp_path / "log.csv", cmap[0], bag)
+    assert rep.frames == len(t) and rep.frames_missing == 0
+    assert rep.stamp_jitter_s == pytest.approx(3e-4, rel=0.3)
+    # camera time = car time + offset, at the moment of measurement
+    assert rep.car_offset_s == pytest.approx(EPOCH - CAR_CLOCK, abs=0.005)
+    assert rep.arrival_offset_s - rep.car_offset_s == pytest.approx(LATENCY, abs=0.011)
+    # an independent reader sees the rig's topics and types, stamps on the 10 ms grid
+    topics, stamps = {}, []
+    with open(bag, "rb") as f:
+        for schema, channel, _msg, ros in make_reader(
+                f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            topics[channel.topic] = schema.name
+            if channel.topic == "/camera/pose":
+                stamps.append(ros.header.stamp.sec + ros.header.stamp.nanosec * 1e-9)
+    assert topics == {"/camera/pose": "geometry_msgs/msg/PoseStamped",
+                      "/command": "sensor_msgs/msg/JointState",
+                      "/imu/data_raw": "sensor_msgs/msg/Imu",
+                      "/wheel_speeds": "sensor_msgs/msg/JointState"}
+    d = np.diff(stamps)
+    assert np.all(np.abs(d - 0.01) < 1e-6) and len(stamps) == len(t)
+    s = replay(bag, load_params(default_params_path()))
+    assert s.counters["ekf"].accepted > 0.95 * s.frames
+
+
+def test_a_log_that_does_not_fit_the_map_is_a_clear_error(tmp_path, rng, cmap, capsys):
+    path = tmp_path / "log.csv"
+    path.write_text("vicon time,vicon x\n1.0,2.0\n")
+    with pytest.raises(CsvImportError, match="no column"):
+        import_csv(path, cmap[0], tmp_path / "x.mcap")
+    cols = default_params_path().parent / "csv_dart.yaml"
+    assert import_main([str(path), str(tmp_path / "x.mcap"), "--columns", str(cols)]) == 2
+    assert "no column" in capsys.readouterr().err

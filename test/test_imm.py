@@ -1,0 +1,52 @@
+"""The IMM blend of the dynamic and the kinematic EKF: the model's accuracy where it fits, a
+kinematic filter's where it does not, and a bounded estimate throughout."""
+
+import numpy as np
+import pytest
+
+from orca_estimator.eval.evaluation import run_estimator, score
+from orca_estimator.filters.imm import IMMFilter, KinematicMode
+from orca_estimator.filters.kalman import Filter
+from orca_estimator.filters.thesis_ekf import ThesisEKF
+from orca_estimator.sim.scenarios import make_scenario
+
+# the filter's tyres half as stiff and with 40 % less grip than the car's: a car not identified
+MISMATCH = {"tyres.cornering_stiffness_front_n_per_rad": 0.25,
+            "tyres.cornering_stiffness_rear_n_per_rad": 0.32,
+            "tyres.saturation_force_front_n": 0.094, "tyres.saturation_force_rear_n": 0.091}
+
+
+@pytest.fixture(scope="module")
+def limit_run():
+    return make_scenario("limit", 4, duration_s=12.0).run(4)
+
+
+def _scores(params, run):
+    imm = params.replace(**{"filter.imm_enabled": True})
+    return {name: score(run_estimator(cls(p), run), run) for name, cls, p in (
+        ("dynamic", ThesisEKF, params), ("kinematic", KinematicMode, params),
+        ("imm", IMMFilter, imm))}
+
+
+def test_imm_keeps_the_models_accuracy_where_the_model_fits(params, limit_run):
+    s = _scores(params, limit_run)
+    assert isinstance(IMMFilter(params), Filter)
+    assert s["imm"]["rmse_slip_rear_deg"] < 1.3 * s["dynamic"]["rmse_slip_rear_deg"], s
+    assert s["imm"]["rmse_slip_rear_deg"] < 0.7 * s["kinematic"]["rmse_slip_rear_deg"], s
+
+
+def test_imm_is_no_worse_than_kinematic_when_the_model_is_wrong(params, limit_run):
+    s = _scores(params.replace(**MISMATCH), limit_run)
+    for q in ("rmse_vy", "rmse_yaw_rate", "rmse_slip_rear_deg"):
+        assert s["imm"][q] <= 1.05 * s["kinematic"][q], (q, s)
+        assert s["imm"][q] < s["dynamic"][q], (q, s)
+    assert not s["imm"]["diverged"]
+
+
+def test_mode_probabilities_follow_the_fit(params, limit_run):
+    probs = {}
+    for name, p in (("fits", params), ("wrong", params.replace(**MISMATCH))):
+        f = IMMFilter(p.replace(**{"filter.imm_enabled": True}))
+        est = run_estimator(f, limit_run)
+        probs[name] = float(np.mean(est.extras["model_probability"][200:]))
+    assert probs["fits"] > 0.9 and probs["wrong"] < probs["fits"], probs
