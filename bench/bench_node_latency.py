@@ -2,7 +2,11 @@
 at 100 Hz per car, with 1 car and with 8 cars in one node process; and the node's CPU use.
 
     python bench/bench_node_latency.py [--duration 20] [--cars 1 8] [--horizon-steps 10]
-                                       [--imu]
+                                       [--imu] [--busy 0 2]
+
+--busy N runs each case again beside N busy processes (a Python loop each, the load an MPC and
+the camera software put on the lab PC), and reports the share of frames answered, the latency
+and the node's resets (its log's "re-initialised" and "filter reset" lines) under that load.
 
 --imu also publishes each car's IMU at 200 Hz (two samples before each frame) and fuses it;
 --horizon-steps sets the node's horizon (config/dnano.yaml: 10; 0 publishes none).
@@ -44,8 +48,11 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+BUSY_LOOP = "while True: pass"
+
+
 def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon_steps: int = 10,
-            imu: bool = False) -> dict[str, float]:
+            imu: bool = False, busy: int = 0) -> dict[str, float]:
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
@@ -59,7 +66,9 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
     from orca_estimator.sim.scenarios import make_scenario
 
     cars = [f"car{i}" for i in range(n_cars)]
-    log = open(os.path.join(tmp, f"node_{n_cars}.log"), "w")
+    hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(busy)]
+    log_path = os.path.join(tmp, f"node_{n_cars}_{busy}.log")
+    log = open(log_path, "w")
     node_proc = subprocess.Popen(
         [str(Path(sys.executable).parent / "estimator_node"), "--ros-args", "--params-file",
          str(ROOT / "config/dnano.yaml"), "-p", f"cars:=[{', '.join(cars)}]",
@@ -142,10 +151,15 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
     ex.shutdown()
     node.destroy_node()
     log.close()
+    for h in hogs:
+        h.kill()
+        h.wait()
+    text = Path(log_path).read_text()
+    resets = text.count("re-initialised") + text.count("filter reset")
     expected = (n_frames - warmup) * n_cars
-    a = np.array(lat) * 1e3
+    a = np.array(lat) * 1e3 if lat else np.array([np.nan])
     return {"cars": n_cars, "imu": imu, "horizon": horizon_steps, "frames": expected,
-            "received": len(a),
+            "received": len(lat), "busy": busy, "resets": resets,
             "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
             "max_ms": float(a.max()), "cpu_share": (cpu1 - cpu0) / (wall1 - wall0)}
 
@@ -156,6 +170,8 @@ def main() -> None:
     ap.add_argument("--cars", type=int, nargs="*", default=[1, 8])
     ap.add_argument("--horizon-steps", type=int, default=10)
     ap.add_argument("--imu", action="store_true")
+    ap.add_argument("--busy", type=int, nargs="*", default=[0],
+                    help="busy processes beside the node, one run per value")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         env = _env(tmp)
@@ -163,18 +179,19 @@ def main() -> None:
         import rclpy
 
         rclpy.init()
-        rows = [measure(n, args.duration, env, tmp, args.horizon_steps, args.imu)
-                for n in args.cars]
+        rows = [measure(n, args.duration, env, tmp, args.horizon_steps, args.imu, b)
+                for b in args.busy for n in args.cars]
         rclpy.shutdown()
     print(f"estimator_node end-to-end latency, 100 Hz per car, {args.duration:g} s per case, "
           f"{os.cpu_count()} cores")
-    print("| cars | IMU | horizon | frames | received | p50 [ms] | p99 [ms] | max [ms] | "
-          "node CPU [% of a core] |")
-    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| busy | cars | IMU | horizon | frames | answered | p50 [ms] | p99 [ms] | max [ms] | "
+          "resets | node CPU [% of a core] |")
+    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['cars']} | {'200 Hz' if r['imu'] else '-'} | {r['horizon']} | "
-              f"{r['frames']} | {r['received']} | {r['p50_ms']:.2f} | "
-              f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {100 * r['cpu_share']:.1f} |")
+        print(f"| {r['busy']} | {r['cars']} | {'200 Hz' if r['imu'] else '-'} | {r['horizon']} | "
+              f"{r['frames']} | {100 * r['received'] / r['frames']:.1f} % | {r['p50_ms']:.2f} | "
+              f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['resets']} | "
+              f"{100 * r['cpu_share']:.1f} |")
 
 
 if __name__ == "__main__":

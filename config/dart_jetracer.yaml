@@ -98,6 +98,7 @@
       # camera-only EKF exactly. docs/fusion.md has the model; bench/accuracy.py the figures.
       imu_enabled: false
       gyro_noise_rad_s: 0.1        # the gyro against the poses' yaw rate: 0.08 to 0.13 RMS
+      gyro_scale: 1.0
       accel_noise_mps2: 1.0            # white noise 0.3 plus the force model's error
       accel_disturbance_std_mps2: 0.5
       accel_disturbance_tau_s: 0.5
@@ -112,7 +113,7 @@
       accel_bias_walk_mps2_sqrt_s: 1.0e-2
       wheel_enabled: false
       wheel_radius_m: 0.0325    # config/csv_dart.yaml writes the encoder at this radius
-      wheel_slip_stiffness_n: 1.0
+      wheel_slip_stiffness_n: 150.0   # ~10x the weight: a rubber tyre's longitudinal stiffness
       wheel_noise_rad_s: 10.0
       slip_ratio_smoothing: 0.3
       gate_chi2: 0.0

@@ -98,6 +98,7 @@
       # camera-only EKF exactly. docs/fusion.md has the model; bench/accuracy.py the figures.
       imu_enabled: false
       gyro_noise_rad_s: 0.02
+      gyro_scale: 1.0
       accel_noise_mps2: 1.0            # white noise 0.3 plus the force model's error
       accel_disturbance_std_mps2: 0.5
       accel_disturbance_tau_s: 0.5

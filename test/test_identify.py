@@ -111,10 +111,15 @@ def test_fits_the_actuation_delay_and_bounds_come_from_the_prior(tmp_path, param
     sc.config = dataclasses.replace(sc.config, dt_s=0.01)
     run = sc.run(3, plant=FilterModelPlant(truth))
     run.cmd_t = np.asarray(run.cmd_t) - 0.06  # stamped 60 ms before they act
+    run.imu = np.asarray(run.imu) * [1.05, 1.0, 1.0]  # a gyro that reads 5 % high
     bag = write_run(run, tmp_path / "delayed.mcap", truth=False)
     f = fit(bag, params, fit_delay=True, passes=1)
     assert f.delay_s == pytest.approx(0.06, abs=0.021), f.delay_rms
     assert min(f.delay_rms.values()) < f.delay_rms[0.0]
+    cal = {c.key: c for c in f.sensors}
+    assert cal["sensors.gyro_scale"].value == pytest.approx(1.05, abs=0.01)
+    assert cal["sensors.wheel_radius_m"].value == pytest.approx(
+        params.sensors.wheel_radius_m, rel=0.03)
     lo, hi = bounds_from_prior({"Cf": 40.0, "CM0": 25.0, "C0": 0.0}, ["Cf", "C0"])
     assert list(lo) == [4.0, 0.0] and list(hi) == [400.0, 12.5]
 

@@ -85,6 +85,21 @@ def test_jacobians_match_finite_differences_in_every_regime(model, rng):
     assert any(m for *_, m in seen) and any(not m for *_, m in seen), seen
 
 
+def test_a_reused_jacobian_array_gives_the_same_product(model):
+    """The EKF keeps one F array: a second sub-stepped predict must not see the first one's
+    fill-in (entries a single Euler step leaves at identity)."""
+    u = np.array([0.4, 0.1])
+    for substeps in (1, 3):
+        F = np.eye(NX)
+        model.step_jacobian_into(np.array([0.1, 1.3, -0.2, 0.05, 0.4, 1.0]), u, 0.01,
+                                 substeps, F)
+        x = np.array([0.3, 2.0, 0.1, -0.1, 1.2, -2.0])
+        model.step_jacobian_into(x, u, 0.01, substeps, F)
+        fresh = np.eye(NX)
+        model.step_jacobian_into(x, u, 0.01, substeps, fresh)
+        np.testing.assert_array_equal(F, fresh)
+
+
 def test_discrete_jacobian_is_the_product_of_euler_steps(model, rng):
     for substeps in (1, 3):
         x = np.array([0.1, 1.3, -0.2, 0.05, 0.4, 1.0])

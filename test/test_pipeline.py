@@ -191,3 +191,22 @@ def test_a_state_beyond_the_physical_bounds_is_a_divergence_never_published(para
     assert abs(r.estimate.x[1]) < params.filter.max_speed_mps  # the restarted state is published
     res = _feed(car, run, 101, 200)
     assert all(abs(x.estimate.x[1]) < 5.0 for x in res if x.estimate is not None)
+
+
+@pytest.mark.parametrize("imm", [False, True], ids=["ekf", "imm"])
+def test_single_bad_frames_are_gated_and_do_not_trip_divergence(params, run, imm):
+    """A 10 cm position outlier and a 0.5 rad yaw glitch (a motion-capture artefact), each for
+    one frame: gated, counted, and the mean-NIS divergence check never sees them."""
+    car = CarEstimator(params.replace(**{"filter.imm_enabled": imm}),
+                       PipelineConfig(nis_window=100, nis_reset_threshold=50.0))
+    bad = {250: (0.10, 0.0, 0.0), 400: (0.0, 0.0, 0.5)}
+    for k in range(len(run.cam_t)):
+        if k > 0:
+            car.on_command(run.cmd_t[k - 1], *run.cmd_u[k - 1])
+        z = run.cam_z[k] + np.array(bad.get(k, (0.0, 0.0, 0.0)))
+        r = car.on_pose(run.cam_t[k], z)
+        if k in bad:
+            assert r.estimate.status.value == "gated"
+    c = car.counters
+    assert c.gated == 2 and c.divergences == 0 and c.resets == 0
+    assert car.healthy

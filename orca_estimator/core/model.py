@@ -209,6 +209,8 @@ class SingleTrackModel:
         rate (F stays Euler's: the difference is second order in h)."""
         h = dt / substeps
         xs, us = x.tolist(), u.tolist()
+        if substeps > 1:  # the last product filled entries that one step leaves at identity
+            f_out[:] = _IDENTITY
         for k in range(substeps):
             xdot, j = self.evaluate(xs, us, jacobian=True)
             fk = f_out if k == 0 else _IDENTITY.copy()

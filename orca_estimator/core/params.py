@@ -192,6 +192,8 @@ class SensorParams:
         default=False, metadata={"doc": "fuse gyro z and accelerometer x, y (adds 5 states)"}
     )
     gyro_noise_rad_s: float = spec(0.02, 1e-5, 10.0, "gyro z white-noise std per sample [rad/s]")
+    gyro_scale: float = spec(1.0, 0.5, 2.0, "gyro scale factor: it reads this x the yaw rate "
+                             "(orca_identify fits it) [-]")
     accel_noise_mps2: float = spec(1.0, 1e-4, 100.0, "accelerometer std per sample [m/s^2]: "
                                  "its white noise (0.3) plus the force model's linearisation error")
     accel_disturbance_std_mps2: float = spec(

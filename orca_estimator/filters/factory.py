@@ -9,9 +9,8 @@ from orca_estimator.filters.kalman import Filter
 
 
 def make_ekf(params: EstimatorParams) -> Filter:
-    """The IMM blend (filter.imm_enabled, camera only), else the thesis EKF with the on-car
-    sensors that sensors.* switch on."""
-    s = params.sensors
-    if params.filter.imm_enabled and not (s.imu_enabled or s.wheel_enabled):
+    """The thesis EKF with the on-car sensors that sensors.* switch on; blended with a
+    kinematic one (IMM) where filter.imm_enabled."""
+    if params.filter.imm_enabled:
         return IMMFilter(params)
     return FusionEKF(params)

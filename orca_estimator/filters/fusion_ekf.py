@@ -59,6 +59,7 @@ class FusionEKF(ThesisEKF):
         self.sensors = frozenset(k for k, on in ((IMU, s.imu_enabled), (WHEEL, s.wheel_enabled))
                                  if on)
         self.nx = NX + (len(IMU_STATES) if self.imu_enabled else 0)
+        self._gyro_scale = s.gyro_scale  # the gyro reads scale x (psi_dot + bias)
         self._R_imu = np.diag([s.gyro_noise_rad_s**2, s.accel_noise_mps2**2,
                                s.accel_noise_mps2**2])
         self._R_wheel = np.array([[s.wheel_noise_rad_s**2]])
@@ -137,7 +138,7 @@ class FusionEKF(ThesisEKF):
 
     def update_imu(self, gyro_z: float, accel_x: float, accel_y: float, u: np.ndarray) -> Update:
         """One IMU sample: z = [psi_dot + b_gz, a_x + d_ax + b_ax, a_y + d_ay + b_ay]."""
-        z = np.array((gyro_z, accel_x, accel_y), float)
+        z = np.array((gyro_z / self._gyro_scale, accel_x, accel_y), float)
         if not np.all(np.isfinite(z)):
             return NONFINITE
         H, e, R = self.imu_measurement(z, np.asarray(u, float))

@@ -15,8 +15,9 @@ Cycle per camera frame (Bar-Shalom, Li, Kirubarajan 2001, ch. 11.6):
     predict and update each mode with its own model
     mode update mu_j = c_j L_j / sum,  L_j = N(e_j; 0, S_j)
     output      x = sum_j mu_j x_j,  P = sum_j mu_j (P_j + (x_j - x)(.)^T)
-Both modes share the state [Px, vx, Py, vy, psi, psi_dot] and the camera model (marker lever
-arm). Camera only: with the IMU on, the pipeline runs the fusion EKF.
+Both modes are the fusion EKF (the same states, camera model, on-car sensors and gates); the
+kinematic one runs KinematicModel, whose accelerations are white noise. The camera's frames
+update the mode probabilities; IMU and wheel samples update each mode's state.
 """
 
 from __future__ import annotations
@@ -27,9 +28,10 @@ import numpy as np
 
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate, UpdateStatus
-from orca_estimator.core.model import NX, PSI, PSI_DOT, PX, PY, VX, VY
+from orca_estimator.core.model import NX, PSI, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.camera import marker_measurement
+from orca_estimator.filters.fusion_ekf import BAX, BAY, BGZ, DAX, DAY, FusionEKF
 from orca_estimator.filters.kalman import (
     NONFINITE,
     CameraFilter,
@@ -39,38 +41,47 @@ from orca_estimator.filters.kalman import (
     kalman_update,
     positive_definite,
 )
-from orca_estimator.filters.thesis_ekf import ThesisEKF
 
 DYNAMIC, KINEMATIC = 0, 1
 MIN_PROBABILITY = 1e-4  # a mode never dies: it must be able to take over again
 _LOG_NORM = 1.5 * math.log(2.0 * math.pi)  # of a 3-d Gaussian
 
 
-class KinematicMode(ThesisEKF):
-    """Constant car-frame velocity and yaw rate; white-noise accelerations (filter.imm_sigma_*)
-    scaled by dt. The same camera model and gate as the dynamic mode."""
+class KinematicModel(SingleTrackModel):
+    """Constant car-frame velocity and yaw rate: no forces act (the tyre forces reported are
+    still the single-track model's at the state). With the IMU, the accelerometer then measures
+    the acceleration states and the centripetal terms (-vy r, vx r)."""
+
+    def evaluate(self, x, u, jacobian: bool):
+        _, vx, _, vy, psi, r = x
+        c, s = math.cos(psi), math.sin(psi)
+        xdot = (vx * c - vy * s, 0.0, vx * s + vy * c, 0.0, r, 0.0)
+        if not jacobian:
+            return xdot, None
+        return xdot, (c, -s, -vx * s - vy * c, s, c, vx * c - vy * s) + (0.0,) * 15
+
+
+def _kinematic_q(params: EstimatorParams) -> np.ndarray:
+    """Q per Ts step: white-noise accelerations (filter.imm_sigma_*) and the dynamic filter's
+    position and yaw entries."""
+    n, f = params.noise, params.filter
+    ts = f.ts_s
+    return np.array([n.q_px_m2, f.imm_sigma_accel_mps2**2 * ts, n.q_py_m2,
+                     f.imm_sigma_accel_mps2**2 * ts, n.q_yaw_rad2,
+                     f.imm_sigma_yaw_accel_rad_s2**2 * ts])
+
+
+class KinematicMode(FusionEKF):
+    """The fusion EKF (the same states, camera model, sensors and gates) over KinematicModel."""
 
     name = "kinematic_mode"
 
     def __init__(self, params: EstimatorParams) -> None:
         super().__init__(params)
-        n, f = params.noise, params.filter
-        a, ar = f.imm_sigma_accel_mps2**2, f.imm_sigma_yaw_accel_rad_s2**2
-        self._q_rate = np.diag([n.q_px_m2 / self.ts_s, a, n.q_py_m2 / self.ts_s, a,
-                                n.q_yaw_rad2 / self.ts_s, ar])
-
-    def predict(self, u: np.ndarray, dt: float) -> None:
-        if dt <= 0.0:
-            return
-        px, vx, py, vy, psi, r = self.x.tolist()
-        c, s = math.cos(psi), math.sin(psi)
-        self.x = np.array([px + (vx * c - vy * s) * dt, vx, py + (vx * s + vy * c) * dt, vy,
-                           psi + r * dt, r])
-        F = np.eye(NX)
-        F[PX, VX], F[PX, VY], F[PX, PSI] = c * dt, -s * dt, (-vx * s - vy * c) * dt
-        F[PY, VX], F[PY, VY], F[PY, PSI] = s * dt, c * dt, (vx * c - vy * s) * dt
-        F[PSI, PSI_DOT] = dt
-        self.P = F.dot(self.P).dot(F.T) + self._q_rate * dt
+        self.model = KinematicModel(params)
+        q = _kinematic_q(params)
+        self.Q = np.diag(q)
+        self._q6 = q.copy()
 
 
 class IMMFilter(CameraFilter):
@@ -80,9 +91,11 @@ class IMMFilter(CameraFilter):
 
     def __init__(self, params: EstimatorParams) -> None:
         self.params = params
-        self.modes = (ThesisEKF(params), KinematicMode(params))
-        self.model = self.modes[DYNAMIC].model
-        self.substeps = self.modes[DYNAMIC].substeps
+        self.modes = (FusionEKF(params), KinematicMode(params))
+        dyn = self.modes[DYNAMIC]
+        self.model, self.substeps, self.sensors, self.nx = (dyn.model, dyn.substeps,
+                                                            dyn.sensors, dyn.nx)
+        self.imu_enabled = dyn.imu_enabled
         f = params.filter
         p = f.imm_switch_probability
         self.PI = np.array([[1.0 - p, p], [p, 1.0 - p]])  # pi_ij: from mode i to mode j
@@ -90,9 +103,9 @@ class IMMFilter(CameraFilter):
         self.mu = self.mu0.copy()
         self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive)
         self.marker = params.marker
-        self.R = self.modes[DYNAMIC].R
-        self.x = np.zeros(NX)
-        self.P = np.eye(NX)
+        self.R = dyn.R
+        self.x = np.zeros(self.nx)
+        self.P = np.eye(self.nx)
 
     # -- lifecycle -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -113,6 +126,24 @@ class IMMFilter(CameraFilter):
         for m in self.modes:
             m.predict(u, dt)
         self._combine()
+
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
+        """Each mode fuses the sample with its own model; the mode probabilities are the
+        camera's to decide (its innovations are the ones both modes predict alike)."""
+        updates = [m.update_sensor(kind, z, u) for m in self.modes]
+        if any(up.status is UpdateStatus.DIVERGED for up in updates):
+            return Update(UpdateStatus.DIVERGED, math.nan)
+        self._combine()
+        return updates[int(np.argmax(self.mu))]
+
+    def forget(self, kind: str) -> None:
+        for m in self.modes:
+            m.forget(kind)
+
+    def accel_disturbance(self) -> tuple[float, float]:
+        if not self.imu_enabled:
+            return (0.0, 0.0)
+        return (float(self.x[DAX]), float(self.x[DAY]))
 
     def update_pose(self, z: np.ndarray) -> Update:
         zz = np.asarray(z, float)
@@ -157,7 +188,7 @@ class IMMFilter(CameraFilter):
         for j, mj in enumerate(self.modes):
             wts = PI[:, j] * mu / c[j]
             x0 = _mean(xs, wts)
-            P0 = np.zeros((NX, NX))
+            P0 = np.zeros((self.nx, self.nx))
             for w, x, P in zip(wts, xs, Ps):
                 d = _diff(x, x0)
                 P0 += w * (P + np.outer(d, d))
@@ -166,7 +197,7 @@ class IMMFilter(CameraFilter):
     def _combine(self) -> None:
         xs = [m.x for m in self.modes]
         self.x = _mean(xs, self.mu)
-        P = np.zeros((NX, NX))
+        P = np.zeros((self.nx, self.nx))
         for w, m in zip(self.mu, self.modes):
             d = _diff(m.x, self.x)
             P += w * (m.P + np.outer(d, d))
@@ -178,9 +209,14 @@ class IMMFilter(CameraFilter):
         return float(self.mu[DYNAMIC])
 
     def estimate(self, u: np.ndarray, update: Update) -> Estimate:
-        return Estimate(x=self.x.copy(), P=self.P.copy(),
-                        tyres=self.model.tyre_forces(self.x, u), status=update.status,
-                        nis=update.nis, innovation=update.innovation,
+        dyn = self.modes[DYNAMIC].estimate(u, update)  # its slip ratios, with the blended state
+        x6 = self.x[:NX].copy()
+        bias = (float(self.x[BGZ]), float(self.x[BAX]), float(self.x[BAY])) \
+            if self.imu_enabled else None
+        return Estimate(x=x6, P=self.P[:NX, :NX].copy(), tyres=self.model.tyre_forces(x6, u),
+                        status=update.status, nis=update.nis, innovation=update.innovation,
+                        slip_ratio_rear=dyn.slip_ratio_rear,
+                        slip_ratio_rear_wheel=dyn.slip_ratio_rear_wheel, imu_bias=bias,
                         model_probability=self.dynamic_probability)
 
     def get_state(self) -> FilterState:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +28,7 @@ from scipy.optimize import least_squares
 
 from msg_adapters import cdr, serialized
 from orca_estimator.bag import BagReader
+from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import (
     EstimatorParams,
     from_flat,
@@ -36,7 +37,8 @@ from orca_estimator.core.params import (
 from orca_estimator.core.stability import stable_substeps
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import substep_count
-from orca_estimator.offline.replay import check_topics
+from orca_estimator.offline.replay import check_topics, topic_prefix
+from orca_estimator.offline.sensor_calibration import calibrate
 from orca_estimator.pipeline import CarEstimator, PipelineConfig
 
 # name -> params key. Bounds come from the prior (any car): a factor BOUND_FACTOR either way,
@@ -222,6 +224,7 @@ class Fit:
     kept_prior: bool  # the quality gate: the fit predicted held-back data worse than the prior
     seconds: float
     paths: list  # (measured [N,2], predicted [N,2], prior-predicted [N,2]) on held-back windows
+    sensors: list = field(default_factory=list)  # sensor_calibration.Calibration
 
 
 def windows(n: int, length: int, every: int) -> np.ndarray:
@@ -291,10 +294,11 @@ def identifiability(model: BatchModel, run: Run, p: dict[str, float], names: lis
         why["Fx_max"] = "the rear never reaches its longitudinal limit (no full throttle or brake)"
     duty = run.u[:, 0]
     if {"C0", "C1", "CM0"} & set(names):
-        if float(np.mean(duty[moving] <= COAST_DUTY)) < min_share:
+        coast = COAST_DUTY + model.deadzone  # inside the motor's dead zone it drives nothing
+        if float(np.mean(duty[moving] <= coast)) < min_share:
             for name in ("C0", "C1"):
                 if name in names:
-                    why[name] = (f"no braking or coasting (D <= {COAST_DUTY:g} in under "
+                    why[name] = (f"no braking or coasting (D <= {coast:g} in under "
                                  f"{100 * min_share:.0f} % of the moving frames): the driveline "
                                  "resistance cannot be told apart from the motor gain CM0")
     return why
@@ -358,6 +362,11 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
 
     paths = [_paths(model, run, s, length * 4, fitted_p, prior)
              for s in held[:: max(1, len(held) // 4)][:4]]
+    track = SingleTrackModel(params)
+    kappa = np.array([track.rear_drive_force(d, v)[0] for d, v in zip(run.u[:, 0],
+                                                                      run.x_est[:, 1])])
+    kappa /= params.sensors.wheel_slip_stiffness_n
+    sensors = calibrate(bag, topic_prefix(pose_topic), t, run.x_est, kappa)
     rms_held, rms_prior = rms(fitted_p, held), rms(prior, held)
     kept_prior = not rms_held < rms_prior  # the quality gate
     if kept_prior:
@@ -365,7 +374,7 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     return Fit(good, values, dict(zip(free, std)), prior, not_identified,
                rms(fitted_p, train), rms_held, rms_prior, len(starts),
                config.actuation_delay_s, delay_rms, kept_prior, time.perf_counter() - t0,
-               paths)
+               paths, sensors)
 
 
 def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: list[str],
@@ -424,6 +433,9 @@ def write_params(fit_: Fit, base_path: Path, out: Path, params: EstimatorParams)
     for n in fit_.names:
         flat[PARAMETERS[n]] = float(fit_.values[n])
     section_extra = {"actuation_delay_s": float(fit_.delay_s)} if fit_.delay_rms else {}
+    for cal in fit_.sensors:
+        if cal.value is not None:
+            flat[cal.key] = float(cal.value)
     new = from_flat(flat)
     doc = yaml.safe_load(base_path.read_text())
     section = doc["/**"]["ros__parameters"] if "/**" in doc else doc
@@ -465,6 +477,13 @@ def report(fit_: Fit, out_dir: Path) -> Path:
         else:
             lines.append(f"| {n} | {key} | {fit_.prior[n]:.5g} | {fit_.values[n]:.5g} | "
                          f"{fit_.std[n]:.2g} | |")
+    if fit_.sensors:
+        lines += ["", "| sensor | key | identified | std | samples | from |",
+                  "|---|---|---:|---:|---:|---|"]
+        for c in fit_.sensors:
+            val = "not identified" if c.value is None else f"{c.value:.5g}"
+            lines.append(f"| {c.key.split('.')[1]} | {c.key} | {val} | {c.std:.2g} | "
+                         f"{c.samples} | {c.note} |")
     (out_dir / "report.md").write_text("\n".join(lines) + "\n")
     if fit_.paths:
         import matplotlib

@@ -19,7 +19,7 @@ from orca_estimator.sim.simulator import (
 from orca_estimator.track import Track
 
 SCENARIOS = ("nominal", "limit", "drift", "stop_and_go", "dropouts")
-EXTRA = ("identification",)  # not in the accuracy benchmark
+EXTRA = ("identification", "envelope")  # not in the accuracy benchmark
 
 
 @dataclass
@@ -28,8 +28,11 @@ class Scenario:
     config: SimConfig
     driver: TrackDriver
 
+    override: EnvelopeExit | None = None
+
     def run(self, seed: int, plant=None) -> SimRun:
-        return simulate(self.config, self.driver.command, seed=seed, plant=plant)
+        command = self.override.wrap(self.driver) if self.override else self.driver.command
+        return simulate(self.config, command, seed=seed, plant=plant)
 
 
 class PowerOversteer:
@@ -53,6 +56,27 @@ class PowerOversteer:
             self._t0 = t
             return self.duty
         return None
+
+
+class EnvelopeExit:
+    """Commands that take the car out of the model's envelope, then hand back to the driver: a
+    flick (steer in, then full throttle at opposite lock: the rear breaks away and the car
+    spins, up to ~27 rad/s and 90 deg of slip), then neutral: it slides sideways and rolls
+    backwards (vx down to about -1 m/s) until it stops; then the track driver again. Phases
+    as (start [s], end [s], (D, delta))."""
+
+    def __init__(self, t0: float = 3.0) -> None:
+        self.phases = ((t0, t0 + 0.3, (0.6, 0.35)), (t0 + 0.3, t0 + 1.3, (1.0, -0.35)),
+                       (t0 + 1.3, t0 + 2.5, (0.0, 0.0)))
+        self.end_s = t0 + 2.5
+
+    def wrap(self, driver: TrackDriver) -> Callable:
+        def command(t: float, x, slip_rear: float | None = None) -> tuple[float, float]:
+            for a, b, u in self.phases:
+                if a <= t < b:
+                    return u
+            return driver.command(t, x, slip_rear)
+        return command
 
 
 def stop_and_go(period_s: float = 4.0, stop_s: float = 1.5) -> Callable[[float, float], float]:
@@ -90,6 +114,8 @@ def make_scenario(name: str, seed: int, duration_s: float = 20.0,
         # braking phase every 3 s (D < 0 separates the driveline terms from the motor gain)
         dcfg = DriverConfig(a_lat_mps2=6.5 * jitter, v_max_mps=3.0, traction_share=0.9)
         speed_override = lambda t, v: 0.4 if (t % 3.0) > 2.4 else None  # noqa: E731
+    elif name == "envelope":  # a spin, a sideways slide and reversing, then driving again
+        dcfg = DriverConfig(a_lat_mps2=3.0 * jitter, v_max_mps=2.5)
     elif name == "stop_and_go":
         dcfg = DriverConfig(a_lat_mps2=2.0, v_max_mps=0.8 * jitter, a_accel_mps2=1.0)
         speed_override = stop_and_go()
@@ -114,4 +140,4 @@ def make_scenario(name: str, seed: int, duration_s: float = 20.0,
                     x0=(x0, v0, y0, 0.0, h0, 0.0))
     driver = TrackDriver(track, dcfg, speed_override=speed_override,
                          duty_override=duty_override)
-    return Scenario(name, cfg, driver)
+    return Scenario(name, cfg, driver, EnvelopeExit() if name == "envelope" else None)

@@ -1,0 +1,46 @@
+"""Out of the model's envelope: a spin (up to ~27 rad/s, 90 deg of slip), a sideways slide and
+rolling backwards, on the simulator's Pacejka plant. The estimate stays bounded, nothing
+diverges, and within 0.5 s of the car gripping again it is as good as before the spin."""
+
+import math
+
+import numpy as np
+import pytest
+
+from orca_estimator.eval.evaluation import run_pipeline, state_errors
+from orca_estimator.pipeline import CarEstimator
+from orca_estimator.sim.scenarios import make_scenario
+
+GRIP_SLIP_RAD = math.radians(5.0)  # "gripping": rear slip below this for GRIP_HOLD_S
+GRIP_HOLD_S = 0.3
+
+
+def _grip_time(run, t_from: float) -> float:
+    idx = run.truth_index(run.cam_t)
+    ok = np.abs(run.slip_angle_rear[idx]) < GRIP_SLIP_RAD
+    hold = int(GRIP_HOLD_S / 0.01)
+    return next(float(run.cam_t[k]) for k in np.flatnonzero(run.cam_t >= t_from)
+                if ok[k:k + hold].all())
+
+
+@pytest.mark.parametrize("imm", [False, True], ids=["ekf", "imm"])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_spin_slide_and_reverse_stay_bounded_and_recover(params, seed, imm):
+    sc = make_scenario("envelope", seed, duration_s=9.0)
+    run = sc.run(seed)
+    assert run.x[:, 1].min() < -0.3 and np.abs(run.x[:, 5]).max() > 15.0  # it did leave
+    car = CarEstimator(params.replace(**{"filter.imm_enabled": imm}))
+    log = run_pipeline(car, run, imu=False, wheel=False)
+    assert np.all(np.isfinite(log.x))
+    f = params.filter
+    assert np.abs(log.x[:, [1, 3]]).max() < f.max_speed_mps
+    assert np.abs(log.x[:, 5]).max() < f.max_yaw_rate_rad_s
+    assert car.counters.divergences == 0 and car.counters.resets == 0
+    err = state_errors(log, run)
+    t_grip = _grip_time(run, sc.override.end_s)
+    before = (log.t >= 1.0) & (log.t < sc.override.phases[0][0])
+    after = (log.t >= t_grip + 0.5) & (log.t < t_grip + 2.0)
+    for i, floor in ((1, 0.02), (3, 0.02), (5, 0.2)):  # vx, vy, yaw rate
+        rms_after = float(np.sqrt(np.mean(err[after, i] ** 2)))
+        rms_before = float(np.sqrt(np.mean(err[before, i] ** 2)))
+        assert rms_after < max(1.5 * rms_before, floor), (i, rms_after, rms_before)
