@@ -6,8 +6,9 @@
 Each CSV log is imported (config/csv_dart.yaml), then every run except the tuning run (on
 which the params file's noise was chosen) is scored against the smoothing-derivative reference
 (orca_estimator/eval/real_data.py): RMSE of vx, vy, yaw rate and rear slip for the EKF as the
-params file configures it (camera only), the EKF with the IMU, the Appendix A filter and causal
-differencing, and the 100 ms horizon against constant turn rate. Prints markdown tables.
+params file configures it (camera only), the EKF with the IMU (and the encoder), the Appendix A
+filter and causal differencing, and the 100 ms horizon against constant turn rate. Prints
+markdown tables.
 """
 
 from __future__ import annotations
@@ -58,10 +59,12 @@ def main() -> int:
             rec = rd.load(bag, params.marker)
             ref = rd.reference(rec, params)
             imu = params.replace(**{"sensors.imu_enabled": True})
+            enc = imu.replace(**{"sensors.wheel_enabled": True})
             ekf = rd.run_estimator(rec, params, config, horizon=True)
             rows = {
                 "EKF (params file)": (ekf.states, ekf.resets + ekf.divergences),
                 "EKF + IMU": _run(rd.run_estimator(rec, imu, config)),
+                "EKF + IMU + encoder": _run(rd.run_estimator(rec, enc, config)),
                 "Appendix A": _run(rd.run_estimator(rec, params, config, baseline=True)),
                 "causal differencing": (rd.causal_difference(rec, params), 0),
             }
@@ -73,7 +76,7 @@ def main() -> int:
             h = float(np.sqrt(np.mean(ekf.horizon_err**2)))
             c = float(np.sqrt(np.mean(ekf.ctrv_err**2)))
             horizon.append(f"| {log.stem[6:]} | {1e3 * h:.2f} | {1e3 * c:.2f} | {h / c:.2f} |")
-            print("\n".join(lines[-4:]), flush=True)
+            print("\n".join(lines[-len(rows):]), flush=True)
     out = "\n".join(lines + horizon)
     print(out)
     if args.md:

@@ -14,7 +14,7 @@
     child_frame_id: base_link
     camera_timeout_s: 0.5
     command_timeout_s: 0.3       # the car-side stream logs commands at ~10 Hz
-    actuation_delay_s: 0.1       # steering vs yaw rate correlate best 0.1 s after the stamp
+    actuation_delay_s: 0.1   # fitted by orca_identify --fit-delay (0 to 0.2 s grid)
     time_jump_back_s: 1.0
     nis_reset_threshold: 50.0
     diagnostics_period_s: 1.0
@@ -31,18 +31,19 @@
       lf_m: 0.08049                # l = 0.1735, loads 0.847 kg front, 0.733 kg rear
       lr_m: 0.09301
     tyres:
-      # prior: stiffness ~5 x the axle load per rad, saturation at mu ~0.7 of the load;
-      # orca_identify replaces what the recordings determine (docs/real_data.md)
-      cornering_stiffness_front_n_per_rad: 40.0
-      cornering_stiffness_rear_n_per_rad: 36.0
-      saturation_force_front_n: 5.8
-      saturation_force_rear_n: 5.0
+      # orca_identify --fit-delay on car_1_2024-09-16_10_02_28 (the prior: ~5x the axle load
+      # per rad, saturation at mu ~0.7 of the load: 40, 36, 5.8, 5.0); docs/real_data.md
+      cornering_stiffness_front_n_per_rad: 38.85
+      cornering_stiffness_rear_n_per_rad: 50.25
+      saturation_force_front_n: 6.175
+      saturation_force_rear_n: 5.128
       rear_force_degradation: true
       friction_ellipse_ratio_max: 0.99
     motor:
       # DART's fit: Fx = (25.358 - 4.8153 vx)(tau - 0.16378) for tau above 0.16378, rolling
-      # resistance 1.266 tanh(7.67 vx) + 0.7393 vx; the drive split by the axle loads
-      cm0_n: 25.358
+      # resistance 1.266 tanh(7.67 vx) + 0.7393 vx; the drive split by the axle loads.
+      # CM0 identified (C0, C1: not identified, the runs never coast; DART's kept)
+      cm0_n: 24.28
       c0_n: 1.266
       c1_n_s_per_m: 0.7393
       frx_max_n: 10.8      # mu ~0.7 of the weight
@@ -64,7 +65,8 @@
     noise:
       # Vicon: 0.1 mm and 1 mrad (residuals about a 7-frame smoothing of the poses); Q small:
       # the kinematic mode's white-noise accelerations below carry what the model misses.
-      # Chosen on car_1_2024-09-16_10_02_28 only (bench/real_data.py scores the others).
+      # Chosen on car_1_2024-09-16_10_02_28 only, with the IMM below (bench/real_data.py scores
+      # the other runs).
       q_px_m2: 1.0e-8
       q_vx_m2_s2: 1.0e-4
       q_py_m2: 1.0e-8
@@ -73,13 +75,13 @@
       q_yaw_rate_rad2_s2: 1.0e-2
       r_px_m2: 1.0e-8
       r_py_m2: 1.0e-8
-      r_yaw_rad2: 1.0e-6
+      r_yaw_rad2: 4.0e-6   # 1 mrad white plus the body's 10-25 Hz wobble (docs/real_data.md)
       baseline_sigma_accel_mps2: 3.0
       baseline_sigma_yaw_accel_rad_s2: 30.0
     filter:
       ts_s: 0.01
       substeps: 1
-      trapezoid_kinematics: false   # true: Px, Py, psi by the trapezoid rule (docs/fusion.md)
+      trapezoid_kinematics: true    # Px, Py, psi by the trapezoid rule: yaw rate 2 % better here
       low_speed_vx_min_mps: 0.3
       init_std_vx_mps: 1.0
       init_std_vy_mps: 0.3
@@ -90,7 +92,7 @@
       imm_switch_probability: 0.02
       imm_dynamic_prior: 0.5
       imm_sigma_accel_mps2: 0.5     # chosen on the tuning run (docs/real_data.md)
-      imm_sigma_yaw_accel_rad_s2: 5.0
+      imm_sigma_yaw_accel_rad_s2: 2.0
       max_speed_mps: 15.0      # sanity bounds: beyond them the filter has diverged and restarts
       max_yaw_rate_rad_s: 40.0
     sensors:
@@ -98,7 +100,7 @@
       # camera-only EKF exactly. docs/fusion.md has the model; bench/accuracy.py the figures.
       imu_enabled: false
       gyro_noise_rad_s: 0.1        # the gyro against the poses' yaw rate: 0.08 to 0.13 RMS
-      gyro_scale: 1.0
+      gyro_scale: 1.027   # orca_identify: gyro against the camera's yaw rate
       accel_noise_mps2: 1.0            # white noise 0.3 plus the force model's error
       accel_disturbance_std_mps2: 0.5
       accel_disturbance_tau_s: 0.5
@@ -106,14 +108,14 @@
       imu_trapezoid_kinematics: true   # with the IMU, Euler's yaw lag is the largest error left
       imu_q_vx_m2_s2: 5.0e-6
       imu_q_vy_m2_s2: 1.5e-5
-      imu_q_yaw_rad2: 1.0e-6
+      imu_q_yaw_rad2: 1.0e-7           # the camera yaw (1 mrad) holds the yaw: r follows it
       gyro_bias_init_std_rad_s: 0.1
       accel_bias_init_std_mps2: 0.5
       gyro_bias_walk_rad_s_sqrt_s: 1.0e-3
       accel_bias_walk_mps2_sqrt_s: 1.0e-2
       wheel_enabled: false
-      wheel_radius_m: 0.0325    # config/csv_dart.yaml writes the encoder at this radius
+      wheel_radius_m: 0.0322   # orca_identify (config/csv_dart.yaml writes 0.0325)
       wheel_slip_stiffness_n: 150.0   # ~10x the weight: a rubber tyre's longitudinal stiffness
-      wheel_noise_rad_s: 10.0
+      wheel_noise_rad_s: 2.0        # 0.065 m/s: the encoder against the camera, 0.03 to 0.16 RMS
       slip_ratio_smoothing: 0.3
       gate_chi2: 0.0

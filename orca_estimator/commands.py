@@ -92,6 +92,24 @@ class CommandBuffer:
             return NEUTRAL, True
         return (chosen[1], chosen[2]), False
 
+    def planned(self, t0: float, times: list[float]) -> list[Input]:
+        """The input at each of `times` (after t0) from the commands stamped by t0 alone: with
+        an actuation delay, those already sent act over the next `delay` seconds. Beyond them,
+        or once stale, the newest command by t0 is held (the MPC's horizon convention)."""
+        cmds = [c for c in self._cmds if c[0] <= t0]
+        if not cmds:
+            return [NEUTRAL] * len(times)
+        held = (cmds[-1][1], cmds[-1][2])
+        out = []
+        for t in times:
+            chosen = None
+            for c in reversed(cmds):
+                if c[0] + self.delay <= t:
+                    chosen = c
+                    break
+            out.append(held if chosen is None or chosen is cmds[-1] else (chosen[1], chosen[2]))
+        return out
+
     def segments(self, a: float, b: float) -> list[tuple[Input, float]]:
         """The input over (a, b] as (u, duration) pieces: the commands', or with a lag its
         output, averaged over pieces of at most LAG_PIECE_S."""

@@ -505,15 +505,20 @@ class CarEstimator:
 
     def horizon(self, steps: int) -> Horizon | None:
         """The last output predicted over `steps` steps of Ts with the latest command held
-        (neutral if it is stale). None before the first estimate."""
+        (neutral if it is stale). With an actuation delay, the commands already sent act at
+        their times first. None before the first estimate."""
         est = self.last_estimate
         if est is None or not self.ekf.initialized:
             return None
-        u = self.command_at(self.last_stamp)[0]
+        t0 = self.last_stamp
+        u, stale = self.command_at(t0)
         f = self.params.filter
+        plan = None
+        if self.config.actuation_delay_s > 0.0 and not stale:
+            plan = self.commands.planned(t0, [t0 + (k + 0.5) * f.ts_s for k in range(steps)])
         tau = self.params.sensors.accel_disturbance_tau_s
-        return predict_horizon(self.ekf.model, est.x, self.last_stamp, u, steps, f.ts_s,
-                               self._substeps, self.ekf.accel_disturbance(), tau)
+        return predict_horizon(self.ekf.model, est.x, t0, u, steps, f.ts_s, self._substeps,
+                               self.ekf.accel_disturbance(), tau, plan)
 
     # -- state ---------------------------------------------------------------------------------
     @property

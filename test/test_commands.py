@@ -56,3 +56,13 @@ def test_a_stale_command_decays_to_neutral():
     (d, _), stale = buf.at(1.0 + 0.5)  # stale since t = 1.0: the lag runs down from 0.8
     assert stale
     assert d == pytest.approx(0.8 * math.exp(-0.5 / TAU_D), rel=1e-9)
+
+
+def test_the_plan_uses_the_commands_already_sent_then_holds_the_newest():
+    buf = CommandBuffer(InputLimits(), actuation_delay_s=0.1, timeout_s=1.0)
+    buf.add(0.00, 0.1, 0.0)
+    buf.add(0.05, 0.2, 0.1)
+    buf.add(0.10, 0.3, 0.2)
+    buf.add(0.15, 0.9, 0.3)  # stamped after t0: not known at t0
+    plan = buf.planned(0.10, [0.12, 0.17, 0.22, 0.30])
+    assert plan == [(0.1, 0.0), (0.2, 0.1), (0.3, 0.2), (0.3, 0.2)]

@@ -95,11 +95,15 @@ def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
 
 
 def causal_difference(rec: Recording, params: EstimatorParams) -> np.ndarray:
-    """[K, 4] from backward differences of consecutive CoG poses (the first row repeats)."""
+    """[K, 4] from backward differences of consecutive CoG poses (the first row repeats). The
+    chord's velocity is rotated into the car frame at the chord's mean yaw: at the newest yaw
+    it would carry a bias of vx psi_dot Ts / 2 in vy."""
     d = np.diff(rec.cog, axis=0)
     dt = np.diff(rec.t)[:, None]
     v = np.vstack([d[:1] / dt[:1], d / dt])
-    return car_frame(rec.t, rec.cog, v[:, :2], rec.cog[:, 2], v[:, 2],
+    yaw = rec.cog[:, 2].copy()
+    yaw[1:] = 0.5 * (rec.cog[1:, 2] + rec.cog[:-1, 2])
+    return car_frame(rec.t, rec.cog, v[:, :2], yaw, v[:, 2],
                      params.vehicle.lr_m, params.filter.low_speed_vx_min_mps)
 
 

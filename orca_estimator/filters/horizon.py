@@ -28,12 +28,14 @@ class Horizon:
 def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple[float, float],
                     steps: int, ts: float, substeps: int = 1,
                     accel_disturbance: tuple[float, float] = (0.0, 0.0),
-                    disturbance_tau_s: float = math.inf) -> Horizon:
+                    disturbance_tau_s: float = math.inf,
+                    inputs: list[tuple[float, float]] | None = None) -> Horizon:
     """Euler steps of eq. 4.2 from x0 at t0 with u held. With the IMU fused, the model's
     current acceleration error d decays with its correlation time along the horizon."""
     if steps < 0:
         raise ValueError("steps must be >= 0")
     us = [float(u[0]), float(u[1])]
+    plan = [us] * steps if inputs is None else [[float(a), float(b)] for a, b in inputs]
     x = [float(v) for v in x0[:NX]]
     X = np.empty((steps + 1, NX))
     alpha = np.empty((steps + 1, 2))
@@ -42,9 +44,11 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
     h = ts / substeps
     for k in range(steps + 1):
         X[k] = x
-        alpha[k] = model.forces(x[VX], x[VY], x[PSI_DOT], us[0], us[1])[:2]
+        uk = plan[min(k, steps - 1)] if steps else us
+        alpha[k] = model.forces(x[VX], x[VY], x[PSI_DOT], uk[0], uk[1])[:2]
         if k == steps:
             break
+        us = plan[k]
         for _ in range(substeps):
             xdot, _ = model.evaluate(x, us, False)
             x = [a + h * b for a, b in zip(x, xdot)]

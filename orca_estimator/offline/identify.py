@@ -366,7 +366,7 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     kappa = np.array([track.rear_drive_force(d, v)[0] for d, v in zip(run.u[:, 0],
                                                                       run.x_est[:, 1])])
     kappa /= params.sensors.wheel_slip_stiffness_n
-    sensors = calibrate(bag, topic_prefix(pose_topic), t, run.x_est, kappa)
+    sensors = calibrate(bag, topic_prefix(pose_topic), t, z, kappa)
     rms_held, rms_prior = rms(fitted_p, held), rms(prior, held)
     kept_prior = not rms_held < rms_prior  # the quality gate
     if kept_prior:

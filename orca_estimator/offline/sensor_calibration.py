@@ -1,8 +1,10 @@
-"""The on-car sensors' scale and bias against the camera-based estimate (part of orca_identify).
+"""The on-car sensors' scale against the camera (part of orca_identify).
 
-- Gyro: z = scale (psi_dot + b): a least-squares line through (EKF yaw rate, gyro) over the
-  samples where the car turns; `sensors.gyro_scale`. The bias drifts and the fusion EKF
-  estimates it online, so it is reported, not written.
+The camera's side is a smoothing (non-causal) derivative of the CoG poses, not a filter's
+estimate: a filter's yaw rate lags at the peaks, which would bias a scale fitted against it.
+- Gyro: z = scale psi_dot (+ a bias, which drifts and the fusion EKF estimates online): a
+  least-squares line through (yaw rate, gyro) over the samples where the car turns;
+  `sensors.gyro_scale`.
 - Encoder: omega R = vx (1 + kappa), kappa = Frx / C_kappa the model's slip ratio: the
   effective radius R is the line through (omega, vx (1 + kappa)) over the moving samples;
   `sensors.wheel_radius_m`.
@@ -17,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.signal import savgol_filter
 
 from msg_adapters import cdr, serialized
 from orca_estimator.bag import BagReader
@@ -25,6 +28,18 @@ MIN_SAMPLES = 50
 MIN_YAW_RATE = 0.3  # rad/s: turning samples for the gyro's scale
 MIN_SPEED = 0.5  # m/s: moving samples for the encoder's radius
 MAX_RELATIVE_STD = 0.05
+SMOOTHING_FRAMES = 15  # Savitzky-Golay window of the camera's derivative (cubic)
+
+
+def camera_rates(t: np.ndarray, cog: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vx, yaw rate) at the frames from a smoothing derivative of the CoG poses [x, y, yaw
+    (unwrapped)], the frame period taken as uniform."""
+    if len(t) < SMOOTHING_FRAMES:
+        return np.full(len(t), np.nan), np.full(len(t), np.nan)
+    dt = float(np.median(np.diff(t)))
+    d = savgol_filter(cog, SMOOTHING_FRAMES, 3, deriv=1, delta=dt, axis=0)
+    yaw = savgol_filter(cog[:, 2], SMOOTHING_FRAMES, 3)
+    return np.cos(yaw) * d[:, 0] + np.sin(yaw) * d[:, 1], d[:, 2]
 
 
 @dataclass
@@ -45,10 +60,12 @@ def _line_through_origin(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return k, std
 
 
-def calibrate(bag: str | Path, prefix: str, t: np.ndarray, x_est: np.ndarray,
+def calibrate(bag: str | Path, prefix: str, t: np.ndarray, cog: np.ndarray,
               kappa: np.ndarray, wheel_joints: tuple[str, ...] = ()) -> list[Calibration]:
     """Gyro scale and encoder radius from a bag's imu/data_raw and wheel_speeds, against the
-    EKF states x_est and the model's rear slip ratio kappa at the frame stamps t."""
+    camera's CoG poses cog (unwrapped yaw) and the model's rear slip ratio kappa at the frame
+    stamps t."""
+    vx_cam, r_cam = camera_rates(t, cog)
     reader = BagReader(bag)
     imu_topic, wheel_topic = f"{prefix}imu/data_raw", f"{prefix}wheel_speeds"
     gyro, wheel = [], []
@@ -64,16 +81,16 @@ def calibrate(bag: str | Path, prefix: str, t: np.ndarray, x_est: np.ndarray,
     out = []
     if gyro:
         g = np.array(gyro)
-        r = np.interp(g[:, 0], t, x_est[:, 5], left=np.nan, right=np.nan)
+        r = np.interp(g[:, 0], t, r_cam, left=np.nan, right=np.nan)
         ok = np.isfinite(r) & np.isfinite(g[:, 1]) & (np.abs(r) > MIN_YAW_RATE)
-        out.append(_result("sensors.gyro_scale", r[ok], g[ok, 1], "gyro vs the EKF yaw rate"))
+        out.append(_result("sensors.gyro_scale", r[ok], g[ok, 1], "gyro vs the camera's yaw rate"))
     if wheel:
         w = np.array(wheel)
-        vx = np.interp(w[:, 0], t, x_est[:, 1], left=np.nan, right=np.nan)
+        vx = np.interp(w[:, 0], t, vx_cam, left=np.nan, right=np.nan)
         k = np.interp(w[:, 0], t, kappa, left=np.nan, right=np.nan)
         ok = np.isfinite(vx) & np.isfinite(k) & np.isfinite(w[:, 1]) & (vx > MIN_SPEED)
         out.append(_result("sensors.wheel_radius_m", w[ok, 1], vx[ok] * (1.0 + k[ok]),
-                           "EKF vx (1 + kappa) vs the encoder's wheel speed"))
+                           "the camera's vx (1 + kappa) vs the encoder's wheel speed"))
     return out
 
 

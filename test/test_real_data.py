@@ -1,0 +1,45 @@
+"""The real-data scoring (eval/real_data.py): the smoothing-derivative reference recovers a known
+motion from noisy marker poses, better than causal differencing does."""
+
+import math
+
+import numpy as np
+
+from orca_estimator.core.params import MarkerParams
+from orca_estimator.eval import real_data as rd
+
+
+def _circle(params, rng, noise=(1e-4, 1e-3)):
+    """A car on a circle at 2 m/s, 2 rad/s, sliding at vy = 0.1 m/s, seen through a marker
+    2 cm ahead of the CoG, with white pose noise."""
+    t = 1.7e9 + np.arange(1000) * 0.01
+    s = t - t[0]
+    vx, vy, r = 2.0, 0.1, 2.0
+    yaw = r * s
+    speed = math.hypot(vx, vy)
+    course = yaw + math.atan2(vy, vx)
+    x = speed / r * np.sin(course)
+    y = -speed / r * np.cos(course)
+    marker = MarkerParams(x_m=0.02, y_m=-0.01, yaw_offset_rad=0.0)
+    z = np.c_[x + np.cos(yaw) * 0.02 + np.sin(yaw) * 0.01,
+              y + np.sin(yaw) * 0.02 - np.cos(yaw) * 0.01, yaw]
+    z += rng.standard_normal(z.shape) * [noise[0], noise[0], noise[1]]
+    from orca_estimator.filters.camera import cog_pose
+    cog = np.array([cog_pose(zz, marker) for zz in z])
+    cog[:, 2] = np.unwrap(cog[:, 2])
+    truth = np.c_[np.full(len(t), vx), np.full(len(t), vy), np.full(len(t), r),
+                  np.full(len(t), math.atan2(params.vehicle.lr_m * r - vy, vx))]
+    return rd.Recording(t, z, cog), truth
+
+
+def test_reference_recovers_the_motion_and_beats_differencing(params, rng):
+    rec, truth = _circle(params, rng)
+    ref = rd.reference(rec, params)
+    err_ref = rd.rmse(ref, truth, rec.t)
+    err_diff = rd.rmse(rd.causal_difference(rec, params), truth, rec.t)
+    assert err_ref["vy"] < 0.005 and err_ref["yaw_rate"] < 0.02, err_ref
+    for q in ("vx", "vy", "yaw_rate", "slip_rear"):
+        assert err_ref[q] < 0.3 * err_diff[q], (q, err_ref, err_diff)
+    # differencing rotated at the chord's mean yaw carries no vy bias on a steady circle
+    d = rd.causal_difference(rec, params)
+    assert abs(float(np.mean(d[100:, 1])) - 0.1) < 0.003
