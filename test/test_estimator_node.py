@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -29,6 +31,7 @@ from msg_adapters.diagnostics import values_of  # noqa: E402
 from msg_adapters.outputs import state_from_odometry, tyres_from_msg  # noqa: E402
 from msg_adapters.pose import quaternion_from_yaw  # noqa: E402
 from msg_adapters.time import from_sec, to_sec  # noqa: E402
+from orca_estimator.nodes.runner import make_executor  # noqa: E402
 from orca_estimator.sim.scenarios import make_scenario  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -44,23 +47,28 @@ class Probe:
     """This test's own node: publishes poses and commands for one or more cars, collects
     what the estimator publishes."""
 
-    def __init__(self, cars=("",), node_name="estimator_node") -> None:
+    def __init__(self, cars=("",), node_name="estimator_node", executor=None) -> None:
         self.node = rclpy.create_node("probe")
-        self.ex = SingleThreadedExecutor()
+        self.ex = executor or SingleThreadedExecutor()
         self.ex.add_node(self.node)
         self.pose_pub, self.cmd_pub, self.states, self.tyres = {}, {}, {}, {}
+        self.arrivals: dict[str, list[float]] = {}  # wall-clock arrival of each state
         for car in cars:
             p = f"{car}/" if car else ""
             self.pose_pub[car] = self.node.create_publisher(PoseStamped, f"{p}camera/pose", 50)
             self.cmd_pub[car] = self.node.create_publisher(JointState, f"{p}command", 50)
-            self.states[car], self.tyres[car] = [], []
+            self.states[car], self.tyres[car], self.arrivals[car] = [], [], []
             self.node.create_subscription(Odometry, f"{p}state",
-                                          lambda m, c=car: self.states[c].append(m), 100)
+                                          lambda m, c=car: self._on_state(c, m), 100)
             self.node.create_subscription(JointState, f"{p}tyres",
                                           lambda m, c=car: self.tyres[c].append(m), 100)
         self.diags: list[DiagnosticArray] = []
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diags.append, 10)
         self.node_name = node_name
+
+    def _on_state(self, car: str, msg) -> None:
+        self.states[car].append(msg)
+        self.arrivals[car].append(time.time())
 
     def wait_connected(self, timeout=15.0) -> None:
         ok = spin_until(self.ex, lambda: all(
@@ -377,6 +385,52 @@ def test_a_node_that_was_frozen_sheds_the_backlog_and_answers_the_newest(env, tm
         if proc.proc.poll() is None:
             os.kill(pid, signal.SIGCONT)
             proc.stop()
+
+
+BUSY_LOOP = "while True: pass"
+
+
+def test_beside_two_busy_processes_the_node_answers_in_time(env, tmp_path):
+    """The lab PC's load, as two busy processes on this 2-core machine: frames at 100 Hz in
+    real time, stamped when sent. The node answers at least 95 % of them and never resets, in
+    every attempt; the p99 latency (sent to state received) is at most 20 ms. That latency
+    includes the kernel's scheduling of the probe itself, which starves beside the same busy
+    processes (p99 15 to 17 ms in five runs here), so a second attempt may decide it."""
+    hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(2)]
+    try:
+        p99 = []
+        for attempt in range(2):
+            latency = _busy_attempt(env, tmp_path, f"busy{attempt}")
+            p99.append(float(np.percentile(latency, 99)))
+            if p99[-1] <= 0.020:
+                break
+        assert min(p99) <= 0.020, p99
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+
+
+def _busy_attempt(env, tmp_path, name: str) -> np.ndarray:
+    proc = start_node(env, tmp_path, name, realtime=True)
+    probe = Probe(executor=make_executor())  # the probe starves too: its cheapest executor
+    try:
+        probe.wait_connected()
+        run = make_scenario("nominal", 11, duration_s=7.0).run(11)
+        t0 = probe.feed_realtime("", run, 6.0)
+        spin_for(probe.ex, 0.3)
+        sent = [t0 + t for t, ok in zip(run.cam_t, run.cam_valid)
+                if ok and 1.0 <= t - run.cam_t[0] < 6.0]  # after the first second
+        stamps = np.array([to_sec(m.header.stamp) for m in probe.states[""]])
+        arrival = np.array(probe.arrivals[""])
+        keep = (stamps >= sent[0] - 1e-6) & (stamps <= sent[-1] + 1e-6)
+        assert keep.sum() >= 0.95 * len(sent), (keep.sum(), len(sent))
+        d = probe.diag()
+        assert int(d["resets"]) == int(d["divergences"]) == int(d["camera_timeouts"]) == 0, d
+        return arrival[keep] - stamps[keep]
+    finally:
+        probe.close()
+        proc.stop()
 
 
 def test_bad_parameters_file_stops_with_a_clear_error(env, tmp_path):
