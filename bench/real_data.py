@@ -1,7 +1,7 @@
 """The estimators on real recordings: the DART JetRacer's motion-capture runs.
 
     python bench/real_data.py [--data ../shared/data/dart] [--params config/dart_jetracer.yaml]
-                              [--tuning car_1_2024-09-16_10_02_28] [--md docs/real_data.md]
+                              [--tuning car_1_2024-09-16_10_02_28] [--md out/real_data.md]
 
 Each CSV log is imported (config/csv_dart.yaml), then every run except the tuning run (on
 which the params file's noise was chosen) is scored against the smoothing-derivative reference
