@@ -39,12 +39,12 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from msg_adapters import command as command_adapter
-from msg_adapters import diagnostics, outputs
+from msg_adapters import diagnostics, serialized
 from msg_adapters import horizon as horizon_adapter
 from msg_adapters.joints import REAR_WHEEL_JOINTS
 from msg_adapters.pose import POSE_TYPES, pose_measurement
 from msg_adapters.sensors import imu_measurement, wheel_measurement
-from msg_adapters.time import from_sec, to_sec
+from msg_adapters.time import to_sec
 from orca_estimator.core.params import ParameterError, field_specs, from_flat
 from orca_estimator.nodes.runner import run
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
@@ -127,7 +127,6 @@ class Car:
             self.slip_pub = node.create_publisher(Float64MultiArray,
                                                   f"{prefix}horizon/slip_angles", 10)
         self.reset_srv = node.create_service(Trigger, f"{prefix}reset", self.on_reset)
-        self._odom, self._tyres = Odometry(), outputs.tyres_message()  # refilled per frame
         self._path: Path | None = None
         self.poses_in_period = 0
         self.commands_in_period = 0
@@ -165,9 +164,12 @@ class Car:
             return
         frame = self.node.frame_id
         child = self.node.child_frame_id
-        stamp = msg.header.stamp if result.stamp == t else from_sec(result.stamp)
-        self.state_pub.publish(outputs.odometry(result.estimate, stamp, frame, child, self._odom))
-        self.tyres_pub.publish(outputs.tyres(result.estimate, stamp, child, self._tyres))
+        s = msg.header.stamp
+        stamp_ns = (s.sec * 1_000_000_000 + s.nanosec if result.stamp == t
+                    else int(round(result.stamp * 1e9)))
+        # serialized by the package's CDR codec: no message objects on the hot path
+        self.state_pub.publish(serialized.odometry_cdr(result.estimate, stamp_ns, frame, child))
+        self.tyres_pub.publish(serialized.tyres_cdr(result.estimate, stamp_ns, child))
         if self.horizon_steps:
             h = self.estimator.horizon(self.horizon_steps)
             if h is not None:
