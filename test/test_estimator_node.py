@@ -563,3 +563,24 @@ def test_node_publishes_the_state_predicted_to_now(env, tmp_path):
         probe.close()
         if proc.proc.poll() is None:
             proc.stop()
+
+
+def test_node_with_the_model_blend_reports_the_dynamic_models_share(env, tmp_path):
+    """filter.imm_enabled from the command line: the node estimates as before and reports the
+    IMM's dynamic-mode probability in /diagnostics (high: the simulator's car fits its model)."""
+    proc = start_node(env, tmp_path, "imm", "-p", "filter.imm_enabled:=true",
+                      "-p", "horizon_steps:=0")
+    probe = Probe()
+    try:
+        probe.wait_connected()
+        run = make_scenario("nominal", 6, duration_s=3.0).run(6)
+        probe.feed("", run)
+        assert spin_until(probe.ex, lambda: len(probe.states[""]) >= 280, 5.0)
+        _, x, truth = _matched_errors(probe.states[""][100:], run)
+        assert np.sqrt(np.mean((x[:, 3] - truth[:, 3]) ** 2)) < 0.03
+        d = probe.diag()
+        assert 0.5 < float(d["model_probability"]) <= 1.0, d
+        assert int(d["resets"]) == 0
+        assert proc.stop(signal.SIGINT)[1] == 0
+    finally:
+        probe.close()

@@ -237,6 +237,8 @@ class Car:
         if last is not None and last.imu_bias is not None:
             values.update(gyro_bias_z_rad_s=last.imu_bias[0], accel_bias_x_mps2=last.imu_bias[1],
                           accel_bias_y_mps2=last.imu_bias[2])
+        if last is not None and est.params.filter.imm_enabled:
+            values["model_probability"] = last.model_probability  # the dynamic mode's share
         self.poses_in_period = self.commands_in_period = 0
         return diagnostics.status(f"orca_estimator: {self.label}", self.label, level, message,
                                   c, values)
