@@ -61,7 +61,9 @@ def tyres(data: bytes) -> tuple[float, tuple[float, ...]]:
 
 
 def odometry_cdr(est: Estimate, stamp_ns: int, frame_id: str, child_frame_id: str) -> bytes:
-    """The node's `state` message for an estimate, serialized (as outputs.odometry)."""
+    """The node's `state` message for an estimate, serialized: the pose in the track frame, the
+    twist (vx, vy, yaw rate) in the car frame (child_frame_id) as REP-105 odometry has it, and
+    the filter's covariances."""
     x = est.x.tolist()
     pose_cov, twist_cov = ros_covariances(est.P)
     return cdr.encode_odometry(stamp_ns, frame_id, child_frame_id,
@@ -70,7 +72,7 @@ def odometry_cdr(est: Estimate, stamp_ns: int, frame_id: str, child_frame_id: st
 
 
 def tyres_cdr(est: Estimate, stamp_ns: int, frame_id: str) -> bytes:
-    """The node's `tyres` message for an estimate, serialized (as outputs.tyres)."""
+    """The node's `tyres` message for an estimate, serialized (ESTIMATE_TYRE_NAMES)."""
     t = est.tyres
     return cdr.encode_joint_state(stamp_ns, frame_id, ESTIMATE_TYRE_NAMES,
                                   (t.slip_angle_front, t.slip_angle_rear, t.Ffy, t.Fry, t.Frx,

@@ -95,19 +95,23 @@ class CommandBuffer:
     def planned(self, t0: float, times: list[float]) -> list[Input]:
         """The input at each of `times` (after t0) from the commands stamped by t0 alone: with
         an actuation delay, those already sent act over the next `delay` seconds. Beyond them,
-        or once stale, the newest command by t0 is held (the MPC's horizon convention)."""
-        cmds = [c for c in self._cmds if c[0] <= t0]
-        if not cmds:
+        or once stale, the newest command by t0 is held (the MPC's horizon convention). Reads only
+        the newest commands, back to the one acting at the first of `times`."""
+        known = []  # newest first: stamped by t0, back to the one acting at the earliest time
+        first = min(times, default=t0)
+        for c in reversed(self._cmds):
+            if c[0] <= t0:
+                known.append(c)
+                if c[0] + self.delay <= first:
+                    break
+        if not known:
             return [NEUTRAL] * len(times)
-        held = (cmds[-1][1], cmds[-1][2])
+        newest = known[0]
         out = []
         for t in times:
-            chosen = None
-            for c in reversed(cmds):
-                if c[0] + self.delay <= t:
-                    chosen = c
-                    break
-            out.append(held if chosen is None or chosen is cmds[-1] else (chosen[1], chosen[2]))
+            chosen = next((c for c in known if c[0] + self.delay <= t), None)
+            out.append((newest[1], newest[2]) if chosen is None or chosen is newest
+                       else (chosen[1], chosen[2]))
         return out
 
     def segments(self, a: float, b: float) -> list[tuple[Input, float]]:

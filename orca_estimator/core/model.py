@@ -228,6 +228,20 @@ class SingleTrackModel:
         return np.array(xs)
 
 
+class KinematicModel(SingleTrackModel):
+    """Constant car-frame velocity and yaw rate: no forces act (the tyre forces reported are
+    still the single-track model's at the state). With the IMU, the accelerometer then measures
+    the acceleration states and the centripetal terms (-vy r, vx r)."""
+
+    def evaluate(self, x, u, jacobian: bool):
+        _, vx, _, vy, psi, r = x
+        c, s = math.cos(psi), math.sin(psi)
+        xdot = (vx * c - vy * s, 0.0, vx * s + vy * c, 0.0, r, 0.0)
+        if not jacobian:
+            return xdot, None
+        return xdot, (c, -s, -vx * s - vy * c, s, c, vx * c - vy * s) + (0.0,) * 15
+
+
 def _trapezoid_kinematics(x0: list, x1: list, h: float) -> None:
     """Px, Py, psi of x1 by the trapezoid rule over the step from x0 (velocities, yaw rate of
     x1 as Euler stepped them). Euler's yaw lags by h^2/2 psi_dot'' per step: 10 mrad over a

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from msg_adapters import cdr, serialized
 from orca_estimator.bag import BagReader
@@ -29,10 +28,11 @@ from orca_estimator.core.params import EstimatorParams, MarkerParams
 from orca_estimator.filters.appendix_a import AppendixAFilter
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.factory import make_ekf
+from orca_estimator.offline.pose_smoothing import WINDOW_FRAMES, smooth
 from orca_estimator.offline.replay import in_stamp_order
 from orca_estimator.pipeline import CarEstimator, PipelineConfig
 
-REFERENCE_WINDOW = 15  # frames (0.15 s at 100 Hz)
+REFERENCE_WINDOW = WINDOW_FRAMES
 MOVING_MPS = 0.5  # slip angles are scored where the reference speed is above this
 WARMUP_S = 1.0
 HORIZON_STEPS = 10
@@ -70,8 +70,8 @@ def load(bag: str | Path, marker: MarkerParams, ns: str = "") -> Recording:
     return Recording(np.array(t), z_arr, cog, msgs)
 
 
-def car_frame(t: np.ndarray, cog: np.ndarray, gvel: np.ndarray, yaw: np.ndarray,
-              r: np.ndarray, lr: float, vx_min: float) -> np.ndarray:
+def car_frame(gvel: np.ndarray, yaw: np.ndarray, r: np.ndarray, lr: float,
+              vx_min: float) -> np.ndarray:
     """[vx, vy, yaw rate, rear slip] from global velocities and yaw (the model's slip, eq. 3.3)."""
     c, s = np.cos(yaw), np.sin(yaw)
     vx = c * gvel[:, 0] + s * gvel[:, 1]
@@ -82,16 +82,10 @@ def car_frame(t: np.ndarray, cog: np.ndarray, gvel: np.ndarray, yaw: np.ndarray,
 
 def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
     """[K, 4] vx, vy, yaw rate, rear slip by the smoothing derivative (module docstring)."""
-    dt = float(np.median(np.diff(rec.t)))
-    grid = np.round((rec.t - rec.t[0]) / dt).astype(int)
-    full = np.arange(grid[-1] + 1)
-    pos = np.stack([np.interp(full, grid, rec.cog[:, i]) for i in range(3)], axis=1)
-    w = REFERENCE_WINDOW
-    smooth = savgol_filter(pos, w, 3, axis=0)
-    deriv = savgol_filter(pos, w, 3, deriv=1, delta=dt, axis=0)
-    out = car_frame(rec.t, smooth, deriv[:, :2], smooth[:, 2], deriv[:, 2],
-                    params.vehicle.lr_m, params.filter.low_speed_vx_min_mps)
-    return out[grid]
+    vx, vy, r = smooth(rec.t, rec.cog, REFERENCE_WINDOW).car_frame()
+    lr, vx_min = params.vehicle.lr_m, params.filter.low_speed_vx_min_mps
+    return np.stack([vx, vy, r, np.arctan2(lr * r - vy, np.maximum(np.abs(vx), vx_min))],
+                    axis=1)
 
 
 def causal_difference(rec: Recording, params: EstimatorParams) -> np.ndarray:
@@ -103,7 +97,7 @@ def causal_difference(rec: Recording, params: EstimatorParams) -> np.ndarray:
     v = np.vstack([d[:1] / dt[:1], d / dt])
     yaw = rec.cog[:, 2].copy()
     yaw[1:] = 0.5 * (rec.cog[1:, 2] + rec.cog[:-1, 2])
-    return car_frame(rec.t, rec.cog, v[:, :2], yaw, v[:, 2],
+    return car_frame(v[:, :2], yaw, v[:, 2],
                      params.vehicle.lr_m, params.filter.low_speed_vx_min_mps)
 
 
@@ -163,13 +157,9 @@ def run_estimator(rec: Recording, params: EstimatorParams, config: PipelineConfi
 def _horizon_errors(rec: Recording, starts, params: EstimatorParams):
     """Position error of the EKF's horizon end and of CTRV from the same state, against the
     reference CoG position HORIZON_STEPS frames later."""
-    ts = params.filter.ts_s
-    T = HORIZON_STEPS * ts
-    dt = float(np.median(np.diff(rec.t)))
-    grid = np.round((rec.t - rec.t[0]) / dt).astype(int)
-    full = np.arange(grid[-1] + 1)
-    pos = np.stack([np.interp(full, grid, rec.cog[:, i]) for i in range(2)], axis=1)
-    ref = savgol_filter(pos, REFERENCE_WINDOW, 3, axis=0)
+    T = HORIZON_STEPS * params.filter.ts_s
+    smoothed = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
+    grid, ref = smoothed.grid, smoothed.pose
     he, ce = [], []
     for k, x_end, x0 in starts:
         g = grid[k] + HORIZON_STEPS

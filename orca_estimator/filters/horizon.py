@@ -36,6 +36,7 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
         raise ValueError("steps must be >= 0")
     us = [float(u[0]), float(u[1])]
     plan = [us] * steps if inputs is None else [[float(a), float(b)] for a, b in inputs]
+    plan.append(plan[-1] if plan else us)  # the last state's slip angles: the last input
     x = [float(v) for v in x0[:NX]]
     X = np.empty((steps + 1, NX))
     alpha = np.empty((steps + 1, 2))
@@ -44,11 +45,10 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
     h = ts / substeps
     for k in range(steps + 1):
         X[k] = x
-        uk = plan[min(k, steps - 1)] if steps else us
-        alpha[k] = model.forces(x[VX], x[VY], x[PSI_DOT], uk[0], uk[1])[:2]
+        us = plan[k]
+        alpha[k] = model.forces(x[VX], x[VY], x[PSI_DOT], us[0], us[1])[:2]
         if k == steps:
             break
-        us = plan[k]
         for _ in range(substeps):
             xdot, _ = model.evaluate(x, us, False)
             x = [a + h * b for a, b in zip(x, xdot)]

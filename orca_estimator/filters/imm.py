@@ -28,7 +28,7 @@ import numpy as np
 
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate, UpdateStatus
-from orca_estimator.core.model import NX, PSI, SingleTrackModel
+from orca_estimator.core.model import NX, PSI, KinematicModel
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.camera import marker_measurement
 from orca_estimator.filters.fusion_ekf import BAX, BAY, BGZ, DAX, DAY, FusionEKF
@@ -45,20 +45,6 @@ from orca_estimator.filters.kalman import (
 DYNAMIC, KINEMATIC = 0, 1
 MIN_PROBABILITY = 1e-4  # a mode never dies: it must be able to take over again
 _LOG_NORM = 1.5 * math.log(2.0 * math.pi)  # of a 3-d Gaussian
-
-
-class KinematicModel(SingleTrackModel):
-    """Constant car-frame velocity and yaw rate: no forces act (the tyre forces reported are
-    still the single-track model's at the state). With the IMU, the accelerometer then measures
-    the acceleration states and the centripetal terms (-vy r, vx r)."""
-
-    def evaluate(self, x, u, jacobian: bool):
-        _, vx, _, vy, psi, r = x
-        c, s = math.cos(psi), math.sin(psi)
-        xdot = (vx * c - vy * s, 0.0, vx * s + vy * c, 0.0, r, 0.0)
-        if not jacobian:
-            return xdot, None
-        return xdot, (c, -s, -vx * s - vy * c, s, c, vx * c - vy * s) + (0.0,) * 15
 
 
 def _kinematic_q(params: EstimatorParams) -> np.ndarray:
@@ -183,8 +169,8 @@ class IMMFilter(CameraFilter):
         """Each mode starts the next cycle from its mixed prior (x0_j, P0_j)."""
         mu, PI = self.mu, self.PI
         c = PI.T.dot(mu)
-        xs = [m.x.copy() for m in self.modes]
-        Ps = [m.P.copy() for m in self.modes]
+        xs = [m.x for m in self.modes]  # read only: each mode is given new arrays below
+        Ps = [m.P for m in self.modes]
         for j, mj in enumerate(self.modes):
             wts = PI[:, j] * mu / c[j]
             x0 = _mean(xs, wts)
@@ -248,9 +234,4 @@ def _diff(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def _mean(xs: list[np.ndarray], w: np.ndarray) -> np.ndarray:
     """Weighted mean of states, the yaw averaged as offsets from the first (no wrap jump)."""
     ref = xs[0]
-    out = ref.copy()
-    out[:] = 0.0
-    for wi, x in zip(w, xs):
-        out += wi * _diff(x, ref)
-    out += ref
-    return out
+    return sum(wi * _diff(x, ref) for wi, x in zip(w, xs)) + ref

@@ -9,13 +9,11 @@ and forces are derived from its velocities like the baseline's."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate
-from orca_estimator.core.model import SingleTrackModel
+from orca_estimator.core.model import KinematicModel, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import (
@@ -35,7 +33,9 @@ class KinematicCVEKF(CameraFilter):
     def __init__(self, params: EstimatorParams) -> None:
         n = params.noise
         self.params = params
-        self.model = SingleTrackModel(params)
+        self.model = SingleTrackModel(params)  # the slip angles and forces it reports
+        self._kinematics = KinematicModel(params)
+        self._F = np.eye(6)
         self.R = np.diag([n.r_px_m2, n.r_py_m2, n.r_yaw_rad2])
         a, ay = n.baseline_sigma_accel_mps2**2, n.baseline_sigma_yaw_accel_rad_s2**2
         # State order [Px, vx, Py, vy, psi, psi_dot]; robot_localization's pose entries.
@@ -43,7 +43,6 @@ class KinematicCVEKF(CameraFilter):
         self.x = np.zeros(6)
         self.P = np.eye(6)
         self._initialized = False
-
 
     def reset(self) -> None:
         self._initialized = False
@@ -57,14 +56,8 @@ class KinematicCVEKF(CameraFilter):
     def predict(self, u: np.ndarray, dt: float) -> None:
         if dt <= 0.0:
             return
-        px, vx, py, vy, psi, r = self.x
-        c, s = math.cos(psi), math.sin(psi)
-        self.x = np.array([px + (vx * c - vy * s) * dt, vx, py + (vx * s + vy * c) * dt, vy,
-                           psi + r * dt, r])
-        F = np.eye(6)
-        F[0, 1], F[0, 3], F[0, 4] = c * dt, -s * dt, (-vx * s - vy * c) * dt
-        F[2, 1], F[2, 3], F[2, 4] = s * dt, c * dt, (vx * c - vy * s) * dt
-        F[4, 5] = dt
+        F = self._F  # one Euler step over dt, as robot_localization predicts
+        self.x = self._kinematics.step_jacobian_into(self.x, np.asarray(u, float), dt, 1, F)
         self.P = F @ self.P @ F.T + self.Q * dt
 
     def update_pose(self, z: np.ndarray) -> Update:
@@ -75,9 +68,6 @@ class KinematicCVEKF(CameraFilter):
         self.x, self.P, nis, status = kalman_update(self.x, self.P, eps, self.R, CAM)
         return Update(status, nis, eps)
 
-
-
-
     def get_state(self) -> FilterState:
         return FilterState(self.x.copy(), self.P.copy(), self._initialized)
 
@@ -86,7 +76,6 @@ class KinematicCVEKF(CameraFilter):
 
     def healthy(self) -> bool:
         return positive_definite(self.x, self.P)
-
 
     def estimate(self, u: np.ndarray, update: Update) -> Estimate:
         return Estimate(x=self.x.copy(), P=self.P.copy(), tyres=self.model.tyre_forces(self.x, u),

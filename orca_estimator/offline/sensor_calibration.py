@@ -19,27 +19,25 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from msg_adapters import cdr, serialized
 from orca_estimator.bag import BagReader
+from orca_estimator.offline.pose_smoothing import smooth
 
 MIN_SAMPLES = 50
 MIN_YAW_RATE = 0.3  # rad/s: turning samples for the gyro's scale
 MIN_SPEED = 0.5  # m/s: moving samples for the encoder's radius
 MAX_RELATIVE_STD = 0.05
-SMOOTHING_FRAMES = 15  # Savitzky-Golay window of the camera's derivative (cubic)
 
 
 def camera_rates(t: np.ndarray, cog: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(vx, yaw rate) at the frames from a smoothing derivative of the CoG poses [x, y, yaw
-    (unwrapped)], the frame period taken as uniform."""
-    if len(t) < SMOOTHING_FRAMES:
+    """(vx, yaw rate) at the frames from the smoothing derivative of the CoG poses [x, y, yaw
+    (unwrapped)] (offline.pose_smoothing); NaN for a run too short to smooth."""
+    s = smooth(t, cog)
+    if s is None:
         return np.full(len(t), np.nan), np.full(len(t), np.nan)
-    dt = float(np.median(np.diff(t)))
-    d = savgol_filter(cog, SMOOTHING_FRAMES, 3, deriv=1, delta=dt, axis=0)
-    yaw = savgol_filter(cog[:, 2], SMOOTHING_FRAMES, 3)
-    return np.cos(yaw) * d[:, 0] + np.sin(yaw) * d[:, 1], d[:, 2]
+    vx, _, r = s.car_frame()
+    return vx, r
 
 
 @dataclass
