@@ -11,6 +11,12 @@ and the node's resets (its log's "re-initialised" and "filter reset" lines) unde
 --imu also publishes each car's IMU at 200 Hz (two samples before each frame) and fuses it;
 --horizon-steps sets the node's horizon (config/dnano.yaml: 10; 0 publishes none).
 
+--compare TREE also runs, case by case in the same run, the estimator_node of another source
+tree (a git worktree of another commit): CPU figures on this shared machine mean
+something only as ratios measured together. --floor adds a minimal raw rclpy node (EventsExecutor,
+raw subscriptions, a fixed reply per frame, no estimation) on the same traffic: what rclpy and
+Fast DDS alone cost for these messages.
+
 The node runs as its own process (config/dnano.yaml, reliable subscriptions); this script
 publishes every car's poses and commands from a simulated lap at 100 Hz and times each
 frame from just before publish to the arrival of the state message with that stamp. CPU use
@@ -51,41 +57,95 @@ def _cpu_seconds(pid: int) -> float:
 BUSY_LOOP = "while True: pass"
 
 
+def floor_node(cars: list[str], horizon_steps: int, imu: bool) -> None:
+    """The --floor reference: per frame it publishes a fixed state and tyres (and, with a
+    horizon, a fixed path and slip array) carrying the frame's stamp, from raw subscriptions."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry, Path
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Imu, JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from msg_adapters import cdr
+    from orca_estimator.nodes.runner import run
+
+    odom = cdr.encode_odometry(0, "track", "base_link", (0.0,) * 7, (0.0,) * 36, (0.0,) * 6,
+                               (0.0,) * 36)
+    tyres = cdr.encode_joint_state(0, "base_link", ["a"] * 7, [0.0] * 7)
+    n = horizon_steps + 1
+    path = cdr.encode_path(0, "track", [0] * n, [(0.0,) * 7] * n)
+    slips = cdr.encode_float64_multi_array((), [0.0] * 3 * n)
+
+    def make():
+        node = rclpy.create_node("estimator_node")
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        for car in cars:
+            pubs = [node.create_publisher(Odometry, f"{car}/state", 10),
+                    node.create_publisher(JointState, f"{car}/tyres", 10)]
+            out = [odom, tyres]
+            if horizon_steps:
+                pubs += [node.create_publisher(Path, f"{car}/horizon/path", 10),
+                         node.create_publisher(Float64MultiArray, f"{car}/horizon/slip_angles", 10)]
+                out += [path, slips]
+
+            def on_pose(data, pubs=pubs, out=out):
+                for pub, b in zip(pubs, out):
+                    pub.publish(b[:4] + data[4:12] + b[12:])
+
+            node.create_subscription(PoseStamped, f"{car}/camera/pose", on_pose, qos, raw=True)
+            node.create_subscription(JointState, f"{car}/command", lambda d: None,
+                                     QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE),
+                                     raw=True)
+            if imu:
+                node.create_subscription(Imu, f"{car}/imu/data_raw", lambda d: None, qos, raw=True)
+        return node
+
+    raise SystemExit(run(make, None, None, "floor"))
+
+
 def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon_steps: int = 10,
-            imu: bool = False, busy: int = 0) -> dict[str, float]:
+            imu: bool = False, busy: int = 0, variant: str = "this tree",
+            tree: str | None = None) -> dict[str, float]:
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Imu, JointState
 
-    from msg_adapters.command import joint_state_command
-    from msg_adapters.pose import quaternion_from_yaw
-    from msg_adapters.time import from_sec, to_sec
+    from msg_adapters import cdr
+    from msg_adapters.geometry import xyzw_from_yaw
     from orca_estimator.nodes.runner import make_executor
     from orca_estimator.sim.scenarios import make_scenario
 
     cars = [f"car{i}" for i in range(n_cars)]
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(busy)]
-    log_path = os.path.join(tmp, f"node_{n_cars}_{busy}.log")
+    log_path = os.path.join(tmp, f"node_{n_cars}_{busy}_{len(os.listdir(tmp))}.log")
     log = open(log_path, "w")
-    node_proc = subprocess.Popen(
-        [str(Path(sys.executable).parent / "estimator_node"), "--ros-args", "--params-file",
-         str(ROOT / "config/dnano.yaml"), "-p", f"cars:=[{', '.join(cars)}]",
-         "-p", "qos_reliability:=reliable", "-p", f"horizon_steps:={horizon_steps}",
-         "-p", f"sensors.imu_enabled:={str(imu).lower()}"],
-        env=env, stdout=log, stderr=subprocess.STDOUT,
-    )
+    node_env = dict(env)
+    if variant == "floor":
+        cmd = [sys.executable, __file__, "--as-floor-node", ",".join(cars),
+               str(horizon_steps), str(int(imu))]
+    else:
+        node = ([str(Path(sys.executable).parent / "estimator_node")] if tree is None
+                else [sys.executable, "-m", "orca_estimator.nodes.estimator_node"])
+        if tree is not None:
+            node_env["PYTHONPATH"] = tree
+        cmd = [*node, "--ros-args", "--params-file",
+               str(ROOT / "config/dnano.yaml"), "-p", f"cars:=[{', '.join(cars)}]",
+               "-p", "qos_reliability:=reliable", "-p", f"horizon_steps:={horizon_steps}",
+               "-p", f"sensors.imu_enabled:={str(imu).lower()}"]
+    node_proc = subprocess.Popen(cmd, env=node_env, stdout=log, stderr=subprocess.STDOUT)
     node = rclpy.create_node(f"latency_probe_{n_cars}")
     ex = make_executor()  # the probe's own overhead is kept low the same way
     ex.add_node(node)
     qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-    sent: dict[tuple[str, float], float] = {}
+    sent: dict[tuple[str, int], float] = {}
     lat: list[float] = []
     pose_pubs, cmd_pubs, imu_pubs = {}, {}, {}
 
-    def on_state(msg, car):
-        t0 = sent.pop((car, to_sec(msg.header.stamp)), None)
+    def on_state(data, car):
+        t0 = sent.pop((car, cdr.stamp_ns(data)), None)
         if t0 is not None:
             lat.append(time.perf_counter() - t0)
 
@@ -93,7 +153,8 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
         pose_pubs[car] = node.create_publisher(PoseStamped, f"{car}/camera/pose", qos)
         cmd_pubs[car] = node.create_publisher(JointState, f"{car}/command", qos)
         imu_pubs[car] = node.create_publisher(Imu, f"{car}/imu/data_raw", qos)
-        node.create_subscription(Odometry, f"{car}/state", lambda m, c=car: on_state(m, c), qos)
+        node.create_subscription(Odometry, f"{car}/state", lambda m, c=car: on_state(m, c), qos,
+                                 raw=True)
     end = time.monotonic() + 20.0
     while time.monotonic() < end and not all(
         p.get_subscription_count() > 0 for p in pose_pubs.values()
@@ -110,29 +171,26 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
             lat.clear()
             sent.clear()
             cpu0, wall0 = _cpu_seconds(node_proc.pid), time.monotonic()
-        samples = []
+        samples = []  # serialized here, so the probe loads the machine as little as it can
         while imu and imu_i < len(run.imu_t) and run.imu_t[imu_i] <= run.cam_t[k]:
-            m = Imu()
-            m.header.stamp = from_sec(run.imu_t[imu_i])
-            m.angular_velocity.z = float(run.imu[imu_i, 0])
-            m.linear_acceleration.x = float(run.imu[imu_i, 1])
-            m.linear_acceleration.y = float(run.imu[imu_i, 2])
-            samples.append(m)
+            g, ax, ay = (float(v) for v in run.imu[imu_i, :3])
+            samples.append(cdr.encode_imu(int(round(run.imu_t[imu_i] * 1e9)), "base_link",
+                                          (0.0, 0.0, g), (ax, ay, 9.81)))
             imu_i += 1
+        stamp = int(round(run.cam_t[k] * 1e9))
+        z = run.cam_z[k]
+        pose = cdr.encode_pose_stamped(stamp, "track", (float(z[0]), float(z[1]), 0.0,
+                                                        *xyzw_from_yaw(float(z[2]))))
+        command = (cdr.encode_joint_state(int(round(run.cmd_t[k - 1] * 1e9)), "",
+                                          ["throttle", "steering"],
+                                          [float(v) for v in run.cmd_u[k - 1]]) if k else None)
         for car in cars:
             for m in samples:
                 imu_pubs[car].publish(m)
-            if k:
-                u = run.cmd_u[k - 1]
-                cmd_pubs[car].publish(joint_state_command(from_sec(run.cmd_t[k - 1]), *u))
-            msg = PoseStamped()
-            msg.header.stamp = from_sec(run.cam_t[k])
-            msg.header.frame_id = "track"
-            z = run.cam_z[k]
-            msg.pose.position.x, msg.pose.position.y = float(z[0]), float(z[1])
-            msg.pose.orientation = quaternion_from_yaw(float(z[2]))
-            sent[(car, to_sec(msg.header.stamp))] = time.perf_counter()
-            pose_pubs[car].publish(msg)
+            if command is not None:
+                cmd_pubs[car].publish(command)
+            sent[(car, stamp)] = time.perf_counter()
+            pose_pubs[car].publish(pose)
         t_next += 0.01
         while True:  # serve the replies until the next 10 ms tick
             left = t_next - time.perf_counter()
@@ -158,7 +216,8 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
     resets = text.count("re-initialised") + text.count("filter reset")
     expected = (n_frames - warmup) * n_cars
     a = np.array(lat) * 1e3 if lat else np.array([np.nan])
-    return {"cars": n_cars, "imu": imu, "horizon": horizon_steps, "frames": expected,
+    return {"variant": variant, "cars": n_cars, "imu": imu, "horizon": horizon_steps,
+            "frames": expected,
             "received": len(lat), "busy": busy, "resets": resets,
             "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
             "max_ms": float(a.max()), "cpu_share": (cpu1 - cpu0) / (wall1 - wall0)}
@@ -172,23 +231,37 @@ def main() -> None:
     ap.add_argument("--imu", action="store_true")
     ap.add_argument("--busy", type=int, nargs="*", default=[0],
                     help="busy processes beside the node, one run per value")
+    ap.add_argument("--compare", metavar="TREE", default=None,
+                    help="also run the estimator_node of this source tree, case by case")
+    ap.add_argument("--floor", action="store_true",
+                    help="also run a minimal raw rclpy node on the same traffic")
+    ap.add_argument("--as-floor-node", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.as_floor_node:
+        cars, steps, imu = args.as_floor_node
+        floor_node(cars.split(","), int(steps), imu == "1")
+    variants = [("this tree", None)]
+    if args.compare:
+        variants.append((f"{args.compare}", str(Path(args.compare).resolve())))
+    if args.floor:
+        variants.append(("floor", None))
     with tempfile.TemporaryDirectory() as tmp:
         env = _env(tmp)
         os.environ.update(env)
         import rclpy
 
         rclpy.init()
-        rows = [measure(n, args.duration, env, tmp, args.horizon_steps, args.imu, b)
-                for b in args.busy for n in args.cars]
+        rows = [measure(n, args.duration, env, tmp, args.horizon_steps, args.imu, b, name, tree)
+                for b in args.busy for n in args.cars for name, tree in variants]
         rclpy.shutdown()
     print(f"estimator_node end-to-end latency, 100 Hz per car, {args.duration:g} s per case, "
           f"{os.cpu_count()} cores")
-    print("| busy | cars | IMU | horizon | frames | answered | p50 [ms] | p99 [ms] | max [ms] | "
-          "resets | node CPU [% of a core] |")
-    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| node | busy | cars | IMU | horizon | frames | answered | p50 [ms] | p99 [ms] | "
+          "max [ms] | resets | node CPU [% of a core] |")
+    print("|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['busy']} | {r['cars']} | {'200 Hz' if r['imu'] else '-'} | {r['horizon']} | "
+        print(f"| {r['variant']} | {r['busy']} | {r['cars']} | {'200 Hz' if r['imu'] else '-'} | "
+              f"{r['horizon']} | "
               f"{r['frames']} | {100 * r['received'] / r['frames']:.1f} % | {r['p50_ms']:.2f} | "
               f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['resets']} | "
               f"{100 * r['cpu_share']:.1f} |")

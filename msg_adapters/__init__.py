@@ -6,3 +6,5 @@ knows both; everything else in the core sees floats and numpy arrays."""
 TYRE_NAMES = ("slip_angle_front", "slip_angle_rear", "Ffy", "Fry", "Frx")
 # The estimator's `tyres` adds the rear slip ratio kappa [-] (model; from the wheel speeds).
 ESTIMATE_TYRE_NAMES = TYRE_NAMES + ("slip_ratio_rear", "slip_ratio_rear_wheel")
+# horizon/slip_angles (std_msgs/Float64MultiArray): the label of its second dimension
+SLIP_FIELDS = "t_s,slip_angle_front_rad,slip_angle_rear_rad"

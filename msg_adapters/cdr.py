@@ -41,6 +41,12 @@ def _header(b: bytes) -> tuple[int, int, str, int]:
     return sec, nsec, frame, pos
 
 
+def stamp_bytes(stamp_ns: int) -> bytes:
+    """The encapsulation header and a Header's stamp: the first 12 bytes of any message that
+    starts with std_msgs/Header."""
+    return ENCAPSULATION + _STAMP.pack(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+
+
 def stamp_ns(b: bytes) -> int:
     """The header stamp of any message that starts with std_msgs/Header, in ns."""
     if len(b) < 12:
@@ -126,6 +132,24 @@ def decode_imu(b: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
         raise CdrError(str(exc)) from None
 
 
+def decode_float64_multi_array(b: bytes) -> tuple[float, ...]:
+    """std_msgs/Float64MultiArray -> data (the layout is skipped)."""
+    if len(b) < 8 or b[:2] != b"\x00\x01":
+        raise CdrError("not little-endian CDR")
+    try:
+        (n,) = _U32.unpack_from(b, 4)
+        if n > 1024:
+            raise CdrError("implausible dimension count")
+        pos = 8
+        for _ in range(n):  # MultiArrayDimension: label, size, stride
+            _, pos = _string(b, pos)
+            pos = _align(pos, 4) + 8
+        pos = _align(pos, 4) + 4  # data_offset
+        return _f64_seq(b, pos)[0]
+    except struct.error as exc:
+        raise CdrError(str(exc)) from None
+
+
 class _Buf:
     __slots__ = ("parts", "pos")
 
@@ -204,4 +228,34 @@ def encode_pose_stamped(stamp: int, frame_id: str, pose7) -> bytes:
     buf.header(stamp, frame_id)
     buf.pad(8)
     buf.raw(struct.pack("<7d", *pose7))
+    return buf.bytes()
+
+
+def encode_float64_multi_array(dims, data) -> bytes:
+    """std_msgs/Float64MultiArray; dims: (label, size, stride) per dimension, data_offset 0."""
+    buf = _Buf()
+    buf.raw(_U32.pack(len(dims)))
+    for label, size, stride in dims:
+        buf.string(label)
+        buf.pad(4)
+        buf.raw(struct.pack("<II", size, stride))
+    buf.pad(4)
+    buf.raw(_U32.pack(0))
+    buf.raw(_U32.pack(len(data)))
+    if len(data):
+        buf.pad(8)
+        buf.raw(struct.pack(f"<{len(data)}d", *data))
+    return buf.bytes()
+
+
+def encode_path(stamp: int, frame_id: str, stamps, poses7) -> bytes:
+    """nav_msgs/Path: one PoseStamped (in frame_id) per entry of stamps (ns) and poses7."""
+    buf = _Buf()
+    buf.header(stamp, frame_id)
+    buf.pad(4)
+    buf.raw(_U32.pack(len(stamps)))
+    for t, p in zip(stamps, poses7):
+        buf.header(t, frame_id)
+        buf.pad(8)
+        buf.raw(struct.pack("<7d", *p))
     return buf.bytes()

@@ -31,6 +31,27 @@ def xyzw_from_yaw(yaw: float) -> tuple[float, float, float, float]:
     return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
 
 
+# nav_msgs/Odometry's 85 doubles after its header: pose (7), its covariance (36), twist (6),
+# its covariance (36); the covariances' diagonal z, roll, pitch entries are unknown
+_ODOM_BASE = np.zeros(85)
+_ODOM_BASE[7:43] = _COV_BASE
+_ODOM_BASE[49:85] = _COV_BASE
+_ODOM_POSE_COV, _ODOM_TWIST_COV = _ROS6 + 7, _ROS6 + 49
+
+
+def odometry_values(x: np.ndarray, yaw: float, P: np.ndarray) -> np.ndarray:
+    """The 85 doubles of the `state` Odometry for the state x ([Px, vx, Py, vy, psi, psi_dot]),
+    its wrapped yaw and covariance P: what ros_covariances and the pose and twist give."""
+    v = _ODOM_BASE.copy()
+    v[0], v[1] = x[0], x[2]
+    v[5], v[6] = math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+    flat = P.ravel()
+    v[_ODOM_POSE_COV] = flat[_POSE_P]
+    v[43], v[44], v[48] = x[1], x[3], x[5]
+    v[_ODOM_TWIST_COV] = flat[_TWIST_P]
+    return v
+
+
 def ros_covariances(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The filter's 6x6 P over [Px, vx, Py, vy, psi, psi_dot] as ROS's pose and twist
     covariances (36 values each, row-major x, y, z, rot x, rot y, rot z)."""

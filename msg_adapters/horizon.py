@@ -13,11 +13,10 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from msg_adapters import SLIP_FIELDS
 from msg_adapters.geometry import xyzw_from_yaw
 from msg_adapters.time import fill_stamp, from_sec
 from orca_estimator.filters.horizon import Horizon
-
-SLIP_FIELDS = "t_s,slip_angle_front_rad,slip_angle_rear_rad"
 
 
 def path(h: Horizon, frame_id: str, msg: Path | None = None) -> Path:

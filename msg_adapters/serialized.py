@@ -4,15 +4,18 @@ gives exactly what the live adapters give the node for the same message (tested)
 
 from __future__ import annotations
 
+import functools
 import math
+import struct
 from collections.abc import Sequence
 
 import numpy as np
 
-from msg_adapters import ESTIMATE_TYRE_NAMES, TYRE_NAMES, cdr
-from msg_adapters.geometry import ros_covariances, xyzw_from_yaw, yaw_from_xyzw
+from msg_adapters import ESTIMATE_TYRE_NAMES, SLIP_FIELDS, TYRE_NAMES, cdr
+from msg_adapters.geometry import odometry_values, xyzw_from_yaw, yaw_from_xyzw
 from msg_adapters.joints import command_values, wheel_speed
 from orca_estimator.core.estimate import Estimate
+from orca_estimator.filters.horizon import Horizon
 
 CdrError = cdr.CdrError
 
@@ -23,8 +26,14 @@ COMMAND_TYPES = ("sensor_msgs/msg/JointState",)
 def pose(data: bytes) -> tuple[float, np.ndarray]:
     """(stamp [s], z = [x, y, yaw]) of a PoseStamped or PoseWithCovarianceStamped (the pose
     comes first in both); NaN where unusable, as pose.pose_measurement."""
+    stamp, z = pose_ns(data)
+    return stamp * 1e-9, z
+
+
+def pose_ns(data: bytes) -> tuple[int, np.ndarray]:
+    """pose() with the stamp in integer ns, so a reply can carry the frame's exact stamp."""
     stamp, p = cdr.decode_pose_stamped(data)
-    return stamp * 1e-9, np.array((p[0], p[1], yaw_from_xyzw(p[3], p[4], p[5], p[6])))
+    return stamp, np.array((p[0], p[1], yaw_from_xyzw(p[3], p[4], p[5], p[6])))
 
 
 def command(data: bytes, receive_time_s: float) -> tuple[float, float, float]:
@@ -32,6 +41,15 @@ def command(data: bytes, receive_time_s: float) -> tuple[float, float, float]:
     command_from_joint_state takes its clock."""
     stamp, names, position = cdr.decode_joint_state(data)
     return ((stamp * 1e-9 if stamp else receive_time_s), *command_values(names, position))
+
+
+def command_array(data: bytes, receive_time_s: float) -> tuple[float, float, float]:
+    """(receive time, D, delta) of a Float64MultiArray command [D, delta] (it has no stamp);
+    NaN when it holds fewer than two values, as command.command_from_array."""
+    values = cdr.decode_float64_multi_array(data)
+    if len(values) < 2:
+        return receive_time_s, math.nan, math.nan
+    return receive_time_s, values[0], values[1]
 
 
 def imu(data: bytes) -> tuple[float, float, float, float]:
@@ -63,17 +81,57 @@ def tyres(data: bytes) -> tuple[float, tuple[float, ...]]:
 def odometry_cdr(est: Estimate, stamp_ns: int, frame_id: str, child_frame_id: str) -> bytes:
     """The node's `state` message for an estimate, serialized: the pose in the track frame, the
     twist (vx, vy, yaw rate) in the car frame (child_frame_id) as REP-105 odometry has it, and
-    the filter's covariances."""
-    x = est.x.tolist()
-    pose_cov, twist_cov = ros_covariances(est.P)
-    return cdr.encode_odometry(stamp_ns, frame_id, child_frame_id,
-                               (x[0], x[2], 0.0, *xyzw_from_yaw(est.yaw)), pose_cov,
-                               (x[1], x[3], 0.0, 0.0, 0.0, x[5]), twist_cov)
+    the filter's covariances. Only the stamp and the numbers change from frame to frame, so the
+    bytes between them come from a cache (test_cdr.py checks them against cdr.encode_odometry)."""
+    return (cdr.stamp_bytes(stamp_ns) + _odometry_frames(frame_id, child_frame_id)
+            + odometry_values(est.x, est.yaw, est.P).tobytes())
 
 
 def tyres_cdr(est: Estimate, stamp_ns: int, frame_id: str) -> bytes:
     """The node's `tyres` message for an estimate, serialized (ESTIMATE_TYRE_NAMES)."""
     t = est.tyres
-    return cdr.encode_joint_state(stamp_ns, frame_id, ESTIMATE_TYRE_NAMES,
-                                  (t.slip_angle_front, t.slip_angle_rear, t.Ffy, t.Fry, t.Frx,
-                                   est.slip_ratio_rear, est.slip_ratio_rear_wheel))
+    head, tail = _tyres_layout(frame_id)
+    return (cdr.stamp_bytes(stamp_ns) + head
+            + _TYRES.pack(t.slip_angle_front, t.slip_angle_rear, t.Ffy, t.Fry, t.Frx,
+                          est.slip_ratio_rear, est.slip_ratio_rear_wheel) + tail)
+
+
+_TYRES = struct.Struct(f"<{len(ESTIMATE_TYRE_NAMES)}d")
+
+
+@functools.lru_cache(maxsize=64)
+def _odometry_frames(frame_id: str, child_frame_id: str) -> bytes:
+    """The bytes of an Odometry between its stamp and its 85 doubles."""
+    full = cdr.encode_odometry(0, frame_id, child_frame_id, (0.0,) * 7, (0.0,) * 36, (0.0,) * 6,
+                               (0.0,) * 36)
+    return full[12:len(full) - 85 * 8]
+
+
+@functools.lru_cache(maxsize=64)
+def _tyres_layout(frame_id: str) -> tuple[bytes, bytes]:
+    """The bytes of a tyres JointState before and after its positions."""
+    n = len(ESTIMATE_TYRE_NAMES)
+    full = cdr.encode_joint_state(0, frame_id, ESTIMATE_TYRE_NAMES, (0.0,) * n)
+    return full[12:len(full) - 8 - 8 * n], full[len(full) - 8:]
+
+
+def _ns(t: float) -> int:
+    """Seconds -> ns exactly as msg_adapters.time.from_sec splits them."""
+    sec = int(t // 1)
+    return sec * 1_000_000_000 + int(round((t - sec) * 1e9))
+
+
+def horizon_path_cdr(h: Horizon, frame_id: str) -> bytes:
+    """horizon/path (nav_msgs/Path) serialized, as msg_adapters.horizon.path builds it."""
+    stamps = [_ns(t) for t in h.t.tolist()]
+    poses = [(x[0], x[2], 0.0, *xyzw_from_yaw(x[4])) for x in h.x.tolist()]
+    return cdr.encode_path(stamps[0], frame_id, stamps, poses)
+
+
+def horizon_slip_angles_cdr(h: Horizon) -> bytes:
+    """horizon/slip_angles (std_msgs/Float64MultiArray) serialized, as
+    msg_adapters.horizon.slip_angles builds it."""
+    n = len(h.t)
+    data = [v for row in zip(h.t.tolist(), h.slip_angle_front.tolist(),
+                             h.slip_angle_rear.tolist()) for v in row]
+    return cdr.encode_float64_multi_array((("step", n, 3 * n), (SLIP_FIELDS, 3, 3)), data)

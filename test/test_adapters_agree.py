@@ -85,3 +85,32 @@ def test_wheel_speeds_agree_for_a_four_wheel_joint_state(names):
     assert serialized.wheel(ser(msg), REAR_WHEEL_JOINTS) == live
     if len(names) == 4:
         assert live[1] == 35.0  # the rear joints only, as the node's wheel_joint_names say
+
+
+@pytest.mark.parametrize("data", [[0.3, -0.1], [0.5], []])
+def test_array_commands_agree(data):
+    from std_msgs.msg import Float64MultiArray
+
+    from msg_adapters.command import command_from_array
+
+    msg = Float64MultiArray(data=data)
+    live, ours = command_from_array(msg, 12.5), serialized.command_array(ser(msg), 12.5)
+    assert ours == live or (len(data) < 2 and ours[0] == 12.5 and all(map(math.isnan, ours[1:])))
+
+
+def test_the_serialized_horizon_is_the_horizon_messages():
+    from nav_msgs.msg import Path
+    from std_msgs.msg import Float64MultiArray
+
+    from msg_adapters import horizon
+    from orca_estimator.filters.horizon import Horizon
+
+    rng = np.random.default_rng(3)
+    n = 11
+    h = Horizon(t=1_700_000_000.123 + 0.01 * np.arange(n), x=rng.normal(size=(n, 6)),
+                slip_angle_front=rng.normal(size=n), slip_angle_rear=rng.normal(size=n),
+                u=(0.2, 0.1))
+    deser = rclpy_serialization.deserialize_message
+    assert deser(serialized.horizon_path_cdr(h, "track"), Path) == horizon.path(h, "track")
+    assert (deser(serialized.horizon_slip_angles_cdr(h), Float64MultiArray)
+            == horizon.slip_angles(h))

@@ -104,3 +104,65 @@ def test_imu_and_wheel_velocity_decode(rng, frame):
     assert cdr.decode_joint_state_velocity(serialize_message(w)) == (0, w.name, (101.5, 99.25))
     with pytest.raises(cdr.CdrError):
         cdr.decode_imu(serialize_message(m)[:60])
+
+
+@pytest.mark.parametrize("dims", [[], [("step", 11, 33), ("t_s,slip", 3, 3)], [("odd", 1, 1)]])
+def test_float64_multi_array_round_trip(rng, dims):
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    m = Float64MultiArray()
+    m.layout.dim = [MultiArrayDimension(label=a, size=b, stride=c) for a, b, c in dims]
+    m.data = [float(v) for v in rng.normal(size=7)]
+    assert cdr.decode_float64_multi_array(serialize_message(m)) == tuple(m.data)
+    ours = cdr.encode_float64_multi_array(dims, m.data)
+    assert deserialize_message(ours, Float64MultiArray) == m
+    with pytest.raises(cdr.CdrError):  # truncated inside the data
+        cdr.decode_float64_multi_array(serialize_message(m)[:-4])
+    m.data = []
+    assert cdr.decode_float64_multi_array(serialize_message(m)) == ()
+
+
+@pytest.mark.parametrize("frame", ["", "track", "odd"])
+def test_path_encoding_matches(rng, frame):
+    from nav_msgs.msg import Path
+
+    m = Path()
+    m.header.frame_id = frame
+    m.header.stamp.sec, m.header.stamp.nanosec = 3, 4
+    stamps, poses = [], []
+    for k in range(4):
+        p = PoseStamped()
+        p.header.frame_id = frame
+        p.header.stamp.sec, p.header.stamp.nanosec = 3 + k, 4 + k
+        v = rng.normal(size=7)
+        pos, q = p.pose.position, p.pose.orientation
+        pos.x, pos.y, pos.z, q.x, q.y, q.z, q.w = (float(a) for a in v)
+        stamps.append((3 + k) * 10**9 + 4 + k)
+        poses.append(v)
+        m.poses.append(p)
+    raw = cdr.encode_path(3 * 10**9 + 4, frame, stamps, poses)
+    assert deserialize_message(raw, Path) == m
+    assert len(raw) == len(serialize_message(m))
+
+
+@pytest.mark.parametrize("frames", [("track", "base_link"), ("", "c"), ("odd", "")])
+def test_the_nodes_cached_output_layouts_are_the_encoders_bytes(rng, frames):
+    from msg_adapters import ESTIMATE_TYRE_NAMES, serialized
+    from msg_adapters.geometry import ros_covariances, xyzw_from_yaw
+    from orca_estimator.core.estimate import Estimate, UpdateStatus
+    from orca_estimator.core.model import TyreForces
+
+    a = rng.normal(size=(6, 6))
+    est = Estimate(x=rng.normal(size=6), P=a @ a.T, tyres=TyreForces(*rng.normal(size=6)),
+                   status=UpdateStatus.ACCEPTED, nis=1.0, innovation=np.zeros(3),
+                   slip_ratio_rear=0.1, slip_ratio_rear_wheel=0.2)
+    stamp = 1_700_000_000 * 10**9 + 123_456_789
+    x = est.x.tolist()
+    pose_cov, twist_cov = ros_covariances(est.P)
+    assert serialized.odometry_cdr(est, stamp, *frames) == cdr.encode_odometry(
+        stamp, *frames, (x[0], x[2], 0.0, *xyzw_from_yaw(est.yaw)), pose_cov,
+        (x[1], x[3], 0.0, 0.0, 0.0, x[5]), twist_cov)
+    t = est.tyres
+    assert serialized.tyres_cdr(est, stamp, frames[1]) == cdr.encode_joint_state(
+        stamp, frames[1], ESTIMATE_TYRE_NAMES, (t.slip_angle_front, t.slip_angle_rear, t.Ffy,
+                                                t.Fry, t.Frx, 0.1, 0.2))

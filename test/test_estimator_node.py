@@ -189,7 +189,7 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path, params_fil
                                         "rejected_out_of_order", "shed_frames", "gated",
                                         "commands_clamped",
                                         "camera_timeouts", "time_jumps", "command_timeouts",
-                                        "divergences")}
+                                        "divergences", "malformed_messages")}
         assert d0["level"] == 0 and int(d0["accepted"]) >= 480
 
         t_end, z_end = run.cam_t[-1], run.cam_z[-1]
@@ -197,6 +197,8 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path, params_fil
         probe.send("", t_end + 0.01, [math.nan, 0.0, 0.0], cmd)  # NaN
         zero_q = Quaternion(x=0.0, y=0.0, z=0.0, w=0.0)
         probe.send("", t_end + 0.01, z_end, cmd, quat=zero_q)  # zero quaternion
+        probe.pose_pub[""].publish(b"\x00\x01\x00\x00\x05\x00")  # bytes that are no pose
+        probe.cmd_pub[""].publish(b"\x00\x01\x00\x00" + b"\xff" * 12)  # nor a command
         probe.send("", t_end + 0.01, z_end, cmd)  # accepted
         probe.send("", t_end + 0.01, z_end, cmd)  # duplicate stamp
         probe.send("", t_end - 0.25, z_end, cmd)  # older than the state history (0.1 s)
@@ -215,6 +217,7 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path, params_fil
         grew = {k: int(d[k]) - base[k] for k in base}
         assert grew["rejected_nonfinite"] == 2  # NaN and the zero quaternion
         assert grew["rejected_duplicate"] == 1
+        assert grew["malformed_messages"] == 2
         assert grew["rejected_out_of_order"] == 1
         assert grew["commands_clamped"] == 1
         assert grew["gated"] >= 1
@@ -228,7 +231,8 @@ def test_node_follows_a_run_and_counts_every_bad_input(env, tmp_path, params_fil
             (g1, r1), (g2, r2) = _BAD_INPUT_RUNS[True], _BAD_INPUT_RUNS[False]
             same = ("rejected_nonfinite", "rejected_duplicate", "rejected_out_of_order",
                     "shed_frames",
-                    "commands_clamped", "camera_timeouts", "time_jumps", "divergences")
+                    "commands_clamped", "camera_timeouts", "time_jumps", "divergences",
+                    "malformed_messages")
             assert {k: g1[k] for k in same} == {k: g2[k] for k in same}
             for k in r1:
                 assert abs(r1[k] - r2[k]) <= 0.1 * r1[k] + 1e-4, (k, r1, r2)

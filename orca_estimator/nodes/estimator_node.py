@@ -40,11 +40,8 @@ from std_srvs.srv import Trigger
 
 from msg_adapters import command as command_adapter
 from msg_adapters import diagnostics, serialized
-from msg_adapters import horizon as horizon_adapter
 from msg_adapters.joints import REAR_WHEEL_JOINTS
-from msg_adapters.pose import POSE_TYPES, pose_measurement
-from msg_adapters.sensors import imu_measurement, wheel_measurement
-from msg_adapters.time import to_sec
+from msg_adapters.pose import POSE_TYPES
 from orca_estimator.core.params import ParameterError, field_specs, from_flat
 from orca_estimator.nodes.runner import run
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
@@ -90,7 +87,10 @@ def _descriptor(description: str, rng, read_only: bool, integer: bool = False):
 
 
 class Car:
-    """One car's subscriptions, publishers, service and CarEstimator."""
+    """One car's subscriptions, publishers, service and CarEstimator. Every subscription is raw
+    and every output is published as CDR bytes (msg_adapters.serialized, the codec of replay
+    and the recorder): no Python message object on the per-frame path. Bytes that do not
+    decode are counted (`malformed_messages`) and logged, never fused."""
 
     def __init__(self, node: EstimatorNode, name: str, estimator: CarEstimator) -> None:
         self.node, self.name, self.estimator = node, name, estimator
@@ -101,24 +101,21 @@ class Car:
         self.pose_gate, self.imu_gate, self.wheel_gate = (LagGate(lag, jump) for _ in range(3))
         pose_cls = POSE_TYPES[node.pose_type]
         self.pose_sub = node.create_subscription(pose_cls, f"{prefix}camera/pose", self.on_pose,
-                                                 qos_in)
+                                                 qos_in, raw=True)
         cmd_cls = command_adapter.COMMAND_TYPES[node.command_type]
-        self.to_command = (
-            command_adapter.command_from_joint_state
-            if cmd_cls is JointState
-            else command_adapter.command_from_array
-        )
+        self.to_command = (serialized.command if cmd_cls is JointState
+                           else serialized.command_array)
         self.cmd_sub = node.create_subscription(
             cmd_cls, f"{prefix}command", self.on_command,
-            QoSProfile(depth=5 * depth, reliability=node.input_reliability))
+            QoSProfile(depth=5 * depth, reliability=node.input_reliability), raw=True)
         sensors = estimator.params.sensors
         if sensors.imu_enabled:
-            self.imu_sub = node.create_subscription(Imu, f"{prefix}imu/data_raw", self.on_imu,
-                                                    QoSProfile(depth=2 * depth,
-                                                               reliability=node.input_reliability))
+            self.imu_sub = node.create_subscription(
+                Imu, f"{prefix}imu/data_raw", self.on_imu,
+                QoSProfile(depth=2 * depth, reliability=node.input_reliability), raw=True)
         if sensors.wheel_enabled:
             self.wheel_sub = node.create_subscription(JointState, f"{prefix}wheel_speeds",
-                                                      self.on_wheel, qos_in)
+                                                      self.on_wheel, qos_in, raw=True)
         self.state_pub = node.create_publisher(Odometry, f"{prefix}state", 10)
         self.tyres_pub = node.create_publisher(JointState, f"{prefix}tyres", 10)
         self.horizon_steps = node.horizon_steps
@@ -127,32 +124,54 @@ class Car:
             self.slip_pub = node.create_publisher(Float64MultiArray,
                                                   f"{prefix}horizon/slip_angles", 10)
         self.reset_srv = node.create_service(Trigger, f"{prefix}reset", self.on_reset)
-        self._path: Path | None = None
         self.poses_in_period = 0
         self.commands_in_period = 0
+        self.malformed = 0
         self.last_pose_wall: float | None = None
 
-    def on_command(self, msg) -> None:
+    def _malformed(self, topic: str, exc: Exception) -> None:
+        self.malformed += 1
+        self.node.get_logger().warn(f"{self.label}: malformed {topic} message refused ({exc})",
+                                    throttle_duration_sec=1.0)
+
+    def on_command(self, data: bytes) -> None:
         self.commands_in_period += 1
-        t, duty, steering = self.to_command(msg, self.node.now_sec())
+        try:
+            t, duty, steering = self.to_command(data, self.node.now_sec())
+        except serialized.CdrError as exc:
+            self._malformed("command", exc)
+            return
         if not self.estimator.on_command(t, duty, steering):
             self.node.get_logger().warn(f"{self.label}: command with NaN/Inf refused",
                                         throttle_duration_sec=1.0)
 
-    def on_imu(self, msg: Imu) -> None:
-        sample = imu_measurement(msg)
+    def on_imu(self, data: bytes) -> None:
+        try:
+            sample = serialized.imu(data)
+        except serialized.CdrError as exc:
+            self._malformed("imu/data_raw", exc)
+            return
         if self.imu_gate.fresh(self.node.now_sec(), sample[0]):
             self.estimator.on_imu(*sample)
 
-    def on_wheel(self, msg: JointState) -> None:
-        t, omega = wheel_measurement(msg, self.node.wheel_joint_names)
+    def on_wheel(self, data: bytes) -> None:
+        try:
+            t, omega = serialized.wheel(data, self.node.wheel_joint_names)
+        except serialized.CdrError as exc:
+            self._malformed("wheel_speeds", exc)
+            return
         if self.wheel_gate.fresh(self.node.now_sec(), t):
             self.estimator.on_wheel(t, omega)
 
-    def on_pose(self, msg) -> None:
+    def on_pose(self, data: bytes) -> None:
         self.poses_in_period += 1
         self.last_pose_wall = time.monotonic()
-        t, z = pose_measurement(msg)
+        try:
+            stamp_in, z = serialized.pose_ns(data)
+        except serialized.CdrError as exc:
+            self._malformed("camera/pose", exc)
+            return
+        t = stamp_in * 1e-9
         now = self.node.now_sec()
         if not self.pose_gate.fresh(now, t):
             self.estimator.on_shed_frame(t)
@@ -164,18 +183,14 @@ class Car:
             return
         frame = self.node.frame_id
         child = self.node.child_frame_id
-        s = msg.header.stamp
-        stamp_ns = (s.sec * 1_000_000_000 + s.nanosec if result.stamp == t
-                    else int(round(result.stamp * 1e9)))
-        # serialized by the package's CDR codec: no message objects on the hot path
+        stamp_ns = stamp_in if result.stamp == t else int(round(result.stamp * 1e9))
         self.state_pub.publish(serialized.odometry_cdr(result.estimate, stamp_ns, frame, child))
         self.tyres_pub.publish(serialized.tyres_cdr(result.estimate, stamp_ns, child))
         if self.horizon_steps:
             h = self.estimator.horizon(self.horizon_steps)
             if h is not None:
-                self._path = horizon_adapter.path(h, frame, self._path)
-                self.path_pub.publish(self._path)
-                self.slip_pub.publish(horizon_adapter.slip_angles(h))
+                self.path_pub.publish(serialized.horizon_path_cdr(h, frame))
+                self.slip_pub.publish(serialized.horizon_slip_angles_cdr(h))
         if result.event is Event.INITIALISED:
             self.node.get_logger().info(f"{self.label}: initialised at t = {t:.3f} s")
 
@@ -229,6 +244,7 @@ class Car:
             "shed_frames": self.pose_gate.stats.shed,
             "shed_imu": self.imu_gate.stats.shed,
             "shed_wheel": self.wheel_gate.stats.shed,
+            "malformed_messages": self.malformed,
             "input_lag_s": max(g.stats.worst_excess_s
                                for g in (self.pose_gate, self.imu_gate, self.wheel_gate)),
         }
@@ -304,7 +320,7 @@ class EstimatorNode(Node):
         return dataclasses.replace(PipelineConfig(), **vals)
 
     def now_sec(self) -> float:
-        return to_sec(self.get_clock().now().to_msg())
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def on_reset_all(self, request, response):
         for car in self.cars:
