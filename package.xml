@@ -35,6 +35,7 @@
   <exec_depend>python3-filterpy-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-osqp-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

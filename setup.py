@@ -17,6 +17,7 @@ EXECUTABLES = {
     "firmware_sim": "orca_estimator.sim.firmware_sim:main",
     "sim_car": "orca_estimator.nodes.sim_car:main",
     "controller": "orca_estimator.nodes.controller:main",
+    "mpc_node": "orca_estimator.nodes.mpc_node:main",
     "orca_rig": "orca_estimator.nodes.rig:main",
     "orca_replay": "orca_estimator.cli.replay:main",
     "orca_identify": "orca_estimator.cli.identify:main",

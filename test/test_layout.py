@@ -26,6 +26,8 @@ SHIPPING = {
     "nodes.player": {"bag", "msg_adapters", "nodes"},
     "nodes.bridge_node": {"bridge", "msg_adapters", "nodes"},
     "nodes.runner": set(),
+    "control": {"core", "track", "control"},
+    "nodes.mpc_node": {"core", "control", "track", "msg_adapters", "nodes"},
 }
 DEVELOPMENT = {"sim", "eval"}
 CLI = {"cli"}

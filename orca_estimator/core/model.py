@@ -164,18 +164,17 @@ class SingleTrackModel:
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Continuous-time A = df/dx (6x6) and B = df/du (6x2)."""
-        _, j = self.evaluate(np.asarray(x, float).tolist(), np.asarray(u, float).tolist(), True)
-        a = np.zeros((NX, NX))
-        a[PX, [VX, VY, PSI]] = j[0:3]
-        a[PY, [VX, VY, PSI]] = j[3:6]
-        a[VX, [VX, VY, PSI_DOT]] = j[6:9]
-        a[VY, [VX, VY, PSI_DOT]] = j[9:12]
-        a[PSI, PSI_DOT] = 1.0
-        a[PSI_DOT, [VX, VY, PSI_DOT]] = j[12:15]
-        b = np.zeros((NX, NU))
-        b[[VX, VY, PSI_DOT], 0] = j[15:18]
-        b[[VX, VY, PSI_DOT], 1] = j[18:21]
+        _, a, b = self.linearise(np.asarray(x, float).tolist(), np.asarray(u, float).tolist())
         return a, b
+
+    def linearise(self, x: list, u: list) -> tuple[tuple, np.ndarray, np.ndarray]:
+        """dx/dt, A and B from one evaluation (x, u: lists of floats)."""
+        xdot, j = self.evaluate(x, u, True)
+        a = _A_BASE.copy()
+        a.ravel()[_A_FLAT] = j[:15]
+        b = np.zeros((NX, NU))
+        b.ravel()[_B_FLAT] = j[15:21]
+        return xdot, a, b
 
     def specific_force(self, x: np.ndarray, u: np.ndarray) -> tuple[tuple[float, float], tuple]:
         """What an accelerometer at the CoG reads, in the car frame: a_x = vx' - vy psi_dot =
@@ -264,3 +263,13 @@ _F_FLAT = np.array([
         (PSI_DOT, VX), (PSI_DOT, VY), (PSI_DOT, PSI_DOT),
     )
 ])
+
+# The same entries of A itself (its psi row: d(psi')/d(psi_dot) = 1, in _A_BASE), and of B
+_A_FLAT = np.array([r * NX + c for r, c in (
+    (PX, VX), (PX, VY), (PX, PSI), (PY, VX), (PY, VY), (PY, PSI),
+    (VX, VX), (VX, VY), (VX, PSI_DOT), (VY, VX), (VY, VY), (VY, PSI_DOT),
+    (PSI_DOT, VX), (PSI_DOT, VY), (PSI_DOT, PSI_DOT))])
+_A_BASE = np.zeros((NX, NX))
+_A_BASE[PSI, PSI_DOT] = 1.0
+_B_FLAT = np.array([r * NU + c for c, rows in ((0, (VX, VY, PSI_DOT)), (1, (VX, VY, PSI_DOT)))
+                    for r in rows])

@@ -32,6 +32,7 @@ class LapResult:
     max_offset_m: float  # largest distance of the car's edge beyond the centreline half width
     max_rear_slip_deg: float
     spun: bool
+    solve_ms: tuple[float, float, float] | None = None  # the MPC's p50, p99, max
 
 
 CONTROLLER = {"k_yaw_rate": 0.04, "slip_limit_deg": 8.0, "k_slip": 4.0}
@@ -49,12 +50,14 @@ IMU_BIAS = (0.02, 0.2, -0.2)  # unknown to the filter
 
 def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int = 0,
             track: Track | None = None, laps: int = 2, timeout_s: float = 40.0,
-            name: str = "") -> LapResult:
-    """make_estimator None: the controller sees the true state."""
+            name: str = "", make_driver: Callable[[], object] | None = None) -> LapResult:
+    """make_estimator None: the controller sees the true state. make_driver: another
+    controller with the track driver's interface (command(t, x, slip), progress s), such as
+    control.mpcc.MpccDriver; a_lat then only labels the result."""
     track = track or Track.orca()
     rng = np.random.default_rng(seed)
     plant = OrcaPlant()
-    driver = TrackDriver(track, controller_config(a_lat))
+    driver = make_driver() if make_driver else TrackDriver(track, controller_config(a_lat))
     est = make_estimator() if make_estimator else None
     x0, y0, h0 = track.point_at(0.0)
     x = [x0, 1.0, y0, 0.0, h0, 0.0]
@@ -107,8 +110,11 @@ def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int
                 spun = True  # stopped or spinning: give up
                 break
         x = plant.step(x, u, h)
+    times = getattr(driver, "solve_times", None)
+    solve = (tuple(float(np.percentile(times, q)) * 1e3 for q in (50, 99, 100))
+             if times else None)
     return LapResult(name, a_lat, lap_time, clean and not math.isnan(lap_time), worst,
-                     math.degrees(slip_max), spun)
+                     math.degrees(slip_max), spun, solve)
 
 
 def sweep(estimators: dict[str, Callable[[], object] | None], a_lats, seed: int = 0

@@ -1,0 +1,75 @@
+"""The whole rig (`orca_rig`) alone and beside busy processes: does it complete its laps, and
+how far does the live EKF's error move under load?
+
+    python bench/bench_rig_load.py [--laps 2] [--busy 0 1] [--repeats 1]
+
+Each case runs `orca_rig --laps N` (every process of the rig on this machine), with that many
+Python busy loops beside it, and reads its summary.json: the laps, the exit codes, and the
+live node's recorded estimates against the simulator's truth. The ratio column divides each
+loaded run's live rear slip error by the mean of the unloaded runs of the same invocation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+BUSY_LOOP = "while True: pass"
+
+
+def rig(laps: int, busy: int, out: Path) -> dict:
+    hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(busy)]
+    try:
+        proc = subprocess.run([str(Path(sys.executable).parent / "orca_rig"), "--laps",
+                               str(laps), "--out", str(out)], capture_output=True, text=True,
+                              timeout=40 * laps + 240)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    summary = json.loads((out / "summary.json").read_text()) if (
+        out / "summary.json").is_file() else {}
+    summary["rc"] = proc.returncode
+    return summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--laps", type=int, default=2)
+    ap.add_argument("--busy", type=int, nargs="*", default=[0, 1])
+    ap.add_argument("--repeats", type=int, default=1)
+    args = ap.parse_args()
+    env_ok = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
+    if not env_ok:
+        raise SystemExit("set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (and ROS_LOG_DIR)")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.repeats):
+            for b in args.busy:
+                s = rig(args.laps, b, Path(tmp) / f"rig_{b}_{i}")
+                live = s.get("accuracy", {}).get("live EKF", {})
+                rows.append((b, s.get("laps", []), s.get("rc"),
+                             all(v == 0 for v in s.get("exit_codes", {"?": 1}).values()),
+                             live.get("slip_rear_deg", float("nan")),
+                             live.get("vy", float("nan")),
+                             s.get("accuracy", {}).get("baseline", {}).get("slip_rear_deg",
+                                                                           float("nan"))))
+    base = [r[4] for r in rows if r[0] == 0]
+    ref = sum(base) / len(base) if base else float("nan")
+    print(f"orca_rig --laps {args.laps}, {os.cpu_count()} cores, {args.repeats} run(s) per case")
+    print("| busy | laps [s] | rig exit | every process exit 0 | live EKF rear slip [deg] | "
+          "live EKF vy [m/s] | ratio to unloaded | Appendix A replay slip [deg] |")
+    print("|---:|---|---:|---|---:|---:|---:|---:|")
+    for b, laps, rc, clean, slip, vy, base_slip in rows:
+        print(f"| {b} | {', '.join(f'{t:.2f}' for t in laps) or 'none'} | {rc} | "
+              f"{'yes' if clean else 'no'} | {slip:.2f} | {vy:.4f} | {slip / ref:.2f} | "
+              f"{base_slip:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,180 @@
+"""mpc_node as a real process, over DDS on loopback: this test closes the loop with the
+simulated car (the Pacejka plant) in-process, publishing its state as the estimator would,
+and breaks things: stale and NaN states, an estimator restart, a solver that fails."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from nav_msgs.msg import Odometry, Path  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from ros_helpers import ROOT, Process, rclpy_session, spin_for, spin_until  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from msg_adapters import cdr  # noqa: E402
+from msg_adapters.diagnostics import values_of  # noqa: E402
+from msg_adapters.geometry import xyzw_from_yaw  # noqa: E402
+from orca_estimator.sim.plant import OrcaPlant  # noqa: E402
+from orca_estimator.track import Track  # noqa: E402
+
+pytestmark = pytest.mark.ros
+TRACK = Track.orca()
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    with rclpy_session(tmp_path_factory.mktemp("ros"), 3) as session:
+        yield session
+
+
+class Car:
+    """The simulated car, its state published as `state` every 10 ms (the truth, as a
+    perfect estimator), driven by the node's `command`."""
+
+    def __init__(self) -> None:
+        self.node = rclpy.create_node("car")
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self.state_pub = self.node.create_publisher(Odometry, "state", 10)
+        self.commands: list[tuple[float, float, float]] = []  # (arrival, D, delta)
+        self.paths: list[Path] = []
+        self.diags: list[dict] = []
+        self.node.create_subscription(JointState, "command", self._on_command, 50)
+        self.node.create_subscription(Path, "mpc/path", self.paths.append, 10)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+        x0, y0, h0 = TRACK.point_at(0.0)
+        self.x = [x0, 0.5, y0, 0.0, h0, 0.0]
+        self.u = (0.0, 0.0)
+        self.plant = OrcaPlant()
+
+    def _on_command(self, msg: JointState) -> None:
+        self.u = (msg.position[0], msg.position[1])
+        self.commands.append((time.monotonic(), *self.u))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.hardware_id == "mpc":
+                level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+                self.diags.append({"level": level, "message": st.message, **values_of(st)})
+
+    def publish(self, x=None, stamp: float | None = None) -> None:
+        x = self.x if x is None else x
+        t = time.time() if stamp is None else stamp
+        self.state_pub.publish(cdr.encode_odometry(
+            int(t * 1e9), "track", "base_link", (x[0], x[2], 0.0, *xyzw_from_yaw(x[4])),
+            (0.0,) * 36, (x[1], x[3], 0.0, 0.0, 0.0, x[5]), (0.0,) * 36))
+
+    def drive(self, seconds: float, publish: bool = True) -> None:
+        """Real time: the plant at 1 kHz, a state every 10 ms."""
+        end = time.monotonic() + seconds
+        t_next = time.monotonic()
+        while time.monotonic() < end:
+            for _ in range(10):
+                self.x = self.plant.step(self.x, self.u, 0.001)
+            if publish:
+                self.publish()
+            t_next += 0.01
+            spin_for(self.ex, max(0.0, t_next - time.monotonic()))
+
+    def wait_connected(self) -> None:
+        assert spin_until(self.ex, lambda: self.state_pub.get_subscription_count() > 0
+                          and self.node.count_publishers("command") > 0, 15.0)
+        spin_for(self.ex, 0.3)
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+
+
+def _node(env, tmp, name, *args) -> Process:
+    e, _ = env
+    return Process(["mpc_node", "--ros-args", "--params-file", str(ROOT / "config/mpcc.yaml"),
+                    "-p", "diagnostics_period_s:=0.25", *args], e, tmp / f"{name}.log")
+
+
+def _gaps(commands, since: float) -> float:
+    t = [c[0] for c in commands if c[0] >= since]
+    return float(np.max(np.diff(t))) if len(t) > 2 else math.inf
+
+
+def test_the_node_drives_the_car_and_handles_stale_nan_and_restarted_states(env, tmp_path):
+    proc = _node(env, tmp_path, "mpc")
+    car = Car()
+    try:
+        car.wait_connected()
+        t0 = time.monotonic()
+        car.drive(4.0)
+        assert car.x[1] > 1.0, car.x  # it drives
+        p = TRACK.project(car.x[0], car.x[2])
+        assert abs(p.lateral) < TRACK.half_width[p.index], "left the track"
+        assert p.s > 3.0
+        assert _gaps(car.commands, t0 + 0.5) < 0.1  # a command every period
+        assert car.paths and len(car.paths[-1].poses) == 31
+        assert car.diags and car.diags[-1]["armed"] == "True"
+        p99 = float(car.diags[-1]["solve_p99_ms"])
+        assert p99 < 20.0 * 2, p99  # under half the period on a quiet machine (bench)
+        # stale: no states for 0.4 s -> neutral commands, unarmed, counted
+        n_cmd = len(car.commands)
+        t_stop = time.monotonic()
+        car.drive(0.4, publish=False)
+        late = [c for c in car.commands[n_cmd:] if c[0] > t_stop + 0.15]
+        assert late and all(c[1:] == (0.0, 0.0) for c in late)
+        assert _gaps(car.commands, t_stop) < 0.1  # the neutral command keeps coming
+        spin_until(car.ex, lambda: car.diags[-1]["armed"] == "False", 1.0)
+        d = car.diags[-1]
+        assert d["armed"] == "False" and int(d["stale_states"]) > 0 and d["level"] == 1
+        # NaN: refused and counted, never used
+        car.publish(x=[math.nan] * 6)
+        car.drive(0.3)
+        # a restart: the stamps jump back 5 s, the car somewhere else
+        x_far = list(car.x)
+        x_far[0] += 1.0
+        car.publish(x=x_far, stamp=time.time() - 5.0)
+        car.drive(2.0)
+        d = car.diags[-1]  # the newest while it drives
+        assert int(d["nan_states"]) == 1
+        assert int(d["reinitialisations"]) >= 1
+        assert d["armed"] == "True" and car.x[1] > 0.5  # driving again
+        took, rc = proc.stop()
+        assert rc == 0 and took < 3.0, proc.output()
+        assert "the estimator restarted" in proc.output()
+    finally:
+        car.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
+def test_a_failing_solver_never_leaves_the_car_without_a_command(env, tmp_path):
+    """One OSQP iteration per solve: every solve fails. The car still gets a command every
+    period: the shifted plan, then the neutral command."""
+    proc = _node(env, tmp_path, "mpc_fail", "-p", "mpc.max_iter:=1")
+    car = Car()
+    try:
+        car.wait_connected()
+        t0 = time.monotonic()
+        car.drive(2.0)
+        assert _gaps(car.commands, t0 + 0.3) < 0.1
+        spin_for(car.ex, 0.5)
+        d = car.diags[-1]
+        assert int(d["solver_failures"]) > 20 and int(d["neutral_commands"]) > 5
+        assert d["level"] == 1  # WARN
+        assert all(np.isfinite(c[1:]).all() for c in car.commands)
+        _, rc = proc.stop()
+        assert rc == 0, proc.output()
+    finally:
+        car.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
+def test_bad_parameters_stop_the_node_with_a_clear_error(env, tmp_path):
+    proc = _node(env, tmp_path, "mpc_bad", "-p", "mpc.horizon_steps:=0")
+    rc = proc.proc.wait(20)
+    assert rc == 2 and "mpc.horizon_steps must be" in proc.output()

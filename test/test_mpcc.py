@@ -1,0 +1,110 @@
+"""The MPCC (orca_estimator/control/mpcc.py) without ROS: its QP, its failure policy, and a
+closed lap on the simulated car, whose Pacejka plant differs from the controller's model."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import sparse
+
+from orca_estimator.control.mpcc import S_IDX, Mpcc, MpccConfig, MpccDriver
+from orca_estimator.core.model import SingleTrackModel
+from orca_estimator.core.params import load_section
+from orca_estimator.eval.closed_loop import run_lap
+from orca_estimator.track import Track
+
+ROOT = Path(__file__).resolve().parents[1]
+TRACK = Track.orca()
+
+
+@pytest.fixture
+def mpcc(params) -> Mpcc:
+    return Mpcc(SingleTrackModel(params), TRACK, MpccConfig())
+
+
+def _start(speed: float = 1.0) -> np.ndarray:
+    x0, y0, h0 = TRACK.point_at(0.0)
+    return np.array([x0, speed, y0, 0.0, h0, 0.0])
+
+
+def test_the_shipped_config_is_the_dataclass_and_bad_values_are_refused():
+    flat = load_section(ROOT / "config" / "mpcc.yaml", "mpc_node")
+    assert MpccConfig.from_flat(flat) == MpccConfig()
+    assert MpccConfig.from_flat({"mpc.q_slack": "1e5"}).q_slack == 1e5  # YAML 1.1's string
+    for bad in ({"horizon_steps": 0}, {"ts_s": -0.02}, {"q_lag": math.nan},
+                {"duty_min": 1.0, "duty_max": 0.5}, {"q_contour": -1.0}):
+        with pytest.raises(ValueError):
+            MpccConfig(**bad)
+
+
+def test_the_qp_is_convex_and_its_plan_follows_the_model(mpcc):
+    x = _start()
+    sol = mpcc.solve(x, 0.0)
+    assert sol.ok and sol.status == "solved"
+    g = mpcc._guess  # the plan, shifted: linearise there again
+    p, _, _, _, _ = mpcc._qp(np.r_[sol.x[1, :6], sol.x[1, S_IDX]], g)
+    P = sparse.csc_matrix((p, mpcc._p_indices, mpcc._p_indptr),
+                          shape=(mpcc.n_var, mpcc.n_var)).toarray()
+    assert np.allclose(np.tril(P, -1), 0.0)  # OSQP takes the upper triangle
+    assert np.linalg.eigvalsh(P + np.triu(P, 1).T).min() > -1e-9
+    # the plan obeys the model it was linearised from, to first order
+    for k in range(mpcc.n):
+        x1, _, _ = mpcc._discrete(sol.x[k], sol.u[k])
+        assert np.abs(x1[[0, 2]] - sol.x[k + 1, [0, 2]]).max() < 5e-3
+        assert abs(x1[S_IDX] - sol.x[k + 1, S_IDX]) < 1e-4  # to the solver's tolerance
+    lo, hi = np.array([-0.1, -0.35, 0.0]), np.array([1.0, 0.35, 4.0])
+    assert np.all(sol.u >= lo - 1e-3) and np.all(sol.u <= hi + 1e-3)
+    assert np.all(np.abs(np.diff(sol.u[:, 1])) <= 15.0 * 0.02 + 1e-3)  # the steering rate
+    assert sol.x[-1, S_IDX] > 0.3  # it plans to go somewhere
+
+
+def test_a_failed_solve_serves_the_shifted_plan_then_the_neutral_command(mpcc):
+    x = _start()
+    first = mpcc.solve(x, 0.0)
+    second = mpcc.solve(first.x[1, :6], float(first.x[1, S_IDX]))
+    assert first.ok and second.ok
+    mpcc._solver.update_settings(max_iter=1, eps_abs=1e-12, eps_rel=1e-12)
+    served = []
+    for _ in range(mpcc.config.failures_before_neutral):
+        served.append(mpcc.solve(second.x[1, :6], float(second.x[1, S_IDX])))
+    assert [s.ok for s in served] == [False] * len(served)
+    assert all(s.shifted for s in served[:-1]) and served[-1].neutral
+    assert served[0].command == (float(second.u[1, 0]), float(second.u[1, 1]))
+    assert served[-1].command == (0.0, 0.0)
+    assert mpcc.failures_total == len(served)
+    mpcc._solver.update_settings(max_iter=400, eps_abs=1e-3, eps_rel=1e-3)
+    again = mpcc.solve(x, 0.0)  # the plan was dropped: a cold start from the centre line
+    assert again.ok and mpcc.failures == 0
+
+
+def test_the_driver_holds_its_command_between_periods_and_keeps_progress_over_laps(mpcc):
+    d = MpccDriver(mpcc)
+    u0 = d.command(0.0, _start())
+    assert d.command(0.01, _start()) == u0 and len(d.solve_times) == 1
+    d.command(0.02, _start())
+    assert len(d.solve_times) == 2
+    x_end, y_end, h_end = TRACK.point_at(TRACK.length - 0.05)
+    d.s = TRACK.length - 0.05
+    d.progress(np.array([x_end, 1.0, y_end, 0.0, h_end, 0.0]))
+    xa, ya, ha = TRACK.point_at(0.05)
+    s = d.progress(np.array([xa, 1.0, ya, 0.0, ha, 0.0]))
+    assert s == pytest.approx(TRACK.length + 0.05, abs=0.02)  # across the line: continuous
+
+
+def test_with_the_truth_the_mpcc_laps_clean_and_faster_than_the_stand_in(params):
+    cfg = MpccConfig.from_flat(load_section(ROOT / "config" / "mpcc.yaml", "mpc_node"))
+    r = run_lap(None, 0.0, 0, TRACK, name="truth",
+                make_driver=lambda: MpccDriver(Mpcc(SingleTrackModel(params), TRACK, cfg)))
+    assert r.clean and not r.spun, r
+    assert r.lap_time_s < 11.0, r  # the stand-in controller's best clean lap
+    assert r.solve_ms is not None and r.solve_ms[0] < cfg.ts_s * 1e3  # p50 within the period
+
+
+def test_config_fields_all_reach_the_node_parameters():
+    text = (ROOT / "config" / "mpcc.yaml").read_text()
+    for f in dataclasses.fields(MpccConfig):
+        assert f"mpc.{f.name}:" in text, f.name
