@@ -13,12 +13,14 @@ from ros_helpers import ros_env
 pytestmark = pytest.mark.ros
 
 
-def test_one_lap_of_the_rig(tmp_path):
+@pytest.mark.parametrize("controller", ["stanley", "mpc"])
+def test_one_lap_of_the_rig(tmp_path, controller):
     pytest.importorskip("rclpy")
     env = ros_env(tmp_path)
-    env["ROS_DOMAIN_ID"] = str((int(env["ROS_DOMAIN_ID"]) + 29) % 200 + 1)
+    env["ROS_DOMAIN_ID"] = str((int(env["ROS_DOMAIN_ID"]) + 29 + (controller == "mpc")) % 200 + 1)
     out = tmp_path / "rig"
     proc = subprocess.run([str(Path(sys.executable).parent / "orca_rig"), "--laps", "1",
+                           "--controller", controller,
                            "--a-lat", "4.0", "--out", str(out), "--timeout", "90"],
                           env=env, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

@@ -501,11 +501,17 @@ class MpccDriver:
         p = self.mpcc.track.project(float(x[0]), float(x[2]), self._hint)
         self._hint = p.index
         length = self.mpcc.track.length
-        if not self._started:
-            self.s, self._started = p.s, True
+        if not self._started:  # just behind the start line is a small negative progress
+            self.s = p.s if p.s <= 0.5 * length else p.s - length
+            self._started = True
         else:
             self.s += (p.s - self.s + 0.5 * length) % length - 0.5 * length
         return self.s
+
+    def forget_position(self) -> None:
+        """The next progress comes from a search of the whole track (the car may be anywhere
+        after an estimator restart); the progress stays continuous."""
+        self._hint = None
 
     def command(self, t: float, x, slip_rear: float | None = None) -> tuple[float, float]:
         """A new solve once Ts has passed since the last one, else the last command."""

@@ -90,6 +90,7 @@ class MpcNode(Node):
         self.armed = False
         self.solve_times: list[float] = []
         self.laps, self.t_lap = 0, None
+        self.states_received = self.commands_sent = 0
         self.cmd_pub = self.create_publisher(JointState, "command", 10)
         self.path_pub = self.create_publisher(Path, "mpc/path", 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -114,10 +115,11 @@ class MpcNode(Node):
         if not (math.isfinite(t) and np.all(np.isfinite(x))):
             self.counters.nan_states += 1
             return
+        self.states_received += 1
         if self.state is not None and self._restarted(t, x):
             self.counters.reinitialisations += 1
             self.driver.mpcc.reset()
-            self.driver = MpccDriver(self.driver.mpcc)
+            self.driver.forget_position()
             self.get_logger().warn("the estimator restarted: the plan starts again")
         self.state = (t, x)
 
@@ -143,6 +145,8 @@ class MpcNode(Node):
             c.stale_states += 1
             if self.armed:  # the plan is as old as the state: start again when states return
                 self.driver.mpcc.reset()
+                age = math.inf if self.state is None else now - self.state[0]
+                self.get_logger().warn(f"no fresh state ({age:.3f} s old): neutral command")
             self._neutral(now)
             return
         t, x = self.state
@@ -157,6 +161,10 @@ class MpcNode(Node):
             c.solver_failures += 1
         if sol.neutral:
             c.neutral_commands += 1
+        if self.armed == sol.neutral:
+            self.get_logger().info("armed" if not sol.neutral else
+                                   f"{self.driver.mpcc.config.failures_before_neutral} failed "
+                                   "solves in a row: neutral command")
         self.armed = not sol.neutral
         self._publish(now, self.command)
         self._publish_path(now, sol.x)
@@ -169,6 +177,7 @@ class MpcNode(Node):
         self._publish(now, self.command)
 
     def _publish(self, now: float, u: tuple[float, float]) -> None:
+        self.commands_sent += 1
         self.cmd_pub.publish(cdr.encode_joint_state(int(now * 1e9), "", [THROTTLE, STEERING],
                                                     [float(u[0]), float(u[1])]))
 
@@ -212,8 +221,9 @@ class MpcNode(Node):
 def main(args: list[str] | None = None) -> int:
     def close(node: MpcNode) -> None:
         c = node.counters
-        print(f"mpc_node: {c.solves} solves, {c.solver_failures} failed, "
-              f"{c.neutral_commands} neutral commands, {node.laps} laps", flush=True)
+        print(f"mpc_node: received {node.states_received} states, sent {node.commands_sent} "
+              f"commands, {c.solves} solves, {c.solver_failures} failed, "
+              f"{c.neutral_commands} neutral, {node.laps} laps", flush=True)
 
     return run(MpcNode, args, close, "mpc_node")
 

@@ -31,6 +31,9 @@ from pathlib import Path
 # bridge's send tick, 5 to 25 ms after the frame it answers, and the model needs to know when.
 BRIDGE_RATE_HZ = 100.0
 ACTUATION_DELAY_S = 0.002  # pty and firmware, after the send
+# the MPC's command waits for the bridge's next send tick (half its period on average) first
+MPC_ACTUATION_DELAY_S = 0.5 / BRIDGE_RATE_HZ + ACTUATION_DELAY_S
+LAP_LINE = r"(?:controller|mpc_node): lap (\d+) ([\d.]+) s"
 SENSORS = {"camera": {}, "imu": {"sensors.imu_enabled": True},
            "imu+wheel": {"sensors.imu_enabled": True, "sensors.wheel_enabled": True}}
 TOPICS = ["/camera/pose", "/command", "/command_sent", "/state", "/tyres", "/imu/data_raw",
@@ -78,7 +81,9 @@ def _find(lines: list[str], pattern: str) -> list[tuple[str, ...]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="orca_rig", description=__doc__.split("\n\n")[0])
     ap.add_argument("--laps", type=int, default=2)
-    ap.add_argument("--a-lat", type=float, default=4.0, help="speed profile [m/s^2]")
+    ap.add_argument("--controller", choices=("stanley", "mpc"), default="mpc",
+                    help="stanley: the stand-in track driver; mpc: mpc_node (config/mpcc.yaml)")
+    ap.add_argument("--a-lat", type=float, default=4.0, help="stanley's speed profile [m/s^2]")
     ap.add_argument("--k-yaw-rate", type=float, default=None,
                     help="controller's yaw-rate feedback (default: the closed-loop test's)")
     ap.add_argument("--sensors", choices=tuple(SENSORS), default="imu+wheel",
@@ -149,12 +154,20 @@ def main(argv: list[str] | None = None) -> int:
         print("orca_rig: warning: the recorder or the estimator is not subscribed to every "
               "input after 20 s; starting anyway", flush=True)
     time.sleep(0.3)
-    extra = [] if args.k_yaw_rate is None else ["-p", f"k_yaw_rate:={args.k_yaw_rate}"]
-    procs["controller"] = Proc("controller", ["controller", "--ros-args", "-p",
-                                              f"a_lat_mps2:={args.a_lat}", *extra],
-                               env, out / "logs")
+    if args.controller == "mpc":
+        procs["controller"] = Proc("controller", [
+            "mpc_node", "--ros-args", "--params-file",
+            str(Path(params).with_name("mpcc.yaml")),
+            "-p", f"actuation_delay_s:={MPC_ACTUATION_DELAY_S}"], env, out / "logs")
+        how = "with the MPCC (mpc_node)"
+    else:
+        extra = [] if args.k_yaw_rate is None else ["-p", f"k_yaw_rate:={args.k_yaw_rate}"]
+        procs["controller"] = Proc("controller", ["controller", "--ros-args", "-p",
+                                                  f"a_lat_mps2:={args.a_lat}", *extra],
+                                   env, out / "logs")
+        how = f"at a_lat {args.a_lat:g} m/s^2 (stand-in controller)"
     print(f"orca_rig: 5 processes up on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}; driving "
-          f"{args.laps} laps at a_lat {args.a_lat:g} m/s^2", flush=True)
+          f"{args.laps} laps {how}", flush=True)
 
     health: dict[str, dict] = {}
 
@@ -169,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     levels = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
     while True:
         ex.spin_once(timeout_sec=0.1)
-        laps = _find(procs["controller"].lines, r"controller: lap (\d+) ([\d.]+) s")
+        laps = _find(procs["controller"].lines, LAP_LINE)
         now = time.monotonic() - t_start
         if now - t_shown >= 2.0:
             t_shown = now
@@ -197,8 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         rc[name] = procs[name].stop()
     time.sleep(0.3)
     rc["recorder"] = procs["recorder"].stop()
-    laps = [float(t) for _, t in _find(procs["controller"].lines,
-                                       r"controller: lap (\d+) ([\d.]+) s")]
+    laps = [float(t) for _, t in _find(procs["controller"].lines, LAP_LINE)]
     return analyse(args, out, bag, procs, rc, laps, failed, health, time.monotonic() - t0)
 
 
