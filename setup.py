@@ -18,6 +18,7 @@ EXECUTABLES = {
     "sim_car": "orca_estimator.nodes.sim_car:main",
     "controller": "orca_estimator.nodes.controller:main",
     "mpc_node": "orca_estimator.nodes.mpc_node:main",
+    "viz_node": "orca_estimator.nodes.viz_node:main",
     "orca_rig": "orca_estimator.nodes.rig:main",
     "orca_replay": "orca_estimator.cli.replay:main",
     "orca_identify": "orca_estimator.cli.identify:main",

@@ -28,6 +28,7 @@ SHIPPING = {
     "nodes.runner": set(),
     "control": {"core", "track", "control"},
     "nodes.mpc_node": {"core", "control", "track", "msg_adapters", "nodes"},
+    "nodes.viz_node": {"core", "track", "msg_adapters", "nodes"},
 }
 DEVELOPMENT = {"sim", "eval"}
 CLI = {"cli"}
