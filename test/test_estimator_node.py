@@ -31,7 +31,6 @@ from msg_adapters.diagnostics import values_of  # noqa: E402
 from msg_adapters.outputs import state_from_odometry, tyres_from_msg  # noqa: E402
 from msg_adapters.pose import quaternion_from_yaw  # noqa: E402
 from msg_adapters.time import from_sec, to_sec  # noqa: E402
-from orca_estimator.nodes.runner import make_executor  # noqa: E402
 from orca_estimator.sim.scenarios import make_scenario  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -53,22 +52,26 @@ class Probe:
         self.ex.add_node(self.node)
         self.pose_pub, self.cmd_pub, self.states, self.tyres = {}, {}, {}, {}
         self.arrivals: dict[str, list[float]] = {}  # wall-clock arrival of each state
+        self.received: dict[str, list[float]] = {}  # DDS's receive time of each state [s]
+        self.sent_at: dict[float, float] = {}  # pose stamp -> wall clock just before publish
         for car in cars:
             p = f"{car}/" if car else ""
             self.pose_pub[car] = self.node.create_publisher(PoseStamped, f"{p}camera/pose", 50)
             self.cmd_pub[car] = self.node.create_publisher(JointState, f"{p}command", 50)
             self.states[car], self.tyres[car], self.arrivals[car] = [], [], []
+            self.received[car] = []
             self.node.create_subscription(Odometry, f"{p}state",
-                                          lambda m, c=car: self._on_state(c, m), 100)
+                                          lambda m, info, c=car: self._on_state(c, m, info), 100)
             self.node.create_subscription(JointState, f"{p}tyres",
                                           lambda m, c=car: self.tyres[c].append(m), 100)
         self.diags: list[DiagnosticArray] = []
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diags.append, 10)
         self.node_name = node_name
 
-    def _on_state(self, car: str, msg) -> None:
+    def _on_state(self, car: str, msg, info) -> None:
         self.states[car].append(msg)
         self.arrivals[car].append(time.time())
+        self.received[car].append(info["received_timestamp"] * 1e-9)
 
     def wait_connected(self, timeout=15.0) -> None:
         ok = spin_until(self.ex, lambda: all(
@@ -85,6 +88,7 @@ class Probe:
         msg.header.frame_id = "track"
         msg.pose.position.x, msg.pose.position.y = float(z[0]), float(z[1])
         msg.pose.orientation = quat if quat is not None else quaternion_from_yaw(float(z[2]))
+        self.sent_at[to_sec(msg.header.stamp)] = time.time()
         self.pose_pub[car].publish(msg)
 
     def feed(self, car, run, start=0, stop=None, t_offset=0.0, every=0.0025) -> None:
@@ -363,9 +367,11 @@ def test_a_namespaced_car_has_the_documented_reset_services(env, tmp_path):
 
 
 def test_a_node_that_was_frozen_sheds_the_backlog_and_answers_the_newest(env, tmp_path):
-    """Frames at 100 Hz in real time; the node is stopped (SIGSTOP) for 0.6 s, as a starved
+    """Frames at 100 Hz in real time; the node is stopped (SIGSTOP) for 0.3 s, as a starved
     process would be. When it runs again it sheds what waited too long, counts it and reports
-    it, answers fresh frames, and does not reset the filter."""
+    it, answers fresh frames, and does not reset the filter. (Its queue keeps the newest 10
+    frames: a stop longer than the camera timeout plus those 0.1 s is a camera timeout by
+    design, so the stop stays well below it even when a busy machine delays the SIGCONT.)"""
     proc = start_node(env, tmp_path, "frozen", realtime=True)
     probe = Probe()
     pid = proc.proc.pid
@@ -373,13 +379,13 @@ def test_a_node_that_was_frozen_sheds_the_backlog_and_answers_the_newest(env, tm
         probe.wait_connected()
         run = make_scenario("nominal", 10, duration_s=5.0).run(10)
         t0 = probe.feed_realtime("", run, 4.5, {1.5: lambda: os.kill(pid, signal.SIGSTOP),
-                                                2.1: lambda: os.kill(pid, signal.SIGCONT)})
+                                                1.8: lambda: os.kill(pid, signal.SIGCONT)})
         spin_for(probe.ex, 0.3)
         d = probe.diag()
         assert int(d["shed_frames"]) > 0, d
         assert int(d["resets"]) == int(d["divergences"]) == int(d["camera_timeouts"]) == 0, d
-        after = [m for m in probe.states[""] if to_sec(m.header.stamp) - t0 > 2.2]
-        assert len(after) > 180  # of 230 frames sent after the resume
+        after = [m for m in probe.states[""] if to_sec(m.header.stamp) - t0 > 2.0]
+        assert len(after) > 190  # of 250 frames sent after the resume
         settled = [m for m in probe.states[""] if to_sec(m.header.stamp) - t0 > 3.5]
         _, x, truth = _matched_errors(settled, run, offset=t0)
         assert np.sqrt(np.mean((x[:, 1] - truth[:, 1]) ** 2)) < 0.05  # vx right again
@@ -396,10 +402,11 @@ BUSY_LOOP = "while True: pass"
 
 def test_beside_two_busy_processes_the_node_answers_in_time(env, tmp_path):
     """The lab PC's load, as two busy processes on this 2-core machine: frames at 100 Hz in
-    real time, stamped when sent. The node answers at least 95 % of them and never resets, in
-    every attempt; the p99 latency (sent to state received) is at most 20 ms. That latency
-    includes the kernel's scheduling of the probe itself, which starves beside the same busy
-    processes (p99 15 to 17 ms in five runs here), so a second attempt may decide it."""
+    real time. The node answers at least 95 % of them and never resets, in every attempt; the
+    p99 latency is at most 20 ms. The latency runs from the probe's publish call to DDS's
+    receive time of the state in the probe (its message info), so the probe's own Python
+    scheduling on either side, which starves beside the same busy processes, is not counted;
+    a second attempt may still decide it."""
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(2)]
     try:
         p99 = []
@@ -417,7 +424,7 @@ def test_beside_two_busy_processes_the_node_answers_in_time(env, tmp_path):
 
 def _busy_attempt(env, tmp_path, name: str) -> np.ndarray:
     proc = start_node(env, tmp_path, name, realtime=True)
-    probe = Probe(executor=make_executor())  # the probe starves too: its cheapest executor
+    probe = Probe()  # rclpy's Python executor: the C++ one gives no message info
     try:
         probe.wait_connected()
         run = make_scenario("nominal", 11, duration_s=7.0).run(11)
@@ -426,12 +433,15 @@ def _busy_attempt(env, tmp_path, name: str) -> np.ndarray:
         sent = [t0 + t for t, ok in zip(run.cam_t, run.cam_valid)
                 if ok and 1.0 <= t - run.cam_t[0] < 6.0]  # after the first second
         stamps = np.array([to_sec(m.header.stamp) for m in probe.states[""]])
-        arrival = np.array(probe.arrivals[""])
+        received = np.array(probe.received[""])
         keep = (stamps >= sent[0] - 1e-6) & (stamps <= sent[-1] + 1e-6)
         assert keep.sum() >= 0.95 * len(sent), (keep.sum(), len(sent))
         d = probe.diag()
         assert int(d["resets"]) == int(d["divergences"]) == int(d["camera_timeouts"]) == 0, d
-        return arrival[keep] - stamps[keep]
+        published = np.array([probe.sent_at[t] for t in stamps[keep]])
+        latency = received[keep] - published
+        assert latency.min() > 0.0  # the same clock on both sides
+        return latency
     finally:
         probe.close()
         proc.stop()
