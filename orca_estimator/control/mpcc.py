@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import signal
 import time
 from dataclasses import dataclass, field
 
@@ -355,13 +357,17 @@ class Mpcc:
         q[self._ui(0):self._ui(0) + NI] += -2.0 * self._rr * self.u_last
         return pvals[self._p_perm], q, vals[self._a_perm], lo, hi
 
-    def solve(self, x: np.ndarray, s: float) -> MpccSolution:
-        """The command for now, from the state x (6) at progress s."""
+    def solve(self, x: np.ndarray, s: float, periods: int = 1) -> MpccSolution:
+        """The command for now, from the state x (6) at progress s; `periods`: control
+        periods since the last solve (a late one shifts the plan further)."""
         t0 = time.perf_counter()
         c = self.config
         x0 = np.empty(NS)
         x0[:NX] = x[:NX]
         x0[S_IDX] = s
+        for _ in range(min(max(periods, 1), self.n) - 1):
+            if self._guess is not None:
+                self._guess = self._shift(self._guess)
         cold = self._guess is None
         if not cold:  # a wrapped yaw (from a message) continues the plan's continuous one
             x0[4] = self._guess.x[0, 4] + _wrap(x0[4] - self._guess.x[0, 4])
@@ -385,6 +391,10 @@ class Mpcc:
                 self._solver.update(q=q, l=lo, u=hi, Px=p_data, Ax=a_data)
             res = self._solver.solve(raise_error=False)  # a failure is handled below
             its += int(res.info.iter)
+            if res.info.status == "interrupted":
+                # OSQP catches SIGINT during a solve and swallows it: pass it on to the
+                # process's own handler (a node's shutdown)
+                os.kill(os.getpid(), signal.SIGINT)
             if res.info.status not in ("solved", "solved inaccurate"):
                 break
             z = res.x
@@ -521,9 +531,9 @@ class MpccDriver:
         self._t_solve = t
         return self.step(x).command
 
-    def step(self, x) -> MpccSolution:
-        """Solve now (a node's timer keeps the period itself)."""
+    def step(self, x, periods: int = 1) -> MpccSolution:
+        """Solve now (a node's timer keeps the period itself); periods since the last solve."""
         x = np.asarray(x, float)
-        self.last = self.mpcc.solve(x, self.progress(x))
+        self.last = self.mpcc.solve(x, self.progress(x), periods)
         self.solve_times.append(self.last.solve_s)
         return self.last

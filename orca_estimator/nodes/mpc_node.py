@@ -91,6 +91,7 @@ class MpcNode(Node):
         self.solve_times: list[float] = []
         self.laps, self.t_lap = 0, None
         self.states_received = self.commands_sent = 0
+        self.t_solve: float | None = None
         self.cmd_pub = self.create_publisher(JointState, "command", 10)
         self.path_pub = self.create_publisher(Path, "mpc/path", 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -145,6 +146,7 @@ class MpcNode(Node):
             c.stale_states += 1
             if self.armed:  # the plan is as old as the state: start again when states return
                 self.driver.mpcc.reset()
+                self.t_solve = None
                 age = math.inf if self.state is None else now - self.state[0]
                 self.get_logger().warn(f"no fresh state ({age:.3f} s old): neutral command")
             self._neutral(now)
@@ -152,8 +154,11 @@ class MpcNode(Node):
         t, x = self.state
         ahead = max(now - t, 0.0) + self.delay
         x_act = self.model.step(x, np.array(self.command), ahead, max(1, math.ceil(ahead / 0.01)))
+        # a timer that fired late (a busy machine) moves the plan on by the periods missed
+        periods = 1 if self.t_solve is None else round((now - self.t_solve) / self.config.ts_s)
+        self.t_solve = now
         t0 = time.perf_counter()
-        sol = self.driver.step(x_act)
+        sol = self.driver.step(x_act, max(periods, 1))
         self.command = sol.command
         self.solve_times.append(time.perf_counter() - t0)
         c.solves += 1
