@@ -369,10 +369,10 @@ def test_a_namespaced_car_has_the_documented_reset_services(env, tmp_path):
 def test_a_node_that_was_frozen_sheds_the_backlog_and_answers_the_newest(env, tmp_path):
     """Frames at 100 Hz in real time; the node is stopped (SIGSTOP) for 0.3 s, as a starved
     process would be. When it runs again it sheds what waited too long, counts it and reports
-    it, answers fresh frames, and does not reset the filter. (Its queue keeps the newest 10
-    frames: a stop longer than the camera timeout plus those 0.1 s is a camera timeout by
-    design, so the stop stays well below it even when a busy machine delays the SIGCONT.)"""
-    proc = start_node(env, tmp_path, "frozen", realtime=True)
+    it, answers fresh frames, and does not reset the filter. Its queue holds 0.5 s of frames
+    here, so every frame of the stop waits in it (a shallower queue drops the oldest, and a
+    gap longer than the camera timeout is, by design, a camera timeout)."""
+    proc = start_node(env, tmp_path, "frozen", "-p", "input_queue_depth:=50", realtime=True)
     probe = Probe()
     pid = proc.proc.pid
     try:
