@@ -120,7 +120,9 @@ class Probe:
     def feed_realtime(self, car, run, seconds: float, actions=None) -> float:
         """Publish the run's frames and commands paced in real time and stamped on this
         process's clock, as a camera does; actions: {seconds into the feed: callable}.
-        Returns the offset of the stamps from the run's times."""
+        Returns the offset of the stamps from the run's times. A frame this probe sends late
+        (it starves too, beside busy processes) is stamped when sent: the node under test
+        should see the lateness it causes, not the probe's."""
         actions = dict(actions or {})
         t0 = time.time() - run.cam_t[0]
         k = 0
@@ -132,7 +134,7 @@ class Probe:
                 spin_for(self.ex, wait)
             cmd = (t0 + run.cmd_t[k - 1], *run.cmd_u[k - 1]) if k else None
             if run.cam_valid[k]:
-                self.send(car, t0 + run.cam_t[k], run.cam_z[k], cmd)
+                self.send(car, max(t0 + run.cam_t[k], time.time()), run.cam_z[k], cmd)
             k += 1
         return t0
 
