@@ -31,6 +31,7 @@ from msg_adapters.diagnostics import values_of  # noqa: E402
 from msg_adapters.outputs import state_from_odometry, tyres_from_msg  # noqa: E402
 from msg_adapters.pose import quaternion_from_yaw  # noqa: E402
 from msg_adapters.time import from_sec, to_sec  # noqa: E402
+from orca_estimator.nodes.runner import make_executor  # noqa: E402
 from orca_estimator.sim.scenarios import make_scenario  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -52,26 +53,23 @@ class Probe:
         self.ex.add_node(self.node)
         self.pose_pub, self.cmd_pub, self.states, self.tyres = {}, {}, {}, {}
         self.arrivals: dict[str, list[float]] = {}  # wall-clock arrival of each state
-        self.received: dict[str, list[float]] = {}  # DDS's receive time of each state [s]
         self.sent_at: dict[float, float] = {}  # pose stamp -> wall clock just before publish
         for car in cars:
             p = f"{car}/" if car else ""
             self.pose_pub[car] = self.node.create_publisher(PoseStamped, f"{p}camera/pose", 50)
             self.cmd_pub[car] = self.node.create_publisher(JointState, f"{p}command", 50)
             self.states[car], self.tyres[car], self.arrivals[car] = [], [], []
-            self.received[car] = []
             self.node.create_subscription(Odometry, f"{p}state",
-                                          lambda m, info, c=car: self._on_state(c, m, info), 100)
+                                          lambda m, c=car: self._on_state(c, m), 100)
             self.node.create_subscription(JointState, f"{p}tyres",
                                           lambda m, c=car: self.tyres[c].append(m), 100)
         self.diags: list[DiagnosticArray] = []
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diags.append, 10)
         self.node_name = node_name
 
-    def _on_state(self, car: str, msg, info) -> None:
+    def _on_state(self, car: str, msg) -> None:
         self.states[car].append(msg)
         self.arrivals[car].append(time.time())
-        self.received[car].append(info["received_timestamp"] * 1e-9)
 
     def wait_connected(self, timeout=15.0) -> None:
         ok = spin_until(self.ex, lambda: all(
@@ -405,10 +403,10 @@ BUSY_LOOP = "while True: pass"
 def test_beside_two_busy_processes_the_node_answers_in_time(env, tmp_path):
     """The lab PC's load, as two busy processes on this 2-core machine: frames at 100 Hz in
     real time. The node answers at least 95 % of them and never resets, in every attempt; the
-    p99 latency is at most 20 ms. The latency runs from the probe's publish call to DDS's
-    receive time of the state in the probe (its message info), so the probe's own Python
-    scheduling on either side, which starves beside the same busy processes, is not counted;
-    a second attempt may still decide it."""
+    p99 latency is at most 20 ms. The latency runs from the probe's publish call (a frame the
+    probe sends late is stamped when sent) to the state's arrival. The arrival includes the
+    probe's own scheduling, which starves beside the same busy processes, so the probe runs
+    rclpy's C++ executor (the cheapest) and a second attempt may decide it."""
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(2)]
     try:
         p99 = []
@@ -426,7 +424,7 @@ def test_beside_two_busy_processes_the_node_answers_in_time(env, tmp_path):
 
 def _busy_attempt(env, tmp_path, name: str) -> np.ndarray:
     proc = start_node(env, tmp_path, name, realtime=True)
-    probe = Probe()  # rclpy's Python executor: the C++ one gives no message info
+    probe = Probe(executor=make_executor())  # the probe starves too: its cheapest executor
     try:
         probe.wait_connected()
         run = make_scenario("nominal", 11, duration_s=7.0).run(11)
@@ -435,13 +433,13 @@ def _busy_attempt(env, tmp_path, name: str) -> np.ndarray:
         sent = [t0 + t for t, ok in zip(run.cam_t, run.cam_valid)
                 if ok and 1.0 <= t - run.cam_t[0] < 6.0]  # after the first second
         stamps = np.array([to_sec(m.header.stamp) for m in probe.states[""]])
-        received = np.array(probe.received[""])
+        arrival = np.array(probe.arrivals[""])
         keep = (stamps >= sent[0] - 1e-6) & (stamps <= sent[-1] + 1e-6)
         assert keep.sum() >= 0.95 * len(sent), (keep.sum(), len(sent))
         d = probe.diag()
         assert int(d["resets"]) == int(d["divergences"]) == int(d["camera_timeouts"]) == 0, d
         published = np.array([probe.sent_at[t] for t in stamps[keep]])
-        latency = received[keep] - published
+        latency = arrival[keep] - published
         assert latency.min() > 0.0  # the same clock on both sides
         return latency
     finally:
