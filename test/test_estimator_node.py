@@ -119,8 +119,8 @@ class Probe:
         """Publish the run's frames and commands paced in real time and stamped on this
         process's clock, as a camera does; actions: {seconds into the feed: callable}.
         Returns the offset of the stamps from the run's times. A frame this probe sends late
-        (it starves too, beside busy processes) is stamped when sent: the node under test
-        should see the lateness it causes, not the probe's."""
+        keeps its time on the grid, as a camera's capture stamp does: stamped when sent, a
+        stall of the probe would be a gap in the camera's stamps."""
         actions = dict(actions or {})
         t0 = time.time() - run.cam_t[0]
         k = 0
@@ -132,7 +132,7 @@ class Probe:
                 spin_for(self.ex, wait)
             cmd = (t0 + run.cmd_t[k - 1], *run.cmd_u[k - 1]) if k else None
             if run.cam_valid[k]:
-                self.send(car, max(t0 + run.cam_t[k], time.time()), run.cam_z[k], cmd)
+                self.send(car, t0 + run.cam_t[k], run.cam_z[k], cmd)
             k += 1
         return t0
 
@@ -403,8 +403,8 @@ BUSY_LOOP = "while True: pass"
 def test_beside_two_busy_processes_the_node_answers_in_time(env, tmp_path):
     """The lab PC's load, as two busy processes on this 2-core machine: frames at 100 Hz in
     real time. The node answers at least 95 % of them and never resets, in every attempt; the
-    p99 latency is at most 20 ms. The latency runs from the probe's publish call (a frame the
-    probe sends late is stamped when sent) to the state's arrival. The arrival includes the
+    p99 latency is at most 20 ms. The latency runs from the probe's publish call to the
+    state's arrival. The arrival includes the
     probe's own scheduling, which starves beside the same busy processes, so the probe runs
     rclpy's C++ executor (the cheapest) and a second attempt may decide it."""
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(2)]
