@@ -26,6 +26,7 @@ import numpy as np
 import osqp
 from scipy import sparse
 
+from orca_estimator.core.angles import wrap
 from orca_estimator.core.model import NX, SingleTrackModel
 from orca_estimator.track import Track
 
@@ -292,7 +293,7 @@ class Mpcc:
         s = s0 + np.arange(n + 1) * c.ts_s * v
         px, py, th, _ = self._reference(s)
         psi = float(x0[4]) + np.cumsum(np.concatenate(
-            [[_wrap(th[0] - float(x0[4]))], [_wrap(d) for d in np.diff(th)]]))
+            [[wrap(th[0] - float(x0[4]))], [wrap(d) for d in np.diff(th)]]))
         kappa = np.array([self.track.curvature_at(sv) for sv in s])
         xs = np.stack([px, np.full(n + 1, v), py, np.zeros(n + 1), psi, v * kappa, s], -1)
         us = np.stack([np.full(n, 0.3), np.arctan((self.model.lf + self.model.lr) * kappa[:n]),
@@ -370,7 +371,7 @@ class Mpcc:
                 self._guess = self._shift(self._guess)
         cold = self._guess is None
         if not cold:  # a wrapped yaw (from a message) continues the plan's continuous one
-            x0[4] = self._guess.x[0, 4] + _wrap(x0[4] - self._guess.x[0, 4])
+            x0[4] = self._guess.x[0, 4] + wrap(x0[4] - self._guess.x[0, 4])
         g = self._centre_line_guess(x0, s) if cold else self._guess
         g.x[0] = x0
         iters = c.sqp_iterations_cold if cold else 1
@@ -439,10 +440,6 @@ class Mpcc:
         us = np.vstack([g.u[1:], g.u[-1:]])
         xs[-1], _, _ = self._discrete(g.x[-1], g.u[-1])
         return _Guess(xs, us)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 _EYE6 = np.eye(NX)

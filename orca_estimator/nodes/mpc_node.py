@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -88,7 +87,6 @@ class MpcNode(Node):
         self.slip_rear = math.nan
         self.command = (0.0, 0.0)
         self.armed = False
-        self.solve_times: list[float] = []
         self.laps, self.t_lap = 0, None
         self.states_received = self.commands_sent = 0
         self.t_solve: float | None = None
@@ -157,10 +155,8 @@ class MpcNode(Node):
         # a timer that fired late (a busy machine) moves the plan on by the periods missed
         periods = 1 if self.t_solve is None else round((now - self.t_solve) / self.config.ts_s)
         self.t_solve = now
-        t0 = time.perf_counter()
         sol = self.driver.step(x_act, max(periods, 1))
         self.command = sol.command
-        self.solve_times.append(time.perf_counter() - t0)
         c.solves += 1
         if not sol.ok:
             c.solver_failures += 1
@@ -203,8 +199,9 @@ class MpcNode(Node):
 
     # -- diagnostics -----------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
-        st = np.array(self.solve_times) * 1e3 if self.solve_times else np.array([math.nan])
-        self.solve_times = []
+        times = self.driver.solve_times  # the driver's, emptied each period: bounded
+        st = np.array(times) * 1e3 if times else np.array([math.nan])
+        times.clear()
         c = self.counters
         if not self.armed:
             level, message = "WARN", "unarmed: neutral command (no fresh state, or failures)"
