@@ -81,7 +81,7 @@ def _find(lines: list[str], pattern: str) -> list[tuple[str, ...]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="orca_rig", description=__doc__.split("\n\n")[0])
     ap.add_argument("--laps", type=int, default=2)
-    ap.add_argument("--controller", choices=("stanley", "mpc"), default="mpc",
+    ap.add_argument("--controller", choices=("stanley", "mpc"), default="stanley",
                     help="stanley: the stand-in track driver; mpc: mpc_node (config/mpcc.yaml)")
     ap.add_argument("--a-lat", type=float, default=4.0, help="stanley's speed profile [m/s^2]")
     ap.add_argument("--k-yaw-rate", type=float, default=None,
