@@ -51,8 +51,11 @@ def test_the_markers_show_the_estimate(env, tmp_path):
         assert spin_until(ex, lambda: state.get_subscription_count() > 0, 15.0)
         yaw = math.pi / 2  # facing +y: the car's x axis is the track's y
         x = (1.0, 2.0, 0.5, 0.5, yaw, 1.0)  # Px, vx, Py, vy, psi, psi_dot
-        end = time.monotonic() + 3.0
-        while time.monotonic() < end and not got:
+        def drawn() -> bool:  # a drawing made after every input (the horizon too) arrived
+            return bool(got) and any(k.type == Marker.LINE_STRIP for k in got[-1].markers)
+
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and not drawn():
             stamp = int(time.time() * 1e9)
             state.publish(cdr.encode_odometry(
                 stamp, "track", "base_link", (x[0], x[2], 0.0, *xyzw_from_yaw(yaw)), (0.0,) * 36,
@@ -64,7 +67,7 @@ def test_the_markers_show_the_estimate(env, tmp_path):
             p = Path()
             p.poses = [PoseStamped() for _ in range(3)]
             path.publish(p)
-            spin_until(ex, lambda: bool(got), 0.1)
+            spin_until(ex, drawn, 0.1)
         assert got, proc.output()
         spin_until(ex, lambda: bool(track), 3.0)
         m = {k.id: k for k in got[-1].markers}
