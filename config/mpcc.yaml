@@ -12,7 +12,7 @@ mpc_node:
     mpc.ts_s: 0.02
     mpc.substeps: 1
     mpc.q_contour: 200.0
-    mpc.q_lag: 2000.0
+    mpc.q_lag: 500.0
     mpc.q_progress: 200.0
     mpc.r_duty_rate: 0.05
     mpc.r_steering_rate: 20.0

@@ -125,3 +125,15 @@ def test_jacobians_at_low_speed_are_finite_and_match(model, vx):
     a_fd, b_fd = _fd(model, x, u, 1e-7)
     np.testing.assert_allclose(a, a_fd, rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(b, b_fd, rtol=1e-4, atol=1e-4)
+
+
+def test_linearise_many_matches_one_point_at_a_time(model, rng):
+    """The MPC's batched linearisation: the same dx/dt, A and B as linearise, point by point."""
+    xs = np.column_stack([rng.uniform(-1, 1, 12), rng.uniform(-0.5, 3.0, 12),
+                          rng.uniform(-1, 1, 12), rng.uniform(-0.5, 0.5, 12),
+                          rng.uniform(-4, 4, 12), rng.uniform(-6, 6, 12)])
+    us = np.column_stack([rng.uniform(-0.1, 1.0, 12), rng.uniform(-0.35, 0.35, 12)])
+    xdot, a, b = model.linearise_many(xs, us)
+    for k in range(len(xs)):
+        xd1, a1, b1 = model.linearise(xs[k].tolist(), us[k].tolist())
+        assert np.allclose(xdot[k], xd1) and np.allclose(a[k], a1) and np.allclose(b[k], b1)

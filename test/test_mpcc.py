@@ -52,10 +52,9 @@ def test_the_qp_is_convex_and_its_plan_follows_the_model(mpcc):
     assert np.allclose(np.tril(P, -1), 0.0)  # OSQP takes the upper triangle
     assert np.linalg.eigvalsh(P + np.triu(P, 1).T).min() > -1e-9
     # the plan obeys the model it was linearised from, to first order
-    for k in range(mpcc.n):
-        x1, _, _ = mpcc._discrete(sol.x[k], sol.u[k])
-        assert np.abs(x1[[0, 2]] - sol.x[k + 1, [0, 2]]).max() < 5e-3
-        assert abs(x1[S_IDX] - sol.x[k + 1, S_IDX]) < 1e-4  # to the solver's tolerance
+    x1, _, _ = mpcc._discrete(sol.x[:-1], sol.u)  # every stage at once
+    assert np.abs(x1[:, [0, 2]] - sol.x[1:, [0, 2]]).max() < 5e-3
+    assert np.abs(x1[:, S_IDX] - sol.x[1:, S_IDX]).max() < 1e-4  # to the solver's tolerance
     lo, hi = np.array([-0.1, -0.35, 0.0]), np.array([1.0, 0.35, 4.0])
     assert np.all(sol.u >= lo - 1e-3) and np.all(sol.u <= hi + 1e-3)
     assert np.all(np.abs(np.diff(sol.u[:, 1])) <= 15.0 * 0.02 + 1e-3)  # the steering rate
@@ -95,12 +94,15 @@ def test_the_driver_holds_its_command_between_periods_and_keeps_progress_over_la
     assert s == pytest.approx(TRACK.length + 0.05, abs=0.02)  # across the line: continuous
 
 
-def test_with_the_truth_the_mpcc_laps_clean_and_faster_than_the_stand_in(params):
+def test_with_the_truth_the_mpcc_laps_clean_and_faster_than_the_stand_in_lap_after_lap(
+        params):
     cfg = MpccConfig.from_flat(load_section(ROOT / "config" / "mpcc.yaml", "mpc_node"))
-    r = run_lap(None, 0.0, 0, TRACK, name="truth",
+    r = run_lap(None, 0.0, 0, TRACK, name="truth", laps=3,
                 make_driver=lambda: MpccDriver(Mpcc(SingleTrackModel(params), TRACK, cfg)))
-    assert r.clean and not r.spun, r
-    assert r.lap_time_s < 11.0, r  # the stand-in controller's best clean lap
+    assert len(r.laps) == 2 and not r.spun, r  # every flying lap is recorded
+    assert all(lap.clean for lap in r.laps), r
+    assert max(lap.time_s for lap in r.laps) < 11.0, r  # the stand-in controller's best lap
+    assert r.lap_time_s == r.laps[0].time_s
     assert r.solve_ms is not None and r.solve_ms[0] < cfg.ts_s * 1e3  # p50 within the period
 
 

@@ -44,7 +44,7 @@ class MpccConfig:
     ts_s: float = 0.02  # control period and step of the horizon [s]
     substeps: int = 1  # Euler sub-steps per step of the horizon
     q_contour: float = 200.0  # weight of the contouring error [1/m^2]
-    q_lag: float = 2000.0  # weight of the lag error [1/m^2]
+    q_lag: float = 500.0  # weight of the lag error [1/m^2]
     q_progress: float = 200.0  # reward of the progress speed [s/m]
     r_duty_rate: float = 0.05  # weight of the change of D per step
     r_steering_rate: float = 20.0  # weight of the change of delta per step [1/rad^2]
@@ -236,26 +236,29 @@ class Mpcc:
     # -- the model -------------------------------------------------------------------------------
     def _discrete(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray,
                                                                   np.ndarray]:
-        """Euler sub-steps over Ts from x with u = [D, delta, vs]: x+ and its Jacobians
-        A = dx+/dx (NS x NS), B = dx+/du (NS x NI)."""
+        """Euler sub-steps over Ts from each stage's x [K, NS] with u [K, NI] = [D, delta, vs]:
+        x+ [K, NS] and the Jacobians A = dx+/dx [K, NS, NS], B = dx+/du [K, NS, NI]."""
         c = self.config
         h = c.ts_s / c.substeps
-        xs, us = x[:NX].tolist(), u[:2].tolist()
-        ad, bd = _EYE6, _ZERO62
+        k = len(x)
+        cur, steer = x[:, :NX].copy(), u[:, :2]
+        ad = np.broadcast_to(_EYE6, (k, NX, NX))
+        bd = np.zeros((k, NX, 2))
         for _ in range(c.substeps):
-            xdot, a, b = self.model.linearise(xs, us)
+            xdot, a, b = self.model.linearise_many(cur, steer)
             j = _EYE6 + h * a
             bd = j @ bd + h * b
             ad = j @ ad
-            xs = [p + h * d for p, d in zip(xs, xdot)]
-        A = np.eye(NS)
-        A[:NX, :NX] = ad
-        B = np.zeros((NS, NI))
-        B[:NX, :2] = bd
-        B[S_IDX, 2] = c.ts_s
-        x1 = np.empty(NS)
-        x1[:NX] = xs
-        x1[S_IDX] = x[S_IDX] + c.ts_s * u[2]
+            cur += h * xdot
+        A = np.zeros((k, NS, NS))
+        A[:, :NX, :NX] = ad
+        A[:, S_IDX, S_IDX] = 1.0
+        B = np.zeros((k, NS, NI))
+        B[:, :NX, :2] = bd
+        B[:, S_IDX, 2] = c.ts_s
+        x1 = np.empty((k, NS))
+        x1[:, :NX] = cur
+        x1[:, S_IDX] = x[:, S_IDX] + c.ts_s * u[:, 2]
         return x1, A, B
 
     def _slip_angles(self, x: np.ndarray, delta: np.ndarray):
@@ -309,13 +312,12 @@ class Mpcc:
         lo[:NS] = hi[:NS] = x0
         blocks = np.empty((n, NS, 1 + NS + NI))
         blocks[:, :, 0] = 1.0
+        x1, A, B = self._discrete(g.x[:n], g.u)
+        blocks[:, :, 1:1 + NS] = -A
+        blocks[:, :, 1 + NS:] = -B
         r = self._dyn_row
-        for k in range(n):
-            x1, A, B = self._discrete(g.x[k], g.u[k])
-            blocks[k, :, 1:1 + NS] = -A
-            blocks[k, :, 1 + NS:] = -B
-            lo[r:r + NS] = hi[r:r + NS] = x1 - A @ g.x[k] - B @ g.u[k]
-            r += NS
+        lo[r:r + n * NS] = hi[r:r + n * NS] = (
+            x1 - np.einsum("kij,kj->ki", A, g.x[:n]) - np.einsum("kij,kj->ki", B, g.u)).ravel()
         vals[self._dyn_vals] = blocks.ravel()
         # the track: e_c = st (X - px) - ct (Y - py) within +-w
         sk = g.x[1:, S_IDX]
@@ -348,7 +350,7 @@ class Mpcc:
         gc = np.stack([st, -ct, zero], -1)
         gl = np.stack([-ct, -st, one], -1)
         hc, hl = -ec0, ct * px + st * py - sk
-        iu, ju = np.triu_indices(3)
+        iu, ju = _IU3, _JU3
         pvals = self._p_vals
         pvals[self._p_err] = (2.0 * (c.q_contour * gc[:, iu] * gc[:, ju]
                                      + c.q_lag * gl[:, iu] * gl[:, ju])).ravel()
@@ -438,12 +440,12 @@ class Mpcc:
         """The plan one step on: the last stage extrapolated by the model."""
         xs = np.vstack([g.x[1:], g.x[-1:]])
         us = np.vstack([g.u[1:], g.u[-1:]])
-        xs[-1], _, _ = self._discrete(g.x[-1], g.u[-1])
+        xs[-1:], _, _ = self._discrete(g.x[-1:], g.u[-1:])
         return _Guess(xs, us)
 
 
 _EYE6 = np.eye(NX)
-_ZERO62 = np.zeros((NX, 2))
+_IU3, _JU3 = np.triu_indices(3)  # the upper triangle of the (X, Y, s) error block
 
 
 class _Coo:

@@ -176,6 +176,20 @@ class SingleTrackModel:
         b.ravel()[_B_FLAT] = j[15:21]
         return xdot, a, b
 
+    def linearise_many(self, xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                      np.ndarray]:
+        """dx/dt [K, 6], A [K, 6, 6] and B [K, 6, 2] at K operating points (an MPC's stages)."""
+        k = len(xs)
+        xdot, jac = np.empty((k, NX)), np.empty((k, 21))
+        for i, (x, u) in enumerate(zip(xs.tolist(), us.tolist())):
+            xdot[i], j = self.evaluate(x, u, True)
+            jac[i] = j[:21]
+        a = np.tile(_A_BASE.ravel(), (k, 1))
+        a[:, _A_FLAT] = jac[:, :15]
+        b = np.zeros((k, NX * NU))
+        b[:, _B_FLAT] = jac[:, 15:21]
+        return xdot, a.reshape(k, NX, NX), b.reshape(k, NX, NU)
+
     def specific_force(self, x: np.ndarray, u: np.ndarray) -> tuple[tuple[float, float], tuple]:
         """What an accelerometer at the CoG reads, in the car frame: a_x = vx' - vy psi_dot =
         (Frx - Ffy sin d)/m, a_y = vy' + vx psi_dot = (Fry + Ffy cos d)/m (eq. 3.1 without the
