@@ -1,0 +1,74 @@
+"""Choose a params file's noise on one real run (the tuning run), never on the scored ones.
+
+    python tools/tune_real_noise.py [--params config/dart_jetracer.yaml]
+        [--run car_1_2024-09-16_10_02_28] [--seconds 150]
+
+A coordinate search, two sweeps, each key times 1/4 and 4: the objective is the mean of the
+EKF's RMSE over causal differencing's for vy, yaw rate and rear slip, against the smoothing
+reference of the first --seconds of the run (eval/real_data.py). A trial that resets is never
+taken. Prints every trial and the chosen values; bench/real_data.py then scores the other runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from orca_estimator.core.params import load_params, to_flat
+from orca_estimator.eval import real_data as rd
+from orca_estimator.offline.csv_import import ColumnMap, import_csv
+from orca_estimator.pipeline import PipelineConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+KEYS = ("noise.q_vy_m2_s2", "noise.q_yaw_rate_rad2_s2", "noise.r_yaw_rad2", "noise.q_vx_m2_s2",
+        "filter.imm_sigma_accel_mps2", "filter.imm_sigma_yaw_accel_rad_s2")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", type=Path, default=ROOT / "config/dart_jetracer.yaml")
+    ap.add_argument("--columns", type=Path, default=ROOT / "config/csv_dart.yaml")
+    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared/data/dart")
+    ap.add_argument("--run", default="car_1_2024-09-16_10_02_28")
+    ap.add_argument("--seconds", type=float, default=150.0)
+    args = ap.parse_args()
+    params = load_params(args.params)
+    config = PipelineConfig.from_params_file(args.params)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = Path(tmp) / "tuning.mcap"
+        import_csv(args.data / f"{args.run}.csv", ColumnMap.load(args.columns), bag)
+        rec = rd.load(bag, params.marker)
+    keep = rec.t - rec.t[0] <= args.seconds
+    end_ns = int((rec.t[0] + args.seconds + 1.0) * 1e9)
+    rec = rd.Recording(rec.t[keep], rec.z[keep], rec.cog[keep],
+                       [m for m in rec.messages if m.log_time_ns <= end_ns])
+    ref = rd.reference(rec, params)
+    diff = rd.rmse(rd.causal_difference(rec, params), ref, rec.t)
+
+    def score(values: dict) -> tuple[float, int]:
+        run = rd.run_estimator(rec, params.replace(**values), config)
+        e = rd.rmse(run.states, ref, rec.t)
+        ratios = [e[k] / diff[k] for k in ("vy", "yaw_rate", "slip_rear")]
+        print(f"  {values}: ratios {np.round(ratios, 3)}, resets {run.resets}", flush=True)
+        return float(np.mean(ratios)), run.resets + run.divergences
+
+    flat = to_flat(params)
+    cur = {k: float(flat[k]) for k in KEYS}
+    best, _ = score(cur)
+    for _ in range(2):
+        for k in KEYS:
+            for factor in (0.25, 4.0):
+                trial = {**cur, k: cur[k] * factor}
+                s, resets = score(trial)
+                if s < best - 1e-4 and resets == 0:
+                    best, cur = s, trial
+    print(f"chosen (objective {best:.4f}):")
+    for k, v in cur.items():
+        print(f"  {k}: {v:.3g}")
+
+
+if __name__ == "__main__":
+    main()
