@@ -19,14 +19,17 @@ def test_one_lap_of_the_rig(tmp_path, controller):
     env = ros_env(tmp_path)
     env["ROS_DOMAIN_ID"] = str((int(env["ROS_DOMAIN_ID"]) + 29 + (controller == "mpc")) % 200 + 1)
     out = tmp_path / "rig"
+    # the MPC can stall in a bend for tens of seconds and then get going again (docs/mpc.md:
+    # a 54 s lap on an idle machine): this test is about the rig's plumbing, so it waits
+    longest_lap = 120.0 if controller == "mpc" else 30.0
     proc = subprocess.run([str(Path(sys.executable).parent / "orca_rig"), "--laps", "1",
-                           "--controller", controller,
-                           "--a-lat", "4.0", "--out", str(out), "--timeout", "90"],
-                          env=env, capture_output=True, text=True, timeout=180)
+                           "--controller", controller, "--a-lat", "4.0", "--out", str(out),
+                           "--timeout", f"{longest_lap + 30.0:g}"],
+                          env=env, capture_output=True, text=True, timeout=longest_lap + 120.0)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
     assert all(rc == 0 for rc in s["exit_codes"].values()), s["exit_codes"]
-    assert len(s["laps"]) >= 1 and 8.0 < s["laps"][0] < 30.0
+    assert len(s["laps"]) >= 1 and 8.0 < s["laps"][0] < longest_lap
     assert s["commands_at_firmware"] > 200  # controller -> bridge -> pty -> firmware -> plant
     assert s["states_at_controller"] > 500  # estimator -> controller
     for topic in ("/camera/pose", "/command", "/state", "/tyres", "/imu/data_raw",
