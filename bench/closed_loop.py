@@ -49,8 +49,7 @@ def _params():
     return p, p.replace(**{"sensors.imu_enabled": True})
 
 
-def _estimators():
-    p, imu = _params()
+def _estimators(p, imu):
     return {"Appendix A": lambda: AppendixAFilter(p), "thesis EKF": lambda: ThesisEKF(p),
             "EKF + IMU": lambda: CarEstimator(imu), "ground truth": None}
 
@@ -58,25 +57,28 @@ def _estimators():
 def _mpc_run(job: tuple[str, float, int, int]) -> LapResult:
     """One seed of one estimator at one progress weight (a worker process)."""
     name, q_progress, seed, laps = job
-    p, _ = _params()
+    p, imu = _params()
     track = Track.orca()
-    cfg = MpccConfig.from_flat(load_section(CONFIG, "mpc_node"))
-    c = dataclasses.replace(cfg, q_progress=q_progress)
+    c = dataclasses.replace(_mpc_config(), q_progress=q_progress)
     start = (seed * 0.381966) % 1.0 * track.length  # golden-ratio spacing of the starts
-    return run_lap(_estimators()[name], q_progress, seed, track, laps=laps,
+    return run_lap(_estimators(p, imu)[name], q_progress, seed, track, laps=laps,
                    timeout_s=15.0 * laps, name=name, start_s=start,
                    make_driver=lambda: MpccDriver(Mpcc(SingleTrackModel(p), track, c)))
 
 
+def _mpc_config() -> MpccConfig:
+    return MpccConfig.from_flat(load_section(CONFIG, "mpc_node"))
+
+
 def _mpc_main(args, rev: str) -> str:
-    names = list(_estimators())
+    names = list(_estimators(*_params()))
+    cfg = _mpc_config()
     jobs = [(n, float(q), s, args.laps) for n in names for q in args.progress
             for s in range(args.seeds)]
     with ProcessPoolExecutor(args.jobs) as ex:
         runs = list(ex.map(_mpc_run, jobs))
     # solve times from parallel runs share the cores: time one run alone at the default weight
-    default_q = MpccConfig.from_flat(load_section(CONFIG, "mpc_node")).q_progress
-    alone = _mpc_run(("ground truth", default_q, 0, 3)).solve_ms
+    alone = _mpc_run(("ground truth", cfg.q_progress, 0, 3)).solve_ms
     flying = args.laps - 1
     lines = ["# Closed-loop lap-time test (thesis chapter 7.2), MPCC", "",
              f"`python bench/closed_loop.py --controller mpc --progress "
@@ -132,9 +134,9 @@ def _mpc_main(args, rev: str) -> str:
                   f"{ef[0]:.2f} s ({100 * (ef[0] / gf[0] - 1):+.1f} % against the truth)."]
     if alone:
         lines += ["", f"Solve times of one run alone on the machine (the truth, mpc.q_progress "
-                  f"{default_q:g}, 2 flying laps): p50 {alone[0]:.1f} ms, p99 {alone[1]:.1f} ms, "
-                  f"max {alone[2]:.1f} ms; the control period is "
-                  f"{1e3 * MpccConfig.from_flat(load_section(CONFIG, 'mpc_node')).ts_s:g} ms."]
+                  f"{cfg.q_progress:g}, 2 flying laps): p50 {alone[0]:.1f} ms, p99 "
+                  f"{alone[1]:.1f} ms, max {alone[2]:.1f} ms; the control period is "
+                  f"{1e3 * cfg.ts_s:g} ms."]
     return "\n".join(lines) + "\n"
 
 
@@ -163,7 +165,7 @@ def main() -> None:
         Path(args.out).write_text(text)
         print(text)
         return
-    estimators = _estimators()
+    estimators = _estimators(*_params())
     steps = np.arange(args.a0, args.a1 + 1e-9, args.step)
     results = []
     for name, make in estimators.items():

@@ -242,13 +242,14 @@ class Mpcc:
         h = c.ts_s / c.substeps
         k = len(x)
         cur, steer = x[:, :NX].copy(), u[:, :2]
-        ad = np.broadcast_to(_EYE6, (k, NX, NX))
-        bd = np.zeros((k, NX, 2))
-        for _ in range(c.substeps):
+        # the first sub-step starts the product (one sub-step, the default, is all of it)
+        xdot, a, b = self.model.linearise_many(cur, steer)
+        ad, bd = _EYE6 + h * a, h * b
+        cur += h * xdot
+        for _ in range(c.substeps - 1):
             xdot, a, b = self.model.linearise_many(cur, steer)
             j = _EYE6 + h * a
-            bd = j @ bd + h * b
-            ad = j @ ad
+            ad, bd = j @ ad, j @ bd + h * b
             cur += h * xdot
         A = np.zeros((k, NS, NS))
         A[:, :NX, :NX] = ad
