@@ -467,20 +467,24 @@ def test_node_fuses_imu_and_wheel_and_publishes_the_horizon(env, tmp_path):
 
     from msg_adapters.horizon import SLIP_FIELDS, slip_angles_from_msg
 
+    # every message counts here: reliable inputs with deep queues, and the run paced at the
+    # camera's rate, so that a loaded machine delays messages rather than drops them
     proc = start_node(env, tmp_path, "imu", "-p", "sensors.imu_enabled:=true",
-                      "-p", "sensors.wheel_enabled:=true")
+                      "-p", "sensors.wheel_enabled:=true", "-p", "qos_reliability:=reliable",
+                      "-p", "input_queue_depth:=600")
     probe = Probe()
-    imu_pub = probe.node.create_publisher(Imu, "imu/data_raw", 100)
-    wheel_pub = probe.node.create_publisher(JointState, "wheel_speeds", 50)
+    imu_pub = probe.node.create_publisher(Imu, "imu/data_raw", 1000)
+    wheel_pub = probe.node.create_publisher(JointState, "wheel_speeds", 600)
     paths, slips = [], []
-    probe.node.create_subscription(Path, "horizon/path", paths.append, 100)
-    probe.node.create_subscription(Float64MultiArray, "horizon/slip_angles", slips.append, 100)
+    probe.node.create_subscription(Path, "horizon/path", paths.append, 600)
+    probe.node.create_subscription(Float64MultiArray, "horizon/slip_angles", slips.append, 600)
     try:
         probe.wait_connected()
         assert spin_until(probe.ex, lambda: imu_pub.get_subscription_count() > 0
                           and wheel_pub.get_subscription_count() > 0, 5.0)
         run = make_scenario("drift", 1, duration_s=5.0).run(1)
         i = w = 0
+        t_start = time.time()
         for k in range(len(run.cam_t)):
             while i < len(run.imu_t) and run.imu_t[i] <= run.cam_t[k]:
                 m = Imu()
@@ -500,9 +504,9 @@ def test_node_fuses_imu_and_wheel_and_publishes_the_horizon(env, tmp_path):
                 w += 1
             cmd = (run.cmd_t[k - 1], *run.cmd_u[k - 1]) if k > 0 else None
             probe.send("", run.cam_t[k], run.cam_z[k], cmd)
-            spin_for(probe.ex, 0.0025)
+            spin_until(probe.ex, lambda k=k: time.time() >= t_start + 0.01 * (k + 1), 1.0)
         assert spin_until(probe.ex, lambda: len(probe.states[""]) >= 490 and len(paths) >= 490,
-                          5.0)
+                          20.0), (len(probe.states[""]), len(paths), proc.output()[-2000:])
         _, x, truth = _matched_errors(probe.states[""][100:], run)
         assert np.sqrt(np.mean((x[:, 5] - truth[:, 5]) ** 2)) < 0.1  # camera alone: about 0.2
         d = probe.diag()
