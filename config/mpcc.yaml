@@ -32,3 +32,7 @@ mpc_node:
     mpc.max_iter: 400
     mpc.sqp_iterations_cold: 3
     mpc.failures_before_neutral: 3
+    mpc.solve_budget_share: 0.5  # a late machine: a solve may take this share of the time between solves
+    mpc.max_solve_interval: 3    # solve at least every 3 periods, playing the plan's inputs between
+    mpc.caution_per_period: 0.15 # share of the tyres' range given up per period of loop delay
+    mpc.caution_min: 0.6

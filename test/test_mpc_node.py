@@ -180,6 +180,33 @@ def test_a_failing_solver_never_leaves_the_car_without_a_command(env, tmp_path):
             proc.stop()
 
 
+def test_a_node_behind_solves_less_often_and_plays_its_plan_between_solves(env, tmp_path):
+    """A solve budget of 5 % of the period: every solve overruns it, as every solve does on a
+    starved machine. The node solves every 2 or 3 periods, sends the plan's later inputs in
+    between, plans more cautiously, says so in /diagnostics, and still drives the car."""
+    proc = _node(env, tmp_path, "mpc_behind", "-p", "mpc.solve_budget_share:=0.05")
+    car = Car()
+    try:
+        car.wait_connected()
+        t0 = time.time()
+        car.drive(4.0)
+        assert car.x[1] > 0.8, car.x
+        p = TRACK.project(car.x[0], car.x[2])
+        assert abs(p.lateral) < TRACK.half_width[p.index], "left the track"
+        assert p.s > 2.0
+        assert _gaps(car.commands, t0 + 0.5) < 0.1  # a command every period still
+        d = [d for d in car.diags if d["armed"] == "True"][-1]  # while it drove
+        assert int(d["solve_every_periods"]) >= 2 and float(d["caution"]) < 1.0, d
+        assert int(d["planned_commands"]) > 0.3 * int(d["solves"]), d
+        assert d["level"] == 1 and "behind" in d["message"], d
+        _, rc = proc.stop()
+        assert rc == 0, proc.output()
+    finally:
+        car.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
 def test_bad_parameters_stop_the_node_with_a_clear_error(env, tmp_path):
     proc = _node(env, tmp_path, "mpc_bad", "-p", "mpc.horizon_steps:=0")
     rc = proc.proc.wait(20)

@@ -12,6 +12,7 @@ import pytest
 from scipy import sparse
 
 from orca_estimator.control.mpcc import S_IDX, Mpcc, MpccConfig, MpccDriver
+from orca_estimator.control.pacing import SolvePacer, caution
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import load_section
 from orca_estimator.eval.closed_loop import run_lap
@@ -36,7 +37,8 @@ def test_the_shipped_config_is_the_dataclass_and_bad_values_are_refused():
     assert MpccConfig.from_flat(flat) == MpccConfig()
     assert MpccConfig.from_flat({"mpc.q_slack": "1e5"}).q_slack == 1e5  # YAML 1.1's string
     for bad in ({"horizon_steps": 0}, {"ts_s": -0.02}, {"q_lag": math.nan},
-                {"duty_min": 1.0, "duty_max": 0.5}, {"q_contour": -1.0}):
+                {"duty_min": 1.0, "duty_max": 0.5}, {"q_contour": -1.0}, {"caution_min": 0.0},
+                {"solve_budget_share": 1.5}, {"max_solve_interval": 0}):
         with pytest.raises(ValueError):
             MpccConfig(**bad)
 
@@ -110,3 +112,57 @@ def test_config_fields_all_reach_the_node_parameters():
     text = (ROOT / "config" / "mpcc.yaml").read_text()
     for f in dataclasses.fields(MpccConfig):
         assert f"mpc.{f.name}:" in text, f.name
+
+
+def test_the_pacer_solves_less_often_and_more_cautiously_as_solves_slow_down():
+    c = MpccConfig()
+    pacer = SolvePacer(c)
+    for _ in range(30):
+        pacer.record(0.003)  # a solve alone on this machine
+    assert (pacer.every, pacer.caution) == (1, 1.0)
+    assert pacer.expected_solve_s == pytest.approx(0.003)
+    pacer.record(math.nan)  # ignored
+    for _ in range(30):
+        pacer.record(0.015)  # over half the period: every other period
+    assert pacer.every == 2 and 0.8 < pacer.caution < 1.0
+    for _ in range(30):
+        pacer.record(0.060)  # three periods: as seldom as allowed, as cautious as allowed
+    assert (pacer.every, pacer.caution) == (c.max_solve_interval, c.caution_min)
+    assert caution(c, 1, 0.0) == 1.0 and caution(c, 2, 0.02) < caution(c, 2, 0.0)
+
+
+def test_between_solves_the_driver_plays_the_plan_and_caution_narrows_the_tyre_range(mpcc):
+    d = MpccDriver(mpcc)
+    sol = d.step(_start(), t=1.0)
+    ts = mpcc.config.ts_s
+    assert d.planned(1.0 + 2.2 * ts) == (float(sol.u[2, 0]), float(sol.u[2, 1]))
+    assert d.planned(1.0 + 2.2 * ts, offset_s=ts) == (float(sol.u[1, 0]), float(sol.u[1, 1]))
+    assert d.planned(1.0 + 1.6 * ts, hold_s=ts) == (float(sol.u[2, 0]), float(sol.u[2, 1]))
+    assert d.planned(1.0 + 100 * ts) == (float(sol.u[-1, 0]), float(sol.u[-1, 1]))
+    d.play_plan = False
+    assert d.planned(1.0 + 2.2 * ts) == sol.command
+    # the QP's slip-angle rows and progress bound scale with caution
+    mpcc.caution = 0.6
+    _, _, _, lo, hi = mpcc._qp(np.r_[sol.x[1, :6], sol.x[1, S_IDX]], mpcc._guess)
+    r = mpcc._slip_row
+    width_r = hi[r + 3] - lo[r + 2]  # |alpha_r| <= limit: the rows' span is twice the limit
+    assert width_r == pytest.approx(2 * 0.6 * mpcc.alpha_r_max)
+    assert hi[mpcc._bound_row + 2] == pytest.approx(0.6 * mpcc.config.progress_speed_max_mps)
+
+
+def test_a_late_mpc_paced_keeps_lapping_clean(params):
+    """Each command acting 40 ms after its state (a busy machine): the paced MPC (solve every
+    third period, plan from when the command acts, play the plan between, caution) laps."""
+    cfg = MpccConfig.from_flat(load_section(ROOT / "config" / "mpcc.yaml", "mpc_node"))
+    pacer = SolvePacer(cfg)
+    for _ in range(cfg.max_solve_interval * 10):
+        pacer.record(0.04)
+
+    def driver() -> MpccDriver:
+        m = Mpcc(SingleTrackModel(params), TRACK, cfg)
+        m.caution = pacer.caution
+        return MpccDriver(m, period_s=pacer.every * cfg.ts_s, lookahead_s=0.04)
+
+    r = run_lap(None, 0.0, 1, TRACK, laps=3, make_driver=driver, latency_s=0.04)
+    assert len(r.laps) == 2 and not r.spun, r
+    assert all(lap.clean for lap in r.laps), r

@@ -64,6 +64,11 @@ class MpccConfig:
     max_iter: int = 400  # OSQP iterations per solve
     sqp_iterations_cold: int = 3  # iterations of the first solve, from the centre-line guess
     failures_before_neutral: int = 3  # failed solves in a row served by the shifted plan
+    # a late controller (control/pacing.py, bench/mpc_late.py)
+    solve_budget_share: float = 0.5  # a solve may take this share of the time between solves
+    max_solve_interval: int = 3  # periods between solves at most; the plan is played between
+    caution_per_period: float = 0.15  # caution given up per period of loop delay beyond 0.5
+    caution_min: float = 0.6  # the least share of the slip-angle limits planned with
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -73,13 +78,18 @@ class MpccConfig:
         positive = ("horizon_steps", "ts_s", "substeps", "q_lag", "car_half_width_m",
                     "progress_speed_max_mps", "duty_rate_max_per_s", "steering_rate_max_rad_s",
                     "slip_angle_margin", "max_iter", "sqp_iterations_cold",
-                    "failures_before_neutral", "steering_max_rad")
+                    "failures_before_neutral", "steering_max_rad", "max_solve_interval")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"mpc.{name} must be > 0, got {getattr(self, name)}")
         for f in dataclasses.fields(self):
             if f.name.startswith(("q_", "r_", "l_")) and getattr(self, f.name) < 0:
                 raise ValueError(f"mpc.{f.name} must be >= 0")
+        for name in ("solve_budget_share", "caution_min"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"mpc.{name} must be in (0, 1], got {getattr(self, name)}")
+        if self.caution_per_period < 0:
+            raise ValueError("mpc.caution_per_period must be >= 0")
         if not self.duty_min < self.duty_max:
             raise ValueError("mpc.duty_min must be below mpc.duty_max")
         if not 1 <= self.horizon_steps <= 200:
@@ -142,6 +152,10 @@ class Mpcc:
         self.failures = 0
         self.failures_total = 0
         self.solves = 0
+        # (0, 1]: the share of the slip-angle limits and of the progress speed bound planned
+        # with; below 1 the plan keeps away from the tyres' limit (a late controller's commands
+        # act on a car that has moved on)
+        self.caution = 1.0
 
     # -- indices ---------------------------------------------------------------------------------
     def _xi(self, k: int) -> int:
@@ -339,13 +353,15 @@ class Mpcc:
         vals[self._slip_vals] = np.concatenate(
             [gf, ones, gf, -ones, gr, ones, gr, -ones], -1).ravel()
         r = self._slip_row
-        fmax, rmax = self.alpha_f_max, self.alpha_r_max
+        fmax, rmax = self.caution * self.alpha_f_max, self.caution * self.alpha_r_max
         lo[r:r + 4 * n:4], hi[r:r + 4 * n:4] = -fmax - lf0, np.inf
         lo[r + 1:r + 4 * n:4], hi[r + 1:r + 4 * n:4] = -np.inf, fmax - lf0
         lo[r + 2:r + 4 * n:4], hi[r + 2:r + 4 * n:4] = -rmax - lr0, np.inf
         lo[r + 3:r + 4 * n:4], hi[r + 3:r + 4 * n:4] = -np.inf, rmax - lr0
         r = self._rate_row
         lo[r:r + NI], hi[r:r + NI] = self.u_last - self._rate0, self.u_last + self._rate0
+        r = self._bound_row + 2
+        hi[r:r + n * NI:NI] = self.caution * c.progress_speed_max_mps
         # cost: 1/2 z' P z + q' z. e_c = gc.(X, Y, s) + hc, e_l = gl.(X, Y, s) + hl
         zero, one = np.zeros(n), np.ones(n)
         gc = np.stack([st, -ct, zero], -1)
@@ -423,6 +439,11 @@ class Mpcc:
         self.reset()
         return MpccSolution(False, (0.0, 0.0), g.x, g.u, status, time.perf_counter() - t0,
                             its, neutral=True)
+
+    @property
+    def cold(self) -> bool:
+        """The next solve starts from the centre line (and iterates more)."""
+        return self._guess is None
 
     def reset(self) -> None:
         """Forget the plan: the next solve starts from the centre line (an estimator restart)."""
@@ -502,6 +523,9 @@ class MpccDriver:
     mpcc: Mpcc
     s: float = 0.0
     last: MpccSolution | None = None
+    period_s: float | None = None  # between solves in command(); None: the config's ts_s
+    lookahead_s: float = 0.0  # the state is predicted this far ahead before a solve [s]
+    play_plan: bool = True  # between solves: the plan's later inputs (False: the first held)
     solve_times: list[float] = field(default_factory=list)  # [s], one per solve
     _t_solve: float = -math.inf
     _hint: int | None = None
@@ -524,16 +548,40 @@ class MpccDriver:
         self._hint = None
 
     def command(self, t: float, x, slip_rear: float | None = None) -> tuple[float, float]:
-        """A new solve once Ts has passed since the last one, else the last command."""
-        if self.last is not None and t - self._t_solve < self.mpcc.config.ts_s - 1e-6:
+        """A new solve once a period has passed since the last one, else the last command."""
+        ts = self.mpcc.config.ts_s
+        period = self.period_s or ts
+        if self.last is not None and t - self._t_solve < period - 1e-6:
             self.progress(np.asarray(x, float))
-            return self.last.command
-        self._t_solve = t
-        return self.step(x).command
+            return self.planned(t)
+        periods = 1 if self.last is None else max(1, round(period / ts))
+        return self.step(x, periods, self.lookahead_s, t).command
 
-    def step(self, x, periods: int = 1) -> MpccSolution:
-        """Solve now (a node's timer keeps the period itself); periods since the last solve."""
+    def planned(self, t: float, offset_s: float = 0.0, hold_s: float = 0.0
+                ) -> tuple[float, float]:
+        """The last plan's input for a command sent at t and held for hold_s: between solves
+        further apart than Ts the car gets the plan's later inputs rather than the first one
+        held. offset_s: how much later than the solve's start the plan's stage 0 acts,
+        beyond what a command sent at t waits (a node's solve time)."""
+        sol = self.last
+        if sol is None or not sol.ok or not self.play_plan:
+            return sol.command if sol is not None else (0.0, 0.0)
+        mid = t - self._t_solve - offset_s + 0.5 * hold_s  # the plan's time mid-hold
+        k = math.floor(mid / self.mpcc.config.ts_s + 1e-9)
+        u = sol.u[min(max(k, 0), len(sol.u) - 1)]
+        return float(u[0]), float(u[1])
+
+    def step(self, x, periods: int = 1, ahead_s: float = 0.0,
+             t: float | None = None) -> MpccSolution:
+        """Solve now (a node's timer keeps the period itself); periods since the last solve.
+        ahead_s: the state x is predicted that far, with the last command, to when the
+        command will act. t: the solve's time, for planned()."""
         x = np.asarray(x, float)
+        if t is not None:
+            self._t_solve = t
+        if ahead_s > 0.0:
+            u = np.array(self.last.command if self.last is not None else (0.0, 0.0))
+            x = self.mpcc.model.step(x, u, ahead_s, max(1, math.ceil(ahead_s / 0.01)))
         self.last = self.mpcc.solve(x, self.progress(x), periods)
         self.solve_times.append(self.last.solve_s)
         return self.last

@@ -11,6 +11,7 @@ Several laps per run and a start point per seed give the spread a chaotic closed
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -63,11 +64,12 @@ IMU_BIAS = (0.02, 0.2, -0.2)  # unknown to the filter
 def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int = 0,
             track: Track | None = None, laps: int = 2, timeout_s: float = 40.0,
             name: str = "", make_driver: Callable[[], object] | None = None,
-            start_s: float = 0.0) -> LapResult:
+            start_s: float = 0.0, latency_s: float = 0.0) -> LapResult:
     """make_estimator None: the controller sees the true state. make_driver: another
     controller with the track driver's interface (command(t, x, slip), progress s), such as
     control.mpcc.MpccDriver; a_lat then only labels the result. laps: laps driven, the first
-    (from start_s, at 1 m/s) not timed."""
+    (from start_s, at 1 m/s) not timed. latency_s: a command acts this long after the frame
+    it answers (a controller on a busy machine); 0: at once."""
     track = track or Track.orca()
     rng = np.random.default_rng(seed)
     plant = OrcaPlant()
@@ -84,6 +86,7 @@ def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int
     s0 = None
     clean, worst, slip_max, spun = True, -math.inf, 0.0, False
     hint = None
+    pending: deque[tuple[float, tuple[float, float]]] = deque()  # (time it acts, command)
     n_steps = int(timeout_s / h)
     pipeline = hasattr(est, "on_imu")  # a CarEstimator: commands, frames and a 200 Hz IMU
     for k in range(n_steps):
@@ -105,9 +108,13 @@ def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int
                 else:
                     e = est.step(z, np.array(u), 0.0 if k == 0 else every * h)
                 seen, slip = e.x, e.tyres.slip_angle_rear
-            u = driver.command(t, seen, slip)
-            if pipeline:
-                est.on_command(t, *u)
+            u_new = driver.command(t, seen, slip)
+            if latency_s > 0.0:
+                pending.append((t + latency_s, u_new))
+            else:
+                u = u_new
+                if pipeline:
+                    est.on_command(t, *u)
             if s0 is None:
                 s0 = driver.s
             line = math.floor(driver.s / track.length)  # start-line crossings so far
@@ -134,6 +141,10 @@ def run_lap(make_estimator: Callable[[], object] | None, a_lat: float, seed: int
             if (abs(x[1]) < 0.05 and t > 3.0) or abs(x[5]) > 15.0:
                 spun = True  # stopped or spinning: give up
                 break
+        while pending and pending[0][0] <= t + 1e-9:
+            u = pending.popleft()[1]
+            if pipeline:
+                est.on_command(t, *u)
         x = plant.step(x, u, h)
     times = getattr(driver, "solve_times", None)
     solve = (tuple(float(np.percentile(times, q)) * 1e3 for q in (50, 99, 100))

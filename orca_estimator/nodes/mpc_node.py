@@ -10,8 +10,11 @@ the estimator's topics.
               /diagnostics  diagnostic_msgs/DiagnosticArray, once per diagnostics_period_s
 
 Every Ts (mpc.ts_s) it predicts the newest state forward to when the command will act (its
-age plus actuation_delay_s, with the estimator's model and the last command), solves one QP
-and publishes the first input. What goes wrong is handled and counted in /diagnostics:
+age, the expected solve time and actuation_delay_s, with the estimator's model and the last
+command), solves one QP and publishes the first input. On a busy machine, where solves take
+longer, control/pacing.py solves less often (every 2 or 3 periods), plays the plan's inputs
+between solves and plans further from the tyres' limit (WARN "behind", counted as
+planned_commands). What goes wrong is handled and counted in /diagnostics:
 - no state, a state older than state_timeout_s, or one with NaN: the neutral command (D = 0,
   delta = 0), unarmed, until a fresh state arrives; the plan then starts from the centre line;
 - a failed solve (OSQP's status not solved, the iteration limit): the previous plan shifted
@@ -36,6 +39,7 @@ from msg_adapters import cdr, diagnostics, serialized
 from msg_adapters.geometry import xyzw_from_yaw
 from msg_adapters.joints import STEERING, THROTTLE
 from orca_estimator.control.mpcc import Mpcc, MpccConfig, MpccDriver
+from orca_estimator.control.pacing import SolvePacer
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import ParameterError, default_params_path, load_params
 from orca_estimator.nodes.runner import run
@@ -59,6 +63,7 @@ class MpcCounters:
     nan_states: int = 0  # states refused for NaN/Inf
     malformed_messages: int = 0
     reinitialisations: int = 0  # estimator restarts seen: plan rebuilt
+    planned_commands: int = 0  # periods served from the plan without a solve (a late machine)
 
 
 class MpcNode(Node):
@@ -82,6 +87,7 @@ class MpcNode(Node):
         self.model = SingleTrackModel(params)
         self.track = Track.orca()
         self.driver = MpccDriver(Mpcc(self.model, self.track, self.config))
+        self.pacer = SolvePacer(self.config)
         self.counters = MpcCounters()
         self.state: tuple[float, np.ndarray] | None = None  # (stamp, x) of the newest state
         self.slip_rear = math.nan
@@ -149,13 +155,27 @@ class MpcNode(Node):
                 self.get_logger().warn(f"no fresh state ({age:.3f} s old): neutral command")
             self._neutral(now)
             return
+        ts = self.config.ts_s
+        pacer = self.pacer
+        if (self.t_solve is not None and self.armed
+                and now - self.t_solve < (pacer.every - 0.5) * ts):
+            # a busy machine: between solves the plan's own later inputs, on time
+            c.planned_commands += 1
+            self.command = self.driver.planned(now, pacer.expected_solve_s, ts)
+            self._publish(now, self.command)
+            return
         t, x = self.state
-        ahead = max(now - t, 0.0) + self.delay
+        # the command goes out once the solve is done: plan from when it will act
+        ahead = max(now - t, 0.0) + pacer.expected_solve_s + self.delay
         x_act = self.model.step(x, np.array(self.command), ahead, max(1, math.ceil(ahead / 0.01)))
         # a timer that fired late (a busy machine) moves the plan on by the periods missed
-        periods = 1 if self.t_solve is None else round((now - self.t_solve) / self.config.ts_s)
+        periods = 1 if self.t_solve is None else round((now - self.t_solve) / ts)
         self.t_solve = now
-        sol = self.driver.step(x_act, max(periods, 1))
+        self.driver.mpcc.caution = pacer.caution
+        cold = self.driver.mpcc.cold
+        sol = self.driver.step(x_act, max(periods, 1), t=now)
+        if not cold:  # a cold start iterates more: not what the next solves will take
+            pacer.record(sol.solve_s)
         self.command = sol.command
         c.solves += 1
         if not sol.ok:
@@ -207,12 +227,16 @@ class MpcNode(Node):
             level, message = "WARN", "unarmed: neutral command (no fresh state, or failures)"
         elif c.solver_failures and self.driver.mpcc.failures:
             level, message = "WARN", "solver failing: serving the shifted plan"
+        elif self.pacer.every > 1:
+            level, message = "WARN", (f"behind: solving every {self.pacer.every} periods, "
+                                      f"caution {self.pacer.caution:.2f}")
         else:
             level, message = "OK", "controlling"
         values = {"armed": self.armed, "solve_p50_ms": float(np.percentile(st, 50)),
                   "solve_p99_ms": float(np.percentile(st, 99)), "solve_max_ms": float(st.max()),
                   "progress_m": self.driver.s, "laps": self.laps, "slip_angle_rear": self.slip_rear,
-                  "duty": self.command[0], "steering": self.command[1]}
+                  "duty": self.command[0], "steering": self.command[1],
+                  "solve_every_periods": self.pacer.every, "caution": self.pacer.caution}
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [diagnostics.status("orca_estimator: mpc_node", "mpc", level, message, c,

@@ -1,0 +1,55 @@
+"""How often a late MPC solves, and how cautious its plan is.
+
+On a busy machine a solve that takes 3 ms alone can take 50 ms of wall time. A controller that
+still solves every period sends each command a solve late and then holds it, and at the tyres'
+limit that spins the car (bench/mpc_late.py). The pacer measures the solves' wall time and
+answers with three things:
+- `every`: solve once per that many periods and play the plan's later inputs in between
+  (`MpccDriver.planned`), so the car keeps getting inputs on time;
+- `expected_solve_s`: how far ahead of the state the plan must start, since the command goes
+  out only when the solve is done;
+- `caution`: the share of the tyres' linear range (and of the progress speed bound) the plan
+  may use (`Mpcc.caution`): a plan acted on later, and updated less often, must keep further
+  from the limit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from orca_estimator.control.mpcc import MpccConfig
+
+
+@dataclass
+class SolvePacer:
+    config: MpccConfig
+    window: int = 25  # solves the figures are taken over
+    every: int = 1
+    caution: float = 1.0
+    expected_solve_s: float = 0.0
+    _times: deque[float] = field(default_factory=deque)
+
+    def record(self, solve_s: float) -> None:
+        """One solve's wall time [s]; updates every, caution and expected_solve_s."""
+        if not math.isfinite(solve_s) or solve_s < 0.0:
+            return
+        self._times.append(solve_s)
+        if len(self._times) > self.window:
+            self._times.popleft()
+        c, t = self.config, np.fromiter(self._times, float)
+        self.expected_solve_s = float(np.median(t))
+        slow = float(np.percentile(t, 90))
+        self.every = min(max(math.ceil(slow / (c.solve_budget_share * c.ts_s)), 1),
+                         c.max_solve_interval)
+        self.caution = caution(c, self.every, self.expected_solve_s)
+
+
+def caution(c: MpccConfig, every: int, solve_s: float) -> float:
+    """The share of the tyres' range for a plan solved every `every` periods and acted on
+    solve_s after its state: 1 for a prompt controller, less as its loop delay grows."""
+    late = (every - 1) + solve_s / c.ts_s  # loop delay beyond a prompt one [periods]
+    return float(min(1.0, max(c.caution_min, 1.0 - c.caution_per_period * max(late - 0.5, 0.0))))
