@@ -22,11 +22,12 @@ from pathlib import Path
 BUSY_LOOP = "while True: pass"
 
 
-def rig(laps: int, busy: int, out: Path) -> dict:
+def rig(laps: int, busy: int, out: Path, extra: list[str]) -> dict:
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(busy)]
     try:
         proc = subprocess.run([str(Path(sys.executable).parent / "orca_rig"), "--laps",
-                               str(laps), "--out", str(out)], capture_output=True, text=True,
+                               str(laps), "--out", str(out), *extra], capture_output=True,
+                              text=True,
                               timeout=40 * laps + 240)
     finally:
         for h in hogs:
@@ -43,7 +44,10 @@ def main() -> None:
     ap.add_argument("--laps", type=int, default=2)
     ap.add_argument("--busy", type=int, nargs="*", default=[0, 1])
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--controller", choices=("stanley", "mpc"), default="stanley")
+    ap.add_argument("--priority", type=int, default=5, help="orca_rig --priority")
     args = ap.parse_args()
+    extra = ["--controller", args.controller, "--priority", str(args.priority)]
     env_ok = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
     if not env_ok:
         raise SystemExit("set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (and ROS_LOG_DIR)")
@@ -51,7 +55,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeats):
             for b in args.busy:
-                s = rig(args.laps, b, Path(tmp) / f"rig_{b}_{i}")
+                s = rig(args.laps, b, Path(tmp) / f"rig_{b}_{i}", extra)
                 live = s.get("accuracy", {}).get("live EKF", {})
                 rows.append((b, s.get("laps", []), s.get("rc"),
                              all(v == 0 for v in s.get("exit_codes", {"?": 1}).values()),
@@ -61,7 +65,8 @@ def main() -> None:
                                                                            float("nan"))))
     base = [r[4] for r in rows if r[0] == 0]
     ref = sum(base) / len(base) if base else float("nan")
-    print(f"orca_rig --laps {args.laps}, {os.cpu_count()} cores, {args.repeats} run(s) per case")
+    print(f"orca_rig --laps {args.laps} {' '.join(extra)}, {os.cpu_count()} cores, "
+          f"{args.repeats} run(s) per case")
     print("| busy | laps [s] | rig exit | every process exit 0 | live EKF rear slip [deg] | "
           "live EKF vy [m/s] | ratio to unloaded | Appendix A replay slip [deg] |")
     print("|---:|---|---:|---|---:|---:|---:|---:|")

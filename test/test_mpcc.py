@@ -117,6 +117,8 @@ def test_config_fields_all_reach_the_node_parameters():
 def test_the_pacer_solves_less_often_and_more_cautiously_as_solves_slow_down():
     c = MpccConfig()
     pacer = SolvePacer(c)
+    # nothing measured yet: the worst case
+    assert (pacer.every, pacer.caution) == (c.max_solve_interval, c.caution_min)
     for _ in range(30):
         pacer.record(0.003)  # a solve alone on this machine
     assert (pacer.every, pacer.caution) == (1, 1.0)

@@ -26,12 +26,21 @@ from orca_estimator.control.mpcc import MpccConfig
 
 @dataclass
 class SolvePacer:
+    """Until it has measured `warm_up` solves it assumes the worst: the plan played over the
+    longest interval, at the least caution (a machine's load is not known at the start, and a
+    standing start at full throttle on a late controller overshoots the first bend)."""
+
     config: MpccConfig
     window: int = 25  # solves the figures are taken over
-    every: int = 1
-    caution: float = 1.0
+    warm_up: int = 10
+    every: int = 0  # set from the config in __post_init__
+    caution: float = 0.0
     expected_solve_s: float = 0.0
     _times: deque[float] = field(default_factory=deque)
+
+    def __post_init__(self) -> None:
+        self.every = self.config.max_solve_interval
+        self.caution = self.config.caution_min
 
     def record(self, solve_s: float) -> None:
         """One solve's wall time [s]; updates every, caution and expected_solve_s."""
@@ -41,6 +50,8 @@ class SolvePacer:
         if len(self._times) > self.window:
             self._times.popleft()
         c, t = self.config, np.fromiter(self._times, float)
+        if len(t) < self.warm_up:
+            return
         self.expected_solve_s = float(np.median(t))
         slow = float(np.percentile(t, 90))
         self.every = min(max(math.ceil(slow / (c.solve_budget_share * c.ts_s)), 1),

@@ -249,7 +249,8 @@ def main(args: list[str] | None = None) -> int:
         c = node.counters
         print(f"mpc_node: received {node.states_received} states, sent {node.commands_sent} "
               f"commands, {c.solves} solves, {c.solver_failures} failed, "
-              f"{c.neutral_commands} neutral, {node.laps} laps", flush=True)
+              f"{c.neutral_commands} neutral, {node.laps} laps, progress "
+              f"{node.driver.s:.2f} m", flush=True)
 
     return run(MpcNode, args, close, "mpc_node")
 

@@ -41,14 +41,28 @@ TOPICS = ["/camera/pose", "/command", "/command_sent", "/state", "/tyres", "/imu
           "/wheel_speeds", "/truth/state", "/truth/tyres", "/diagnostics"]
 
 
+def _raise_priority(by: int):
+    """For a child before it execs, so every thread it starts inherits the niceness. Without
+    the privilege (CAP_SYS_NICE) it keeps the default; the parent reads back what it got."""
+    def raise_() -> None:
+        try:
+            os.nice(-by)
+        except OSError:
+            pass
+    return raise_
+
+
 class Proc:
-    def __init__(self, name: str, args: list[str], env: dict, log_dir: Path) -> None:
+    def __init__(self, name: str, args: list[str], env: dict, log_dir: Path,
+                 priority: int = 0) -> None:
         self.name = name
         self.lines: list[str] = []
         self.log = open(log_dir / f"{name}.log", "w")
         exe = str(Path(sys.executable).parent / args[0])
         self.p = subprocess.Popen([exe, *args[1:]], env=env, stdout=subprocess.PIPE,
-                                  stderr=subprocess.STDOUT, text=True, bufsize=1)
+                                  stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                  preexec_fn=_raise_priority(priority) if priority else None)
+        self.niceness = os.getpriority(os.PRIO_PROCESS, self.p.pid)
         self.t = threading.Thread(target=self._pump, daemon=True)
         self.t.start()
 
@@ -92,6 +106,12 @@ def main(argv: list[str] | None = None) -> int:
                     "(and wheel speed) from the bridge")
     ap.add_argument("--out", default="out/rig")
     ap.add_argument("--timeout", type=float, default=0.0, help="[s]; 0: 40 s per lap + 30")
+    ap.add_argument("--priority", type=int, default=5,
+                    help="run the rig's processes at nice -N, ahead of other work on the "
+                    "machine, as a lab runs its control loop; needs CAP_SYS_NICE, else a "
+                    "warning and the default priority; 0: leave it")
+    ap.add_argument("--drive-for", type=float, default=0.0,
+                    help="drive this long [s] and stop, however many laps (0: --laps laps)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if out.exists():
@@ -113,21 +133,22 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     procs = {
         "recorder": Proc("recorder", ["recorder", "--ros-args", "-p", f"output:={bag}",
-                                      "-p", f"topics:=[{', '.join(TOPICS)}]"], env, out / "logs"),
+                                      "-p", f"topics:=[{', '.join(TOPICS)}]"], env, out / "logs",
+                             args.priority),
         "sim_car": Proc("sim_car", ["sim_car", "--ros-args", "-p", f"link:={link}"], env,
-                        out / "logs"),
+                        out / "logs", args.priority),
     }
     while not link.exists() and time.monotonic() - t0 < 20:
         time.sleep(0.05)
     procs["bridge_node"] = Proc("bridge_node", ["bridge_node", "--ros-args", "-p",
                                                 f"port:={link}", "-p",
                                                 f"command_rate_hz:={BRIDGE_RATE_HZ}"],
-                                env, out / "logs")
+                                env, out / "logs", args.priority)
     procs["estimator_node"] = Proc("estimator_node", [
         "estimator_node", "--ros-args", "--params-file", params, "-r", "command:=command_sent",
         "-p", f"actuation_delay_s:={ACTUATION_DELAY_S}",
         *[a for k, v in SENSORS[args.sensors].items() for a in ("-p", f"{k}:={str(v).lower()}")]],
-        env, out / "logs")
+        env, out / "logs", args.priority)
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
@@ -159,16 +180,24 @@ def main(argv: list[str] | None = None) -> int:
         procs["controller"] = Proc("controller", [
             "mpc_node", "--ros-args", "--params-file",
             str(Path(params).with_name("mpcc.yaml")),
-            "-p", f"actuation_delay_s:={MPC_ACTUATION_DELAY_S}"], env, out / "logs")
+            "-p", f"actuation_delay_s:={MPC_ACTUATION_DELAY_S}"], env, out / "logs",
+            args.priority)
         how = "with the MPCC (mpc_node)"
     else:
         extra = [] if args.k_yaw_rate is None else ["-p", f"k_yaw_rate:={args.k_yaw_rate}"]
         procs["controller"] = Proc("controller", ["controller", "--ros-args", "-p",
                                                   f"a_lat_mps2:={args.a_lat}", *extra],
-                                   env, out / "logs")
+                                   env, out / "logs", args.priority)
         how = f"at a_lat {args.a_lat:g} m/s^2 (stand-in controller)"
+    if args.priority:
+        base = os.getpriority(os.PRIO_PROCESS, 0)
+        low = [n for n, p in procs.items() if p.niceness >= base]
+        print(f"orca_rig: warning: could not raise the priority of {', '.join(low)} (needs "
+              "CAP_SYS_NICE): they share the CPU equally with anything else" if low else
+              f"orca_rig: every process at nice {base - args.priority}", flush=True)
+    what = f"for {args.drive_for:g} s" if args.drive_for else f"{args.laps} laps"
     print(f"orca_rig: 5 processes up on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}; driving "
-          f"{args.laps} laps {how}", flush=True)
+          f"{what} {how}", flush=True)
 
     health: dict[str, dict] = {}
 
@@ -178,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
             health[st.hardware_id] = {"level": level, "message": st.message, **values_of(st)}
 
     probe.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
-    timeout = args.timeout or 40.0 * args.laps + 30.0
+    timeout = args.timeout or (args.drive_for + 30.0 if args.drive_for
+                               else 40.0 * args.laps + 30.0)
     t_start, t_shown, failed = time.monotonic(), 0.0, None
     levels = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
     while True:
@@ -194,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
                   f" gated {e.get('gated', '-')} rejected {e.get('rejected_nonfinite', '-')} "
                   f"| bridge {levels.get(b.get('level'), '-')} imu {b.get('imu_rate_hz', '-')}"
                   " Hz", flush=True)
-        if len(laps) >= args.laps:
+        if (now >= args.drive_for) if args.drive_for else (len(laps) >= args.laps):
             break
         dead = [n for n, p in procs.items() if p.p.poll() is not None]
         if dead:
@@ -239,6 +269,7 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
     car = _find(procs["sim_car"].lines, r"published (\d+) camera frames \((\d+) dropped.*"
                 r"received (\d+) commands")
     ctl = _find(procs["controller"].lines, r"received (\d+) states, sent (\d+) commands")
+    progress = _find(procs["controller"].lines, r"progress (-?[\d.]+) m")
     summary = {
         "laps": laps, "wall_s": round(wall, 1), "exit_codes": rc, "failed": failed,
         "topics_recorded": counts,
@@ -247,8 +278,10 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
         "commands_at_firmware": int(car[0][2]) if car else None,
         "states_at_controller": int(ctl[0][0]) if ctl else None,
         "commands_from_controller": int(ctl[0][1]) if ctl else None,
+        "controller_progress_m": float(progress[-1][0]) if progress else None,
         "estimator_frames": int(health.get("car", {}).get("frames", 0)),
         "bridge_commands_in": int(health.get("bridge", {}).get("commands_in", 0)),
+        "niceness": {n: p.niceness for n, p in procs.items()},
         "accuracy": acc, "plots": figs,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -271,7 +304,8 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
                   f" deg  position {1e3 * r['pos']:.2f} mm")
     if figs:
         print(f"  plots: {', '.join(figs)}")
-    ok = failed is None and all(v == 0 for v in rc.values()) and len(laps) >= args.laps
+    ok = (failed is None and all(v == 0 for v in rc.values())
+          and (args.drive_for > 0 or len(laps) >= args.laps))
     why = failed or "a process did not exit cleanly"
     print("orca_rig: " + ("done" if ok else f"FAILED: {why}"))
     return 0 if ok else 1
