@@ -119,7 +119,8 @@ def test_the_node_drives_the_car_and_handles_stale_nan_and_restarted_states(env,
         assert p.s > 2.0  # along the track (beside a busy process, 4 s can take it only 2.8 m)
         assert _gaps(car.commands, t0 + 0.5) < 0.1  # a command every period
         assert car.paths and len(car.paths[-1].poses) == 31
-        assert car.diags and int(car.diags[-1]["solves"]) > 100  # it solved while driving
+        d = car.diags[-1]  # it solved while driving: every period, or every 2 or 3 when behind
+        assert int(d["solves"]) > 30 and int(d["solves"]) + int(d["planned_commands"]) > 100, d
         p99 = float(car.diags[-1]["solve_p99_ms"])
         assert 0.0 < p99 < 1000.0, p99  # reported; its goal is measured by the benchmark
         # stale: no states for 0.4 s -> neutral commands, unarmed, counted

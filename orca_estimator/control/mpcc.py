@@ -548,7 +548,8 @@ class MpccDriver:
         self._hint = None
 
     def command(self, t: float, x, slip_rear: float | None = None) -> tuple[float, float]:
-        """A new solve once a period has passed since the last one, else the last command."""
+        """A new solve once a period has passed since the last one, else the plan's input for t
+        (the first input, while solves are Ts apart)."""
         ts = self.mpcc.config.ts_s
         period = self.period_s or ts
         if self.last is not None and t - self._t_solve < period - 1e-6:

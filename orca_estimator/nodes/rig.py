@@ -41,17 +41,6 @@ TOPICS = ["/camera/pose", "/command", "/command_sent", "/state", "/tyres", "/imu
           "/wheel_speeds", "/truth/state", "/truth/tyres", "/diagnostics"]
 
 
-def _raise_priority(by: int):
-    """For a child before it execs, so every thread it starts inherits the niceness. Without
-    the privilege (CAP_SYS_NICE) it keeps the default; the parent reads back what it got."""
-    def raise_() -> None:
-        try:
-            os.nice(-by)
-        except OSError:
-            pass
-    return raise_
-
-
 class Proc:
     def __init__(self, name: str, args: list[str], env: dict, log_dir: Path,
                  priority: int = 0) -> None:
@@ -59,12 +48,19 @@ class Proc:
         self.lines: list[str] = []
         self.log = open(log_dir / f"{name}.log", "w")
         exe = str(Path(sys.executable).parent / args[0])
-        self.p = subprocess.Popen([exe, *args[1:]], env=env, stdout=subprocess.PIPE,
-                                  stderr=subprocess.STDOUT, text=True, bufsize=1,
-                                  preexec_fn=_raise_priority(priority) if priority else None)
-        self.niceness = os.getpriority(os.PRIO_PROCESS, self.p.pid)
+        # nice(1) rather than a preexec_fn, which may deadlock in a process with threads:
+        # without the privilege it warns and runs the command at the default priority
+        nice = ["nice", "-n", str(-priority)] if priority else []
+        self.p = subprocess.Popen([*nice, exe, *args[1:]], env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True, bufsize=1)
         self.t = threading.Thread(target=self._pump, daemon=True)
         self.t.start()
+
+    def niceness(self) -> int | None:
+        try:
+            return os.getpriority(os.PRIO_PROCESS, self.p.pid)
+        except OSError:
+            return None
 
     def _pump(self) -> None:
         for line in self.p.stdout:
@@ -189,9 +185,16 @@ def main(argv: list[str] | None = None) -> int:
                                                   f"a_lat_mps2:={args.a_lat}", *extra],
                                    env, out / "logs", args.priority)
         how = f"at a_lat {args.a_lat:g} m/s^2 (stand-in controller)"
+    niceness: dict[str, int | None] = {}
     if args.priority:
         base = os.getpriority(os.PRIO_PROCESS, 0)
-        low = [n for n, p in procs.items() if p.niceness >= base]
+        t_nice = time.monotonic()  # nice(1) sets it just after the process starts
+        while True:
+            niceness = {n: p.niceness() for n, p in procs.items()}
+            low = [n for n, v in niceness.items() if v is None or v >= base]
+            if not low or time.monotonic() - t_nice > 1.0:
+                break
+            time.sleep(0.05)
         print(f"orca_rig: warning: could not raise the priority of {', '.join(low)} (needs "
               "CAP_SYS_NICE): they share the CPU equally with anything else" if low else
               f"orca_rig: every process at nice {base - args.priority}", flush=True)
@@ -242,10 +245,12 @@ def main(argv: list[str] | None = None) -> int:
     time.sleep(0.3)
     rc["recorder"] = procs["recorder"].stop()
     laps = [float(t) for _, t in _find(procs["controller"].lines, LAP_LINE)]
-    return analyse(args, out, bag, procs, rc, laps, failed, health, time.monotonic() - t0)
+    return analyse(args, out, bag, procs, rc, laps, failed, health, time.monotonic() - t0,
+                   niceness)
 
 
-def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -> int:
+def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall,
+            niceness: dict[str, int | None]) -> int:
     from orca_estimator.bag import BagReader
     from orca_estimator.core.params import default_params_path, load_params
     from orca_estimator.offline.replay import accuracy, recorded_track, replay
@@ -281,7 +286,7 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall) -
         "controller_progress_m": float(progress[-1][0]) if progress else None,
         "estimator_frames": int(health.get("car", {}).get("frames", 0)),
         "bridge_commands_in": int(health.get("bridge", {}).get("commands_in", 0)),
-        "niceness": {n: p.niceness for n, p in procs.items()},
+        "niceness": niceness,
         "accuracy": acc, "plots": figs,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
