@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from orca_estimator.control.mpcc import Mpcc, MpccConfig, MpccDriver
-from orca_estimator.control.pacing import caution
+from orca_estimator.control.pacing import SolvePacer
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import default_params_path, load_params, load_section
 from orca_estimator.eval.closed_loop import LapResult, run_lap
@@ -40,9 +40,10 @@ def plan(c: MpccConfig, solve_s: float, paced: bool) -> tuple[int, float, float]
     """(periods between solves, lookahead [s], caution) of each controller."""
     if not paced:  # a timer that fires while a solve runs fires once it is done
         return max(1, math.ceil(solve_s / c.ts_s - 1e-9)), 0.0, 1.0
-    every = min(max(math.ceil(solve_s / (c.solve_budget_share * c.ts_s)), 1),
-                c.max_solve_interval)
-    return every, solve_s, caution(c, every, solve_s)
+    pacer = SolvePacer(c)  # as the node's, after a window of solves this long
+    for _ in range(pacer.window):
+        pacer.record(solve_s)
+    return pacer.every, pacer.expected_solve_s, pacer.caution
 
 
 def _run(job: tuple[float, bool, int, int, str]) -> tuple[float, bool, LapResult]:

@@ -4,6 +4,7 @@ and breaks things: stale and NaN states, an estimator restart, a solver that fai
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 
@@ -101,22 +102,37 @@ def _node(env, tmp, name, *args) -> Process:
                     "-p", "diagnostics_period_s:=0.25", *args], e, tmp / f"{name}.log")
 
 
+@contextlib.contextmanager
+def _node_and_car(env, tmp, name, *args):
+    """The node under test and the simulated car, connected; both closed after."""
+    proc = _node(env, tmp, name, *args)
+    car = Car()
+    try:
+        car.wait_connected()
+        yield proc, car
+    finally:
+        car.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
+def _assert_along_the_track(car: Car) -> None:
+    p = TRACK.project(car.x[0], car.x[2])
+    assert abs(p.lateral) < TRACK.half_width[p.index], "left the track"
+    assert p.s > 2.0  # along the track (beside a busy process, 4 s can take it only 2.8 m)
+
+
 def _gaps(commands, since: float) -> float:
     t = [c[0] for c in commands if c[0] >= since]
     return float(np.max(np.diff(t))) if len(t) > 2 else math.inf
 
 
 def test_the_node_drives_the_car_and_handles_stale_nan_and_restarted_states(env, tmp_path):
-    proc = _node(env, tmp_path, "mpc")
-    car = Car()
-    try:
-        car.wait_connected()
+    with _node_and_car(env, tmp_path, "mpc") as (proc, car):
         t0 = time.time()
         car.drive(4.0)
         assert car.x[1] > 1.0, car.x  # it drives
-        p = TRACK.project(car.x[0], car.x[2])
-        assert abs(p.lateral) < TRACK.half_width[p.index], "left the track"
-        assert p.s > 2.0  # along the track (beside a busy process, 4 s can take it only 2.8 m)
+        _assert_along_the_track(car)
         assert _gaps(car.commands, t0 + 0.5) < 0.1  # a command every period
         assert car.paths and len(car.paths[-1].poses) == 31
         d = car.diags[-1]  # it solved while driving: every period, or every 2 or 3 when behind
@@ -152,19 +168,12 @@ def test_the_node_drives_the_car_and_handles_stale_nan_and_restarted_states(env,
         took, rc = proc.stop()
         assert rc == 0 and took < 3.0, proc.output()
         assert "the estimator restarted" in proc.output()
-    finally:
-        car.close()
-        if proc.proc.poll() is None:
-            proc.stop()
 
 
 def test_a_failing_solver_never_leaves_the_car_without_a_command(env, tmp_path):
     """One OSQP iteration per solve: every solve fails. The car still gets a command every
     period: the shifted plan, then the neutral command."""
-    proc = _node(env, tmp_path, "mpc_fail", "-p", "mpc.max_iter:=1")
-    car = Car()
-    try:
-        car.wait_connected()
+    with _node_and_car(env, tmp_path, "mpc_fail", "-p", "mpc.max_iter:=1") as (proc, car):
         t0 = time.time()
         car.drive(2.0)
         assert _gaps(car.commands, t0 + 0.3) < 0.1
@@ -175,26 +184,18 @@ def test_a_failing_solver_never_leaves_the_car_without_a_command(env, tmp_path):
         assert all(np.isfinite(c[1:]).all() for c in car.commands)
         _, rc = proc.stop()
         assert rc == 0, proc.output()
-    finally:
-        car.close()
-        if proc.proc.poll() is None:
-            proc.stop()
 
 
 def test_a_node_behind_solves_less_often_and_plays_its_plan_between_solves(env, tmp_path):
     """A solve budget of 5 % of the period: every solve overruns it, as every solve does on a
     starved machine. The node solves every 2 or 3 periods, sends the plan's later inputs in
     between, plans more cautiously, says so in /diagnostics, and still drives the car."""
-    proc = _node(env, tmp_path, "mpc_behind", "-p", "mpc.solve_budget_share:=0.05")
-    car = Car()
-    try:
-        car.wait_connected()
+    with _node_and_car(env, tmp_path, "mpc_behind",
+                       "-p", "mpc.solve_budget_share:=0.05") as (proc, car):
         t0 = time.time()
         car.drive(4.0)
         assert car.x[1] > 0.8, car.x
-        p = TRACK.project(car.x[0], car.x[2])
-        assert abs(p.lateral) < TRACK.half_width[p.index], "left the track"
-        assert p.s > 2.0
+        _assert_along_the_track(car)
         assert _gaps(car.commands, t0 + 0.5) < 0.1  # a command every period still
         d = [d for d in car.diags if d["armed"] == "True"][-1]  # while it drove
         assert int(d["solve_every_periods"]) >= 2 and float(d["caution"]) < 1.0, d
@@ -202,10 +203,6 @@ def test_a_node_behind_solves_less_often_and_plays_its_plan_between_solves(env, 
         assert d["level"] == 1 and "behind" in d["message"], d
         _, rc = proc.stop()
         assert rc == 0, proc.output()
-    finally:
-        car.close()
-        if proc.proc.poll() is None:
-            proc.stop()
 
 
 def test_bad_parameters_stop_the_node_with_a_clear_error(env, tmp_path):

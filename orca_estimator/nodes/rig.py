@@ -127,24 +127,24 @@ def main(argv: list[str] | None = None) -> int:
     bag = (out / "rig.mcap").resolve()
     params = str(default_params_path())
     t0 = time.monotonic()
+
+    def start(name: str, argv: list[str]) -> Proc:
+        return Proc(name, argv, env, out / "logs", args.priority)
+
     procs = {
-        "recorder": Proc("recorder", ["recorder", "--ros-args", "-p", f"output:={bag}",
-                                      "-p", f"topics:=[{', '.join(TOPICS)}]"], env, out / "logs",
-                             args.priority),
-        "sim_car": Proc("sim_car", ["sim_car", "--ros-args", "-p", f"link:={link}"], env,
-                        out / "logs", args.priority),
+        "recorder": start("recorder", ["recorder", "--ros-args", "-p", f"output:={bag}",
+                                       "-p", f"topics:=[{', '.join(TOPICS)}]"]),
+        "sim_car": start("sim_car", ["sim_car", "--ros-args", "-p", f"link:={link}"]),
     }
     while not link.exists() and time.monotonic() - t0 < 20:
         time.sleep(0.05)
-    procs["bridge_node"] = Proc("bridge_node", ["bridge_node", "--ros-args", "-p",
-                                                f"port:={link}", "-p",
-                                                f"command_rate_hz:={BRIDGE_RATE_HZ}"],
-                                env, out / "logs", args.priority)
-    procs["estimator_node"] = Proc("estimator_node", [
+    procs["bridge_node"] = start("bridge_node", ["bridge_node", "--ros-args", "-p",
+                                                 f"port:={link}", "-p",
+                                                 f"command_rate_hz:={BRIDGE_RATE_HZ}"])
+    procs["estimator_node"] = start("estimator_node", [
         "estimator_node", "--ros-args", "--params-file", params, "-r", "command:=command_sent",
         "-p", f"actuation_delay_s:={ACTUATION_DELAY_S}",
-        *[a for k, v in SENSORS[args.sensors].items() for a in ("-p", f"{k}:={str(v).lower()}")]],
-        env, out / "logs", args.priority)
+        *[a for k, v in SENSORS[args.sensors].items() for a in ("-p", f"{k}:={str(v).lower()}")]])
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
@@ -173,17 +173,15 @@ def main(argv: list[str] | None = None) -> int:
               "input after 20 s; starting anyway", flush=True)
     time.sleep(0.3)
     if args.controller == "mpc":
-        procs["controller"] = Proc("controller", [
+        procs["controller"] = start("controller", [
             "mpc_node", "--ros-args", "--params-file",
             str(Path(params).with_name("mpcc.yaml")),
-            "-p", f"actuation_delay_s:={MPC_ACTUATION_DELAY_S}"], env, out / "logs",
-            args.priority)
+            "-p", f"actuation_delay_s:={MPC_ACTUATION_DELAY_S}"])
         how = "with the MPCC (mpc_node)"
     else:
         extra = [] if args.k_yaw_rate is None else ["-p", f"k_yaw_rate:={args.k_yaw_rate}"]
-        procs["controller"] = Proc("controller", ["controller", "--ros-args", "-p",
-                                                  f"a_lat_mps2:={args.a_lat}", *extra],
-                                   env, out / "logs", args.priority)
+        procs["controller"] = start("controller", ["controller", "--ros-args", "-p",
+                                                   f"a_lat_mps2:={args.a_lat}", *extra])
         how = f"at a_lat {args.a_lat:g} m/s^2 (stand-in controller)"
     niceness: dict[str, int | None] = {}
     if args.priority:
