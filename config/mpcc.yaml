@@ -36,3 +36,11 @@ mpc_node:
     mpc.max_solve_interval: 3    # solve at least every 3 periods, playing the plan's inputs between
     mpc.caution_per_period: 0.15 # share of the tyres' range given up per period of loop delay
     mpc.caution_min: 0.6
+    mpc.recovery_enabled: true       # a lost car (a spin, a stall, off the line): the track driver brings it back
+    mpc.recovery_slow_mps: 0.3       # slower than this for recovery_slow_for_s while the MPC drives: a stall
+    mpc.recovery_slow_for_s: 0.4
+    mpc.recovery_heading_rad: 1.6    # heading this far from the track's (about 90 deg): lost
+    mpc.recovery_exit_speed_mps: 0.6 # handed back to the MPC once this fast,
+    mpc.recovery_exit_heading_rad: 0.3  # this close to the track's heading,
+    mpc.recovery_exit_lateral_share: 0.6  # and this close to the line (share of the half width)
+    mpc.recovery_speed_mps: 0.8      # the track driver's top speed while recovering

@@ -205,6 +205,28 @@ def test_a_node_behind_solves_less_often_and_plays_its_plan_between_solves(env, 
         assert rc == 0, proc.output()
 
 
+def test_a_car_that_spun_round_is_driven_back_to_the_line_and_the_mpc_takes_over(env,
+                                                                                  tmp_path):
+    """The car stands backwards on the track, as after a spin: the MPC cannot plan from
+    there, so the track driver turns it round (WARN "recovering", counted), then hands back."""
+    with _node_and_car(env, tmp_path, "mpc_lost") as (proc, car):
+        car.x[1], car.x[4] = 0.0, car.x[4] + math.pi
+        car.u = (0.0, 0.0)
+        car.drive(6.0)
+        lost = [d for d in car.diags if "recovering" in d["message"]]
+        assert lost and lost[0]["level"] == 1, car.diags[-3:]
+        d = car.diags[-1]
+        assert int(d["recoveries"]) >= 1 and int(d["recovery_commands"]) > 10, d
+        p = TRACK.project(car.x[0], car.x[2])
+        assert abs(p.lateral) < TRACK.half_width[p.index], "left the track"
+        assert abs(math.remainder(p.heading - car.x[4], math.tau)) < 0.6, car.x  # turned round
+        assert car.x[1] > 0.5, car.x
+        _, rc = proc.stop()
+        assert rc == 0, proc.output()
+        out = proc.output()
+        assert "the car is lost (heading" in out and "the MPC drives again" in out, out
+
+
 def test_bad_parameters_stop_the_node_with_a_clear_error(env, tmp_path):
     proc = _node(env, tmp_path, "mpc_bad", "-p", "mpc.horizon_steps:=0")
     rc = proc.proc.wait(20)

@@ -13,9 +13,11 @@ from scipy import sparse
 
 from orca_estimator.control.mpcc import S_IDX, Mpcc, MpccConfig, MpccDriver
 from orca_estimator.control.pacing import SolvePacer, caution
+from orca_estimator.control.recovery import Recovery
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import load_section
 from orca_estimator.eval.closed_loop import run_lap
+from orca_estimator.sim.plant import OrcaPlant
 from orca_estimator.track import Track
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -168,3 +170,46 @@ def test_a_late_mpc_paced_keeps_lapping_clean(params):
     r = run_lap(None, 0.0, 1, TRACK, laps=3, make_driver=driver, latency_s=0.04)
     assert len(r.laps) == 2 and not r.spun, r
     assert all(lap.clean for lap in r.laps), r
+
+
+def _drive(params, x0: np.ndarray, seconds: float, **config) -> MpccDriver:
+    """The MPCC with the truth as its state on the simulated car (its Pacejka plant)."""
+    d = MpccDriver(Mpcc(SingleTrackModel(params), TRACK, MpccConfig(**config)))
+    plant, x, u = OrcaPlant(), list(x0), (0.0, 0.0)
+    for k in range(int(seconds / 0.001)):
+        if k % 10 == 0:
+            u = d.command(k * 0.001, np.array(x))
+        x = plant.step(x, u, 0.001)
+    d.x_end = np.array(x)
+    return d
+
+
+def test_a_car_that_stands_backwards_is_brought_back_to_the_line_and_the_mpc_drives_on(
+        params):
+    x0, y0, h0 = TRACK.point_at(5.0)
+    backwards = np.array([x0, 0.0, y0, 0.0, h0 + math.pi, 0.0])
+    alone = _drive(params, backwards, 6.0, recovery_enabled=False)
+    assert alone.s < 5.5  # the MPC alone does not turn a car around: it stands
+    d = _drive(params, backwards, 6.0)
+    rec = d.recovery
+    assert rec.count == 1 and "heading" in rec.reason
+    assert not rec.active  # handed back to the MPC
+    assert d.s > 5.0 + 6.0  # then it laps at speed
+    p = TRACK.project(float(d.x_end[0]), float(d.x_end[2]))
+    assert abs(p.lateral) < TRACK.half_width[p.index]
+
+
+def test_recovery_starts_on_a_stall_and_not_on_a_standing_start(params):
+    x0, y0, h0 = TRACK.point_at(8.0)
+    standing = _drive(params, np.array([x0, 0.0, y0, 0.0, h0, 0.0]), 1.0)
+    assert standing.recovery.count == 0 and standing.s > 8.5
+    rec = Recovery(TRACK, params, MpccConfig().recovery)
+    stalled = np.array([x0, 0.1, y0, 0.0, h0, 0.0])
+    assert not rec.update(0.0, stalled) and not rec.update(0.3, stalled)
+    assert rec.update(0.45, stalled) and "slower" in rec.reason  # 0.4 s slow
+    rolling = np.array([x0, 0.7, y0, 0.0, h0, 0.0])
+    assert not rec.update(0.5, rolling)  # fast, on the line, along it: back to the MPC
+    across = np.array([x0, 0.7, y0, 0.0, h0 + 1.8, 0.0])
+    assert rec.update(0.6, across) and rec.count == 2 and "heading" in rec.reason
+    off = Recovery(TRACK, params, MpccConfig(recovery_enabled=False).recovery)
+    assert not off.update(0.0, stalled) and not off.update(1.0, stalled)

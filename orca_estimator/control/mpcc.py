@@ -26,6 +26,7 @@ import numpy as np
 import osqp
 from scipy import sparse
 
+from orca_estimator.control.recovery import Recovery, RecoveryConfig
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.model import NX, SingleTrackModel
 from orca_estimator.track import Track
@@ -69,6 +70,15 @@ class MpccConfig:
     max_solve_interval: int = 3  # periods between solves at most; the plan is played between
     caution_per_period: float = 0.15  # caution given up per period of loop delay beyond 0.5
     caution_min: float = 0.6  # the least share of the slip-angle limits planned with
+    # a lost car (control/recovery.py): the track driver brings it back to the line
+    recovery_enabled: bool = True
+    recovery_slow_mps: float = 0.3  # slower than this for recovery_slow_for_s: a stall
+    recovery_slow_for_s: float = 0.4
+    recovery_heading_rad: float = 1.6  # heading this far from the track's: lost
+    recovery_exit_speed_mps: float = 0.6  # handed back to the MPC once this fast,
+    recovery_exit_heading_rad: float = 0.3  # this close to the track's heading
+    recovery_exit_lateral_share: float = 0.6  # and this close to the line (share of half width)
+    recovery_speed_mps: float = 0.8  # the track driver's top speed while recovering
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -78,7 +88,10 @@ class MpccConfig:
         positive = ("horizon_steps", "ts_s", "substeps", "q_lag", "car_half_width_m",
                     "progress_speed_max_mps", "duty_rate_max_per_s", "steering_rate_max_rad_s",
                     "slip_angle_margin", "max_iter", "sqp_iterations_cold",
-                    "failures_before_neutral", "steering_max_rad", "max_solve_interval")
+                    "failures_before_neutral", "steering_max_rad", "max_solve_interval",
+                    "recovery_slow_for_s", "recovery_heading_rad", "recovery_exit_speed_mps",
+                    "recovery_exit_heading_rad", "recovery_exit_lateral_share",
+                    "recovery_speed_mps")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"mpc.{name} must be > 0, got {getattr(self, name)}")
@@ -94,6 +107,14 @@ class MpccConfig:
             raise ValueError("mpc.duty_min must be below mpc.duty_max")
         if not 1 <= self.horizon_steps <= 200:
             raise ValueError("mpc.horizon_steps must be in 1..200")
+
+    @property
+    def recovery(self) -> RecoveryConfig:
+        return RecoveryConfig(
+            bool(self.recovery_enabled), self.recovery_slow_mps, self.recovery_slow_for_s,
+            self.recovery_heading_rad, self.recovery_exit_speed_mps,
+            self.recovery_exit_heading_rad, self.recovery_exit_lateral_share,
+            self.recovery_speed_mps)
 
     @classmethod
     def from_flat(cls, flat: dict) -> MpccConfig:
@@ -527,9 +548,15 @@ class MpccDriver:
     lookahead_s: float = 0.0  # the state is predicted this far ahead before a solve [s]
     play_plan: bool = True  # between solves: the plan's later inputs (False: the first held)
     solve_times: list[float] = field(default_factory=list)  # [s], one per solve
+    recovery: Recovery | None = None  # None: from the MPC's config
     _t_solve: float = -math.inf
     _hint: int | None = None
     _started: bool = False
+
+    def __post_init__(self) -> None:
+        if self.recovery is None:
+            m = self.mpcc
+            self.recovery = Recovery(m.track, m.model.params, m.config.recovery)
 
     def progress(self, x: np.ndarray) -> float:
         p = self.mpcc.track.project(float(x[0]), float(x[2]), self._hint)
@@ -550,6 +577,10 @@ class MpccDriver:
     def command(self, t: float, x, slip_rear: float | None = None) -> tuple[float, float]:
         """A new solve once a period has passed since the last one, else the plan's input for t
         (the first input, while solves are Ts apart)."""
+        x = np.asarray(x, float)
+        u = self.recover(t, x)
+        if u is not None:
+            return u
         ts = self.mpcc.config.ts_s
         period = self.period_s or ts
         if self.last is not None and t - self._t_solve < period - 1e-6:
@@ -557,6 +588,20 @@ class MpccDriver:
             return self.planned(t)
         periods = 1 if self.last is None else max(1, round(period / ts))
         return self.step(x, periods, self.lookahead_s, t).command
+
+    def recover(self, t: float, x: np.ndarray) -> tuple[float, float] | None:
+        """The recovery driver's command while the car is lost (control/recovery.py), else
+        None. Entering or leaving recovery drops the plan: the MPC starts again cold."""
+        rec = self.recovery
+        was = rec.active
+        lost = rec.update(t, x)
+        if lost != was:
+            self.mpcc.reset()
+            self.last = None
+        if not lost:
+            return None
+        self.progress(x)  # continuous over the recovery
+        return rec.command(t, x)
 
     def planned(self, t: float, offset_s: float = 0.0, hold_s: float = 0.0
                 ) -> tuple[float, float]:

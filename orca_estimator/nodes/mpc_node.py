@@ -64,6 +64,8 @@ class MpcCounters:
     malformed_messages: int = 0
     reinitialisations: int = 0  # estimator restarts seen: plan rebuilt
     planned_commands: int = 0  # periods served from the plan without a solve (a late machine)
+    recoveries: int = 0  # times the car was lost (control/recovery.py)
+    recovery_commands: int = 0  # periods driven by the track driver while it was lost
 
 
 class MpcNode(Node):
@@ -155,6 +157,8 @@ class MpcNode(Node):
                 self.get_logger().warn(f"no fresh state ({age:.3f} s old): neutral command")
             self._neutral(now)
             return
+        if self._recovering(now):
+            return
         ts = self.config.ts_s
         pacer = self.pacer
         if (self.t_solve is not None and self.armed
@@ -191,6 +195,27 @@ class MpcNode(Node):
         self._publish_path(now, sol.x)
         self._count_laps(now)
 
+    def _recovering(self, now: float) -> bool:
+        """The car is lost (a spin, a stall, off the line): the track driver's command."""
+        rec = self.driver.recovery
+        was = rec.active
+        u = self.driver.recover(now, self.state[1])
+        if rec.active != was:
+            self.t_solve = None
+            if rec.active:
+                self.get_logger().warn(f"the car is lost ({rec.reason}): the track driver "
+                                       "brings it back to the line")
+            else:
+                self.get_logger().info("back on the line: the MPC drives again")
+        if u is None:
+            return False
+        self.counters.recovery_commands += 1
+        self.armed = True
+        self.command = u
+        self._publish(now, u)
+        self._count_laps(now)
+        return True
+
     def _neutral(self, now: float) -> None:
         self.counters.neutral_commands += 1
         self.armed = False
@@ -223,8 +248,11 @@ class MpcNode(Node):
         st = np.array(times) * 1e3 if times else np.array([math.nan])
         times.clear()
         c = self.counters
+        c.recoveries = self.driver.recovery.count
         if not self.armed:
             level, message = "WARN", "unarmed: neutral command (no fresh state, or failures)"
+        elif self.driver.recovery.active:
+            level, message = "WARN", f"recovering: {self.driver.recovery.reason}"
         elif c.solver_failures and self.driver.mpcc.failures:
             level, message = "WARN", "solver failing: serving the shifted plan"
         elif self.pacer.every > 1:
@@ -249,7 +277,8 @@ def main(args: list[str] | None = None) -> int:
         c = node.counters
         print(f"mpc_node: received {node.states_received} states, sent {node.commands_sent} "
               f"commands, {c.solves} solves, {c.solver_failures} failed, "
-              f"{c.neutral_commands} neutral, {node.laps} laps, progress "
+              f"{c.neutral_commands} neutral, {node.driver.recovery.count} recoveries, "
+              f"{node.laps} laps, progress "
               f"{node.driver.s:.2f} m", flush=True)
 
     return run(MpcNode, args, close, "mpc_node")

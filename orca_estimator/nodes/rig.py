@@ -37,6 +37,11 @@ MPC_ACTUATION_DELAY_S = 0.5 / BRIDGE_RATE_HZ + ACTUATION_DELAY_S
 LAP_LINE = r"(?:controller|mpc_node): lap (\d+) ([\d.]+) s"
 SENSORS = {"camera": {}, "imu": {"sensors.imu_enabled": True},
            "imu+wheel": {"sensors.imu_enabled": True, "sensors.wheel_enabled": True}}
+# nice levels above --priority: the plant (it stands for the car and the cameras, which never
+# wait) and the controller ahead of the rest of the loop; the recorder, which buffers and is in
+# no loop, behind it
+PRIORITY_TIERS = {"sim_car": 5, "controller": 5, "estimator_node": 0, "bridge_node": 0,
+                  "recorder": -5}
 TOPICS = ["/camera/pose", "/command", "/command_sent", "/state", "/tyres", "/imu/data_raw",
           "/wheel_speeds", "/truth/state", "/truth/tyres", "/diagnostics"]
 
@@ -129,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
 
     def start(name: str, argv: list[str]) -> Proc:
-        return Proc(name, argv, env, out / "logs", args.priority)
+        tier = PRIORITY_TIERS[name] if args.priority else 0
+        return Proc(name, argv, env, out / "logs", args.priority + tier)
 
     procs = {
         "recorder": start("recorder", ["recorder", "--ros-args", "-p", f"output:={bag}",
@@ -186,16 +192,17 @@ def main(argv: list[str] | None = None) -> int:
     niceness: dict[str, int | None] = {}
     if args.priority:
         base = os.getpriority(os.PRIO_PROCESS, 0)
+        want = {n: base - args.priority - PRIORITY_TIERS[n] for n in procs}
         t_nice = time.monotonic()  # nice(1) sets it just after the process starts
         while True:
             niceness = {n: p.niceness() for n, p in procs.items()}
-            low = [n for n, v in niceness.items() if v is None or v >= base]
+            low = [n for n, v in niceness.items() if v is None or v > want[n]]
             if not low or time.monotonic() - t_nice > 1.0:
                 break
             time.sleep(0.05)
         print(f"orca_rig: warning: could not raise the priority of {', '.join(low)} (needs "
               "CAP_SYS_NICE): they share the CPU equally with anything else" if low else
-              f"orca_rig: every process at nice {base - args.priority}", flush=True)
+              "orca_rig: nice " + ", ".join(f"{n} {v}" for n, v in niceness.items()), flush=True)
     what = f"for {args.drive_for:g} s" if args.drive_for else f"{args.laps} laps"
     print(f"orca_rig: 5 processes up on ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}; driving "
           f"{what} {how}", flush=True)
