@@ -31,7 +31,7 @@ $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 	touch $@
 
 demo: $(VENV)/.installed
-	$(BIN)/orca_rig --laps 2 --controller stanley
+	$(BIN)/orca_rig --laps 2 --controller mpc
 
 # the estimator alone on a simulated run, no ROS (what make demo was before the rig)
 demo-offline: $(VENV)/.installed

@@ -1,11 +1,11 @@
 """`orca_rig`: the whole rig on one machine, on loopback, then the offline analysis.
 
-    orca_rig [--laps 2] [--controller stanley|mpc] [--a-lat 5.0] [--out out/rig]
+    orca_rig [--laps 2] [--controller mpc|stanley] [--a-lat 5.0] [--out out/rig]
 
 Starts, each as its own process: the recorder (every topic to an MCAP bag), the simulated car
 (`sim_car`: the ORCA plant inside the firmware simulator, behind a pty, and the camera system),
 `bridge_node` on that pty, `estimator_node`, and the controller fed by the estimator's state
-and tyres: the stand-in `controller`, or with --controller mpc `mpc_node` (the MPCC).
+and tyres: `mpc_node` (the MPCC), or with --controller stanley the stand-in `controller`.
 Inputs flow controller -> bridge -> pty -> firmware -> plant.
 It shows laps, lap times and estimator health while it runs, stops everything cleanly after
 the laps, replays the bag offline (EKF and Appendix A against the simulator's truth), writes the
@@ -97,8 +97,8 @@ def _find(lines: list[str], pattern: str) -> list[tuple[str, ...]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="orca_rig", description=__doc__.split("\n\n")[0])
     ap.add_argument("--laps", type=int, default=2)
-    ap.add_argument("--controller", choices=("stanley", "mpc"), default="stanley",
-                    help="stanley: the stand-in track driver; mpc: mpc_node (config/mpcc.yaml)")
+    ap.add_argument("--controller", choices=("stanley", "mpc"), default="mpc",
+                    help="mpc: mpc_node (config/mpcc.yaml); stanley: the stand-in track driver")
     ap.add_argument("--a-lat", type=float, default=4.0, help="stanley's speed profile [m/s^2]")
     ap.add_argument("--k-yaw-rate", type=float, default=None,
                     help="controller's yaw-rate feedback (default: the closed-loop test's)")
