@@ -67,7 +67,10 @@ def test_a_fleet_of_two_processes_serves_a_subscriber_and_a_recorder_on_another_
         pytest.skip(f"network namespaces cannot be made on this machine: {why}")
     env = ros_env(tmp_path)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
-    r = run_fleet(4, 2, 4.0, tmp_path / "fleet", ROOT / "config" / "dnano.yaml", env)
+    # what crosses the hosts, not how late: the estimators shed no late frame here (beside a
+    # busy process the live lag bound shed 12 % of one car's frames in 1 of 5 timing runs)
+    r = run_fleet(4, 2, 4.0, tmp_path / "fleet", ROOT / "config" / "dnano.yaml", env,
+                  node_args=("-p", "max_input_lag_s:=0.0"))
     assert r.probe.get("connected"), r.probe
     frames = r.probe["frames_per_car"]
     assert frames == 400

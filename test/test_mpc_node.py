@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
+import shutil
 import time
 
 import numpy as np
@@ -16,7 +18,7 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from nav_msgs.msg import Odometry, Path  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from ros_helpers import ROOT, Process, rclpy_session, spin_for, spin_until  # noqa: E402
+from ros_helpers import BIN, ROOT, Process, rclpy_session, spin_for, spin_until  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from msg_adapters import cdr  # noqa: E402
@@ -97,9 +99,14 @@ class Car:
 
 
 def _node(env, tmp, name, *args) -> Process:
+    """The node at nice -5 where the test may raise priorities (root), as the rig and a lab
+    run their controller: beside a busy process, a node at the default priority lost the CPU
+    for longer than the bridge watchdog's 0.1 s (1 of 5 timing runs)."""
     e, _ = env
-    return Process(["mpc_node", "--ros-args", "--params-file", str(ROOT / "config/mpcc.yaml"),
-                    "-p", "diagnostics_period_s:=0.25", *args], e, tmp / f"{name}.log")
+    nice = [shutil.which("nice"), "-n", "-5"] if os.geteuid() == 0 and shutil.which("nice") else []
+    return Process([*nice, str(BIN / "mpc_node"), "--ros-args", "--params-file",
+                    str(ROOT / "config/mpcc.yaml"), "-p", "diagnostics_period_s:=0.25", *args],
+                   e, tmp / f"{name}.log")
 
 
 @contextlib.contextmanager

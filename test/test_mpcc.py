@@ -40,7 +40,8 @@ def test_the_shipped_config_is_the_dataclass_and_bad_values_are_refused():
     assert MpccConfig.from_flat({"mpc.q_slack": "1e5"}).q_slack == 1e5  # YAML 1.1's string
     for bad in ({"horizon_steps": 0}, {"ts_s": -0.02}, {"q_lag": math.nan},
                 {"duty_min": 1.0, "duty_max": 0.5}, {"q_contour": -1.0}, {"caution_min": 0.0},
-                {"solve_budget_share": 1.5}, {"max_solve_interval": 0}):
+                {"solve_budget_share": 1.5}, {"max_solve_interval": 0},
+                {"recovery_heading_rad": 0.0}, {"recovery_slow_mps": -0.1}):
         with pytest.raises(ValueError):
             MpccConfig(**bad)
 

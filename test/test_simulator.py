@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from orca_estimator.sim.driver import DriverConfig, TrackDriver
+from orca_estimator.control.track_driver import DriverConfig, TrackDriver
 from orca_estimator.sim.plant import OrcaPlant, PlantParams
 from orca_estimator.sim.simulator import CameraConfig, ImuConfig, SimConfig, WheelConfig, simulate
 from orca_estimator.track import Track

@@ -103,6 +103,8 @@ class MpccConfig:
                 raise ValueError(f"mpc.{name} must be in (0, 1], got {getattr(self, name)}")
         if self.caution_per_period < 0:
             raise ValueError("mpc.caution_per_period must be >= 0")
+        if self.recovery_slow_mps < 0:
+            raise ValueError("mpc.recovery_slow_mps must be >= 0")
         if not self.duty_min < self.duty_max:
             raise ValueError("mpc.duty_min must be below mpc.duty_max")
         if not 1 <= self.horizon_steps <= 200:
@@ -539,7 +541,8 @@ class _Coo:
 class MpccDriver:
     """The MPCC as a driver of the closed-loop test and the node: `command(t, x)` every
     frame, a new solve once per control period (the command held between), and the car's
-    progress `s` along the centre line, continuous over laps."""
+    progress `s` along the centre line, continuous over laps. While the car is lost
+    (`recovery`), the track driver's command instead."""
 
     mpcc: Mpcc
     s: float = 0.0

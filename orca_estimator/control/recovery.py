@@ -6,11 +6,11 @@ centre-line guess is far from any feasible path and the solves fail or creep (on
 that spun in a hairpin stood there for 4 s, its solves failing every few periods). A lab's
 controller hands over to something simple until the car can be planned for again; so does this.
 
-While the car is lost, the track driver (sim/driver.py: Stanley steering and a PI speed loop)
-drives it slowly back onto the centre line; once it runs along the line, the MPC starts again
-from the centre line (cold). Lost means: the heading is far from the track's, or the car has
-been slow for a while although the MPC drives (a stall: its solves creep or fail, and failures
-end in the neutral command, under which the car coasts to a stop).
+While the car is lost, the track driver (control/track_driver.py: Stanley steering and a PI
+speed loop) drives it slowly back onto the centre line; once it runs along the line, the MPC
+starts again from the centre line (cold). Lost means: the heading is far from the track's, or
+the car has been slow for a while although the MPC drives (a stall: its solves creep or fail,
+and failures end in the neutral command, under which the car coasts to a stop).
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from orca_estimator.control.track_driver import DriverConfig, TrackDriver
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.params import EstimatorParams
-from orca_estimator.sim.driver import DriverConfig, TrackDriver
 from orca_estimator.track import Track
 
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from orca_estimator.control.track_driver import DriverConfig, TrackDriver
 from orca_estimator.core.angles import wrap
-from orca_estimator.sim.driver import DriverConfig, TrackDriver
 from orca_estimator.sim.plant import OrcaPlant, specific_force
 from orca_estimator.track import Track
 

@@ -203,8 +203,10 @@ class FleetRun:
 
 
 def run_fleet(n_cars: int, processes: int, seconds: float, out_dir: Path,
-              params_file: Path, base_env: dict[str, str], tag: int | None = None) -> FleetRun:
-    """The whole two-host run: estimators in "est", recorder and probe in "lab"."""
+              params_file: Path, base_env: dict[str, str], tag: int | None = None,
+              node_args: tuple[str, ...] = ()) -> FleetRun:
+    """The whole two-host run: estimators in "est", recorder and probe in "lab".
+    node_args: more of the estimators' --ros-args (e.g. "-p", "max_input_lag_s:=0.0")."""
     out_dir.mkdir(parents=True, exist_ok=True)
     groups = split_cars(n_cars, processes)
     all_cars = [c for g in groups for c in g]
@@ -217,7 +219,7 @@ def run_fleet(n_cars: int, processes: int, seconds: float, out_dir: Path,
             log = open(out_dir / f"estimator_{i}.log", "w")
             args = [str(bin_dir / "estimator_node"), "--ros-args", "--params-file",
                     str(params_file), "-r", f"__node:=estimator_{i}",
-                    "-p", f"cars:=[{', '.join(cars)}]"]
+                    "-p", f"cars:=[{', '.join(cars)}]", *node_args]
             estimators.append((cars, subprocess.Popen(hosts.command(hosts.est, args), env=env,
                                                       stdout=log, stderr=subprocess.STDOUT),
                                log))

@@ -16,9 +16,9 @@ from sensor_msgs.msg import JointState
 from msg_adapters.command import joint_state_command
 from msg_adapters.outputs import state_from_odometry, tyres_from_msg
 from msg_adapters.time import to_sec
+from orca_estimator.control.track_driver import TrackDriver
 from orca_estimator.eval.closed_loop import CONTROLLER, controller_config
 from orca_estimator.nodes.runner import run
-from orca_estimator.sim.driver import TrackDriver
 from orca_estimator.track import Track
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from orca_estimator.sim.driver import DriverConfig, TrackDriver
+from orca_estimator.control.track_driver import DriverConfig, TrackDriver
 from orca_estimator.sim.simulator import (
     CameraConfig,
     ImuConfig,
