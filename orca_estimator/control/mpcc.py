@@ -112,11 +112,8 @@ class MpccConfig:
 
     @property
     def recovery(self) -> RecoveryConfig:
-        return RecoveryConfig(
-            bool(self.recovery_enabled), self.recovery_slow_mps, self.recovery_slow_for_s,
-            self.recovery_heading_rad, self.recovery_exit_speed_mps,
-            self.recovery_exit_heading_rad, self.recovery_exit_lateral_share,
-            self.recovery_speed_mps)
+        return RecoveryConfig(**{f.name: getattr(self, f"recovery_{f.name}")
+                                 for f in dataclasses.fields(RecoveryConfig)})
 
     @classmethod
     def from_flat(cls, flat: dict) -> MpccConfig:

@@ -28,7 +28,7 @@ from orca_estimator.track import Track
 
 @dataclass(frozen=True)
 class RecoveryConfig:
-    """MpccConfig's recovery_* fields (config/mpcc.yaml; MpccConfig.recovery)."""
+    """MpccConfig's recovery_<name> fields, by name (config/mpcc.yaml; MpccConfig.recovery)."""
 
     enabled: bool
     slow_mps: float  # slower than this for slow_for_s, while the MPC drives: a stall
@@ -48,10 +48,9 @@ class Recovery:
         m, v = params.motor, params.vehicle
         # the track driver's feed-forward from this car's motor (its cr2 v^2 term is left to
         # the speed loop, at recovery speeds)
-        self._driver_config = DriverConfig(
+        self._driver = TrackDriver(track, DriverConfig(
             a_lat_mps2=2.0, v_max_mps=config.speed_mps, cm1=m.cm0_n, cm2=m.cm1_n_s_per_m,
-            cr0=m.c0_n, cr2=0.0, wheelbase_m=v.lf_m + v.lr_m, frx_traction_n=m.frx_max_n)
-        self._driver: TrackDriver | None = None
+            cr0=m.c0_n, cr2=0.0, wheelbase_m=v.lf_m + v.lr_m, frx_traction_n=m.frx_max_n))
         self.active = False
         self.count = 0  # recoveries started
         self.reason = ""
@@ -90,4 +89,4 @@ class Recovery:
         self.active, self.reason = True, reason
         self.count += 1
         self._slow_since = None
-        self._driver = TrackDriver(self.track, self._driver_config)  # its speed loop from zero
+        self._driver.reset()  # its speed loop from zero (building one costs 9 ms, a period's half)

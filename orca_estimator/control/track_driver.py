@@ -75,6 +75,11 @@ class TrackDriver:
         self.profile = speed_profile(track, self.cfg)
         self.speed_override = speed_override  # (t, v_profile) -> v_ref or None
         self.duty_override = duty_override  # (t, curvature ahead, vx) -> duty or None
+        self.reset()
+
+    def reset(self) -> None:
+        """Start again from wherever the car is: the speed loop from zero, the progress from a
+        search of the whole track (the profile, the costly part, is kept)."""
         self._hint: int | None = None
         self._integral = 0.0
         self._t_last: float | None = None
