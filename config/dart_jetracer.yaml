@@ -56,6 +56,13 @@
       x_m: 0.02199
       y_m: -0.01
       yaw_offset_rad: 0.00769   # the car's yaw = the Vicon yaw + this
+      # The marker rings at about 16 Hz (0.2 mm, 1 mrad): coloured camera noise, filtered as
+      # such. orca_identify on car_1_2024-09-16_10_02_28 (the other runs: 15.6 to 17.6 Hz,
+      # 0.14 to 0.21 mm, 1.0 to 1.3 mrad); docs/real_data.md
+      wobble_std_m: 2.08e-4
+      wobble_std_rad: 1.06e-3
+      wobble_frequency_hz: 15.6
+      wobble_damping: 0.11
     limits:
       duty_min: 0.0
       duty_max: 1.0
@@ -63,7 +70,8 @@
       duty_time_constant_s: 0.084   # DART's throttle lag
       steering_time_constant_s: 0.0
     noise:
-      # Vicon: 0.1 mm and 1 mrad (residuals about a 7-frame smoothing of the poses); Q small:
+      # Vicon: 0.1 mm and 1 mrad white (residuals about a 7-frame smoothing of the poses; the
+      # marker's ringing is its own states, marker.wobble_*); Q small:
       # the kinematic mode's white-noise accelerations below carry what the model misses.
       # Chosen on car_1_2024-09-16_10_02_28 only, with the IMM below (bench/real_data.py scores
       # the other runs).
@@ -75,7 +83,7 @@
       q_yaw_rate_rad2_s2: 1.0e-2
       r_px_m2: 1.0e-8
       r_py_m2: 1.0e-8
-      r_yaw_rad2: 4.0e-6   # 1 mrad white plus the body's 10-25 Hz wobble (docs/real_data.md)
+      r_yaw_rad2: 1.0e-6   # 1 mrad white; the 16 Hz ringing: marker.wobble_std_rad
       baseline_sigma_accel_mps2: 3.0
       baseline_sigma_yaw_accel_rad_s2: 30.0
     filter:

@@ -94,10 +94,23 @@ class MarkerParams:
     y_m: float = spec(0.0, -1.0, 1.0, "marker left of the CoG, along the car's y [m]")
     yaw_offset_rad: float = spec(
         0.0, -3.2, 3.2, "the car's yaw is the measured yaw plus this [rad]")
+    # The marker's own oscillation about the body (a mast or a soft mount ringing): coloured
+    # camera noise, modelled as a damped oscillator per axis (filters/marker_wobble.py).
+    wobble_std_m: float = spec(
+        0.0, 0.0, 0.1, "std of the marker's oscillation in x and in y [m]; 0 with "
+        "wobble_std_rad 0: no wobble states")
+    wobble_std_rad: float = spec(0.0, 0.0, 0.5, "std of the measured yaw's oscillation [rad]")
+    wobble_frequency_hz: float = spec(15.0, 0.1, 1000.0, "the oscillation's natural frequency "
+                                      "[Hz]; below the camera's Nyquist frequency")
+    wobble_damping: float = spec(0.15, 0.01, 0.99, "the oscillation's damping ratio [-]")
 
     @property
     def at_cog(self) -> bool:
         return self.x_m == 0.0 and self.y_m == 0.0 and self.yaw_offset_rad == 0.0
+
+    @property
+    def wobbles(self) -> bool:
+        return self.wobble_std_m > 0.0 or self.wobble_std_rad > 0.0
 
 
 @dataclass(frozen=True)
@@ -254,6 +267,11 @@ class EstimatorParams:
         if not lim.duty_min < lim.duty_max:
             raise ParameterError(f"limits.duty_min ({lim.duty_min}) must be below "
                                  f"limits.duty_max ({lim.duty_max})")
+        nyquist = 0.5 / self.filter.ts_s
+        if self.marker.wobbles and not self.marker.wobble_frequency_hz < nyquist:
+            raise ParameterError(f"marker.wobble_frequency_hz ({self.marker.wobble_frequency_hz})"
+                                 f" must be below the camera's Nyquist frequency ({nyquist:g} Hz"
+                                 f" at filter.ts_s {self.filter.ts_s})")
         return self
 
     def replace(self, **flat: Any) -> EstimatorParams:

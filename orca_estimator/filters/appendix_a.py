@@ -22,7 +22,7 @@ from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
-from orca_estimator.filters.camera import cog_pose
+from orca_estimator.filters.camera import camera_r, cog_pose
 from orca_estimator.filters.kalman import (
     NONFINITE,
     CameraFilter,
@@ -44,7 +44,7 @@ class AppendixAFilter(CameraFilter):
         kf = KalmanFilter(dim_x=6, dim_z=3)
         kf.H = np.zeros((3, 6))
         kf.H[0, 0] = kf.H[1, 2] = kf.H[2, 4] = 1.0
-        kf.R = np.diag([n.r_px_m2, n.r_py_m2, n.r_yaw_rad2])
+        kf.R = camera_r(params, wobble_states=False)
         self.kf = kf
         self._dt = math.nan
         self._initialized = False

@@ -14,7 +14,7 @@ import numpy as np
 
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.model import PSI, PX, PY
-from orca_estimator.core.params import MarkerParams
+from orca_estimator.core.params import EstimatorParams, MarkerParams
 
 
 def marker_measurement(x: np.ndarray, z: np.ndarray, marker: MarkerParams,
@@ -41,3 +41,13 @@ def cog_pose(z: np.ndarray, marker: MarkerParams) -> np.ndarray:
     c, s = math.cos(psi), math.sin(psi)
     mx, my = marker.x_m, marker.y_m
     return np.array((z[0] - (c * mx - s * my), z[1] - (s * mx + c * my), psi))
+
+
+def camera_r(params: EstimatorParams, wobble_states: bool) -> np.ndarray:
+    """The camera's R (x, y, yaw): its white noise. A filter without the marker's wobble states
+    (filters/marker_wobble.py) takes the ringing as white noise too, adding its variance."""
+    n, m = params.noise, params.marker
+    r = np.array([n.r_px_m2, n.r_py_m2, n.r_yaw_rad2])
+    if not wobble_states:
+        r += (m.wobble_std_m**2, m.wobble_std_m**2, m.wobble_std_rad**2)
+    return np.diag(r)

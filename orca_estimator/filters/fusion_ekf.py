@@ -30,6 +30,7 @@ import numpy as np
 from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import NX, PSI, PSI_DOT, VX, VY
 from orca_estimator.core.params import EstimatorParams
+from orca_estimator.filters.camera import camera_r, marker_measurement
 from orca_estimator.filters.kalman import (
     IMU,
     NONFINITE,
@@ -40,6 +41,7 @@ from orca_estimator.filters.kalman import (
     kalman_update,
     substep_count,
 )
+from orca_estimator.filters.marker_wobble import MEASURED, N_WOBBLE, MarkerWobble
 from orca_estimator.filters.thesis_ekf import ThesisEKF
 
 IMU_STATES = ("d_ax", "d_ay", "b_gz", "b_ax", "b_ay")
@@ -59,6 +61,13 @@ class FusionEKF(ThesisEKF):
         self.sensors = frozenset(k for k, on in ((IMU, s.imu_enabled), (WHEEL, s.wheel_enabled))
                                  if on)
         self.nx = NX + (len(IMU_STATES) if self.imu_enabled else 0)
+        # the marker's wobble states follow (filters/marker_wobble.py); None: none
+        self.wobble = MarkerWobble(params.marker) if params.marker.wobbles else None
+        self._wobble_rows = [self.nx + i for i in MEASURED]
+        self.nx += N_WOBBLE if self.wobble else 0
+        if self.wobble:
+            self.R = camera_r(params, wobble_states=True)
+        self._step_h: float | None = None  # the step the cached F and Q below were made for
         self._gyro_scale = s.gyro_scale  # the gyro reads scale x (psi_dot + bias)
         self._R_imu = np.diag([s.gyro_noise_rad_s**2, s.accel_noise_mps2**2,
                                s.accel_noise_mps2**2])
@@ -76,7 +85,6 @@ class FusionEKF(ThesisEKF):
         self._q6 = np.diag(self.Q).copy()
         if self.imu_enabled:
             self._q6[[VX, VY, PSI]] = (s.imu_q_vx_m2_s2, s.imu_q_vy_m2_s2, s.imu_q_yaw_rad2)
-        self._Fn = np.eye(self.nx)
         self._F6 = np.eye(NX)
         self.trapezoid = params.filter.trapezoid_kinematics or (
             self.imu_enabled and s.imu_trapezoid_kinematics)
@@ -88,12 +96,16 @@ class FusionEKF(ThesisEKF):
     def initialize(self, z: np.ndarray) -> None:
         super().initialize(z)
         self.wheel_kappa = None
-        if not self.imu_enabled:
+        if self.nx == NX:
             return
         x, P = np.zeros(self.nx), np.zeros((self.nx, self.nx))
         x[:NX], P[:NX, :NX] = self.x, self.P
-        P[DAX, DAX] = P[DAY, DAY] = self._var_d
-        P[BGZ:, BGZ:] = np.diag(self._init_bias)
+        if self.imu_enabled:
+            P[DAX, DAX] = P[DAY, DAY] = self._var_d
+            P[BGZ:BAY + 1, BGZ:BAY + 1] = np.diag(self._init_bias)
+        if self.wobble:
+            w = self.nx - N_WOBBLE
+            P[w:, w:] = self.wobble.stationary
         self.x, self.P = x, P
 
     def reset(self) -> None:
@@ -102,31 +114,69 @@ class FusionEKF(ThesisEKF):
 
     # -- time update ---------------------------------------------------------------------------
     def predict(self, u: np.ndarray, dt: float) -> None:
-        if not self.imu_enabled:
+        if self.nx == NX:
             super().predict(u, dt)
             return
         if dt <= 0.0:
             return
         n = substep_count(dt, self.ts_s, self.substeps)
         h = dt / n
-        phi = math.exp(-h / self._tau)
-        q = np.concatenate([self._q6 * (h / self.ts_s), [self._var_d * (1.0 - phi * phi)] * 2,
-                            self._walk * h])
+        F, Q = self._augmented_step(h)
+        Fe = F[NX:, NX:]  # the added states are linear: disturbance, biases, wobble
         u = np.asarray(u, float)
-        F, F6 = self._Fn, self._F6
-        F[VX, DAX] = F[VY, DAY] = h
-        F[DAX, DAX] = F[DAY, DAY] = phi
+        F6 = self._F6
         x, P = self.x, self.P
-        diag = np.arange(self.nx)
         for _ in range(n):
             x6 = self.model.step_jacobian_into(x[:NX], u, h, 1, F6, self.trapezoid)
-            x6[VX] += h * x[DAX]  # Euler: the disturbance acts over the step
-            x6[VY] += h * x[DAY]
-            x = np.concatenate([x6, x[DAX:DAY + 1] * phi, x[BGZ:]])
+            if self.imu_enabled:
+                x6[VX] += h * x[DAX]  # Euler: the disturbance acts over the step
+                x6[VY] += h * x[DAY]
+            x = np.concatenate([x6, Fe.dot(x[NX:])])
             F[:NX, :NX] = F6
             P = F.dot(P).dot(F.T)
-            P[diag, diag] += q
+            P += Q
         self.x, self.P = x, P
+
+    def _augmented_step(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """(F, Q) over a step of h with every state; F's first NX square is the caller's to
+        fill. Cached: h is the same every frame but for dropouts and jitter."""
+        if h == self._step_h:
+            return self._Fn, self._Qn
+        F, Q = np.eye(self.nx), np.zeros((self.nx, self.nx))
+        Q[:NX, :NX] = np.diag(self._q6 * (h / self.ts_s))
+        if self.imu_enabled:
+            phi = math.exp(-h / self._tau)
+            F[VX, DAX] = F[VY, DAY] = h
+            F[DAX, DAX] = F[DAY, DAY] = phi
+            Q[DAX, DAX] = Q[DAY, DAY] = self._var_d * (1.0 - phi * phi)
+            Q[BGZ:BAY + 1, BGZ:BAY + 1] = np.diag(self._walk * h)
+        if self.wobble:
+            w = self.nx - N_WOBBLE
+            F[w:, w:], Q[w:, w:] = self.wobble.step(h)
+        self._step_h, self._Fn, self._Qn = h, F, Q
+        return F, Q
+
+    # -- the camera, with the marker's wobble --------------------------------------------------
+    def update_pose(self, z: np.ndarray) -> Update:
+        if not self.wobble:
+            return super().update_pose(z)
+        zz = np.asarray(z, float)
+        if not np.all(np.isfinite(zz)):
+            return NONFINITE
+        e, H = self.camera_measurement(self.x, zz)
+        self.x, self.P, nis, status = kalman_update(self.x, self.P, e, self.R, H,
+                                                    self.camera_gate)
+        return Update(status, nis, e)
+
+    def camera_measurement(self, x: np.ndarray, z: np.ndarray,
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """(innovation, H) of a camera pose z at state x: the marker's pose plus its wobble."""
+        e, H = marker_measurement(x, z, self.marker)
+        if self.wobble:
+            rows = self._wobble_rows
+            e -= x[rows]
+            H[(0, 1, 2), rows] = 1.0
+        return e, H
 
     # -- measurement updates -------------------------------------------------------------------
     def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:

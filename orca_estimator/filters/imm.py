@@ -30,7 +30,6 @@ from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import NX, PSI, KinematicModel
 from orca_estimator.core.params import EstimatorParams
-from orca_estimator.filters.camera import marker_measurement
 from orca_estimator.filters.fusion_ekf import BAX, BAY, BGZ, DAX, DAY, FusionEKF
 from orca_estimator.filters.kalman import (
     NONFINITE,
@@ -138,7 +137,7 @@ class IMMFilter(CameraFilter):
         # one gate for the car: the frame is an outlier when even the best mode cannot explain it
         fused = []
         for m in self.modes:
-            e, H = marker_measurement(m.x, zz, self.marker)
+            e, H = m.camera_measurement(m.x, zz)
             S = H.dot(m.P).dot(H.T) + self.R
             fused.append((e, H, S))
         nis = [float(e.dot(np.linalg.solve(S, e))) for e, _, S in fused]
@@ -161,7 +160,7 @@ class IMMFilter(CameraFilter):
         self._combine()
         self._mix()
         # the NIS reported (and averaged for divergence checks) is the blend's own
-        e, H = marker_measurement(self.x, zz, self.marker)
+        e, H = self.modes[DYNAMIC].camera_measurement(self.x, zz)
         S = H.dot(self.P).dot(H.T) + self.R
         return Update(UpdateStatus.ACCEPTED, float(e.dot(np.linalg.solve(S, e))), e)
 

@@ -15,7 +15,7 @@ from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate
 from orca_estimator.core.model import KinematicModel, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
-from orca_estimator.filters.camera import cog_pose
+from orca_estimator.filters.camera import camera_r, cog_pose
 from orca_estimator.filters.kalman import (
     NONFINITE,
     CameraFilter,
@@ -36,7 +36,7 @@ class KinematicCVEKF(CameraFilter):
         self.model = SingleTrackModel(params)  # the slip angles and forces it reports
         self._kinematics = KinematicModel(params)
         self._F = np.eye(6)
-        self.R = np.diag([n.r_px_m2, n.r_py_m2, n.r_yaw_rad2])
+        self.R = camera_r(params, wobble_states=False)
         a, ay = n.baseline_sigma_accel_mps2**2, n.baseline_sigma_yaw_accel_rad_s2**2
         # State order [Px, vx, Py, vy, psi, psi_dot]; robot_localization's pose entries.
         self.Q = np.diag([0.05, a, 0.05, a, 0.06, ay])

@@ -20,7 +20,7 @@ from orca_estimator.core.estimate import Estimate
 from orca_estimator.core.model import NX, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.core.stability import stable_substeps
-from orca_estimator.filters.camera import cog_pose, marker_measurement
+from orca_estimator.filters.camera import camera_r, cog_pose, marker_measurement
 from orca_estimator.filters.kalman import (
     NONFINITE,
     CameraFilter,
@@ -48,7 +48,7 @@ class ThesisEKF(CameraFilter):
         self.Q = np.diag(
             [n.q_px_m2, n.q_vx_m2_s2, n.q_py_m2, n.q_vy_m2_s2, n.q_yaw_rad2, n.q_yaw_rate_rad2_s2]
         )
-        self.R = np.diag([n.r_px_m2, n.r_py_m2, n.r_yaw_rad2])
+        self.R = camera_r(params, wobble_states=False)
         self.ts_s = f.ts_s
         self.substeps = stable_substeps(params)  # filter.substeps, more if Euler needs them
         self.trapezoid = f.trapezoid_kinematics

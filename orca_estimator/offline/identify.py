@@ -37,6 +37,7 @@ from orca_estimator.core.params import (
 from orca_estimator.core.stability import stable_substeps
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import substep_count
+from orca_estimator.offline.camera_noise import fit_wobble
 from orca_estimator.offline.replay import check_topics, topic_prefix
 from orca_estimator.offline.sensor_calibration import calibrate
 from orca_estimator.pipeline import CarEstimator, PipelineConfig
@@ -366,7 +367,9 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     kappa = np.array([track.rear_drive_force(d, v)[0] for d, v in zip(run.u[:, 0],
                                                                       run.x_est[:, 1])])
     kappa /= params.sensors.wheel_slip_stiffness_n
-    sensors = calibrate(bag, topic_prefix(pose_topic), t, z, kappa)
+    cog = z.copy()
+    cog[:, 2] = np.unwrap(cog[:, 2])  # the calibrations differentiate the yaw
+    sensors = calibrate(bag, topic_prefix(pose_topic), t, cog, kappa) + fit_wobble(t, cog)
     rms_held, rms_prior = rms(fitted_p, held), rms(prior, held)
     kept_prior = not rms_held < rms_prior  # the quality gate
     if kept_prior:
@@ -478,12 +481,13 @@ def report(fit_: Fit, out_dir: Path) -> Path:
             lines.append(f"| {n} | {key} | {fit_.prior[n]:.5g} | {fit_.values[n]:.5g} | "
                          f"{fit_.std[n]:.2g} | |")
     if fit_.sensors:
-        lines += ["", "| sensor | key | identified | std | samples | from |",
+        lines += ["", "| calibration | key | identified | std | samples | from |",
                   "|---|---|---:|---:|---:|---|"]
         for c in fit_.sensors:
             val = "not identified" if c.value is None else f"{c.value:.5g}"
-            lines.append(f"| {c.key.split('.')[1]} | {c.key} | {val} | {c.std:.2g} | "
-                         f"{c.samples} | {c.note} |")
+            std = "-" if math.isnan(c.std) else f"{c.std:.2g}"
+            lines.append(f"| {c.key.split('.')[1]} | {c.key} | {val} | {std} | {c.samples} | "
+                         f"{c.note} |")
     (out_dir / "report.md").write_text("\n".join(lines) + "\n")
     if fit_.paths:
         import matplotlib
