@@ -36,6 +36,9 @@ def main() -> int:
     ap.add_argument("--columns", type=Path, default=ROOT / "config/csv_dart.yaml")
     ap.add_argument("--tuning", default="car_1_2024-09-16_10_02_28")
     ap.add_argument("--md", type=Path, default=None, help="also write the tables here")
+    ap.add_argument("--baseline-r-yaw", type=float, default=None, metavar="RAD2",
+                    help="also score Appendix A with this camera yaw R and no wobble (the R "
+                         "that suits a filter taking the ringing as white noise)")
     args = ap.parse_args()
     logs = sorted(args.data.glob("*.csv"))
     if not logs:
@@ -66,6 +69,14 @@ def main() -> int:
                 "EKF + IMU": _run(rd.run_estimator(rec, imu, config)),
                 "EKF + IMU + encoder": _run(rd.run_estimator(rec, enc, config)),
                 "Appendix A": _run(rd.run_estimator(rec, params, config, baseline=True)),
+            }
+            if args.baseline_r_yaw is not None:
+                white = params.replace(**{"noise.r_yaw_rad2": args.baseline_r_yaw,
+                                          "marker.wobble_std_m": 0.0,
+                                          "marker.wobble_std_rad": 0.0})
+                rows[f"Appendix A, yaw R {args.baseline_r_yaw:g}"] = _run(
+                    rd.run_estimator(rec, white, config, baseline=True))
+            rows |= {
                 "causal differencing": (rd.causal_difference(rec, params), 0),
             }
             for name, (states, resets) in rows.items():

@@ -86,9 +86,11 @@ def test_a_too_short_bag_is_a_clear_error(tmp_path, params):
         fit(bag, load_params(default_params_path()))
 
 
-def test_the_batch_model_is_the_filter_model(params, rng):
+@pytest.mark.parametrize("trim", [0.0, 0.03])
+def test_the_batch_model_is_the_filter_model(params, rng, trim):
     """identify.py evaluates the filter's model over many windows at once; it must agree
-    with model.py step for step, in every saturation regime."""
+    with model.py step for step, in every saturation regime, with a steering trim too."""
+    params = params.replace(**{"limits.steering_offset_rad": trim})
     from orca_estimator.core.model import SingleTrackModel
     from orca_estimator.offline.identify import BatchModel
 
@@ -104,17 +106,19 @@ def test_the_batch_model_is_the_filter_model(params, rng):
 
 
 def test_fits_the_actuation_delay_and_bounds_come_from_the_prior(tmp_path, params):
-    """Commands that act 60 ms after their stamps: the delay fit finds it; and the bounds are
-    10x the prior of any car (not the dNano's)."""
-    truth = params.replace(**TRUE)
+    """Commands that act 60 ms after their stamps, on a servo trimmed 0.02 rad left: the delay
+    and trim fits find them; and the bounds are 10x the prior of any car (not the dNano's)."""
+    truth = params.replace(**TRUE, **{"limits.steering_offset_rad": 0.02})
     sc = make_scenario("identification", 3, duration_s=20.0)
     sc.config = dataclasses.replace(sc.config, dt_s=0.01)
     run = sc.run(3, plant=FilterModelPlant(truth))
     run.cmd_t = np.asarray(run.cmd_t) - 0.06  # stamped 60 ms before they act
     run.imu = np.asarray(run.imu) * [1.05, 1.0, 1.0]  # a gyro that reads 5 % high
     bag = write_run(run, tmp_path / "delayed.mcap", truth=False)
-    f = fit(bag, params, fit_delay=True, passes=1)
+    f = fit(bag, params, fit_delay=True, passes=1, fit_trim=True)
     assert f.delay_s == pytest.approx(0.06, abs=0.021), f.delay_rms
+    assert "delta0" not in f.not_identified, f.not_identified
+    assert f.values["delta0"] == pytest.approx(0.02, abs=0.004)
     assert min(f.delay_rms.values()) < f.delay_rms[0.0]
     cal = {c.key: c for c in f.sensors}
     assert cal["sensors.gyro_scale"].value == pytest.approx(1.05, abs=0.01)
@@ -122,6 +126,8 @@ def test_fits_the_actuation_delay_and_bounds_come_from_the_prior(tmp_path, param
         params.sensors.wheel_radius_m, rel=0.03)
     lo, hi = bounds_from_prior({"Cf": 40.0, "CM0": 25.0, "C0": 0.0}, ["Cf", "C0"])
     assert list(lo) == [4.0, 0.0] and list(hi) == [400.0, 12.5]
+    lo, hi = bounds_from_prior({"delta0": 0.01}, ["delta0"], steering_max_rad=0.5)
+    assert lo[0] == pytest.approx(-0.09) and hi[0] == pytest.approx(0.11)
 
 
 def test_the_batch_model_integrates_as_the_filter_does(params, rng):

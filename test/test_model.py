@@ -142,3 +142,19 @@ def test_euler_substeps_follow_the_fastest_mode(params):
         for _ in range(100):
             x = model.step(x, np.zeros(2), 0.01, n)
         assert bool(np.all(np.abs(x[[3, 5]]) < 1.0)) is bounded, (n, x)
+
+
+def test_a_steering_trim_turns_the_wheels_by_its_angle(params):
+    """limits.steering_offset_rad: the model at command delta is the untrimmed model at
+    delta + trim, forces, derivatives and Jacobians alike; straight ahead it turns."""
+    trimmed = SingleTrackModel(params.replace(**{"limits.steering_offset_rad": 0.02}))
+    plain = SingleTrackModel(params)
+    x = np.array([0.0, 1.5, 0.0, 0.05, 0.3, 0.4])
+    for delta in (-0.1, 0.0, 0.2):
+        np.testing.assert_allclose(trimmed.derivatives(x, np.array([0.3, delta])),
+                                   plain.derivatives(x, np.array([0.3, delta + 0.02])))
+        for a, b in zip(trimmed.jacobians(x, np.array([0.3, delta])),
+                        plain.jacobians(x, np.array([0.3, delta + 0.02]))):
+            np.testing.assert_allclose(a, b)
+    straight = np.array([0.0, 1.5, 0.0, 0.0, 0.0, 0.0])
+    assert trimmed.derivatives(straight, np.array([0.3, 0.0]))[5] > 0.0  # yaws left

@@ -35,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fit-ellipse", action="store_true")
     ap.add_argument("--fit-delay", action="store_true",
                     help="fit the actuation delay (0 to 0.2 s) before the parameters")
+    ap.add_argument("--fit-trim", action="store_true",
+                    help="fit the steering trim (limits.steering_offset_rad) with the tyres")
     args = ap.parse_args(argv)
     base_path = Path(args.params) if args.params else default_params_path()
     try:
@@ -42,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         config = PipelineConfig.from_params_file(base_path)
         f = fit(args.bag, params, args.pose_topic, args.command_topic, args.window,
                 fit_inertia=args.fit_inertia, fit_ellipse=args.fit_ellipse, config=config,
-                fit_delay=args.fit_delay)
+                fit_delay=args.fit_delay, fit_trim=args.fit_trim)
     except (BagError, IdentificationError, ParameterError, ValueError) as exc:
         print(f"orca_identify: {exc}", file=sys.stderr)
         return 2

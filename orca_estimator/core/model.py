@@ -61,10 +61,13 @@ class SingleTrackModel:
         self.cm1, self.deadzone = mo.cm1_n_s_per_m, mo.duty_deadzone
         self.drive_front = mo.drive_share_front
         self.vx_min = params.filter.low_speed_vx_min_mps
+        self.delta0 = params.limits.steering_offset_rad  # the servo's trim
 
     # -- forces --------------------------------------------------------------------------------
     def forces(self, vx: float, vy: float, r: float, duty: float, delta: float):
-        """Slip angles, tyre forces and their partial derivatives (all floats)."""
+        """Slip angles, tyre forces and their partial derivatives (all floats), at the
+        commanded steering angle delta (the trim is added here)."""
+        delta = delta + self.delta0
         if vx > self.vx_min:
             s, ds = vx, 1.0
         elif vx < -self.vx_min:
@@ -129,7 +132,7 @@ class SingleTrackModel:
          frx_d, ffx_vx, ffx_d) = self.forces(vx, vy, r, duty, delta)
         m, iz, lf, lr = self.m, self.iz, self.lf, self.lr
         c, s = math.cos(psi), math.sin(psi)
-        cd, sd = math.cos(delta), math.sin(delta)
+        cd, sd = math.cos(delta + self.delta0), math.sin(delta + self.delta0)
         # the front drive force Ffx acts along the steered wheel, like Ffy across it
         xdot = (
             vx * c - vy * s,

@@ -121,6 +121,9 @@ class InputLimits:
     duty_min: float = spec(-0.1, -1.0, 0.0, "lowest motor duty D [-]")
     duty_max: float = spec(1.0, 0.0, 1.0, "highest motor duty D [-]")
     steering_max_rad: float = spec(0.35, 0.01, 1.0, "steering bound |delta| [rad]")
+    steering_offset_rad: float = spec(
+        0.0, -0.2, 0.2, "servo trim: the wheels' angle is the command's plus this [rad] "
+        "(orca_identify --fit-trim); the bound applies to the command")
     duty_time_constant_s: float = spec(
         0.0, 0.0, 2.0, "first-order lag of the duty the motor sees after a command [s]; 0: none")
     steering_time_constant_s: float = spec(

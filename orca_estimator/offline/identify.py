@@ -36,7 +36,6 @@ from orca_estimator.core.params import (
 )
 from orca_estimator.core.stability import stable_substeps
 from orca_estimator.filters.camera import cog_pose
-from orca_estimator.filters.kalman import substep_count
 from orca_estimator.offline.camera_noise import fit_wobble
 from orca_estimator.offline.replay import check_topics, topic_prefix
 from orca_estimator.offline.sensor_calibration import calibrate
@@ -54,7 +53,10 @@ PARAMETERS = {
     "C1": "motor.c1_n_s_per_m",
     "Iz": "vehicle.inertia_z_kg_m2",
     "Fx_max": "motor.frx_max_n",
+    "delta0": "limits.steering_offset_rad",
 }
+OFFSETS = {"delta0"}  # additive: bounds and certainty on the steering's scale, not the prior's
+OFFSET_BOUND_SHARE = 0.2  # of limits.steering_max_rad, either way
 BOUND_FACTOR = 10.0
 ZERO_PRIOR_SCALE = 0.5
 AT_BOUND = 1e-3  # relative distance to a bound at which a value is "at its bound"
@@ -110,14 +112,18 @@ def load_run(bag: str | Path, pose_topic: str, command_topic: str) -> tuple[np.n
     return np.array(t), np.array(z), np.array(cmds).reshape(-1, 3)
 
 
-def bounds_from_prior(prior: dict[str, float], names: list[str]
+def bounds_from_prior(prior: dict[str, float], names: list[str], steering_max_rad: float = 1.0,
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Each parameter within BOUND_FACTOR of its prior (module constants): the car's scale,
-    whatever the car."""
+    whatever the car. An offset (the steering trim): within OFFSET_BOUND_SHARE of the steering
+    range either side of its prior."""
     lo, hi = [], []
     for n in names:
         v = prior[n]
-        if v > 0.0:
+        if n in OFFSETS:
+            lo.append(v - OFFSET_BOUND_SHARE * steering_max_rad)
+            hi.append(v + OFFSET_BOUND_SHARE * steering_max_rad)
+        elif v > 0.0:
             lo.append(v / BOUND_FACTOR)
             hi.append(v * BOUND_FACTOR)
         else:
@@ -160,7 +166,9 @@ class BatchModel:
                      "Cr": ty.cornering_stiffness_rear_n_per_rad,
                      "Ff_max": ty.saturation_force_front_n, "Fr_max": ty.saturation_force_rear_n,
                      "CM0": mo.cm0_n, "C0": mo.c0_n, "C1": mo.c1_n_s_per_m,
-                     "Iz": v.inertia_z_kg_m2, "Fx_max": mo.frx_max_n}
+                     "Iz": v.inertia_z_kg_m2, "Fx_max": mo.frx_max_n,
+                     "delta0": params.limits.steering_offset_rad}
+        self.steering_max = params.limits.steering_max_rad
         self.degradation = ty.rear_force_degradation
         self.ratio_max = ty.friction_ellipse_ratio_max
         self.c0_ramp = mo.c0_ramp_speed_mps
@@ -171,17 +179,17 @@ class BatchModel:
 
     def forces(self, x, u, p):
         vx, vy, r = x[:, 1], x[:, 3], x[:, 5]
-        duty, delta = u[:, 0], u[:, 1]
+        duty, delta = u[:, 0], u[:, 1] + p["delta0"]
         s = np.maximum(np.abs(vx), self.vx_min)
         alpha_f = delta - np.arctan2(vy + self.lf * r, s)
         alpha_r = np.arctan2(self.lr * r - vy, s)
-        ramp = np.clip(vx / self.c0_ramp, -1.0, 1.0)
+        ramp = _clip(vx / self.c0_ramp, 1.0)
         dz = self.deadzone
         d_eff = np.where(duty > dz, duty - dz, np.where(duty < -dz, duty + dz, 0.0))
-        fx = np.clip((p["CM0"] - self.cm1 * vx) * d_eff - p["C0"] * ramp - p["C1"] * vx,
-                     -p["Fx_max"], p["Fx_max"])
-        ffy = np.clip(p["Cf"] * alpha_f, -p["Ff_max"], p["Ff_max"])
-        fry = np.clip(p["Cr"] * alpha_r, -p["Fr_max"], p["Fr_max"])
+        fx = _clip((p["CM0"] - self.cm1 * vx) * d_eff - p["C0"] * ramp - p["C1"] * vx,
+                   p["Fx_max"])
+        ffy = _clip(p["Cf"] * alpha_f, p["Ff_max"])
+        fry = _clip(p["Cr"] * alpha_r, p["Fr_max"])
         if self.degradation:
             rho = np.minimum(np.abs(fx) / p["Fx_max"], self.ratio_max)
             fry = fry * np.sqrt(1.0 - rho * rho)
@@ -191,22 +199,33 @@ class BatchModel:
     def step(self, x, u, dt, p):
         """The filter's integrator over dt (per row): substep_count Euler steps, so a dropped
         frame's longer interval is cut as the filter cuts it."""
-        n = np.array([substep_count(d, self.ts, self.substeps) for d in dt.tolist()])
-        h = dt / n
-        for j in range(int(n.max())):
+        # filters.kalman.substep_count, for every row at once
+        n = self.substeps * np.maximum(1, np.ceil(dt / self.ts - 1e-3)).astype(int)
+        h = (dt / n)[:, None]
+        n_max = int(n.max())
+        if n_max == int(n.min()):  # the usual case: no dropped frame among the rows
+            for _ in range(n_max):
+                x = x + h * self.derivatives(x, u, p)
+            return x
+        for j in range(n_max):
             active = (j < n)[:, None]
-            x = np.where(active, x + h[:, None] * self.derivatives(x, u, p), x)
+            x = np.where(active, x + h * self.derivatives(x, u, p), x)
         return x
 
     def derivatives(self, x, u, p):
         _, _, ffy, fry, frx, ffx = self.forces(x, u, p)
         vx, vy, psi, r = x[:, 1], x[:, 3], x[:, 4], x[:, 5]
         c, s = np.cos(psi), np.sin(psi)
-        cd, sd = np.cos(u[:, 1]), np.sin(u[:, 1])
+        cd, sd = np.cos(u[:, 1] + p["delta0"]), np.sin(u[:, 1] + p["delta0"])
         return np.stack([vx * c - vy * s, (frx + ffx * cd - ffy * sd) / self.m + vy * r,
                          vx * s + vy * c, (fry + ffx * sd + ffy * cd) / self.m - vx * r, r,
                          (self.lf * ffy * cd + self.lf * ffx * sd - self.lr * fry) / p["Iz"]],
                         axis=1)
+
+
+def _clip(a: np.ndarray, limit: float) -> np.ndarray:
+    """a within +-limit (np.clip's dispatch costs more than the two ufuncs at this size)."""
+    return np.minimum(np.maximum(a, -limit), limit)
 
 
 @dataclass
@@ -308,7 +327,8 @@ def identifiability(model: BatchModel, run: Run, p: dict[str, float], names: lis
 def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
         command_topic: str = "/command", window_s: float = 0.5, every_s: float = 0.25,
         fit_inertia: bool = False, fit_ellipse: bool = False, passes: int = 2,
-        config: PipelineConfig | None = None, fit_delay: bool = False) -> Fit:
+        config: PipelineConfig | None = None, fit_delay: bool = False,
+        fit_trim: bool = False) -> Fit:
     """Identify the model parameters of a bag's run (the module docstring has the method)."""
     t0 = time.perf_counter()
     config = config or PipelineConfig()
@@ -316,7 +336,7 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     z = np.array([cog_pose(zz, params.marker) for zz in z])  # the model's poses are the CoG's
     z[:, 2] = np.unwrap(z[:, 2])
     names = ["Cf", "Cr", "Ff_max", "Fr_max", "CM0", "C0", "C1"]
-    names += ["Iz"] * fit_inertia + ["Fx_max"] * fit_ellipse
+    names += ["Iz"] * fit_inertia + ["Fx_max"] * fit_ellipse + ["delta0"] * fit_trim
     ts = float(np.median(np.diff(t)))
     length, every = max(5, int(round(window_s / ts))), max(1, int(round(every_s / ts)))
     model = BatchModel(params)
@@ -343,15 +363,16 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     sol = _solve(model, run, (t, z, cmds, config), params, free, prior, train, length, passes)
     theta, std = sol.x[:len(free)], _std(sol, len(free))
     values = {**prior, **dict(zip(free, theta))}
-    lo, hi = bounds_from_prior(prior, free)
+    lo, hi = bounds_from_prior(prior, free, model.steering_max)
     for n, v, sd, a, b in zip(free, theta, std, lo, hi):
+        scale = max(abs(v), 0.01 * model.steering_max) if n in OFFSETS else max(abs(v), 1e-9)
         if v - a <= AT_BOUND * (b - a) or b - v <= AT_BOUND * (b - a):
             not_identified[n] = (f"the fit ran to its bound ({v:.4g}, bounds {a:.4g} to "
                                  f"{b:.4g} from the prior): the data do not determine it")
             values[n] = prior[n]
-        elif not np.isfinite(sd) or sd > MAX_RELATIVE_STD * max(abs(v), 1e-9):
+        elif not np.isfinite(sd) or sd > MAX_RELATIVE_STD * scale:
             # weakly determined although excited: no number
-            not_identified[n] = (f"determined only to +-{100 * sd / max(abs(v), 1e-9):.0f} % by "
+            not_identified[n] = (f"determined only to +-{100 * sd / scale:.0f} % by "
                                  "this run (it trades off against the others)")
             values[n] = prior[n]
     good = [n for n in free if n not in not_identified]
@@ -385,7 +406,7 @@ def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: lis
     """Multiple-shooting least squares over the training windows; between passes the EKF
     re-estimates the window starts with the parameters found."""
     theta = np.array([prior[n] for n in free])
-    lo, hi = bounds_from_prior(prior, free)
+    lo, hi = bounds_from_prior(prior, free, model.steering_max)
     nw, k = len(train), len(free)
     sparsity = _sparsity(nw, length, k)
     corr = np.tile(INITIAL_CORRECTION_MAX, nw)
