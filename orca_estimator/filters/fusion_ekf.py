@@ -7,6 +7,8 @@ State with the IMU on (11): [Px, vx, Py, vy, psi, psi_dot, d_ax, d_ay, b_gz, b_a
               vy' = f_vy + d_ay; first-order Gauss-Markov (correlation time tau, std sigma_d)
   b_gz        gyro z bias [rad/s], random walk
   b_ax, b_ay  accelerometer biases [m/s^2], random walks
+With marker.wobble_* set, six more follow (after the IMU's, or after the six): the marker's
+ringing, added to the camera's pose (filters/marker_wobble.py).
 Measurements
   gyro    z = psi_dot + b_gz                                              (thesis 6.2.2)
   accel   z = a(x, u) + d + b_a, a = ((Frx - Ffy sin d)/m, (Fry + Ffy cos d)/m)
