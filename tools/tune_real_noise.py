@@ -4,7 +4,8 @@
         [--run car_1_2024-09-16_10_02_28] [--seconds 150]
 
 A coordinate search, two sweeps, each key times 1/4 and 4: the objective is the mean of the
-EKF's RMSE over causal differencing's for vy, yaw rate and rear slip, against the smoothing
+EKF's RMSE over causal differencing's for vx, vy, yaw rate and rear slip (every state
+bench/real_data.py scores: a search that leaves one out trades it away), against the smoothing
 reference of the first --seconds of the run (eval/real_data.py). A trial that resets is never
 taken. Prints every trial and the chosen values; bench/real_data.py then scores the other runs.
 """
@@ -51,7 +52,7 @@ def main() -> None:
     def score(values: dict) -> tuple[float, int]:
         run = rd.run_estimator(rec, params.replace(**values), config)
         e = rd.rmse(run.states, ref, rec.t)
-        ratios = [e[k] / diff[k] for k in ("vy", "yaw_rate", "slip_rear")]
+        ratios = [e[k] / diff[k] for k in ("vx", "vy", "yaw_rate", "slip_rear")]
         print(f"  {values}: ratios {np.round(ratios, 3)}, resets {run.resets}", flush=True)
         return float(np.mean(ratios)), run.resets + run.divergences
 
