@@ -17,6 +17,7 @@ than a linear filter can (a model of the car). Ratios are to causal differencing
 from __future__ import annotations
 
 import argparse
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -59,8 +60,6 @@ def main() -> int:
     params = load_params(args.params)
     cmap = ColumnMap.load(args.columns)
     runs = {}
-    import tempfile
-
     with tempfile.TemporaryDirectory() as tmp:
         for log in sorted(args.data.glob("*.csv")):
             bag = Path(tmp) / f"{log.stem}.mcap"

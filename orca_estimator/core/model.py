@@ -67,7 +67,10 @@ class SingleTrackModel:
     def forces(self, vx: float, vy: float, r: float, duty: float, delta: float):
         """Slip angles, tyre forces and their partial derivatives (all floats), at the
         commanded steering angle delta (the trim is added here)."""
-        delta = delta + self.delta0
+        return self._forces(vx, vy, r, duty, delta + self.delta0)
+
+    def _forces(self, vx: float, vy: float, r: float, duty: float, delta: float):
+        """forces() at the wheels' steering angle delta."""
         if vx > self.vx_min:
             s, ds = vx, 1.0
         elif vx < -self.vx_min:
@@ -127,12 +130,12 @@ class SingleTrackModel:
     def evaluate(self, x, u, jacobian: bool):
         """x, u: sequences of floats (lists are fastest). Returns (xdot, partials or None)."""
         _, vx, _, vy, psi, r = x
-        duty, delta = u
+        duty, delta = u[0], u[1] + self.delta0  # the wheels' angle
         (_, _, ffy, fry, frx, ffx, ff_vx, ff_vy, ff_r, ff_d, fr_vx, fr_vy, fr_r, fr_dd, frx_vx,
-         frx_d, ffx_vx, ffx_d) = self.forces(vx, vy, r, duty, delta)
+         frx_d, ffx_vx, ffx_d) = self._forces(vx, vy, r, duty, delta)
         m, iz, lf, lr = self.m, self.iz, self.lf, self.lr
         c, s = math.cos(psi), math.sin(psi)
-        cd, sd = math.cos(delta + self.delta0), math.sin(delta + self.delta0)
+        cd, sd = math.cos(delta), math.sin(delta)
         # the front drive force Ffx acts along the steered wheel, like Ffy across it
         xdot = (
             vx * c - vy * s,

@@ -224,8 +224,16 @@ def step(f: Filter, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
     return f.estimate(u, PREDICTED if z is None else f.update_pose(z))
 
 
+STEP_SLACK = 1e-3  # of Ts: stamp jitter (float seconds at epoch times resolve 0.24 us)
+
+
 def substep_count(dt: float, ts: float, substeps: int) -> int:
     """Integration steps over dt: `substeps` per Ts, and a longer gap (a dropout) cut into steps
-    of at most Ts, so Euler stays stable. The 0.1 % slack keeps stamp jitter (float seconds at
-    epoch times resolve 0.24 us) from doubling the steps of a nominal frame."""
-    return substeps * max(1, math.ceil(dt / ts - 1e-3))
+    of at most Ts, so Euler stays stable. The slack keeps stamp jitter from doubling the steps
+    of a nominal frame."""
+    return substeps * max(1, math.ceil(dt / ts - STEP_SLACK))
+
+
+def substep_counts(dt: np.ndarray, ts: float, substeps: int) -> np.ndarray:
+    """substep_count for every element of dt at once (the identification's batch model)."""
+    return substeps * np.maximum(1, np.ceil(dt / ts - STEP_SLACK)).astype(int)

@@ -36,6 +36,7 @@ from orca_estimator.core.params import (
 )
 from orca_estimator.core.stability import stable_substeps
 from orca_estimator.filters.camera import cog_pose
+from orca_estimator.filters.kalman import substep_counts
 from orca_estimator.offline.camera_noise import fit_wobble
 from orca_estimator.offline.replay import check_topics, topic_prefix
 from orca_estimator.offline.sensor_calibration import calibrate
@@ -178,8 +179,12 @@ class BatchModel:
         self.ts, self.substeps = f.ts_s, stable_substeps(params)  # the filter's integrator
 
     def forces(self, x, u, p):
+        """model.py's forces at the commands u (the trim p["delta0"] added here)."""
+        return self._forces(x, u[:, 0], u[:, 1] + p["delta0"], p)
+
+    def _forces(self, x, duty, delta, p):
+        """At the wheels' steering angle delta."""
         vx, vy, r = x[:, 1], x[:, 3], x[:, 5]
-        duty, delta = u[:, 0], u[:, 1] + p["delta0"]
         s = np.maximum(np.abs(vx), self.vx_min)
         alpha_f = delta - np.arctan2(vy + self.lf * r, s)
         alpha_r = np.arctan2(self.lr * r - vy, s)
@@ -199,8 +204,7 @@ class BatchModel:
     def step(self, x, u, dt, p):
         """The filter's integrator over dt (per row): substep_count Euler steps, so a dropped
         frame's longer interval is cut as the filter cuts it."""
-        # filters.kalman.substep_count, for every row at once
-        n = self.substeps * np.maximum(1, np.ceil(dt / self.ts - 1e-3)).astype(int)
+        n = substep_counts(dt, self.ts, self.substeps)
         h = (dt / n)[:, None]
         n_max = int(n.max())
         if n_max == int(n.min()):  # the usual case: no dropped frame among the rows
@@ -213,10 +217,11 @@ class BatchModel:
         return x
 
     def derivatives(self, x, u, p):
-        _, _, ffy, fry, frx, ffx = self.forces(x, u, p)
+        wheel = u[:, 1] + p["delta0"]
+        _, _, ffy, fry, frx, ffx = self._forces(x, u[:, 0], wheel, p)
         vx, vy, psi, r = x[:, 1], x[:, 3], x[:, 4], x[:, 5]
         c, s = np.cos(psi), np.sin(psi)
-        cd, sd = np.cos(u[:, 1] + p["delta0"]), np.sin(u[:, 1] + p["delta0"])
+        cd, sd = np.cos(wheel), np.sin(wheel)
         return np.stack([vx * c - vy * s, (frx + ffx * cd - ffy * sd) / self.m + vy * r,
                          vx * s + vy * c, (fry + ffx * sd + ffy * cd) / self.m - vx * r, r,
                          (self.lf * ffy * cd + self.lf * ffx * sd - self.lr * fry) / p["Iz"]],
