@@ -42,8 +42,8 @@ def test_the_rig_drives_end_to_end(tmp_path, controller):
     assert s["accuracy"]["ekf"]["pos"] < 0.01
     assert (out / "plots" / "fig5_1_path.png").is_file()
     assert "orca_rig: done" in proc.stdout
-    nice = s["niceness"]  # where it may raise priorities: the loop ahead, the recorder behind
-    if "could not raise the priority" not in proc.stdout:
-        assert nice["sim_car"] == nice["controller"] < nice["estimator_node"] == \
+    nice = s["niceness"]  # where it may raise priorities: the plant first, the loop's stages
+    if "could not raise the priority" not in proc.stdout:  # at one level, the recorder behind
+        assert nice["sim_car"] < nice["controller"] == nice["estimator_node"] == \
             nice["bridge_node"] < nice["recorder"], nice
     assert os.path.getsize(out / "rig.mcap") > 10_000

@@ -37,10 +37,11 @@ MPC_ACTUATION_DELAY_S = 0.5 / BRIDGE_RATE_HZ + ACTUATION_DELAY_S
 LAP_LINE = r"(?:controller|mpc_node): lap (\d+) ([\d.]+) s"
 SENSORS = {"camera": {}, "imu": {"sensors.imu_enabled": True},
            "imu+wheel": {"sensors.imu_enabled": True, "sensors.wheel_enabled": True}}
-# nice levels above --priority: the plant (it stands for the car and the cameras, which never
-# wait) and the controller ahead of the rest of the loop; the recorder, which buffers and is in
-# no loop, behind it
-PRIORITY_TIERS = {"sim_car": 5, "controller": 5, "estimator_node": 0, "bridge_node": 0,
+# nice levels above --priority: the plant first (it stands for the car and the cameras, which
+# never wait); then the loop, whose stages wait on each other (estimator -> controller ->
+# bridge), all at one level, since a starved estimator stalls the controller as surely as a
+# starved controller does; the recorder, which buffers and is in no loop, behind it
+PRIORITY_TIERS = {"sim_car": 10, "controller": 5, "estimator_node": 5, "bridge_node": 5,
                   "recorder": -5}
 TOPICS = ["/camera/pose", "/command", "/command_sent", "/state", "/tyres", "/imu/data_raw",
           "/wheel_speeds", "/truth/state", "/truth/tyres", "/diagnostics"]
