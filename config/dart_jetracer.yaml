@@ -27,24 +27,24 @@
     wheel_joint_names: [rear_left_wheel_joint, rear_right_wheel_joint]
     vehicle:
       mass_kg: 1.58
-      inertia_z_kg_m2: 4.806e-3   # m (l^2 + w^2) / 12, DART's box approximation
+      inertia_z_kg_m2: 6.95e-3    # orca_identify --fit-inertia (the prior: DART's box m (l^2 + w^2) / 12, 4.806e-3)
       lf_m: 0.08049                # l = 0.1735, loads 0.847 kg front, 0.733 kg rear
       lr_m: 0.09301
     tyres:
-      # orca_identify --fit-delay --fit-trim on car_1_2024-09-16_10_02_28 (the prior: ~5x the
-      # axle load per rad, saturation at mu ~0.7 of the load: 40, 36, 5.8, 5.0);
-      # docs/real_data.md
-      cornering_stiffness_front_n_per_rad: 38.41
-      cornering_stiffness_rear_n_per_rad: 48.00
-      saturation_force_front_n: 6.548
-      saturation_force_rear_n: 5.289
+      # orca_identify --fit-inertia --fit-trim on car_1_2024-09-16_10_02_28, the delay fitted
+      # before (--fit-delay); the prior: ~5x the axle load per rad, saturation at mu ~0.7 of
+      # the load: 40, 36, 5.8, 5.0; docs/real_data.md
+      cornering_stiffness_front_n_per_rad: 39.23
+      cornering_stiffness_rear_n_per_rad: 49.09
+      saturation_force_front_n: 6.584
+      saturation_force_rear_n: 5.238
       rear_force_degradation: true
       friction_ellipse_ratio_max: 0.99
     motor:
       # DART's fit: Fx = (25.358 - 4.8153 vx)(tau - 0.16378) for tau above 0.16378, rolling
       # resistance 1.266 tanh(7.67 vx) + 0.7393 vx; the drive split by the axle loads.
       # CM0 identified (C0, C1: not identified, the runs never coast; DART's kept)
-      cm0_n: 24.30
+      cm0_n: 24.27
       c0_n: 1.266
       c1_n_s_per_m: 0.7393
       frx_max_n: 10.8      # mu ~0.7 of the weight
@@ -68,7 +68,7 @@
       duty_min: 0.0
       duty_max: 1.0
       steering_max_rad: 0.52    # DART's curve at s = +-1
-      steering_offset_rad: 0.00843   # the servo's trim, 0.5 deg left (orca_identify --fit-trim)
+      steering_offset_rad: 0.00828   # the servo's trim, 0.5 deg left (orca_identify --fit-trim)
       duty_time_constant_s: 0.084   # DART's throttle lag
       steering_time_constant_s: 0.0
     noise:
@@ -88,6 +88,13 @@
       r_yaw_rad2: 1.0e-6   # 1 mrad white; the 16 Hz ringing: marker.wobble_std_rad
       baseline_sigma_accel_mps2: 3.0
       baseline_sigma_yaw_accel_rad_s2: 30.0
+      # What the model gets wrong for longer than a frame (a yaw moment, a lateral force the
+      # tyre curves miss) as states, so that Q stays the white part: chosen on
+      # car_1_2024-09-16_10_02_28 only (docs/real_data.md)
+      disturbance_accel_x_std_mps2: 0.5
+      disturbance_accel_y_std_mps2: 0.5
+      disturbance_yaw_accel_std_rad_s2: 5.0
+      disturbance_tau_s: 0.5
     filter:
       ts_s: 0.01
       substeps: 1

@@ -516,9 +516,8 @@ class CarEstimator:
         plan = None
         if self.config.actuation_delay_s > 0.0 and not stale:
             plan = self.commands.planned(t0, [t0 + (k + 0.5) * f.ts_s for k in range(steps)])
-        tau = self.params.sensors.accel_disturbance_tau_s
         return predict_horizon(self.ekf.model, est.x, t0, u, steps, f.ts_s, self._substeps,
-                               self.ekf.accel_disturbance(), tau, plan)
+                               self.ekf.disturbance(), plan)
 
     # -- state ---------------------------------------------------------------------------------
     @property

@@ -25,7 +25,9 @@ from orca_estimator.pipeline import PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("noise.q_vy_m2_s2", "noise.q_yaw_rate_rad2_s2", "noise.r_yaw_rad2", "noise.q_vx_m2_s2",
-        "filter.imm_sigma_accel_mps2", "filter.imm_sigma_yaw_accel_rad_s2")
+        "filter.imm_sigma_accel_mps2", "filter.imm_sigma_yaw_accel_rad_s2",
+        "noise.disturbance_accel_x_std_mps2", "noise.disturbance_accel_y_std_mps2",
+        "noise.disturbance_yaw_accel_std_rad_s2")  # the last three: only where the file sets them
 
 
 def main() -> None:
@@ -57,10 +59,10 @@ def main() -> None:
         return float(np.mean(ratios)), run.resets + run.divergences
 
     flat = to_flat(params)
-    cur = {k: float(flat[k]) for k in KEYS}
+    cur = {k: float(flat[k]) for k in KEYS if float(flat[k]) > 0.0}
     best, _ = score(cur)
     for _ in range(2):
-        for k in KEYS:
+        for k in list(cur):
             for factor in (0.25, 4.0):
                 trial = {**cur, k: cur[k] * factor}
                 s, resets = score(trial)

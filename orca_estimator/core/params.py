@@ -152,6 +152,18 @@ class NoiseParams:
     baseline_sigma_yaw_accel_rad_s2: float = spec(
         30.0, 1e-6, 1e4, "Appendix A filter: white-noise yaw acceleration std [rad/s^2]"
     )
+    # The model's own error as states (filters/fusion_ekf.py): coloured, where Q is white
+    disturbance_accel_x_std_mps2: float = spec(
+        0.0, 0.0, 1e3, "camera only: the model's longitudinal acceleration error d_x as a "
+        "state (vx' = f + d_x), its stationary std [m/s^2]; 0: no such state. With the IMU: "
+        "sensors.accel_disturbance_*")
+    disturbance_accel_y_std_mps2: float = spec(
+        0.0, 0.0, 1e3, "camera only: the lateral one d_y likewise (vy' = f + d_y) [m/s^2]")
+    disturbance_yaw_accel_std_rad_s2: float = spec(
+        0.0, 0.0, 1e4, "the yaw-acceleration error d_r (psi_dot' = f + d_r), with or without "
+        "the IMU [rad/s^2]; 0: none")
+    disturbance_tau_s: float = spec(
+        0.5, 1e-3, 100.0, "correlation time of d_x, d_y, d_r (first-order Gauss-Markov) [s]")
 
 
 @dataclass(frozen=True)

@@ -7,8 +7,12 @@ State with the IMU on (11): [Px, vx, Py, vy, psi, psi_dot, d_ax, d_ay, b_gz, b_a
               vy' = f_vy + d_ay; first-order Gauss-Markov (correlation time tau, std sigma_d)
   b_gz        gyro z bias [rad/s], random walk
   b_ax, b_ay  accelerometer biases [m/s^2], random walks
-With marker.wobble_* set, six more follow (after the IMU's, or after the six): the marker's
-ringing, added to the camera's pose (filters/marker_wobble.py).
+Next, where noise.disturbance_* ask for them, the model's error as states, the same
+Gauss-Markov form with noise.disturbance_tau_s: camera only d_x, d_y (the IMU's d_ax, d_ay where
+it is on), and d_r in psi_dot' = f + d_r either way. Q is white: an error of the model that
+lasts (a yaw moment it gets wrong) would otherwise make the filter lag the car.
+With marker.wobble_* set, six more follow (last): the marker's ringing, added to the camera's
+pose (filters/marker_wobble.py).
 Measurements
   gyro    z = psi_dot + b_gz                                              (thesis 6.2.2)
   accel   z = a(x, u) + d + b_a, a = ((Frx - Ffy sin d)/m, (Fry + Ffy cos d)/m)
@@ -37,6 +41,7 @@ from orca_estimator.filters.kalman import (
     IMU,
     NONFINITE,
     WHEEL,
+    Disturbance,
     FilterState,
     Gate,
     Update,
@@ -63,6 +68,16 @@ class FusionEKF(ThesisEKF):
         self.sensors = frozenset(k for k, on in ((IMU, s.imu_enabled), (WHEEL, s.wheel_enabled))
                                  if on)
         self.nx = NX + (len(IMU_STATES) if self.imu_enabled else 0)
+        # the model's own error as states (camera only: d_x, d_y; always: d_r), after the IMU's
+        n = params.noise
+        self._dist: list[tuple[int, int, float]] = []  # (state row, index, variance)
+        for row, std, on in ((VX, n.disturbance_accel_x_std_mps2, not self.imu_enabled),
+                             (VY, n.disturbance_accel_y_std_mps2, not self.imu_enabled),
+                             (PSI_DOT, n.disturbance_yaw_accel_std_rad_s2, True)):
+            if on and std > 0.0:
+                self._dist.append((row, self.nx, std**2))
+                self.nx += 1
+        self._tau_dist = n.disturbance_tau_s
         # the marker's wobble states follow (filters/marker_wobble.py); None: none
         self.wobble = MarkerWobble(params.marker) if params.marker.wobbles else None
         self._wobble_rows = [self.nx + i for i in MEASURED]
@@ -105,6 +120,8 @@ class FusionEKF(ThesisEKF):
         if self.imu_enabled:
             P[DAX, DAX] = P[DAY, DAY] = self._var_d
             P[BGZ:BAY + 1, BGZ:BAY + 1] = np.diag(self._init_bias)
+        for _, i, var in self._dist:
+            P[i, i] = var
         if self.wobble:
             w = self.nx - N_WOBBLE
             P[w:, w:] = self.wobble.stationary
@@ -126,13 +143,15 @@ class FusionEKF(ThesisEKF):
         F, Q = self._augmented_step(h)
         Fe = F[NX:, NX:]  # the added states are linear: disturbance, biases, wobble
         u = np.asarray(u, float)
-        F6 = self._F6
+        F6, dist = self._F6, self._dist
         x, P = self.x, self.P
         for _ in range(n):
             x6 = self.model.step_jacobian_into(x[:NX], u, h, 1, F6, self.trapezoid)
             if self.imu_enabled:
                 x6[VX] += h * x[DAX]  # Euler: the disturbance acts over the step
                 x6[VY] += h * x[DAY]
+            for row, i, _ in dist:
+                x6[row] += h * x[i]
             x = np.concatenate([x6, Fe.dot(x[NX:])])
             F[:NX, :NX] = F6
             P = F.dot(P).dot(F.T)
@@ -152,6 +171,10 @@ class FusionEKF(ThesisEKF):
             F[DAX, DAX] = F[DAY, DAY] = phi
             Q[DAX, DAX] = Q[DAY, DAY] = self._var_d * (1.0 - phi * phi)
             Q[BGZ:BAY + 1, BGZ:BAY + 1] = np.diag(self._walk * h)
+        phi = math.exp(-h / self._tau_dist)
+        for row, i, var in self._dist:
+            F[row, i], F[i, i] = h, phi
+            Q[i, i] = var * (1.0 - phi * phi)
         if self.wobble:
             w = self.nx - N_WOBBLE
             F[w:, w:], Q[w:, w:] = self.wobble.step(h)
@@ -284,7 +307,15 @@ class FusionEKF(ThesisEKF):
             imu_bias=bias,
         )
 
-    def accel_disturbance(self) -> tuple[float, float]:
-        if not self.imu_enabled:
-            return (0.0, 0.0)
-        return (float(self.x[DAX]), float(self.x[DAY]))
+    def disturbance(self) -> Disturbance:
+        return self.disturbance_of(self.x)
+
+    def disturbance_of(self, x: np.ndarray) -> Disturbance:
+        """The disturbance states of a state x of this filter's layout."""
+        d = [0.0, 0.0, 0.0]
+        tau_xy = self._tau_dist
+        if self.imu_enabled:
+            d[0], d[1], tau_xy = float(x[DAX]), float(x[DAY]), self._tau
+        for row, i, _ in self._dist:
+            d[(VX, VY, PSI_DOT).index(row)] = float(x[i])
+        return Disturbance(d[0], d[1], d[2], tau_xy, self._tau_dist)

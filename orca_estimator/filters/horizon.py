@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from orca_estimator.core.model import NX, PSI_DOT, VX, VY, SingleTrackModel
+from orca_estimator.filters.kalman import NO_DISTURBANCE, Disturbance
 
 
 @dataclass(frozen=True)
@@ -27,11 +28,11 @@ class Horizon:
 
 def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple[float, float],
                     steps: int, ts: float, substeps: int = 1,
-                    accel_disturbance: tuple[float, float] = (0.0, 0.0),
-                    disturbance_tau_s: float = math.inf,
+                    disturbance: Disturbance = NO_DISTURBANCE,
                     inputs: list[tuple[float, float]] | None = None) -> Horizon:
-    """Euler steps of eq. 4.2 from x0 at t0 with u held. With the IMU fused, the model's
-    current acceleration error d decays with its correlation time along the horizon."""
+    """Euler steps of eq. 4.2 from x0 at t0 with u held. Where the filter carries the model's
+    acceleration error (the IMU's d, or the disturbance states), it acts along the horizon,
+    decaying with its correlation time."""
     if steps < 0:
         raise ValueError("steps must be >= 0")
     us = [float(u[0]), float(u[1])]
@@ -40,8 +41,9 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
     x = [float(v) for v in x0[:NX]]
     X = np.empty((steps + 1, NX))
     alpha = np.empty((steps + 1, 2))
-    dx, dy = accel_disturbance
-    phi = 0.0 if disturbance_tau_s <= 0 else math.exp(-ts / disturbance_tau_s)
+    dx, dy, dr = disturbance.x, disturbance.y, disturbance.yaw
+    phi_xy, phi_r = (math.exp(-ts / tau) for tau in (disturbance.tau_xy_s,
+                                                     disturbance.tau_yaw_s))
     h = ts / substeps
     for k in range(steps + 1):
         X[k] = x
@@ -52,9 +54,10 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
         for _ in range(substeps):
             xdot, _ = model.evaluate(x, us, False)
             x = [a + h * b for a, b in zip(x, xdot)]
-        if dx or dy:
+        if dx or dy or dr:
             x[VX] += ts * dx
             x[VY] += ts * dy
-            dx, dy = dx * phi, dy * phi
+            x[PSI_DOT] += ts * dr
+            dx, dy, dr = dx * phi_xy, dy * phi_xy, dr * phi_r
     return Horizon(t0 + ts * np.arange(steps + 1), X, alpha[:, 0].copy(), alpha[:, 1].copy(),
                    (float(u[0]), float(u[1])))

@@ -30,10 +30,11 @@ from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import NX, PSI, KinematicModel
 from orca_estimator.core.params import EstimatorParams
-from orca_estimator.filters.fusion_ekf import BAX, BAY, BGZ, DAX, DAY, FusionEKF
+from orca_estimator.filters.fusion_ekf import BAX, BAY, BGZ, FusionEKF
 from orca_estimator.filters.kalman import (
     NONFINITE,
     CameraFilter,
+    Disturbance,
     FilterState,
     Gate,
     Update,
@@ -125,10 +126,8 @@ class IMMFilter(CameraFilter):
         for m in self.modes:
             m.forget(kind)
 
-    def accel_disturbance(self) -> tuple[float, float]:
-        if not self.imu_enabled:
-            return (0.0, 0.0)
-        return (float(self.x[DAX]), float(self.x[DAY]))
+    def disturbance(self) -> Disturbance:
+        return self.modes[DYNAMIC].disturbance_of(self.x)
 
     def update_pose(self, z: np.ndarray) -> Update:
         zz = np.asarray(z, float)

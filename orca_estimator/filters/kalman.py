@@ -35,6 +35,18 @@ class Update(NamedTuple):
     innovation: np.ndarray = _NO_INNOVATION  # camera [dx, dy, dyaw]; else zeros (read-only)
 
 
+class Disturbance(NamedTuple):
+    """The model's acceleration error that a filter carries as states, and how fast it decays
+    (its correlation times): the horizon carries it forward."""
+
+    x: float = 0.0  # [m/s^2]
+    y: float = 0.0  # [m/s^2]
+    yaw: float = 0.0  # [rad/s^2]
+    tau_xy_s: float = math.inf
+    tau_yaw_s: float = math.inf
+
+
+NO_DISTURBANCE = Disturbance()
 PREDICTED = Update(UpdateStatus.PREDICTED)
 INITIALISED = Update(UpdateStatus.INITIALISED)
 NONFINITE = Update(UpdateStatus.REJECTED_NONFINITE)
@@ -182,8 +194,9 @@ class Filter(Protocol):
     def healthy(self) -> bool:
         """Finite state and a positive-definite covariance."""
 
-    def accel_disturbance(self) -> tuple[float, float]:
-        """The model's current acceleration error (x, y) [m/s^2] (zeros without an IMU)."""
+    def disturbance(self) -> Disturbance:
+        """The model's current acceleration error (NO_DISTURBANCE where it has no such
+        states)."""
 
 
 class CameraFilter:
@@ -204,8 +217,8 @@ class CameraFilter:
     def forget(self, kind: str) -> None:
         """Nothing is derived from other sensors here."""
 
-    def accel_disturbance(self) -> tuple[float, float]:
-        return (0.0, 0.0)
+    def disturbance(self) -> Disturbance:
+        return NO_DISTURBANCE
 
     def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
         """Predict over dt with input u, then fuse z if given. z None means a dropped frame."""
