@@ -28,6 +28,10 @@ $(VENV)/.deps: requirements.txt requirements-dev.txt
 $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 	rm -rf build/lib build/bdist.* *.egg-info
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation --force-reinstall .
+	# compile the filters' kernels into numba's cache, for the installed copy (-P: not this
+	# tree, which the tests import) and for this tree
+	$(BIN)/python -P -m orca_estimator.filters.compiled
+	$(BIN)/python -m orca_estimator.filters.compiled
 	touch $@
 
 demo: $(VENV)/.installed

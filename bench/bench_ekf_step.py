@@ -3,7 +3,9 @@ ExtendedKalmanFilter running the same model, in the same run.
 
     python bench/bench_ekf_step.py [--steps 20000] [--repeats 3]
 
-Both filters see the same camera frames and inputs of a simulated nominal lap. Each step is
+Both filters see the same camera frames and inputs of a simulated nominal lap. Where numba is
+installed, ThesisEKF runs its compiled kernels (filters/compiled.py); it also runs with them
+switched off (the plain-Python path), in the same run. Each step is
 timed alone with perf_counter_ns; the table gives the median and p99 over all steps of all
 repeats, and the ratio of the medians. filterpy runs twice: with this package's fused
 Euler-step-and-Jacobian function (isolates the filter code), and with the model's plain
@@ -13,6 +15,7 @@ f(x, u) and A(x, u) functions, as a filterpy user would wire it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import platform
 import time
 
@@ -75,7 +78,10 @@ def frames(steps: int):
     return z, u
 
 
-def time_ours(params, z, u) -> np.ndarray:
+def time_ours(params, z, u, plain: bool = False) -> np.ndarray:
+    if plain:  # the kernels off: every module that chooses reads its flag at call time
+        with kernels_off():
+            return time_ours(params, z, u)
     ekf = ThesisEKF(params)
     ekf.initialize(z[0])
     out = np.empty(len(z) - 1)
@@ -86,6 +92,20 @@ def time_ours(params, z, u) -> np.ndarray:
         ekf.update_pose(z[k])
         out[k - 1] = clock() - t0
     return out, ekf.x
+
+
+@contextlib.contextmanager
+def kernels_off():
+    from orca_estimator.filters import fusion_ekf, kalman, thesis_ekf
+
+    saved = [(m, m.COMPILED) for m in (kalman, thesis_ekf, fusion_ekf)]
+    for m, _ in saved:
+        m.COMPILED = False
+    try:
+        yield
+    finally:
+        for m, flag in saved:
+            m.COMPILED = flag
 
 
 def time_fusion(params, z, u) -> tuple[np.ndarray, np.ndarray]:
@@ -131,10 +151,12 @@ def main() -> None:
     args = ap.parse_args()
     params = load_params(args.params or default_params_path())
     z, u = frames(args.steps + 1)
-    ours, theirs, textbook, imu, cam = [], [], [], [], []
+    ours, plain, theirs, textbook, imu, cam = [], [], [], [], [], []
     for _ in range(args.repeats):  # interleaved, so machine load hits all alike
         t, x_ours = time_ours(params, z, u)
         ours.append(t)
+        t, x_plain = time_ours(params, z, u, plain=True)
+        plain.append(t)
         t, x_fp = time_filterpy(params, z, u)
         theirs.append(t)
         t, x_tb = time_filterpy(params, z, u, FilterpyTextbookEKF)
@@ -143,15 +165,19 @@ def main() -> None:
         imu.append(t_imu)
         cam.append(t_cam)
     diff = max(float(np.max(np.abs(x_ours - x_fp))), float(np.max(np.abs(x_ours - x_tb))))
-    ours, theirs, textbook, imu, cam = (np.concatenate(a) / 1e3
-                                        for a in (ours, theirs, textbook, imu, cam))
+    diff = max(diff, float(np.max(np.abs(x_ours - x_plain))))
+    ours, plain, theirs, textbook, imu, cam = (
+        np.concatenate(a) / 1e3 for a in (ours, plain, theirs, textbook, imu, cam))
+    from orca_estimator.filters import thesis_ekf
     print(f"EKF step (predict + update), {args.steps} steps x {args.repeats} repeats; "
           f"{platform.python_implementation()} {platform.python_version()}, "
           f"{platform.machine()}")
     print("| filter | median [us] | p99 [us] | median / ours |")
     print("|---|---:|---:|---:|")
     rows = (
-        ("orca_estimator ThesisEKF", ours),
+        ("orca_estimator ThesisEKF" + (", compiled kernels" if thesis_ekf.COMPILED else ""),
+         ours),
+        ("orca_estimator ThesisEKF, plain Python", plain),
         ("filterpy ExtendedKalmanFilter, our fused model step", theirs),
         ("filterpy ExtendedKalmanFilter, textbook f and F functions", textbook),
     )

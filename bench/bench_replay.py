@@ -1,21 +1,25 @@
 """Offline replay speed, end to end: read the bag, decode, estimate, encode, write the output
 bag. Goal: 20 000 camera frames per second or more.
 
-    python bench/bench_replay.py [--minutes 10] [--repeats 3]
+    python bench/bench_replay.py [--minutes 10] [--repeats 3] [--plain]
 
 The input is a simulated run written as a bag (poses and commands at 100 Hz, no truth topics);
 each repeat replays it with the thesis EKF into a new MCAP with the inputs and the estimates.
 The same run with its IMU (200 Hz) and wheel speeds (100 Hz), fused, is the second bag.
+--plain also replays each with the compiled kernels switched off (the plain-Python filters),
+interleaved with the compiled runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from bench_ekf_step import kernels_off
 
 from orca_estimator.core.params import default_params_path, load_params
 from orca_estimator.offline.replay import replay
@@ -27,6 +31,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the bag")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--plain", action="store_true", help="also without the compiled kernels")
     args = ap.parse_args()
     params = load_params(default_params_path())
     fused = params.replace(**{"sensors.imu_enabled": True, "sensors.wheel_enabled": True})
@@ -45,8 +50,11 @@ def main() -> None:
             for kind, (bag, _, p) in bags.items():
                 for mode, out in (("with output bag", Path(tmp) / f"out{i}.mcap"),
                                   ("estimate only", None)):
-                    s = replay(bag, p, out=out)
-                    rows.append((f"{kind}, {mode}", s.frames, s.wall_s, s.frames_per_s))
+                    for plain in (False, True) if args.plain else (False,):
+                        with kernels_off() if plain else contextlib.nullcontext():
+                            s = replay(bag, p, out=out)
+                        label = f"{kind}, {mode}" + (", plain Python" if plain else "")
+                        rows.append((label, s.frames, s.wall_s, s.frames_per_s))
     print("| input, mode | frames | wall [s] | frames/s |")
     print("|---|---:|---:|---:|")
     for mode in dict.fromkeys(r[0] for r in rows):

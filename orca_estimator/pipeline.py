@@ -27,6 +27,7 @@ import numpy as np
 
 from orca_estimator.commands import CommandBuffer, Input
 from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.jit import COMPILED
 from orca_estimator.core.params import (
     EstimatorParams,
     ParameterError,
@@ -47,6 +48,9 @@ from orca_estimator.filters.kalman import (
     FilterState,
     Update,
 )
+
+if COMPILED:
+    from orca_estimator.filters import compiled
 
 PUBLISH_TIMES = ("measurement", "now")
 
@@ -173,6 +177,8 @@ class CarEstimator:
     filter_factory: Callable[[EstimatorParams], Filter] = make_ekf
 
     def __post_init__(self) -> None:
+        if COMPILED:
+            compiled.warm()
         self.ekf: Filter = self.filter_factory(self.params)
         self.integration = integration(self.params)
         self._substeps = self.integration.substeps

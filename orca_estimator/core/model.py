@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from orca_estimator.core.jit import register_jitable
 from orca_estimator.core.motor import motor_force
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.core.tyres import friction_ellipse_factor, linear_saturated
@@ -39,8 +41,127 @@ class TyreForces:
     Ffx: float = 0.0  # front longitudinal force, along the wheel [N]: the drive's front share
 
 
+class ModelConstants(NamedTuple):
+    """The model's parameters as the functions below take them (a tuple: numba compiles them
+    too, filters/compiled.py)."""
+
+    m: float
+    iz: float
+    lf: float
+    lr: float
+    cf: float
+    cr: float
+    ff_max: float
+    fr_max: float
+    degradation: bool
+    ratio_max: float
+    cm0: float
+    c0: float
+    c1: float
+    frx_max: float
+    c0_ramp: float
+    cm1: float
+    deadzone: float
+    drive_front: float
+    vx_min: float
+    delta0: float
+
+
+@register_jitable
+def wheel_forces(c: ModelConstants, vx: float, vy: float, r: float, duty: float, delta: float):
+    """Slip angles, tyre forces and their partial derivatives (all floats), at the wheels'
+    steering angle delta."""
+    if vx > c.vx_min:
+        s, ds = vx, 1.0
+    elif vx < -c.vx_min:
+        s, ds = -vx, -1.0
+    else:
+        s, ds = c.vx_min, 0.0
+    nf = vy + c.lf * r
+    nr = c.lr * r - vy
+    alpha_f = delta - math.atan2(nf, s)  # thesis eq. 3.2
+    alpha_r = math.atan2(nr, s)  # thesis eq. 3.3
+    df = 1.0 / (s * s + nf * nf)
+    dr = 1.0 / (s * s + nr * nr)
+    # d alpha / d(vx, vy, r)
+    af_vx, af_vy, af_r = nf * df * ds, -s * df, -c.lf * s * df
+    ar_vx, ar_vy, ar_r = -nr * dr * ds, -s * dr, c.lr * s * dr
+
+    fx, fx_d, fx_vx = motor_force(duty, vx, c.cm0, c.c0, c.c1, c.frx_max, c.c0_ramp, c.cm1,
+                                  c.deadzone)
+    k = c.drive_front  # the drive force split between the axles
+    frx, frx_d, frx_vx = (1.0 - k) * fx, (1.0 - k) * fx_d, (1.0 - k) * fx_vx
+    ffx, ffx_d, ffx_vx = k * fx, k * fx_d, k * fx_vx
+    ffy, kf = linear_saturated(alpha_f, c.cf, c.ff_max)
+    fry0, kr = linear_saturated(alpha_r, c.cr, c.fr_max)
+    if c.degradation:  # thesis eq. 3.10; the rear's share of the limit as of the force
+        eta, deta = friction_ellipse_factor(fx, c.frx_max, c.ratio_max)
+    else:
+        eta, deta = 1.0, 0.0
+    fry = eta * fry0
+    g = deta * fry0  # dFry/dFx
+    kr *= eta
+    return (
+        alpha_f, alpha_r, ffy, fry, frx, ffx,
+        kf * af_vx, kf * af_vy, kf * af_r, kf,  # dFfy/d(vx, vy, r, delta)
+        kr * ar_vx + g * fx_vx, kr * ar_vy, kr * ar_r, g * fx_d,  # dFry/d(vx, vy, r, D)
+        frx_vx, frx_d, ffx_vx, ffx_d,
+    )
+
+
+@register_jitable
+def dynamics(c: ModelConstants, vx: float, vy: float, psi: float, r: float, delta: float, f):
+    """dx/dt of eq. 3.1 from wheel_forces' f at the wheels' angle delta (the sign of the vy
+    term in the global y velocity corrected)."""
+    ffy, fry, frx, ffx = f[2], f[3], f[4], f[5]
+    cp, sp = math.cos(psi), math.sin(psi)
+    cd, sd = math.cos(delta), math.sin(delta)
+    # the front drive force Ffx acts along the steered wheel, like Ffy across it
+    return (
+        vx * cp - vy * sp,
+        (frx + ffx * cd - ffy * sd) / c.m + vy * r,
+        vx * sp + vy * cp,
+        (fry + ffx * sd + ffy * cd) / c.m - vx * r,
+        r,
+        (c.lf * ffy * cd + c.lf * ffx * sd - c.lr * fry) / c.iz,
+    )
+
+
+@register_jitable
+def dynamics_jacobian(c: ModelConstants, vx: float, vy: float, psi: float, r: float,
+                      delta: float, f):
+    """The partials of dynamics(): 15 of the state (the order of _A_FLAT), then 6 of the input
+    (d(vx', vy', psi_dot')/dD, then /d delta)."""
+    (_, _, ffy, _, _, ffx, ff_vx, ff_vy, ff_r, ff_d, fr_vx, fr_vy, fr_r, fr_dd, frx_vx,
+     frx_d, ffx_vx, ffx_d) = f
+    m, iz, lf, lr = c.m, c.iz, c.lf, c.lr
+    cp, sp = math.cos(psi), math.sin(psi)
+    cd, sd = math.cos(delta), math.sin(delta)
+    return (
+        # d(Px')/d(vx, vy, psi)
+        cp, -sp, -vx * sp - vy * cp,
+        # d(Py')/d(vx, vy, psi)
+        sp, cp, vx * cp - vy * sp,
+        # d(vx')/d(vx, vy, r)
+        (frx_vx + cd * ffx_vx - sd * ff_vx) / m, -sd * ff_vy / m + r, -sd * ff_r / m + vy,
+        # d(vy')/d(vx, vy, r)
+        (fr_vx + sd * ffx_vx + cd * ff_vx) / m - r, (fr_vy + cd * ff_vy) / m,
+        (fr_r + cd * ff_r) / m - vx,
+        # d(psi_dot')/d(vx, vy, r)
+        (lf * cd * ff_vx + lf * sd * ffx_vx - lr * fr_vx) / iz,
+        (lf * cd * ff_vy - lr * fr_vy) / iz, (lf * cd * ff_r - lr * fr_r) / iz,
+        # input partials: d(vx', vy', psi_dot')/dD and /d delta
+        (frx_d + cd * ffx_d) / m, (fr_dd + sd * ffx_d) / m,
+        (lf * sd * ffx_d - lr * fr_dd) / iz,
+        (-cd * ffy - sd * ff_d - sd * ffx) / m, (-sd * ffy + cd * ff_d + cd * ffx) / m,
+        lf * (-sd * ffy + cd * ff_d + cd * ffx) / iz,
+    )
+
+
 class SingleTrackModel:
     """Continuous-time model f(x, u), its Jacobians, and the Euler discretisation (eq. 4.2)."""
+
+    kinematic = False
 
     def __init__(self, params: EstimatorParams) -> None:
         v, t, mo = params.vehicle, params.tyres, params.motor
@@ -62,6 +183,10 @@ class SingleTrackModel:
         self.drive_front = mo.drive_share_front
         self.vx_min = params.filter.low_speed_vx_min_mps
         self.delta0 = params.limits.steering_offset_rad  # the servo's trim
+        self.constants = ModelConstants(
+            self.m, self.iz, self.lf, self.lr, self.cf, self.cr, self.ff_max, self.fr_max,
+            bool(self.degradation), self.ratio_max, self.cm0, self.c0, self.c1, self.frx_max,
+            self.c0_ramp, self.cm1, self.deadzone, self.drive_front, self.vx_min, self.delta0)
 
     # -- forces --------------------------------------------------------------------------------
     def forces(self, vx: float, vy: float, r: float, duty: float, delta: float):
@@ -71,44 +196,7 @@ class SingleTrackModel:
 
     def _forces(self, vx: float, vy: float, r: float, duty: float, delta: float):
         """forces() at the wheels' steering angle delta."""
-        if vx > self.vx_min:
-            s, ds = vx, 1.0
-        elif vx < -self.vx_min:
-            s, ds = -vx, -1.0
-        else:
-            s, ds = self.vx_min, 0.0
-        nf = vy + self.lf * r
-        nr = self.lr * r - vy
-        alpha_f = delta - math.atan2(nf, s)  # thesis eq. 3.2
-        alpha_r = math.atan2(nr, s)  # thesis eq. 3.3
-        df = 1.0 / (s * s + nf * nf)
-        dr = 1.0 / (s * s + nr * nr)
-        # d alpha / d(vx, vy, r)
-        af_vx, af_vy, af_r = nf * df * ds, -s * df, -self.lf * s * df
-        ar_vx, ar_vy, ar_r = -nr * dr * ds, -s * dr, self.lr * s * dr
-
-        fx, fx_d, fx_vx = motor_force(
-            duty, vx, self.cm0, self.c0, self.c1, self.frx_max, self.c0_ramp, self.cm1,
-            self.deadzone,
-        )
-        k = self.drive_front  # the drive force split between the axles
-        frx, frx_d, frx_vx = (1.0 - k) * fx, (1.0 - k) * fx_d, (1.0 - k) * fx_vx
-        ffx, ffx_d, ffx_vx = k * fx, k * fx_d, k * fx_vx
-        ffy, kf = linear_saturated(alpha_f, self.cf, self.ff_max)
-        fry0, kr = linear_saturated(alpha_r, self.cr, self.fr_max)
-        if self.degradation:  # thesis eq. 3.10; the rear's share of the limit as of the force
-            eta, deta = friction_ellipse_factor(fx, self.frx_max, self.ratio_max)
-        else:
-            eta, deta = 1.0, 0.0
-        fry = eta * fry0
-        g = deta * fry0  # dFry/dFx
-        kr *= eta
-        return (
-            alpha_f, alpha_r, ffy, fry, frx, ffx,
-            kf * af_vx, kf * af_vy, kf * af_r, kf,  # dFfy/d(vx, vy, r, delta)
-            kr * ar_vx + g * fx_vx, kr * ar_vy, kr * ar_r, g * fx_d,  # dFry/d(vx, vy, r, D)
-            frx_vx, frx_d, ffx_vx, ffx_d,
-        )
+        return wheel_forces(self.constants, vx, vy, r, duty, delta)
 
     def rear_drive_force(self, duty: float, vx: float) -> tuple[float, float]:
         """The rear axle's share of the drive force Frx and dFrx/dvx."""
@@ -130,43 +218,13 @@ class SingleTrackModel:
     def evaluate(self, x, u, jacobian: bool):
         """x, u: sequences of floats (lists are fastest). Returns (xdot, partials or None)."""
         _, vx, _, vy, psi, r = x
-        duty, delta = u[0], u[1] + self.delta0  # the wheels' angle
-        (_, _, ffy, fry, frx, ffx, ff_vx, ff_vy, ff_r, ff_d, fr_vx, fr_vy, fr_r, fr_dd, frx_vx,
-         frx_d, ffx_vx, ffx_d) = self._forces(vx, vy, r, duty, delta)
-        m, iz, lf, lr = self.m, self.iz, self.lf, self.lr
-        c, s = math.cos(psi), math.sin(psi)
-        cd, sd = math.cos(delta), math.sin(delta)
-        # the front drive force Ffx acts along the steered wheel, like Ffy across it
-        xdot = (
-            vx * c - vy * s,
-            (frx + ffx * cd - ffy * sd) / m + vy * r,
-            vx * s + vy * c,
-            (fry + ffx * sd + ffy * cd) / m - vx * r,
-            r,
-            (lf * ffy * cd + lf * ffx * sd - lr * fry) / iz,
-        )
+        c = self.constants
+        delta = u[1] + c.delta0  # the wheels' angle
+        f = wheel_forces(c, vx, vy, r, u[0], delta)
+        xdot = dynamics(c, vx, vy, psi, r, delta, f)
         if not jacobian:
             return xdot, None
-        jac = (
-            # d(Px')/d(vx, vy, psi)
-            c, -s, -vx * s - vy * c,
-            # d(Py')/d(vx, vy, psi)
-            s, c, vx * c - vy * s,
-            # d(vx')/d(vx, vy, r)
-            (frx_vx + cd * ffx_vx - sd * ff_vx) / m, -sd * ff_vy / m + r, -sd * ff_r / m + vy,
-            # d(vy')/d(vx, vy, r)
-            (fr_vx + sd * ffx_vx + cd * ff_vx) / m - r, (fr_vy + cd * ff_vy) / m,
-            (fr_r + cd * ff_r) / m - vx,
-            # d(psi_dot')/d(vx, vy, r)
-            (lf * cd * ff_vx + lf * sd * ffx_vx - lr * fr_vx) / iz,
-            (lf * cd * ff_vy - lr * fr_vy) / iz, (lf * cd * ff_r - lr * fr_r) / iz,
-            # input partials: d(vx', vy', psi_dot')/dD and /d delta
-            (frx_d + cd * ffx_d) / m, (fr_dd + sd * ffx_d) / m,
-            (lf * sd * ffx_d - lr * fr_dd) / iz,
-            (-cd * ffy - sd * ff_d - sd * ffx) / m, (-sd * ffy + cd * ff_d + cd * ffx) / m,
-            lf * (-sd * ffy + cd * ff_d + cd * ffx) / iz,
-        )
-        return xdot, jac
+        return xdot, dynamics_jacobian(c, vx, vy, psi, r, delta, f)
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Continuous-time A = df/dx (6x6) and B = df/du (6x2)."""
@@ -222,14 +280,15 @@ class SingleTrackModel:
         trapezoid: bool = False,
     ) -> np.ndarray:
         """Euler step of x (returned as a new array) and its state-transition Jacobian
-        F = prod(I + h A_k), written into f_out, which must hold the identity outside the
-        entries written here (the EKF keeps one such array). The hot path of the EKF.
+        F = prod(I + h A_k), written into f_out (the EKF keeps one such array). The hot path of
+        the plain-Python EKF.
         trapezoid: position and yaw by the trapezoid rule from the stepped velocities and yaw
         rate (F stays Euler's: the difference is second order in h)."""
         h = dt / substeps
         xs, us = x.tolist(), u.tolist()
-        if substeps > 1:  # the last product filled entries that one step leaves at identity
-            f_out[:] = _IDENTITY
+        # from the identity every time: a product of several steps (this call's, or a previous
+        # call's after a dropout) fills entries that one step leaves at identity
+        f_out[:] = _IDENTITY
         for k in range(substeps):
             xdot, j = self.evaluate(xs, us, jacobian=True)
             fk = f_out if k == 0 else _IDENTITY.copy()
@@ -252,16 +311,25 @@ class KinematicModel(SingleTrackModel):
     still the single-track model's at the state). With the IMU, the accelerometer then measures
     the acceleration states and the centripetal terms (-vy r, vx r)."""
 
+    kinematic = True  # filters/compiled.py: kinematic_dynamics in place of the forces
+
     def evaluate(self, x, u, jacobian: bool):
         _, vx, _, vy, psi, r = x
-        c, s = math.cos(psi), math.sin(psi)
-        xdot = (vx * c - vy * s, 0.0, vx * s + vy * c, 0.0, r, 0.0)
-        if not jacobian:
-            return xdot, None
-        return xdot, (c, -s, -vx * s - vy * c, s, c, vx * c - vy * s) + (0.0,) * 15
+        xdot, jac = kinematic_dynamics(vx, vy, psi, r)
+        return xdot, (jac if jacobian else None)
 
 
-def _trapezoid_kinematics(x0: list, x1: list, h: float) -> None:
+@register_jitable
+def kinematic_dynamics(vx: float, vy: float, psi: float, r: float):
+    """KinematicModel's dx/dt and partials (dynamics_jacobian's order)."""
+    c, s = math.cos(psi), math.sin(psi)
+    return ((vx * c - vy * s, 0.0, vx * s + vy * c, 0.0, r, 0.0),
+            (c, -s, -vx * s - vy * c, s, c, vx * c - vy * s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+
+@register_jitable
+def _trapezoid_kinematics(x0, x1, h: float) -> None:
     """Px, Py, psi of x1 by the trapezoid rule over the step from x0 (velocities, yaw rate of
     x1 as Euler stepped them). Euler's yaw lags by h^2/2 psi_dot'' per step: 10 mrad over a
     0.2 s turn-in at 200 Hz, the largest yaw error left with a gyro in a camera dropout."""

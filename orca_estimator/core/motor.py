@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from orca_estimator.core.jit import register_jitable
 
+
+@register_jitable
 def motor_force(
     duty: float,
     vx: float,

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import math
 
+from orca_estimator.core.jit import register_jitable
 
+
+@register_jitable
 def linear_saturated(alpha: float, stiffness: float, f_max: float) -> tuple[float, float]:
     """Fy = C_alpha * alpha, saturated at +-f_max (thesis eq. 3.6). Returns (Fy, dFy/dalpha)."""
     fy = stiffness * alpha
@@ -15,6 +18,7 @@ def linear_saturated(alpha: float, stiffness: float, f_max: float) -> tuple[floa
     return fy, stiffness
 
 
+@register_jitable
 def friction_ellipse_factor(fx: float, fx_max: float, ratio_max: float) -> tuple[float, float]:
     """eta = sqrt(1 - (Fx/Fx_max)^2), the share of lateral grip left (thesis eqs. 3.7-3.9).
 

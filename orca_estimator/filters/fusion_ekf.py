@@ -34,6 +34,7 @@ import math
 import numpy as np
 
 from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.jit import COMPILED
 from orca_estimator.core.model import NX, PSI, PSI_DOT, VX, VY
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.camera import camera_r, marker_measurement
@@ -50,6 +51,9 @@ from orca_estimator.filters.kalman import (
 )
 from orca_estimator.filters.marker_wobble import MEASURED, N_WOBBLE, MarkerWobble
 from orca_estimator.filters.thesis_ekf import ThesisEKF
+
+if COMPILED:
+    from orca_estimator.filters import compiled
 
 IMU_STATES = ("d_ax", "d_ay", "b_gz", "b_ax", "b_ay")
 DAX, DAY, BGZ, BAX, BAY = range(NX, NX + len(IMU_STATES))
@@ -141,6 +145,12 @@ class FusionEKF(ThesisEKF):
         n = substep_count(dt, self.ts_s, self.substeps)
         h = dt / n
         F, Q = self._augmented_step(h)
+        if COMPILED:
+            m = self.model
+            self.x, self.P = compiled.predict_augmented(
+                m.constants, m.kinematic, self.x, self.P, float(u[0]), float(u[1]), h, n, F, Q,
+                self.trapezoid)
+            return
         Fe = F[NX:, NX:]  # the added states are linear: disturbance, biases, wobble
         u = np.asarray(u, float)
         F6, dist = self._F6, self._dist
@@ -160,8 +170,10 @@ class FusionEKF(ThesisEKF):
 
     def _augmented_step(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """(F, Q) over a step of h with every state; F's first NX square is the caller's to
-        fill. Cached: h is the same every frame but for dropouts and jitter."""
-        if h == self._step_h:
+        fill. Cached: h is the same every frame but for dropouts and jitter. The key is h to
+        1e-12 s, since stamps on a 10 ms grid give steps that differ in their last bits."""
+        key = round(h, 12)
+        if key == self._step_h:
             return self._Fn, self._Qn
         F, Q = np.eye(self.nx), np.zeros((self.nx, self.nx))
         Q[:NX, :NX] = np.diag(self._q6 * (h / self.ts_s))
@@ -178,7 +190,7 @@ class FusionEKF(ThesisEKF):
         if self.wobble:
             w = self.nx - N_WOBBLE
             F[w:, w:], Q[w:, w:] = self.wobble.step(h)
-        self._step_h, self._Fn, self._Qn = h, F, Q
+        self._step_h, self._Fn, self._Qn = key, F, Q
         return F, Q
 
     # -- the camera, with the marker's wobble --------------------------------------------------

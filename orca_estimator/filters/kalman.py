@@ -20,7 +20,11 @@ from typing import NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 from orca_estimator.core.estimate import Estimate, UpdateStatus
+from orca_estimator.core.jit import COMPILED
 from orca_estimator.core.model import SingleTrackModel
+
+if COMPILED:
+    from orca_estimator.filters import compiled
 
 CAMERA, IMU, WHEEL = "camera", "imu", "wheel"
 _NO_INNOVATION = np.zeros(3)
@@ -105,6 +109,8 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
     Returns (x+, P+, NIS, status): ACCEPTED; GATED (x, P unchanged); DIVERGED (S not positive
     definite or the NIS not finite: the caller must reset)."""
     rows = H if isinstance(H, slice) else None
+    if COMPILED and rows == CAMERA_ROWS:
+        return _camera_update_compiled(x, P, e, R, gate)
     if rows is not None:
         PHt = P[:, rows]
         S = PHt[rows] + R
@@ -139,6 +145,23 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
     A = np.eye(len(x)) - K.dot(H)
     P = A.dot(P).dot(A.T) + K.dot(R).dot(K.T)
     return x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED
+
+
+CAMERA_ROWS = slice(0, 5, 2)  # Px, Py, psi of the single-track state
+
+
+def _camera_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
+                            gate: Gate | None) -> tuple[np.ndarray, np.ndarray, float,
+                                                        UpdateStatus]:
+    """kalman_update for the camera's rows, by filters/compiled.py's kernels."""
+    r = R.diagonal().copy()
+    Sinv, nis = compiled.camera_nis(P, e, r)
+    if not math.isfinite(nis):
+        return x, P, nis, UpdateStatus.DIVERGED
+    if gate is not None and not gate.admits(nis):
+        return x, P, nis, UpdateStatus.GATED
+    x1, P1 = compiled.camera_update(x, P, e, r, Sinv)
+    return x1, P1, nis, UpdateStatus.ACCEPTED
 
 
 def positive_definite(x: np.ndarray, P: np.ndarray) -> bool:

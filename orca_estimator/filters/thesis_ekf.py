@@ -17,6 +17,7 @@ import numpy as np
 
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate
+from orca_estimator.core.jit import COMPILED
 from orca_estimator.core.model import NX, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.core.stability import stable_substeps
@@ -31,6 +32,9 @@ from orca_estimator.filters.kalman import (
     positive_definite,
     substep_count,
 )
+
+if COMPILED:
+    from orca_estimator.filters import compiled
 
 CAM = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
 
@@ -84,17 +88,27 @@ class ThesisEKF(CameraFilter):
 
     # -- filter --------------------------------------------------------------------------------
     def predict(self, u: np.ndarray, dt: float) -> None:
-        """Time update over dt [s] with the input u held (eqs. 2.6, 2.7)."""
+        """Time update over dt [s] with the input u held (eqs. 2.6, 2.7), once per frame: a
+        longer gap (a dropout) is cut into chunks of at most Ts, each with its own F and Q, so
+        that the velocity noise of one chunk grows the position variance of the next."""
         if dt <= 0.0:
             return
-        F = self._F
-        self.x = self.model.step_jacobian_into(
-            self.x, np.asarray(u, float), dt, substep_count(dt, self.ts_s, self.substeps), F,
-            self.trapezoid)
-        q = self.Q if dt == self.ts_s else self.Q * (dt / self.ts_s)
-        P = F.dot(self.P).dot(F.T)  # ndarray.dot: less call overhead than @ at 6x6
-        P += q
-        self.P = P
+        chunks = substep_count(dt, self.ts_s, self.substeps) // self.substeps
+        dtc = dt / chunks
+        q = self.Q if dtc == self.ts_s else self.Q * (dtc / self.ts_s)
+        if COMPILED:
+            m = self.model
+            self.x, self.P = compiled.predict(m.constants, m.kinematic, self.x, self.P,
+                                              float(u[0]), float(u[1]), dtc, self.substeps,
+                                              chunks, q, self.trapezoid)
+            return
+        F, u = self._F, np.asarray(u, float)
+        x, P = self.x, self.P
+        for _ in range(chunks):
+            x = self.model.step_jacobian_into(x, u, dtc, self.substeps, F, self.trapezoid)
+            P = F.dot(P).dot(F.T)  # ndarray.dot: less call overhead than @ at 6x6
+            P += q
+        self.x, self.P = x, P
 
     def update_pose(self, z: np.ndarray) -> Update:
         """Measurement update with a camera pose z = [Px, Py, psi] (eqs. 2.1-2.5)."""

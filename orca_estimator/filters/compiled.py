@@ -1,0 +1,182 @@
+"""The filters' time update and camera update compiled with numba: the same arithmetic as
+SingleTrackModel.step_jacobian_into, ThesisEKF.predict, FusionEKF.predict and kalman_update's
+row-selection path, in one call each instead of dozens of small numpy operations.
+
+The model itself is not written twice: wheel_forces, dynamics, dynamics_jacobian and
+kinematic_dynamics (core/model.py) are plain Python that numba compiles inline here
+(core/jit.register_jitable). What is written here is the loop around them, and
+test/test_compiled.py keeps it equal to the plain-Python path, which stays the reference:
+without numba, or with ORCA_COMPILED=0, the filters run that path (core/jit.COMPILED).
+
+Compiled once per machine into numba's cache beside this file (`make` does it when it installs;
+otherwise the first process to use a kernel takes a few seconds)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from orca_estimator.core.model import (
+    PSI,
+    PSI_DOT,
+    PX,
+    PY,
+    VX,
+    VY,
+    ModelConstants,
+    _trapezoid_kinematics,
+    dynamics,
+    dynamics_jacobian,
+    kinematic_dynamics,
+    wheel_forces,
+)
+
+
+@njit(cache=True)
+def _derivatives(c, kinematic, x, u0, u1):
+    vx, vy, psi, r = x[VX], x[VY], x[PSI], x[PSI_DOT]
+    if kinematic:
+        return kinematic_dynamics(vx, vy, psi, r)
+    delta = u1 + c.delta0
+    f = wheel_forces(c, vx, vy, r, u0, delta)
+    return (dynamics(c, vx, vy, psi, r, delta, f),
+            dynamics_jacobian(c, vx, vy, psi, r, delta, f))
+
+
+@njit(cache=True)
+def step_jacobian(c: ModelConstants, kinematic: bool, x: np.ndarray, u0: float, u1: float,
+                  h: float, n: int, trapezoid: bool):
+    """n Euler steps of h from x (its first six entries) and F = prod(I + h A_k):
+    SingleTrackModel.step_jacobian_into."""
+    xs = x[:6].copy()
+    F = np.eye(6)
+    Fk = np.eye(6)
+    x1 = np.empty(6)
+    for k in range(n):
+        xd, j = _derivatives(c, kinematic, xs, u0, u1)
+        Fk[:, :] = 0.0
+        for i in range(6):
+            Fk[i, i] = 1.0
+        Fk[PX, VX], Fk[PX, VY], Fk[PX, PSI] = h * j[0], h * j[1], h * j[2]
+        Fk[PY, VX], Fk[PY, VY], Fk[PY, PSI] = h * j[3], h * j[4], h * j[5]
+        Fk[VX, VX], Fk[VX, VY], Fk[VX, PSI_DOT] = 1.0 + h * j[6], h * j[7], h * j[8]
+        Fk[VY, VX], Fk[VY, VY], Fk[VY, PSI_DOT] = h * j[9], 1.0 + h * j[10], h * j[11]
+        Fk[PSI, PSI_DOT] = h
+        Fk[PSI_DOT, VX], Fk[PSI_DOT, VY] = h * j[12], h * j[13]
+        Fk[PSI_DOT, PSI_DOT] = 1.0 + h * j[14]
+        if k == 0:
+            F[:, :] = Fk
+        else:
+            F = Fk @ F
+        for i in range(6):
+            x1[i] = xs[i] + h * xd[i]
+        if trapezoid:
+            _trapezoid_kinematics(xs, x1, h)
+        xs[:] = x1
+    return xs, F
+
+
+@njit(cache=True)
+def predict(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.ndarray, u0: float,
+            u1: float, dtc: float, substeps: int, chunks: int, Q: np.ndarray, trapezoid: bool):
+    """ThesisEKF.predict: per chunk of dtc, x and F in `substeps` steps, P = F P F^T + Q (Q
+    already for dtc)."""
+    xs = x
+    for _ in range(chunks):
+        xs, F = step_jacobian(c, kinematic, xs, u0, u1, dtc / substeps, substeps, trapezoid)
+        P = F @ P @ F.T
+        P += Q
+    return xs, P
+
+
+@njit(cache=True)
+def predict_augmented(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.ndarray,
+                      u0: float, u1: float, h: float, n: int, F: np.ndarray, Q: np.ndarray,
+                      trapezoid: bool):
+    """FusionEKF.predict with states after the six: F and Q are the cached step's (F's first
+    six rows beyond column six carry h where a disturbance acts). n steps of h."""
+    F = F.copy()
+    coupling, Fe = F[:6, 6:].copy(), F[6:, 6:].copy()
+    nx = len(x)
+    xs = x.copy()
+    for _ in range(n):
+        x6, F6 = step_jacobian(c, kinematic, xs, u0, u1, h, 1, trapezoid)
+        rest = xs[6:].copy()
+        x6 += coupling @ rest  # the disturbances acting over the step (Euler)
+        xe = Fe @ rest
+        xs = np.empty(nx)
+        xs[:6] = x6
+        xs[6:] = xe
+        F[:6, :6] = F6
+        P = F @ P @ F.T
+        P += Q
+    return xs, P
+
+
+@njit(cache=True)
+def camera_nis(P: np.ndarray, e: np.ndarray, R_diag: np.ndarray):
+    """S = P[rows, rows] + R for the camera's rows (Px, Py, psi), its inverse by cofactors,
+    and e^T S^-1 e: kalman.inv_sym3_and_nis. det <= 0 or not finite: nis NaN."""
+    a, b, cc = P[PX, PX] + R_diag[0], P[PX, PY], P[PX, PSI]
+    d, ee, f = P[PY, PY] + R_diag[1], P[PY, PSI], P[PSI, PSI] + R_diag[2]
+    A, B, C = d * f - ee * ee, cc * ee - b * f, b * ee - cc * d
+    det = a * A + b * B + cc * C
+    D, E, Fc = a * f - cc * cc, b * cc - a * ee, a * d - b * b
+    Sinv = np.empty((3, 3))
+    if not det > 0.0 or not np.isfinite(det):
+        return Sinv, np.nan
+    i = 1.0 / det
+    A, B, C, D, E, Fc = A * i, B * i, C * i, D * i, E * i, Fc * i
+    e0, e1, e2 = e[0], e[1], e[2]
+    nis = (A * e0 * e0 + D * e1 * e1 + Fc * e2 * e2
+           + 2.0 * (B * e0 * e1 + C * e0 * e2 + E * e1 * e2))
+    Sinv[0, 0], Sinv[0, 1], Sinv[0, 2] = A, B, C
+    Sinv[1, 0], Sinv[1, 1], Sinv[1, 2] = B, D, E
+    Sinv[2, 0], Sinv[2, 1], Sinv[2, 2] = C, E, Fc
+    return Sinv, nis
+
+
+@njit(cache=True)
+def camera_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarray,
+                  Sinv: np.ndarray):
+    """kalman_update's row-selection path once admitted: K = P H^T S^-1, x + K e, and the
+    Joseph form P+ = AP + (K R - AP H^T) K^T with AP = P - K H P, symmetrised."""
+    PHt = np.empty((len(x), 3))
+    PHt[:, 0], PHt[:, 1], PHt[:, 2] = P[:, PX], P[:, PY], P[:, PSI]
+    K = PHt @ Sinv
+    x1 = x + K @ e
+    AP = P - K @ PHt.T
+    M = K * R_diag
+    M[:, 0] -= AP[:, PX]
+    M[:, 1] -= AP[:, PY]
+    M[:, 2] -= AP[:, PSI]
+    AP += M @ K.T
+    AP = 0.5 * (AP + AP.T)
+    return x1, AP
+
+
+_warm = False
+
+
+def warm() -> None:
+    """Compile every kernel (or load it from the cache) on small inputs, once per process:
+    a live node does it before its first frame, which would otherwise wait for it."""
+    global _warm
+    if _warm:
+        return
+    _warm = True
+    from orca_estimator.core.model import SingleTrackModel
+    from orca_estimator.core.params import default_params_path, load_params
+
+    c = SingleTrackModel(load_params(default_params_path())).constants
+    x, P, Q = np.zeros(6), np.eye(6), np.eye(6)
+    for kinematic in (False, True):
+        predict(c, kinematic, x, P, 0.1, 0.0, 0.01, 1, 1, Q, False)
+        predict_augmented(c, kinematic, np.zeros(8), np.eye(8), 0.1, 0.0, 0.01, 1, np.eye(8),
+                          np.eye(8), True)
+    Sinv, _ = camera_nis(P, np.zeros(3), np.ones(3))
+    camera_update(x, P, np.zeros(3), np.ones(3), Sinv)
+
+
+if __name__ == "__main__":
+    warm()

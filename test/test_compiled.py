@@ -1,0 +1,104 @@
+"""The numba kernels (filters/compiled.py) against the plain-Python reference they replace:
+the same inputs, the same outputs to rounding, for the dynamic and the kinematic model, with and
+without sub-steps, the trapezoid rule and added states; and whole filter runs alike."""
+
+import numpy as np
+import pytest
+
+from orca_estimator.core.jit import COMPILED
+from orca_estimator.core.model import KinematicModel, SingleTrackModel
+
+pytestmark = pytest.mark.skipif(not COMPILED, reason="numba missing, or ORCA_COMPILED=0")
+
+DART = {"vehicle.mass_kg": 1.58, "vehicle.inertia_z_kg_m2": 6.95e-3, "vehicle.lf_m": 0.0805,
+        "vehicle.lr_m": 0.093, "tyres.cornering_stiffness_front_n_per_rad": 39.2,
+        "tyres.cornering_stiffness_rear_n_per_rad": 49.1, "tyres.saturation_force_front_n": 6.6,
+        "tyres.saturation_force_rear_n": 5.2, "motor.cm0_n": 24.3, "motor.c0_n": 1.27,
+        "motor.frx_max_n": 10.8, "motor.cm1_n_s_per_m": 4.8, "motor.duty_deadzone": 0.16,
+        "motor.drive_share_front": 0.54, "limits.steering_offset_rad": 0.008}
+
+
+def states(rng, k):
+    x = np.zeros((k, 6))
+    x[:, 0], x[:, 2] = rng.uniform(-2, 2, k), rng.uniform(-2, 2, k)
+    x[:, 1] = rng.uniform(-0.5, 3.0, k)  # through the low-speed band and reversing
+    x[:, 3] = rng.uniform(-0.4, 0.4, k)
+    x[:, 4] = rng.uniform(-4, 4, k)
+    x[:, 5] = rng.uniform(-6, 6, k)
+    return x
+
+
+@pytest.fixture(params=["dnano", "dart"])
+def car(request, params):
+    return params if request.param == "dnano" else params.replace(**DART)
+
+
+@pytest.mark.parametrize("model_cls", [SingleTrackModel, KinematicModel])
+@pytest.mark.parametrize("substeps, trapezoid", [(1, False), (3, False), (2, True)])
+def test_the_step_and_its_jacobian_are_the_models(car, model_cls, substeps, trapezoid):
+    from orca_estimator.filters import compiled
+
+    model = model_cls(car)
+    rng = np.random.default_rng(1)
+    for x in states(rng, 200):
+        u = np.array([rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)])
+        F_ref = np.eye(6)
+        x_ref = model.step_jacobian_into(x, u, 0.01, substeps, F_ref, trapezoid)
+        x_c, F_c = compiled.step_jacobian(model.constants, model.kinematic, x, u[0], u[1],
+                                          0.01 / substeps, substeps, trapezoid)
+        np.testing.assert_allclose(x_c, x_ref, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(F_c, F_ref, rtol=1e-11, atol=1e-13)
+
+
+def test_the_camera_update_is_kalman_updates(monkeypatch):
+    from orca_estimator.filters import kalman
+
+    rng = np.random.default_rng(2)
+    R = np.diag([1e-6, 2e-6, 1e-5])
+    for _ in range(100):
+        A = rng.normal(size=(6, 6))
+        P = A @ A.T * 1e-3 + np.eye(6) * 1e-6
+        x, e = rng.normal(size=6), rng.normal(size=3) * 1e-3
+        gate = kalman.Gate(1e9, 5)
+        got = kalman.kalman_update(x, P, e, R, slice(0, 5, 2), gate)
+        with monkeypatch.context() as m:  # the plain path: the same call, the kernels off
+            m.setattr(kalman, "COMPILED", False)
+            ref = kalman.kalman_update(x, P, e, R, slice(0, 5, 2), gate)
+        assert got[3] == ref[3]
+        assert got[2] == pytest.approx(ref[2], rel=1e-12)
+        np.testing.assert_allclose(got[0], ref[0], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(got[1], ref[1], rtol=1e-10, atol=1e-18)
+    # an S that is not positive definite: DIVERGED, the state untouched, both ways
+    bad = -np.eye(6)
+    x = np.zeros(6)
+    out = kalman.kalman_update(x, bad, np.ones(3) * 1e-3, R, slice(0, 5, 2), None)
+    assert out[3] is kalman.UpdateStatus.DIVERGED and out[0] is x
+
+
+CASES = {
+    "camera": {},
+    "imu+wheel": {"sensors.imu_enabled": True, "sensors.wheel_enabled": True},
+    "imm, wobble, disturbances": {
+        "filter.imm_enabled": True, "marker.wobble_std_m": 1e-3, "marker.wobble_std_rad": 0.01,
+        "marker.wobble_frequency_hz": 15.0, "marker.wobble_damping": 0.15,
+        "noise.disturbance_yaw_accel_std_rad_s2": 20.0,
+        "noise.disturbance_accel_y_std_mps2": 1.0, "filter.substeps": 2},
+}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_a_whole_run_is_the_plain_pythons(params, case, monkeypatch):
+    """The pipeline over a simulated run at the limit, kernels on and off (every module that
+    chooses between them reads its COMPILED flag at call time)."""
+    from orca_estimator.eval.evaluation import run_estimator
+    from orca_estimator.filters import fusion_ekf, kalman, thesis_ekf
+    from orca_estimator.filters.factory import make_ekf
+    from orca_estimator.sim.scenarios import make_scenario
+
+    p = params.replace(**CASES[case])
+    run = make_scenario("limit", 3, duration_s=6.0).run(3)
+    on = run_estimator(make_ekf(p), run)
+    for module in (kalman, thesis_ekf, fusion_ekf):
+        monkeypatch.setattr(module, "COMPILED", False)
+    off = run_estimator(make_ekf(p), run)
+    np.testing.assert_allclose(on.x, off.x, rtol=1e-8, atol=1e-10)
