@@ -137,15 +137,15 @@ def test_a_gap_is_predicted_across(params, model, rng):
     assert abs(e.x[1] - X[330, 1]) < 0.05
 
 
-def test_after_a_long_gap_the_gate_lets_frames_back_in(params, model, rng):
+def test_after_a_long_gap_the_frames_are_taken_back_at_once(params, model, rng):
     _t, X, U, Z = model_trajectory(model, 6.0, rng)
     ekf = ThesisEKF(params)
     run_filter(ekf, Z[:200], U[:200])
-    ekf.step(Z[300], U[199], 1.0)  # a 1 s dropout: the prediction is cm off
-    statuses = [ekf.step(Z[k], U[k - 1], 0.01).status for k in range(301, 330)]
-    first = statuses.index(UpdateStatus.ACCEPTED)
-    assert first <= params.filter.gate_max_consecutive
-    assert all(s is UpdateStatus.ACCEPTED for s in statuses[first + 3:])
+    # a 1 s dropout: the prediction is cm off, and its covariance, grown chunk by chunk of Ts
+    # (the velocity noise of each chunk moving the position of the next), says so
+    statuses = [ekf.step(Z[300], U[199], 1.0).status]
+    statuses += [ekf.step(Z[k], U[k - 1], 0.01).status for k in range(301, 330)]
+    assert all(s is UpdateStatus.ACCEPTED for s in statuses), statuses
     assert np.hypot(ekf.x[0] - X[329, 0], ekf.x[2] - X[329, 2]) < 2e-3
 
 
