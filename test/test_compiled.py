@@ -75,6 +75,34 @@ def test_the_camera_update_is_kalman_updates(monkeypatch):
     assert out[3] is kalman.UpdateStatus.DIVERGED and out[0] is x
 
 
+@pytest.mark.parametrize("rows", [1, 3])
+def test_the_dense_update_is_kalman_updates(monkeypatch, rows):
+    """A dense H: the IMU (three rows, or the gyro alone), the wheel, a marker off the CoG."""
+    from orca_estimator.filters import kalman
+
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        A = rng.normal(size=(11, 11))
+        P = A @ A.T * 1e-3 + np.eye(11) * 1e-6
+        H = rng.normal(size=(rows, 11))
+        R = np.diag(rng.uniform(1e-4, 1e-2, rows))
+        x, e = rng.normal(size=11), rng.normal(size=rows) * 0.1
+        gate = kalman.Gate(30.0, 5)
+        got = kalman.kalman_update(x, P, e, R, H, gate)
+        with monkeypatch.context() as m:
+            m.setattr(kalman, "COMPILED", False)
+            ref = kalman.kalman_update(x, P, e, R, H, kalman.Gate(30.0, 5))
+        assert got[3] == ref[3]
+        assert got[2] == pytest.approx(ref[2], rel=1e-10)
+        np.testing.assert_allclose(got[0], ref[0], rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(got[1], ref[1], rtol=1e-9, atol=1e-16)
+    assert {kalman.kalman_update(x, P, e * 100, R, H, kalman.Gate(30.0, 5))[3]} == {
+        kalman.UpdateStatus.GATED}
+    # S singular: DIVERGED, the state untouched
+    out = kalman.kalman_update(x, np.zeros((11, 11)), e, np.zeros((rows, rows)), H, None)
+    assert out[3] is kalman.UpdateStatus.DIVERGED
+
+
 CASES = {
     "camera": {},
     "imu+wheel": {"sensors.imu_enabled": True, "sensors.wheel_enabled": True},

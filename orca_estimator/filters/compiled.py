@@ -117,8 +117,14 @@ def predict_augmented(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.n
 def camera_nis(P: np.ndarray, e: np.ndarray, R_diag: np.ndarray):
     """S = P[rows, rows] + R for the camera's rows (Px, Py, psi), its inverse by cofactors,
     and e^T S^-1 e: kalman.inv_sym3_and_nis. det <= 0 or not finite: nis NaN."""
-    a, b, cc = P[PX, PX] + R_diag[0], P[PX, PY], P[PX, PSI]
-    d, ee, f = P[PY, PY] + R_diag[1], P[PY, PSI], P[PSI, PSI] + R_diag[2]
+    return _nis3(P, e, R_diag, PX, PY, PSI)
+
+
+@njit(cache=True)
+def _nis3(P, e, R_diag, i0, i1, i2):
+    """camera_nis for any three rows i0, i1, i2 of P (the upper triangle read)."""
+    a, b, cc = P[i0, i0] + R_diag[0], P[i0, i1], P[i0, i2]
+    d, ee, f = P[i1, i1] + R_diag[1], P[i1, i2], P[i2, i2] + R_diag[2]
     A, B, C = d * f - ee * ee, cc * ee - b * f, b * ee - cc * d
     det = a * A + b * B + cc * C
     D, E, Fc = a * f - cc * cc, b * cc - a * ee, a * d - b * b
@@ -155,6 +161,40 @@ def camera_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarra
     return x1, AP
 
 
+@njit(cache=True)
+def dense_nis(P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray):
+    """kalman_update with a dense H, up to the gate: P H^T, S = H P H^T + R (symmetrised),
+    S^-1 (by cofactors for three rows, as kalman.inv_sym3_and_nis) and e^T S^-1 e. S singular
+    or not positive definite (three rows): nis NaN."""
+    PHt = P @ H.T
+    S = H @ PHt + R
+    S = 0.5 * (S + S.T)
+    m = len(e)
+    if m == 3:
+        Sinv, nis = _nis3(S, e, np.zeros(3), 0, 1, 2)
+        return PHt, Sinv, nis
+    if m == 1:
+        Sinv = np.empty((1, 1))
+        if S[0, 0] == 0.0:
+            return PHt, Sinv, np.nan
+        Sinv[0, 0] = 1.0 / S[0, 0]
+        return PHt, Sinv, e[0] * Sinv[0, 0] * e[0]
+    Sinv = np.linalg.inv(S)
+    return PHt, Sinv, e @ Sinv @ e
+
+
+@njit(cache=True)
+def dense_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray,
+                 PHt: np.ndarray, Sinv: np.ndarray):
+    """kalman_update with a dense H once admitted: K = P H^T S^-1, x + K e, and the Joseph
+    form (I - K H) P (I - K H)^T + K R K^T, symmetrised."""
+    K = PHt @ Sinv
+    x1 = x + K @ e
+    A = np.eye(len(x)) - K @ H
+    P1 = A @ P @ A.T + K @ R @ K.T
+    return x1, 0.5 * (P1 + P1.T)
+
+
 _warm = False
 
 
@@ -176,6 +216,10 @@ def warm() -> None:
                           np.eye(8), True)
     Sinv, _ = camera_nis(P, np.zeros(3), np.ones(3))
     camera_update(x, P, np.zeros(3), np.ones(3), Sinv)
+    for m in (1, 3):
+        H, e, R = np.ones((m, 6)), np.zeros(m), np.eye(m)
+        PHt, Sinv, _ = dense_nis(P, H, e, R)
+        dense_update(x, P, H, e, R, PHt, Sinv)
 
 
 if __name__ == "__main__":

@@ -111,6 +111,8 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
     rows = H if isinstance(H, slice) else None
     if COMPILED and rows == CAMERA_ROWS:
         return _camera_update_compiled(x, P, e, R, gate)
+    if COMPILED and rows is None and len(e) in (1, 3):
+        return _dense_update_compiled(x, P, e, R, H, gate)
     if rows is not None:
         PHt = P[:, rows]
         S = PHt[rows] + R
@@ -162,6 +164,22 @@ def _camera_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.n
         return x, P, nis, UpdateStatus.GATED
     x1, P1 = compiled.camera_update(x, P, e, r, Sinv)
     return x1, P1, nis, UpdateStatus.ACCEPTED
+
+
+def _dense_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
+                           H: np.ndarray, gate: Gate | None) -> tuple[np.ndarray, np.ndarray,
+                                                                      float, UpdateStatus]:
+    """kalman_update with a dense H of one or three rows, by filters/compiled.py's kernels
+    (contiguous float arrays: one compiled signature)."""
+    c = np.ascontiguousarray
+    x, P, e, R, H = c(x, float), c(P, float), c(e, float), c(R, float), c(H, float)
+    PHt, Sinv, nis = compiled.dense_nis(P, H, e, R)
+    if not math.isfinite(nis):
+        return x, P, nis, UpdateStatus.DIVERGED
+    if gate is not None and not gate.admits(nis):
+        return x, P, nis, UpdateStatus.GATED
+    x1, P1 = compiled.dense_update(x, P, H, e, R, PHt, Sinv)
+    return x1, P1, float(nis), UpdateStatus.ACCEPTED
 
 
 def positive_definite(x: np.ndarray, P: np.ndarray) -> bool:
