@@ -23,13 +23,20 @@ def _grip_time(run, t_from: float) -> float:
                 if ok[k:k + hold].all())
 
 
-@pytest.mark.parametrize("imm", [False, True], ids=["ekf", "imm"])
+# the model's error as states (noise.disturbance_*): they must not carry a spin into the grip
+DISTURBANCES = {"noise.disturbance_yaw_accel_std_rad_s2": 20.0,
+                "noise.disturbance_accel_x_std_mps2": 1.0,
+                "noise.disturbance_accel_y_std_mps2": 1.0}
+
+
+@pytest.mark.parametrize("variant", ["ekf", "imm", "imm+disturbances"])
 @pytest.mark.parametrize("seed", [1, 2])
-def test_a_spin_slide_and_reverse_stay_bounded_and_recover(params, seed, imm):
+def test_a_spin_slide_and_reverse_stay_bounded_and_recover(params, seed, variant):
     sc = make_scenario("envelope", seed, duration_s=9.0)
     run = sc.run(seed)
     assert run.x[:, 1].min() < -0.3 and np.abs(run.x[:, 5]).max() > 15.0  # it did leave
-    car = CarEstimator(params.replace(**{"filter.imm_enabled": imm}))
+    extra = DISTURBANCES if variant.endswith("disturbances") else {}
+    car = CarEstimator(params.replace(**{"filter.imm_enabled": variant != "ekf", **extra}))
     log = run_pipeline(car, run, imu=False, wheel=False)
     assert np.all(np.isfinite(log.x))
     f = params.filter
