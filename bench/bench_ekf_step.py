@@ -79,7 +79,7 @@ def frames(steps: int):
 
 
 def time_ours(params, z, u, plain: bool = False) -> np.ndarray:
-    if plain:  # the kernels off: every module that chooses reads its flag at call time
+    if plain:  # the kernels off (jit.COMPILED is read at call time)
         with kernels_off():
             return time_ours(params, z, u)
     ekf = ThesisEKF(params)
@@ -96,16 +96,13 @@ def time_ours(params, z, u, plain: bool = False) -> np.ndarray:
 
 @contextlib.contextmanager
 def kernels_off():
-    from orca_estimator.filters import fusion_ekf, kalman, thesis_ekf
+    from orca_estimator.core import jit
 
-    saved = [(m, m.COMPILED) for m in (kalman, thesis_ekf, fusion_ekf)]
-    for m, _ in saved:
-        m.COMPILED = False
+    saved, jit.COMPILED = jit.COMPILED, False
     try:
         yield
     finally:
-        for m, flag in saved:
-            m.COMPILED = flag
+        jit.COMPILED = saved
 
 
 def time_fusion(params, z, u) -> tuple[np.ndarray, np.ndarray]:
@@ -168,14 +165,14 @@ def main() -> None:
     diff = max(diff, float(np.max(np.abs(x_ours - x_plain))))
     ours, plain, theirs, textbook, imu, cam = (
         np.concatenate(a) / 1e3 for a in (ours, plain, theirs, textbook, imu, cam))
-    from orca_estimator.filters import thesis_ekf
+    from orca_estimator.core import jit
     print(f"EKF step (predict + update), {args.steps} steps x {args.repeats} repeats; "
           f"{platform.python_implementation()} {platform.python_version()}, "
           f"{platform.machine()}")
     print("| filter | median [us] | p99 [us] | median / ours |")
     print("|---|---:|---:|---:|")
     rows = (
-        ("orca_estimator ThesisEKF" + (", compiled kernels" if thesis_ekf.COMPILED else ""),
+        ("orca_estimator ThesisEKF" + (", compiled kernels" if jit.COMPILED else ""),
          ours),
         ("orca_estimator ThesisEKF, plain Python", plain),
         ("filterpy ExtendedKalmanFilter, our fused model step", theirs),

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from orca_estimator.commands import CommandBuffer, Input
+from orca_estimator.core import jit
 from orca_estimator.core.estimate import Estimate, UpdateStatus
-from orca_estimator.core.jit import COMPILED
 from orca_estimator.core.params import (
     EstimatorParams,
     ParameterError,
@@ -49,7 +49,7 @@ from orca_estimator.filters.kalman import (
     Update,
 )
 
-if COMPILED:
+if jit.NUMBA:
     from orca_estimator.filters import compiled
 
 PUBLISH_TIMES = ("measurement", "now")
@@ -177,8 +177,8 @@ class CarEstimator:
     filter_factory: Callable[[EstimatorParams], Filter] = make_ekf
 
     def __post_init__(self) -> None:
-        if COMPILED:
-            compiled.warm()
+        if jit.COMPILED:
+            compiled.warm()  # or, where numba cannot compile them, the plain path from now
         self.ekf: Filter = self.filter_factory(self.params)
         self.integration = integration(self.params)
         self._substeps = self.integration.substeps

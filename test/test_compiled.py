@@ -5,10 +5,10 @@ without sub-steps, the trapezoid rule and added states; and whole filter runs al
 import numpy as np
 import pytest
 
-from orca_estimator.core.jit import COMPILED
+from orca_estimator.core import jit
 from orca_estimator.core.model import KinematicModel, SingleTrackModel
 
-pytestmark = pytest.mark.skipif(not COMPILED, reason="numba missing, or ORCA_COMPILED=0")
+pytestmark = pytest.mark.skipif(not jit.COMPILED, reason="numba missing, or ORCA_COMPILED=0")
 
 DART = {"vehicle.mass_kg": 1.58, "vehicle.inertia_z_kg_m2": 6.95e-3, "vehicle.lf_m": 0.0805,
         "vehicle.lr_m": 0.093, "tyres.cornering_stiffness_front_n_per_rad": 39.2,
@@ -62,7 +62,7 @@ def test_the_camera_update_is_kalman_updates(monkeypatch):
         gate = kalman.Gate(1e9, 5)
         got = kalman.kalman_update(x, P, e, R, slice(0, 5, 2), gate)
         with monkeypatch.context() as m:  # the plain path: the same call, the kernels off
-            m.setattr(kalman, "COMPILED", False)
+            m.setattr(jit, "COMPILED", False)
             ref = kalman.kalman_update(x, P, e, R, slice(0, 5, 2), gate)
         assert got[3] == ref[3]
         assert got[2] == pytest.approx(ref[2], rel=1e-12)
@@ -90,7 +90,7 @@ def test_the_dense_update_is_kalman_updates(monkeypatch, rows):
         gate = kalman.Gate(30.0, 5)
         got = kalman.kalman_update(x, P, e, R, H, gate)
         with monkeypatch.context() as m:
-            m.setattr(kalman, "COMPILED", False)
+            m.setattr(jit, "COMPILED", False)
             ref = kalman.kalman_update(x, P, e, R, H, kalman.Gate(30.0, 5))
         assert got[3] == ref[3]
         assert got[2] == pytest.approx(ref[2], rel=1e-10)
@@ -116,17 +116,34 @@ CASES = {
 
 @pytest.mark.parametrize("case", CASES)
 def test_a_whole_run_is_the_plain_pythons(params, case, monkeypatch):
-    """The pipeline over a simulated run at the limit, kernels on and off (every module that
-    chooses between them reads its COMPILED flag at call time)."""
+    """The pipeline over a simulated run at the limit, kernels on and off (jit.COMPILED, read
+    at call time)."""
     from orca_estimator.eval.evaluation import run_estimator
-    from orca_estimator.filters import fusion_ekf, kalman, thesis_ekf
     from orca_estimator.filters.factory import make_ekf
     from orca_estimator.sim.scenarios import make_scenario
 
     p = params.replace(**CASES[case])
     run = make_scenario("limit", 3, duration_s=6.0).run(3)
     on = run_estimator(make_ekf(p), run)
-    for module in (kalman, thesis_ekf, fusion_ekf):
-        monkeypatch.setattr(module, "COMPILED", False)
+    monkeypatch.setattr(jit, "COMPILED", False)
     off = run_estimator(make_ekf(p), run)
     np.testing.assert_allclose(on.x, off.x, rtol=1e-8, atol=1e-10)
+
+
+def test_where_numba_cannot_compile_the_filters_run_as_plain_python(params, monkeypatch):
+    from orca_estimator.filters import compiled
+    from orca_estimator.pipeline import CarEstimator
+
+    def fail():
+        raise RuntimeError("no such numba feature")
+
+    monkeypatch.setattr(compiled, "_warm", False)
+    monkeypatch.setattr(compiled, "_compile_all", fail)
+    monkeypatch.setattr(jit, "COMPILED", True)
+    with pytest.warns(RuntimeWarning, match="plain Python"):
+        car = CarEstimator(params)
+    assert jit.COMPILED is False
+    car.on_command(0.0, 0.2, 0.0)
+    for k in range(5):
+        res = car.on_pose(0.01 * k, np.array([0.01 * k, 0.0, 0.0]))
+    assert res.estimate is not None and np.all(np.isfinite(res.estimate.x))

@@ -19,4 +19,5 @@ except ImportError:  # numba missing: the plain-Python path only
 else:
     NUMBA = True
 
+# read at call time (jit.COMPILED), so that one switch turns every kernel off
 COMPILED = NUMBA and os.environ.get("ORCA_COMPILED", "1") != "0"

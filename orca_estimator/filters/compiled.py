@@ -13,9 +13,12 @@ otherwise the first process to use a kernel takes a few seconds)."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from numba import njit
 
+from orca_estimator.core import jit
 from orca_estimator.core.model import (
     PSI,
     PSI_DOT,
@@ -200,11 +203,22 @@ _warm = False
 
 def warm() -> None:
     """Compile every kernel (or load it from the cache) on small inputs, once per process:
-    a live node does it before its first frame, which would otherwise wait for it."""
+    a live node does it before its first frame, which would otherwise wait for it. Where numba
+    cannot compile them (another numba than this was written for), a warning, and the plain
+    path from then on."""
     global _warm
     if _warm:
         return
     _warm = True
+    try:
+        _compile_all()
+    except Exception as exc:
+        jit.COMPILED = False
+        warnings.warn(f"orca_estimator: the compiled kernels failed ({type(exc).__name__}: "
+                      f"{exc}); the filters run as plain Python", RuntimeWarning, stacklevel=2)
+
+
+def _compile_all() -> None:
     from orca_estimator.core.model import SingleTrackModel
     from orca_estimator.core.params import default_params_path, load_params
 

@@ -33,8 +33,8 @@ import math
 
 import numpy as np
 
+from orca_estimator.core import jit
 from orca_estimator.core.estimate import Estimate, UpdateStatus
-from orca_estimator.core.jit import COMPILED
 from orca_estimator.core.model import NX, PSI, PSI_DOT, VX, VY
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.camera import camera_r, marker_measurement
@@ -52,7 +52,7 @@ from orca_estimator.filters.kalman import (
 from orca_estimator.filters.marker_wobble import MEASURED, N_WOBBLE, MarkerWobble
 from orca_estimator.filters.thesis_ekf import ThesisEKF
 
-if COMPILED:
+if jit.NUMBA:
     from orca_estimator.filters import compiled
 
 IMU_STATES = ("d_ax", "d_ay", "b_gz", "b_ax", "b_ay")
@@ -145,7 +145,7 @@ class FusionEKF(ThesisEKF):
         n = substep_count(dt, self.ts_s, self.substeps)
         h = dt / n
         F, Q = self._augmented_step(h)
-        if COMPILED:
+        if jit.COMPILED:
             m = self.model
             self.x, self.P = compiled.predict_augmented(
                 m.constants, m.kinematic, self.x, self.P, float(u[0]), float(u[1]), h, n, F, Q,

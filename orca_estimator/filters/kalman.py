@@ -19,11 +19,11 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from orca_estimator.core import jit
 from orca_estimator.core.estimate import Estimate, UpdateStatus
-from orca_estimator.core.jit import COMPILED
 from orca_estimator.core.model import SingleTrackModel
 
-if COMPILED:
+if jit.NUMBA:
     from orca_estimator.filters import compiled
 
 CAMERA, IMU, WHEEL = "camera", "imu", "wheel"
@@ -109,9 +109,9 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
     Returns (x+, P+, NIS, status): ACCEPTED; GATED (x, P unchanged); DIVERGED (S not positive
     definite or the NIS not finite: the caller must reset)."""
     rows = H if isinstance(H, slice) else None
-    if COMPILED and rows == CAMERA_ROWS:
+    if jit.COMPILED and rows == CAMERA_ROWS:
         return _camera_update_compiled(x, P, e, R, gate)
-    if COMPILED and rows is None and len(e) in (1, 3):
+    if jit.COMPILED and rows is None and len(e) in (1, 3):
         return _dense_update_compiled(x, P, e, R, H, gate)
     if rows is not None:
         PHt = P[:, rows]

@@ -15,9 +15,9 @@ import math
 
 import numpy as np
 
+from orca_estimator.core import jit
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate
-from orca_estimator.core.jit import COMPILED
 from orca_estimator.core.model import NX, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.core.stability import stable_substeps
@@ -33,7 +33,7 @@ from orca_estimator.filters.kalman import (
     substep_count,
 )
 
-if COMPILED:
+if jit.NUMBA:
     from orca_estimator.filters import compiled
 
 CAM = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
@@ -96,7 +96,7 @@ class ThesisEKF(CameraFilter):
         chunks = substep_count(dt, self.ts_s, self.substeps) // self.substeps
         dtc = dt / chunks
         q = self.Q if dtc == self.ts_s else self.Q * (dtc / self.ts_s)
-        if COMPILED:
+        if jit.COMPILED:
             m = self.model
             self.x, self.P = compiled.predict(m.constants, m.kinematic, self.x, self.P,
                                               float(u[0]), float(u[1]), dtc, self.substeps,
