@@ -110,12 +110,17 @@ def wheel_forces(c: ModelConstants, vx: float, vy: float, r: float, duty: float,
 
 
 @register_jitable
-def dynamics(c: ModelConstants, vx: float, vy: float, psi: float, r: float, delta: float, f):
-    """dx/dt of eq. 3.1 from wheel_forces' f at the wheels' angle delta (the sign of the vy
-    term in the global y velocity corrected)."""
+def angles(psi: float, delta: float):
+    """(cos psi, sin psi, cos delta, sin delta): what dynamics() and its Jacobian share."""
+    return math.cos(psi), math.sin(psi), math.cos(delta), math.sin(delta)
+
+
+@register_jitable
+def dynamics(c: ModelConstants, vx: float, vy: float, r: float, trig, f):
+    """dx/dt of eq. 3.1 from wheel_forces' f, with trig = angles(psi, delta) at the wheels'
+    angle delta (the sign of the vy term in the global y velocity corrected)."""
     ffy, fry, frx, ffx = f[2], f[3], f[4], f[5]
-    cp, sp = math.cos(psi), math.sin(psi)
-    cd, sd = math.cos(delta), math.sin(delta)
+    cp, sp, cd, sd = trig
     # the front drive force Ffx acts along the steered wheel, like Ffy across it
     return (
         vx * cp - vy * sp,
@@ -128,15 +133,13 @@ def dynamics(c: ModelConstants, vx: float, vy: float, psi: float, r: float, delt
 
 
 @register_jitable
-def dynamics_jacobian(c: ModelConstants, vx: float, vy: float, psi: float, r: float,
-                      delta: float, f):
+def dynamics_jacobian(c: ModelConstants, vx: float, vy: float, r: float, trig, f):
     """The partials of dynamics(): 15 of the state (the order of _A_FLAT), then 6 of the input
     (d(vx', vy', psi_dot')/dD, then /d delta)."""
     (_, _, ffy, _, _, ffx, ff_vx, ff_vy, ff_r, ff_d, fr_vx, fr_vy, fr_r, fr_dd, frx_vx,
      frx_d, ffx_vx, ffx_d) = f
     m, iz, lf, lr = c.m, c.iz, c.lf, c.lr
-    cp, sp = math.cos(psi), math.sin(psi)
-    cd, sd = math.cos(delta), math.sin(delta)
+    cp, sp, cd, sd = trig
     return (
         # d(Px')/d(vx, vy, psi)
         cp, -sp, -vx * sp - vy * cp,
@@ -221,10 +224,11 @@ class SingleTrackModel:
         c = self.constants
         delta = u[1] + c.delta0  # the wheels' angle
         f = wheel_forces(c, vx, vy, r, u[0], delta)
-        xdot = dynamics(c, vx, vy, psi, r, delta, f)
+        trig = angles(psi, delta)
+        xdot = dynamics(c, vx, vy, r, trig, f)
         if not jacobian:
             return xdot, None
-        return xdot, dynamics_jacobian(c, vx, vy, psi, r, delta, f)
+        return xdot, dynamics_jacobian(c, vx, vy, r, trig, f)
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Continuous-time A = df/dx (6x6) and B = df/du (6x2)."""

@@ -28,6 +28,7 @@ from orca_estimator.core.model import (
     VY,
     ModelConstants,
     _trapezoid_kinematics,
+    angles,
     dynamics,
     dynamics_jacobian,
     kinematic_dynamics,
@@ -42,8 +43,8 @@ def _derivatives(c, kinematic, x, u0, u1):
         return kinematic_dynamics(vx, vy, psi, r)
     delta = u1 + c.delta0
     f = wheel_forces(c, vx, vy, r, u0, delta)
-    return (dynamics(c, vx, vy, psi, r, delta, f),
-            dynamics_jacobian(c, vx, vy, psi, r, delta, f))
+    trig = angles(psi, delta)
+    return dynamics(c, vx, vy, r, trig, f), dynamics_jacobian(c, vx, vy, r, trig, f)
 
 
 @njit(cache=True)

@@ -27,6 +27,7 @@ if jit.NUMBA:
     from orca_estimator.filters import compiled
 
 CAMERA, IMU, WHEEL = "camera", "imu", "wheel"
+CAMERA_ROWS = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the single-track state
 _NO_INNOVATION = np.zeros(3)
 _NO_INNOVATION.flags.writeable = False
 
@@ -147,9 +148,6 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
     A = np.eye(len(x)) - K.dot(H)
     P = A.dot(P).dot(A.T) + K.dot(R).dot(K.T)
     return x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED
-
-
-CAMERA_ROWS = slice(0, 5, 2)  # Px, Py, psi of the single-track state
 
 
 def _camera_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,

@@ -23,6 +23,7 @@ from orca_estimator.core.params import EstimatorParams
 from orca_estimator.core.stability import stable_substeps
 from orca_estimator.filters.camera import camera_r, cog_pose, marker_measurement
 from orca_estimator.filters.kalman import (
+    CAMERA_ROWS,
     NONFINITE,
     CameraFilter,
     FilterState,
@@ -36,7 +37,7 @@ from orca_estimator.filters.kalman import (
 if jit.NUMBA:
     from orca_estimator.filters import compiled
 
-CAM = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
+CAM = CAMERA_ROWS  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
 
 
 class ThesisEKF(CameraFilter):
