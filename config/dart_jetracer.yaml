@@ -27,17 +27,19 @@
     wheel_joint_names: [rear_left_wheel_joint, rear_right_wheel_joint]
     vehicle:
       mass_kg: 1.58
-      inertia_z_kg_m2: 6.95e-3    # orca_identify --fit-inertia (the prior: DART's box m (l^2 + w^2) / 12, 4.806e-3)
+      inertia_z_kg_m2: 5.426e-3   # orca_identify --fit-inertia, with the Fiala tyres (the prior: DART's box m (l^2 + w^2) / 12, 4.806e-3)
       lf_m: 0.08049                # l = 0.1735, loads 0.847 kg front, 0.733 kg rear
       lr_m: 0.09301
     tyres:
-      # orca_identify --fit-inertia --fit-trim on car_1_2024-09-16_10_02_28, the delay fitted
-      # before (--fit-delay); the prior: ~5x the axle load per rad, saturation at mu ~0.7 of
-      # the load: 40, 36, 5.8, 5.0; docs/real_data.md
-      cornering_stiffness_front_n_per_rad: 39.23
-      cornering_stiffness_rear_n_per_rad: 49.09
-      saturation_force_front_n: 6.584
-      saturation_force_rear_n: 5.238
+      # Fiala's law: the curves measured on this car bend gradually towards the limit
+      # (docs/real_data.md, "The tyres' curve"). orca_identify --fit-inertia --fit-trim on
+      # car_1_2024-09-16_10_02_28, the delay fitted before (--fit-delay); the prior: the
+      # curves by inverse dynamics, 54, 82, 7.0, 4.9
+      cornering_stiffness_front_n_per_rad: 51.94
+      cornering_stiffness_rear_n_per_rad: 68.38
+      saturation_force_front_n: 6.914
+      saturation_force_rear_n: 5.403
+      lateral_force_law: fiala
       rear_force_degradation: true
       friction_ellipse_ratio_max: 0.99
     motor:
@@ -68,7 +70,7 @@
       duty_min: 0.0
       duty_max: 1.0
       steering_max_rad: 0.52    # DART's curve at s = +-1
-      steering_offset_rad: 0.00828   # the servo's trim, 0.5 deg left (orca_identify --fit-trim)
+      steering_offset_rad: 0.00804   # the servo's trim, 0.5 deg left (orca_identify --fit-trim)
       duty_time_constant_s: 0.084   # DART's throttle lag
       steering_time_constant_s: 0.0
     noise:

@@ -28,9 +28,12 @@ def states(rng, k):
     return x
 
 
-@pytest.fixture(params=["dnano", "dart"])
+@pytest.fixture(params=["dnano", "dart", "dart, Fiala tyres"])
 def car(request, params):
-    return params if request.param == "dnano" else params.replace(**DART)
+    if request.param == "dnano":
+        return params
+    law = "fiala" if "Fiala" in request.param else "linear_saturated"
+    return params.replace(**DART, **{"tyres.lateral_force_law": law})
 
 
 @pytest.mark.parametrize("model_cls", [SingleTrackModel, KinematicModel])
@@ -106,6 +109,7 @@ def test_the_dense_update_is_kalman_updates(monkeypatch, rows):
 CASES = {
     "camera": {},
     "imu+wheel": {"sensors.imu_enabled": True, "sensors.wheel_enabled": True},
+    "fiala tyres": {"tyres.lateral_force_law": "fiala"},
     "imm, wobble, disturbances": {
         "filter.imm_enabled": True, "marker.wobble_std_m": 1e-3, "marker.wobble_std_rad": 0.01,
         "marker.wobble_frequency_hz": 15.0, "marker.wobble_damping": 0.15,

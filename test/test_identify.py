@@ -86,11 +86,14 @@ def test_a_too_short_bag_is_a_clear_error(tmp_path, params):
         fit(bag, load_params(default_params_path()))
 
 
-@pytest.mark.parametrize("trim", [0.0, 0.03])
-def test_the_batch_model_is_the_filter_model(params, rng, trim):
+@pytest.mark.parametrize("trim, law", [(0.0, "linear_saturated"), (0.03, "linear_saturated"),
+                                       (0.03, "fiala")])
+def test_the_batch_model_is_the_filter_model(params, rng, trim, law):
     """identify.py evaluates the filter's model over many windows at once; it must agree
-    with model.py step for step, in every saturation regime, with a steering trim too."""
-    params = params.replace(**{"limits.steering_offset_rad": trim})
+    with model.py step for step, in every saturation regime, with a steering trim too, and
+    with either lateral force law."""
+    params = params.replace(**{"limits.steering_offset_rad": trim,
+                               "tyres.lateral_force_law": law})
     from orca_estimator.core.model import SingleTrackModel
     from orca_estimator.offline.identify import BatchModel
 

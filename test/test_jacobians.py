@@ -9,9 +9,12 @@ from orca_estimator.core.model import NX, SingleTrackModel
 AWD = {"motor.drive_share_front": 0.54, "motor.duty_deadzone": 0.05, "motor.cm1_n_s_per_m": 0.04}
 
 
-@pytest.fixture(params=["rear drive", "four-wheel drive"])
+@pytest.fixture(params=["rear drive", "four-wheel drive", "four-wheel drive, Fiala tyres"])
 def model(request, params) -> SingleTrackModel:
-    return SingleTrackModel(params.replace(**AWD) if request.param != "rear drive" else params)
+    if request.param == "rear drive":
+        return SingleTrackModel(params)
+    fiala = {"tyres.lateral_force_law": "fiala"} if "Fiala" in request.param else {}
+    return SingleTrackModel(params.replace(**AWD, **fiala))
 
 
 def _regime(model: SingleTrackModel, x, u) -> tuple[bool, bool, bool]:

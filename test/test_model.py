@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from orca_estimator.core.model import PSI, PSI_DOT, PX, PY, VX, VY, SingleTrackModel
-from orca_estimator.core.tyres import friction_ellipse_factor, linear_saturated
+from orca_estimator.core.tyres import (
+    fiala,
+    fiala_many,
+    friction_ellipse_factor,
+    linear_saturated,
+)
 
 
 def test_straight_line_has_no_lateral_motion(model):
@@ -79,6 +84,28 @@ def test_lateral_force_saturates():
     assert linear_saturated(0.01, 0.6, 0.16) == (pytest.approx(0.006), 0.6)
     assert linear_saturated(1.0, 0.6, 0.16) == (0.16, 0.0)
     assert linear_saturated(-1.0, 0.6, 0.16) == (-0.16, 0.0)
+
+
+def test_fialas_law_has_the_stiffness_at_zero_and_reaches_the_limit_smoothly():
+    C, F = 80.0, 5.0
+    alpha_sl = math.atan(3 * F / C)  # full sliding
+    assert fiala(0.0, C, F) == (0.0, C)
+    assert fiala(1e-4, C, F)[0] == pytest.approx(C * 1e-4, rel=1e-3)
+    assert fiala(alpha_sl - 1e-9, C, F)[0] == pytest.approx(F, rel=1e-6)
+    assert fiala(alpha_sl - 1e-9, C, F)[1] == pytest.approx(0.0, abs=1e-4)  # no kink at the limit
+    assert fiala(alpha_sl + 1e-3, C, F) == (F, 0.0)
+    assert fiala(2.0, C, F) == (F, 0.0)  # past 90 deg: still sliding, not tan's sign flip
+    alphas = np.linspace(-0.5, 0.5, 201)
+    for a in alphas:
+        fy, d = fiala(a, C, F)
+        assert fiala(-a, C, F)[0] == pytest.approx(-fy)
+        assert abs(fy) <= F and abs(fy) <= C * abs(a) + 1e-12  # below the linear law
+        h = 1e-7
+        if abs(abs(a) - alpha_sl) > 1e-5:
+            assert d == pytest.approx((fiala(a + h, C, F)[0] - fiala(a - h, C, F)[0]) / (2 * h),
+                                      rel=1e-5, abs=1e-6)
+    np.testing.assert_allclose(fiala_many(alphas, C, F), [fiala(a, C, F)[0] for a in alphas],
+                               rtol=1e-12, atol=1e-12)
 
 
 def test_friction_ellipse_weakens_the_rear_and_is_guarded_at_the_limit():

@@ -46,7 +46,9 @@ def test_node_defaults_are_the_yaml_node_keys():
 def test_every_field_has_a_doc_and_numbers_have_a_range():
     for key, f in field_specs().items():
         assert f.metadata.get("doc"), key
-        if not isinstance(f.default, bool):
+        if isinstance(f.default, str):
+            assert f.default in f.metadata["choices"], key
+        elif not isinstance(f.default, bool):
             assert f.metadata["min"] <= f.default <= f.metadata["max"], key
 
 
@@ -58,6 +60,7 @@ def test_every_field_has_a_doc_and_numbers_have_a_range():
         ("vehicle.mass_kg", float("nan"), "finite"),
         ("filter.substeps", 2.5, "integer"),
         ("tyres.rear_force_degradation", 1, "bool"),
+        ("tyres.lateral_force_law", "pacejka", "one of"),
         ("vehicle.wheels", 4, "unknown"),
     ],
 )

@@ -24,7 +24,7 @@ import numpy as np
 from orca_estimator.core.jit import register_jitable
 from orca_estimator.core.motor import motor_force
 from orca_estimator.core.params import EstimatorParams
-from orca_estimator.core.tyres import friction_ellipse_factor, linear_saturated
+from orca_estimator.core.tyres import friction_ellipse_factor, lateral_force
 
 PX, VX, PY, VY, PSI, PSI_DOT = range(6)
 STATE_NAMES = ("Px", "vx", "Py", "vy", "psi", "psi_dot")
@@ -65,6 +65,7 @@ class ModelConstants(NamedTuple):
     drive_front: float
     vx_min: float
     delta0: float
+    fiala_law: bool  # tyres.lateral_force_law: fiala, else linear_saturated
 
 
 @register_jitable
@@ -92,8 +93,8 @@ def wheel_forces(c: ModelConstants, vx: float, vy: float, r: float, duty: float,
     k = c.drive_front  # the drive force split between the axles
     frx, frx_d, frx_vx = (1.0 - k) * fx, (1.0 - k) * fx_d, (1.0 - k) * fx_vx
     ffx, ffx_d, ffx_vx = k * fx, k * fx_d, k * fx_vx
-    ffy, kf = linear_saturated(alpha_f, c.cf, c.ff_max)
-    fry0, kr = linear_saturated(alpha_r, c.cr, c.fr_max)
+    ffy, kf = lateral_force(alpha_f, c.cf, c.ff_max, c.fiala_law)  # thesis eq. 3.6, or Fiala
+    fry0, kr = lateral_force(alpha_r, c.cr, c.fr_max, c.fiala_law)
     if c.degradation:  # thesis eq. 3.10; the rear's share of the limit as of the force
         eta, deta = friction_ellipse_factor(fx, c.frx_max, c.ratio_max)
     else:
@@ -189,7 +190,8 @@ class SingleTrackModel:
         self.constants = ModelConstants(
             self.m, self.iz, self.lf, self.lr, self.cf, self.cr, self.ff_max, self.fr_max,
             bool(self.degradation), self.ratio_max, self.cm0, self.c0, self.c1, self.frx_max,
-            self.c0_ramp, self.cm1, self.deadzone, self.drive_front, self.vx_min, self.delta0)
+            self.c0_ramp, self.cm1, self.deadzone, self.drive_front, self.vx_min, self.delta0,
+            t.lateral_force_law == "fiala")
 
     # -- forces --------------------------------------------------------------------------------
     def forces(self, vx: float, vy: float, r: float, duty: float, delta: float):

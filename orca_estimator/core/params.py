@@ -16,6 +16,8 @@ from typing import Any
 
 import yaml
 
+from orca_estimator.core.tyres import LATERAL_FORCE_LAWS
+
 
 def spec(default: float, lo: float, hi: float, doc: str) -> Any:
     """A numeric field with its valid range and its documentation (unit in the name or doc)."""
@@ -37,10 +39,11 @@ class VehicleParams:
 
 @dataclass(frozen=True)
 class TyreParams:
-    """Linear-saturated lateral tyres (thesis eq. 3.6), rear friction ellipse (eqs. 3.8-3.10).
+    """Linear-saturated lateral tyres (thesis eq. 3.6), or Fiala's brush law with the same two
+    parameters (core/tyres.py); rear friction ellipse (eqs. 3.8-3.10).
 
-    Derived from the ORCA Pacejka fit (docs/parameters.md, tools/derive_params.py): the
-    least-squares linear-saturated curve over the slip angles the car sees when driving.
+    The dNano's: derived from the ORCA Pacejka fit (docs/parameters.md, tools/derive_params.py),
+    the least-squares linear-saturated curve over the slip angles the car sees when driving.
     """
 
     cornering_stiffness_front_n_per_rad: float = spec(0.5071, 1e-3, 100.0, "front C_alpha [N/rad]")
@@ -50,6 +53,9 @@ class TyreParams:
     rear_force_degradation: bool = field(
         default=True, metadata={"doc": "friction-ellipse degradation of Fry by Frx (eq. 3.10)"}
     )
+    lateral_force_law: str = field(default="linear_saturated", metadata={
+        "choices": LATERAL_FORCE_LAWS, "doc": "linear_saturated (thesis eq. 3.6) or fiala: "
+        "the same C_alpha and F_max, the grip falling off gradually towards F_max"})
     friction_ellipse_ratio_max: float = spec(
         0.99, 0.5, 0.9999, "guard: |Frx|/Fx_max is clipped here so eta stays > 0 and smooth"
     )

@@ -1,10 +1,16 @@
-"""Lateral tyre force laws. Scalar functions on floats: they sit on the filter's hot path."""
+"""Lateral tyre force laws. Scalar functions on floats: they sit on the filter's hot path
+(lateral_force, the params' choice of law); fiala_many is Fiala's law over arrays, for the batch
+model of offline identification."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from orca_estimator.core.jit import register_jitable
+
+LATERAL_FORCE_LAWS = ("linear_saturated", "fiala")
 
 
 @register_jitable
@@ -16,6 +22,45 @@ def linear_saturated(alpha: float, stiffness: float, f_max: float) -> tuple[floa
     if fy < -f_max:
         return -f_max, 0.0
     return fy, stiffness
+
+
+@register_jitable
+def fiala(alpha: float, stiffness: float, f_max: float) -> tuple[float, float]:
+    """Fiala's brush tyre with one friction coefficient (Pacejka, Tire and Vehicle Dynamics,
+    ch. 3; as in Hindiyeh and Gerdes' drift controller): with z = tan(alpha),
+    Fy = C z - C^2/(3 Fmax) |z| z + C^3/(27 Fmax^2) z^3 up to the full-sliding slip
+    tan(alpha_sl) = 3 Fmax / C, and +-Fmax beyond. The same two parameters as
+    linear_saturated (initial slope C, limit Fmax), but the grip falls off gradually towards
+    the limit, as the DART car's measured curves do (docs/real_data.md). Returns (Fy, dFy/dalpha),
+    continuous at alpha_sl."""
+    z_sl = 3.0 * f_max / stiffness
+    if -0.5 * math.pi < alpha < 0.5 * math.pi:
+        z = math.tan(alpha)
+        if -z_sl < z < z_sl:
+            a = abs(z)
+            k = stiffness / f_max
+            fy = stiffness * z * (1.0 - k * a / 3.0 + k * k * z * z / 27.0)
+            dfy_dz = stiffness * (1.0 - 2.0 * k * a / 3.0 + k * k * z * z / 9.0)
+            return fy, dfy_dz * (1.0 + z * z)
+    return (f_max if alpha > 0.0 else -f_max), 0.0
+
+
+@register_jitable
+def lateral_force(alpha: float, stiffness: float, f_max: float,
+                  fiala_law: bool) -> tuple[float, float]:
+    """The lateral force law the params choose (tyres.lateral_force_law): (Fy, dFy/dalpha)."""
+    if fiala_law:
+        return fiala(alpha, stiffness, f_max)
+    return linear_saturated(alpha, stiffness, f_max)
+
+
+def fiala_many(alpha: np.ndarray, stiffness: float, f_max: float) -> np.ndarray:
+    """fiala()'s force over an array of slip angles."""
+    z = np.tan(np.clip(alpha, -1.5, 1.5))
+    k = stiffness / f_max
+    fy = stiffness * z * (1.0 - k * np.abs(z) / 3.0 + k * k * z * z / 27.0)
+    inside = (np.abs(z) < 3.0 / k) & (np.abs(alpha) < 0.5 * math.pi)
+    return np.where(inside, fy, np.sign(alpha) * f_max)
 
 
 @register_jitable

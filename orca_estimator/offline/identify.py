@@ -35,6 +35,7 @@ from orca_estimator.core.params import (
     to_flat,
 )
 from orca_estimator.core.stability import stable_substeps
+from orca_estimator.core.tyres import fiala_many
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import substep_counts
 from orca_estimator.offline.camera_noise import fit_wobble
@@ -171,6 +172,7 @@ class BatchModel:
                      "delta0": params.limits.steering_offset_rad}
         self.steering_max = params.limits.steering_max_rad
         self.degradation = ty.rear_force_degradation
+        self.fiala_law = ty.lateral_force_law == "fiala"
         self.ratio_max = ty.friction_ellipse_ratio_max
         self.c0_ramp = mo.c0_ramp_speed_mps
         self.cm1, self.deadzone = mo.cm1_n_s_per_m, mo.duty_deadzone
@@ -193,8 +195,12 @@ class BatchModel:
         d_eff = np.where(duty > dz, duty - dz, np.where(duty < -dz, duty + dz, 0.0))
         fx = _clip((p["CM0"] - self.cm1 * vx) * d_eff - p["C0"] * ramp - p["C1"] * vx,
                    p["Fx_max"])
-        ffy = _clip(p["Cf"] * alpha_f, p["Ff_max"])
-        fry = _clip(p["Cr"] * alpha_r, p["Fr_max"])
+        if self.fiala_law:
+            ffy = fiala_many(alpha_f, p["Cf"], p["Ff_max"])
+            fry = fiala_many(alpha_r, p["Cr"], p["Fr_max"])
+        else:
+            ffy = _clip(p["Cf"] * alpha_f, p["Ff_max"])
+            fry = _clip(p["Cr"] * alpha_r, p["Fr_max"])
         if self.degradation:
             rho = np.minimum(np.abs(fx) / p["Fx_max"], self.ratio_max)
             fry = fry * np.sqrt(1.0 - rho * rho)
