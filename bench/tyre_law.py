@@ -3,8 +3,9 @@ against Fiala's, each fitted the same way to the plant's Pacejka curves.
 
     python bench/tyre_law.py [--seeds 3] [--duration 20]
 
-Both parameter sets come from tools/derive_params.py's fit (the tuning seeds 100..; never the
-seeds scored here), on config/dnano.yaml otherwise unchanged. Each scenario and seed is one
+Both tyre parameter sets come from tools/derive_params.py's fit, and each law's Q from
+tools/tune_noise.py with that law (as config/dnano.yaml's did): the tuning seeds 100.., never
+the seeds scored here; the rest of config/dnano.yaml is unchanged. Each scenario and seed is one
 simulated run of the independent Pacejka plant; the table gives the EKF's RMSE, the mean over
 seeds, and Fiala's over linear-saturated's.
 """
@@ -25,6 +26,7 @@ from orca_estimator.sim.scenarios import make_scenario
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from derive_params import fit_tyres
+from tune_noise import tune_q
 
 METRICS = {"rmse_vy": "vy [m/s]", "rmse_yaw_rate": "yaw rate [rad/s]",
            "rmse_slip_front_deg": "front slip [deg]", "rmse_slip_rear_deg": "rear slip [deg]",
@@ -38,12 +40,15 @@ def main() -> None:
     args = ap.parse_args()
     t0 = time.time()
     base = load_params(default_params_path())
-    laws = {law: base.replace(**fit_tyres(law)) for law in ("linear_saturated", "fiala")}
-    for law, p in laws.items():
-        t = p.tyres
+    laws = {}
+    for law in ("linear_saturated", "fiala"):
+        p = base.replace(**fit_tyres(law))
+        laws[law] = p = p.replace(**tune_q(p))
+        t, n = p.tyres, p.noise
         print(f"{law}: Cf {t.cornering_stiffness_front_n_per_rad}, Cr "
               f"{t.cornering_stiffness_rear_n_per_rad} N/rad, Ff {t.saturation_force_front_n}, "
-              f"Fr {t.saturation_force_rear_n} N")
+              f"Fr {t.saturation_force_rear_n} N; q_vy {n.q_vy_m2_s2:.3g}, q_yaw_rate "
+              f"{n.q_yaw_rate_rad2_s2:.3g}")
     print("\n| scenario | law | " + " | ".join(METRICS.values()) + " |")
     print("|---|---|" + "---:|" * len(METRICS))
     for scenario in ("nominal", "limit", "drift"):

@@ -41,30 +41,38 @@ def residuals(params: EstimatorParams, run: SimRun) -> np.ndarray:
     return np.array(out)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--params", default=None)
-    ap.add_argument("--seeds", type=int, default=3)
-    args = ap.parse_args()
-    params = load_params(args.params or default_params_path())
-    runs = [make_scenario(sc, 100 + s).run(100 + s) for sc in SCENARIOS for s in range(args.seeds)]
+def tune_q(params: EstimatorParams, seeds: int = 3, verbose: bool = False) -> dict[str, float]:
+    """Q's diagonal for params' model (module docstring), as 'noise.<name>' keys."""
+    runs = [make_scenario(sc, 100 + s).run(100 + s) for sc in SCENARIOS for s in range(seeds)]
     w = np.vstack([residuals(params, run) for run in runs])
     var = w.var(axis=0)
-    print(f"# {len(w)} one-step residuals on {len(runs)} tuning runs; std per state:")
-    for name, v in zip(STATE_NAMES, var):
-        print(f"#   {name:8s} {np.sqrt(v):.3e}")
+    if verbose:
+        print(f"# {len(w)} one-step residuals on {len(runs)} tuning runs; std per state:")
+        for name, v in zip(STATE_NAMES, var):
+            print(f"#   {name:8s} {np.sqrt(v):.3e}")
     best = None
     for factor in FACTORS:
         p = params.replace(**{f"noise.{k}": float(v * factor) for k, v in zip(KEYS, var)})
         nees = float(np.mean([score(run_estimator(ThesisEKF(p), run), run)["nees_mean"]
                               for run in runs]))
-        print(f"#   Q factor {factor:4.1f}: mean NEES {nees:6.2f}")
+        if verbose:
+            print(f"#   Q factor {factor:4.1f}: mean NEES {nees:6.2f}")
         if best is None or abs(nees - 6.0) < abs(best[1] - 6.0):
             best = (factor, nees)
-    print(f"# chosen factor {best[0]:g} (mean NEES {best[1]:.2f})")
+    if verbose:
+        print(f"# chosen factor {best[0]:g} (mean NEES {best[1]:.2f})")
+    return {f"noise.{k}": float(f"{v * best[0]:.3e}") for k, v in zip(KEYS, var)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", default=None)
+    ap.add_argument("--seeds", type=int, default=3)
+    args = ap.parse_args()
+    q = tune_q(load_params(args.params or default_params_path()), args.seeds, verbose=True)
     print("noise:")
-    for k, v in zip(KEYS, var):
-        print(f"  {k}: {v * best[0]:.3e}")
+    for k, v in q.items():
+        print(f"  {k.split('.', 1)[1]}: {v:.3e}")
 
 
 if __name__ == "__main__":
