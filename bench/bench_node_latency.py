@@ -135,7 +135,9 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
                str(ROOT / "config/dnano.yaml"), "-p", f"cars:=[{', '.join(cars)}]",
                "-p", "qos_reliability:=reliable", "-p", f"horizon_steps:={horizon_steps}",
                "-p", f"sensors.imu_enabled:={str(imu).lower()}"]
-    node_proc = subprocess.Popen(cmd, env=node_env, stdout=log, stderr=subprocess.STDOUT)
+    # cwd: `python -m` puts the working directory first on sys.path, ahead of PYTHONPATH
+    node_proc = subprocess.Popen(cmd, env=node_env, stdout=log, stderr=subprocess.STDOUT,
+                                 cwd=tree or tmp)
     node = rclpy.create_node(f"latency_probe_{n_cars}")
     ex = make_executor()  # the probe's own overhead is kept low the same way
     ex.add_node(node)
@@ -235,6 +237,9 @@ def main() -> None:
                     help="also run the estimator_node of this source tree, case by case")
     ap.add_argument("--floor", action="store_true",
                     help="also run a minimal raw rclpy node on the same traffic")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="run each case this many times, the variants alternating; with --compare "
+                    "also print each repeat's CPU ratio and their median")
     ap.add_argument("--as-floor-node", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.as_floor_node:
@@ -252,7 +257,8 @@ def main() -> None:
 
         rclpy.init()
         rows = [measure(n, args.duration, env, tmp, args.horizon_steps, args.imu, b, name, tree)
-                for b in args.busy for n in args.cars for name, tree in variants]
+                for b in args.busy for n in args.cars for _ in range(args.repeats)
+                for name, tree in variants]
         rclpy.shutdown()
     print(f"estimator_node end-to-end latency, 100 Hz per car, {args.duration:g} s per case, "
           f"{os.cpu_count()} cores")
@@ -265,6 +271,16 @@ def main() -> None:
               f"{r['frames']} | {100 * r['received'] / r['frames']:.1f} % | {r['p50_ms']:.2f} | "
               f"{r['p99_ms']:.2f} | {r['max_ms']:.2f} | {r['resets']} | "
               f"{100 * r['cpu_share']:.1f} |")
+    if args.compare and args.repeats > 1:
+        # the machine's speed drifts between cases: the ratio of neighbours means more
+        print(f"\nnode CPU, this tree / {args.compare}, repeat by repeat:")
+        this = [r for r in rows if r["variant"] == "this tree"]
+        other = [r for r in rows if r["variant"] == args.compare]
+        for key in dict.fromkeys((r["busy"], r["cars"]) for r in this):
+            ratios = [a["cpu_share"] / b["cpu_share"] for a, b in zip(this, other)
+                      if (a["busy"], a["cars"]) == key]
+            print(f"- busy {key[0]}, {key[1]} car(s): " + ", ".join(f"{x:.2f}" for x in ratios)
+                  + f"; median {float(np.median(ratios)):.2f}")
 
 
 if __name__ == "__main__":

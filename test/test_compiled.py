@@ -151,3 +151,58 @@ def test_where_numba_cannot_compile_the_filters_run_as_plain_python(params, monk
     for k in range(5):
         res = car.on_pose(0.01 * k, np.array([0.01 * k, 0.0, 0.0]))
     assert res.estimate is not None and np.all(np.isfinite(res.estimate.x))
+
+
+@pytest.mark.parametrize("model_cls", [SingleTrackModel, KinematicModel])
+def test_the_horizon_is_predict_horizons(car, model_cls, monkeypatch):
+    """predict_horizon's kernel: with the command held or a plan, sub-steps, and the
+    disturbances decaying along it."""
+    from orca_estimator.filters.horizon import predict_horizon
+    from orca_estimator.filters.kalman import Disturbance
+
+    model = model_cls(car)
+    rng = np.random.default_rng(3)
+    for x in states(rng, 40):
+        u = (rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35))
+        plan = [(rng.uniform(0.0, 1.0), rng.uniform(-0.3, 0.3)) for _ in range(10)]
+        d = Disturbance(rng.normal(), rng.normal(), rng.normal(0, 5), 0.5, 0.3)
+        for kwargs in ({}, {"disturbance": d}, {"disturbance": d, "inputs": plan}):
+            for substeps in (1, 2):
+                got = predict_horizon(model, x, 1.0, u, 10, 0.01, substeps, **kwargs)
+                monkeypatch.setattr(jit, "COMPILED", False)
+                ref = predict_horizon(model, x, 1.0, u, 10, 0.01, substeps, **kwargs)
+                monkeypatch.setattr(jit, "COMPILED", True)
+                np.testing.assert_allclose(got.x, ref.x, rtol=1e-12, atol=1e-13)
+                np.testing.assert_allclose(got.slip_angle_front, ref.slip_angle_front,
+                                           rtol=1e-12, atol=1e-14)
+                np.testing.assert_allclose(got.slip_angle_rear, ref.slip_angle_rear,
+                                           rtol=1e-12, atol=1e-14)
+                np.testing.assert_array_equal(got.t, ref.t)
+                assert got.u == ref.u
+    assert predict_horizon(model, x, 0.0, u, 0, 0.01).x.shape == (1, 6)
+
+
+def test_the_imu_measurement_is_the_filters(car):
+    """FusionEKF.imu_measurement's kernel: both models, the start-up branch (gyro alone) and
+    the low-speed stand-in (no velocity rows)."""
+    from orca_estimator.filters import compiled
+    from orca_estimator.filters.fusion_ekf import FusionEKF
+
+    ekf = FusionEKF(car.replace(**{"sensors.imu_enabled": True}))
+    rng = np.random.default_rng(4)
+    seen = set()
+    for model_cls in (SingleTrackModel, KinematicModel):
+        ekf.model = m = model_cls(car)
+        for x6 in states(rng, 100):
+            x = np.r_[x6, rng.normal(0, 0.3, 5)]
+            P = np.eye(11) * rng.choice([1e-4, 10.0])
+            ekf.x, ekf.P = x, P
+            z = np.array([rng.normal(), rng.normal(0, 3), rng.normal(0, 3)])
+            u = np.array([rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)])
+            H_ref, e_ref, _ = ekf.imu_measurement(z, u)
+            H, e = compiled.imu_measurement(m.constants, m.kinematic, x, P, z[0], z[1], z[2],
+                                            u[0], u[1], ekf._accel_var_max)
+            np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(e, e_ref, rtol=1e-12, atol=1e-13)
+            seen.add((len(e), bool(np.any(H[1:, 1]))))
+    assert seen == {(1, False), (3, False), (3, True)}

@@ -1,6 +1,7 @@
 """The filters' time update and camera update compiled with numba: the same arithmetic as
-SingleTrackModel.step_jacobian_into, ThesisEKF.predict, FusionEKF.predict and kalman_update's
-row-selection path, in one call each instead of dozens of small numpy operations.
+SingleTrackModel.step_jacobian_into, ThesisEKF.predict, FusionEKF.predict, kalman_update,
+FusionEKF.imu_measurement and predict_horizon, in one call each instead of dozens of small numpy
+operations.
 
 The model itself is not written twice: wheel_forces, dynamics, dynamics_jacobian and
 kinematic_dynamics (core/model.py) are plain Python that numba compiles inline here
@@ -45,6 +46,16 @@ def _derivatives(c, kinematic, x, u0, u1):
     f = wheel_forces(c, vx, vy, r, u0, delta)
     trig = angles(psi, delta)
     return dynamics(c, vx, vy, r, trig, f), dynamics_jacobian(c, vx, vy, r, trig, f)
+
+
+@njit(cache=True)
+def _xdot(c, kinematic, x, u0, u1):
+    """dx/dt alone (SingleTrackModel.evaluate without the partials)."""
+    vx, vy, psi, r = x[VX], x[VY], x[PSI], x[PSI_DOT]
+    if kinematic:
+        return kinematic_dynamics(vx, vy, psi, r)[0]
+    delta = u1 + c.delta0
+    return dynamics(c, vx, vy, r, angles(psi, delta), wheel_forces(c, vx, vy, r, u0, delta))
 
 
 @njit(cache=True)
@@ -199,6 +210,64 @@ def dense_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: 
     return x1, 0.5 * (P1 + P1.T)
 
 
+@njit(cache=True)
+def horizon(c: ModelConstants, kinematic: bool, x0: np.ndarray, plan: np.ndarray, steps: int,
+            ts: float, substeps: int, d: np.ndarray, phi_xy: float, phi_r: float):
+    """predict_horizon: Euler steps of ts / substeps from x0 with plan[k] (D, delta) held over
+    step k, the disturbances d = (x, y, yaw) added and decaying; the states [steps + 1, 6] and
+    the front and rear slip angles at each."""
+    X = np.empty((steps + 1, 6))
+    alpha = np.empty((steps + 1, 2))
+    x = x0[:6].copy()
+    dx, dy, dr = d[0], d[1], d[2]
+    h = ts / substeps
+    for k in range(steps + 1):
+        X[k, :] = x
+        u0, u1 = plan[k, 0], plan[k, 1]
+        f = wheel_forces(c, x[VX], x[VY], x[PSI_DOT], u0, u1 + c.delta0)
+        alpha[k, 0], alpha[k, 1] = f[0], f[1]
+        if k == steps:
+            break
+        for _ in range(substeps):
+            xd = _xdot(c, kinematic, x, u0, u1)
+            for i in range(6):
+                x[i] = x[i] + h * xd[i]
+        if dx != 0.0 or dy != 0.0 or dr != 0.0:
+            x[VX] += ts * dx
+            x[VY] += ts * dy
+            x[PSI_DOT] += ts * dr
+            dx, dy, dr = dx * phi_xy, dy * phi_xy, dr * phi_r
+    return X, alpha
+
+
+@njit(cache=True)
+def imu_measurement(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.ndarray, gyro: float,
+                    accel_x: float, accel_y: float, u0: float, u1: float, var_max: float):
+    """FusionEKF.imu_measurement (its state layout: d_ax, d_ay, b_gz, b_ax, b_ay at 6 to 10):
+    (H, innovation); the gyro's row alone while the velocity variance exceeds var_max."""
+    nx = len(x)
+    if P[VX, VX] > var_max or P[VY, VY] > var_max:
+        H = np.zeros((1, nx))
+        H[0, PSI_DOT] = H[0, 8] = 1.0
+        e = np.empty(1)
+        e[0] = gyro - x[PSI_DOT] - x[8]
+        return H, e
+    xd, j = _derivatives(c, kinematic, x, u0, u1)
+    vx, vy, r = x[VX], x[VY], x[PSI_DOT]
+    ax, ay = xd[1] - vy * r, xd[3] + vx * r  # SingleTrackModel.specific_force
+    H = np.zeros((3, nx))
+    H[0, PSI_DOT] = H[0, 8] = 1.0
+    if abs(vx) > c.vx_min:
+        H[1, VX], H[1, VY], H[1, PSI_DOT] = j[6], j[7] - r, j[8] - vy
+        H[2, VX], H[2, VY], H[2, PSI_DOT] = j[9] + r, j[10], j[11] + vx
+    H[1, 6] = H[1, 9] = H[2, 7] = H[2, 10] = 1.0
+    e = np.empty(3)
+    e[0] = gyro - (x[PSI_DOT] + x[8])
+    e[1] = accel_x - (ax + x[6] + x[9])
+    e[2] = accel_y - (ay + x[7] + x[10])
+    return H, e
+
+
 _warm = False
 
 
@@ -229,6 +298,8 @@ def _compile_all() -> None:
         predict(c, kinematic, x, P, 0.1, 0.0, 0.01, 1, 1, Q, False)
         predict_augmented(c, kinematic, np.zeros(8), np.eye(8), 0.1, 0.0, 0.01, 1, np.eye(8),
                           np.eye(8), True)
+        horizon(c, kinematic, x, np.zeros((11, 2)), 10, 0.01, 1, np.zeros(3), 0.9, 0.9)
+        imu_measurement(c, kinematic, np.zeros(11), np.eye(11), 0.0, 0.0, 0.0, 0.1, 0.0, 1.0)
     Sinv, _ = camera_nis(P, np.zeros(3), np.ones(3))
     camera_update(x, P, np.zeros(3), np.ones(3), Sinv)
     for m in (1, 3):

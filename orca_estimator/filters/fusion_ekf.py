@@ -225,9 +225,16 @@ class FusionEKF(ThesisEKF):
 
     def update_imu(self, gyro_z: float, accel_x: float, accel_y: float, u: np.ndarray) -> Update:
         """One IMU sample: z = [psi_dot + b_gz, a_x + d_ax + b_ax, a_y + d_ay + b_ay]."""
-        z = np.array((gyro_z / self._gyro_scale, accel_x, accel_y), float)
-        if not np.all(np.isfinite(z)):
+        gyro = gyro_z / self._gyro_scale
+        if not (math.isfinite(gyro) and math.isfinite(accel_x) and math.isfinite(accel_y)):
             return NONFINITE
+        if jit.COMPILED:
+            m = self.model
+            H, e = compiled.imu_measurement(m.constants, m.kinematic, self.x, self.P, gyro,
+                                            float(accel_x), float(accel_y), float(u[0]),
+                                            float(u[1]), self._accel_var_max)
+            return self._fuse(H, e, self._R_imu if len(e) == 3 else self._R_imu[:1, :1])
+        z = np.array((gyro, accel_x, accel_y), float)
         H, e, R = self.imu_measurement(z, np.asarray(u, float))
         return self._fuse(H, e, R)
 

@@ -9,8 +9,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from orca_estimator.core import jit
 from orca_estimator.core.model import NX, PSI_DOT, VX, VY, SingleTrackModel
 from orca_estimator.filters.kalman import NO_DISTURBANCE, Disturbance
+
+if jit.NUMBA:
+    from orca_estimator.filters import compiled
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,12 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
     dx, dy, dr = disturbance.x, disturbance.y, disturbance.yaw
     phi_xy, phi_r = (math.exp(-ts / tau) for tau in (disturbance.tau_xy_s,
                                                      disturbance.tau_yaw_s))
+    t = t0 + ts * np.arange(steps + 1)
+    if jit.COMPILED:
+        X, alpha = compiled.horizon(model.constants, model.kinematic,
+                                    np.asarray(x0, float), np.array(plan), steps, ts, substeps,
+                                    np.array((dx, dy, dr)), phi_xy, phi_r)
+        return Horizon(t, X, alpha[:, 0].copy(), alpha[:, 1].copy(), (us[0], us[1]))
     h = ts / substeps
     for k in range(steps + 1):
         X[k] = x
@@ -59,5 +69,4 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
             x[VY] += ts * dy
             x[PSI_DOT] += ts * dr
             dx, dy, dr = dx * phi_xy, dy * phi_xy, dr * phi_r
-    return Horizon(t0 + ts * np.arange(steps + 1), X, alpha[:, 0].copy(), alpha[:, 1].copy(),
-                   (float(u[0]), float(u[1])))
+    return Horizon(t, X, alpha[:, 0].copy(), alpha[:, 1].copy(), (float(u[0]), float(u[1])))
