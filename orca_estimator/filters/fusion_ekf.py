@@ -56,6 +56,7 @@ if jit.NUMBA:
     from orca_estimator.filters import compiled
 
 IMU_STATES = ("d_ax", "d_ay", "b_gz", "b_ax", "b_ay")
+STEP_CACHE = 32  # step lengths whose (F, Q) are kept
 DAX, DAY, BGZ, BAX, BAY = range(NX, NX + len(IMU_STATES))
 
 
@@ -88,7 +89,9 @@ class FusionEKF(ThesisEKF):
         self.nx += N_WOBBLE if self.wobble else 0
         if self.wobble:
             self.R = camera_r(params, wobble_states=True)
-        self._step_h: float | None = None  # the step the cached F and Q below were made for
+        # (F, Q) by step length: a camera frame between two IMU samples makes steps of a few
+        # lengths that alternate, so one cached step would be rebuilt at nearly every predict
+        self._steps: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._gyro_scale = s.gyro_scale  # the gyro reads scale x (psi_dot + bias)
         self._R_imu = np.diag([s.gyro_noise_rad_s**2, s.accel_noise_mps2**2,
                                s.accel_noise_mps2**2])
@@ -170,11 +173,12 @@ class FusionEKF(ThesisEKF):
 
     def _augmented_step(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """(F, Q) over a step of h with every state; F's first NX square is the caller's to
-        fill. Cached: h is the same every frame but for dropouts and jitter. The key is h to
-        1e-12 s, since stamps on a 10 ms grid give steps that differ in their last bits."""
+        fill. Cached by h to 1e-12 s (stamps on a 10 ms grid give steps that differ in their last
+        bits), up to STEP_CACHE lengths (dropouts and jitter add others)."""
         key = round(h, 12)
-        if key == self._step_h:
-            return self._Fn, self._Qn
+        cached = self._steps.get(key)
+        if cached is not None:
+            return cached
         F, Q = np.eye(self.nx), np.zeros((self.nx, self.nx))
         Q[:NX, :NX] = np.diag(self._q6 * (h / self.ts_s))
         if self.imu_enabled:
@@ -190,7 +194,9 @@ class FusionEKF(ThesisEKF):
         if self.wobble:
             w = self.nx - N_WOBBLE
             F[w:, w:], Q[w:, w:] = self.wobble.step(h)
-        self._step_h, self._Fn, self._Qn = key, F, Q
+        if len(self._steps) >= STEP_CACHE:
+            self._steps.clear()
+        self._steps[key] = (F, Q)
         return F, Q
 
     # -- the camera, with the marker's wobble --------------------------------------------------
