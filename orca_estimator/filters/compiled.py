@@ -177,6 +177,15 @@ def camera_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarra
 
 
 @njit(cache=True)
+def camera_fuse(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarray):
+    """camera_nis and camera_update in one call: (nis, x+, P+). The update is made whatever the
+    NIS; the caller keeps it only where the gate admits it (an outlier costs one update)."""
+    Sinv, nis = camera_nis(P, e, R_diag)
+    x1, P1 = camera_update(x, P, e, R_diag, Sinv)
+    return nis, x1, P1
+
+
+@njit(cache=True)
 def dense_nis(P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray):
     """kalman_update with a dense H, up to the gate: P H^T, S = H P H^T + R (symmetrised),
     S^-1 (by cofactors for three rows, as kalman.inv_sym3_and_nis) and e^T S^-1 e. S singular
@@ -268,6 +277,14 @@ def imu_measurement(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.nda
     return H, e
 
 
+@njit(cache=True)
+def dense_fuse(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray):
+    """dense_nis and dense_update in one call: (nis, x+, P+), as camera_fuse."""
+    PHt, Sinv, nis = dense_nis(P, H, e, R)
+    x1, P1 = dense_update(x, P, H, e, R, PHt, Sinv)
+    return nis, x1, P1
+
+
 _warm = False
 
 
@@ -300,12 +317,9 @@ def _compile_all() -> None:
                           np.eye(8), True)
         horizon(c, kinematic, x, np.zeros((11, 2)), 10, 0.01, 1, np.zeros(3), 0.9, 0.9)
         imu_measurement(c, kinematic, np.zeros(11), np.eye(11), 0.0, 0.0, 0.0, 0.1, 0.0, 1.0)
-    Sinv, _ = camera_nis(P, np.zeros(3), np.ones(3))
-    camera_update(x, P, np.zeros(3), np.ones(3), Sinv)
+    camera_fuse(x, P, np.zeros(3), np.ones(3))
     for m in (1, 3):
-        H, e, R = np.ones((m, 6)), np.zeros(m), np.eye(m)
-        PHt, Sinv, _ = dense_nis(P, H, e, R)
-        dense_update(x, P, H, e, R, PHt, Sinv)
+        dense_fuse(x, P, np.ones((m, 6)), np.zeros(m), np.eye(m))
 
 
 if __name__ == "__main__":

@@ -154,13 +154,11 @@ def _camera_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.n
                             gate: Gate | None) -> tuple[np.ndarray, np.ndarray, float,
                                                         UpdateStatus]:
     """kalman_update for the camera's rows, by filters/compiled.py's kernels."""
-    r = R.diagonal().copy()
-    Sinv, nis = compiled.camera_nis(P, e, r)
+    nis, x1, P1 = compiled.camera_fuse(x, P, e, R.diagonal().copy())
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
         return x, P, nis, UpdateStatus.GATED
-    x1, P1 = compiled.camera_update(x, P, e, r, Sinv)
     return x1, P1, nis, UpdateStatus.ACCEPTED
 
 
@@ -171,12 +169,11 @@ def _dense_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.nd
     (contiguous float arrays: one compiled signature)."""
     c = np.ascontiguousarray
     x, P, e, R, H = c(x, float), c(P, float), c(e, float), c(R, float), c(H, float)
-    PHt, Sinv, nis = compiled.dense_nis(P, H, e, R)
+    nis, x1, P1 = compiled.dense_fuse(x, P, H, e, R)
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
         return x, P, nis, UpdateStatus.GATED
-    x1, P1 = compiled.dense_update(x, P, H, e, R, PHt, Sinv)
     return x1, P1, float(nis), UpdateStatus.ACCEPTED
 
 
