@@ -3,6 +3,9 @@ law: which law fits the car (docs/real_data.md, "The tyres' curve").
 
     python tools/tyre_curves.py BAG [--params config/dart_jetracer.yaml]
 
+A DART CSV log becomes such a bag with `orca_import_csv LOG.csv BAG.mcap --columns
+config/csv_dart.yaml`.
+
 From the CoG poses, smoothed (Savitzky-Golay, 21 frames, cubic): vx, vy, the yaw rate and
 their derivatives. With the commands in effect (the params' delay and trim) and the motor
 model's drive force, the single-track model's lateral and yaw balance (eq. 3.1)
