@@ -371,8 +371,28 @@ def test_a_node_that_was_frozen_sheds_the_backlog_and_answers_the_newest(env, tm
     process would be. When it runs again it sheds what waited too long, counts it and reports
     it, answers fresh frames, and does not reset the filter. Its queue holds 0.5 s of frames
     here, so every frame of the stop waits in it (a shallower queue drops the oldest, and a
-    gap longer than the camera timeout is, by design, a camera timeout)."""
-    proc = start_node(env, tmp_path, "frozen", "-p", "input_queue_depth:=50", realtime=True)
+    gap longer than the camera timeout is, by design, a camera timeout).
+
+    Beside a busy process, DDS sometimes delivered only about half of the frames sent after
+    the stop (the node counted 240 of 450, none shed, and then saw 0.6 s gaps): a loss before
+    the node's queue, which the code does not control. Such an attempt is repeated once; the
+    second must deliver, and every assertion holds on an attempt that delivered."""
+    for attempt in range(2):
+        result = _frozen_attempt(env, tmp_path, f"frozen{attempt}")
+        if result is not None:
+            break
+    assert result is not None, "DDS lost a third of the frames or more in both attempts"
+    d, after, settled_err = result
+    assert int(d["shed_frames"]) > 0, d
+    assert int(d["resets"]) == int(d["divergences"]) == int(d["camera_timeouts"]) == 0, d
+    assert after > 190  # of 250 frames sent after the resume
+    assert settled_err < 0.05  # vx right again
+
+
+def _frozen_attempt(env, tmp_path, name: str):
+    """(diagnostics, states answered after the resume, vx RMSE once settled), or None where
+    DDS delivered under two thirds of the frames sent."""
+    proc = start_node(env, tmp_path, name, "-p", "input_queue_depth:=50", realtime=True)
     probe = Probe()
     pid = proc.proc.pid
     try:
@@ -382,14 +402,14 @@ def test_a_node_that_was_frozen_sheds_the_backlog_and_answers_the_newest(env, tm
                                                 1.8: lambda: os.kill(pid, signal.SIGCONT)})
         spin_for(probe.ex, 0.3)
         d = probe.diag()
-        assert int(d["shed_frames"]) > 0, d
-        assert int(d["resets"]) == int(d["divergences"]) == int(d["camera_timeouts"]) == 0, d
+        sent = len(probe.sent_at)
+        if int(d["frames"]) + int(d["shed_frames"]) < 2 * sent / 3:
+            return None
         after = [m for m in probe.states[""] if to_sec(m.header.stamp) - t0 > 2.0]
-        assert len(after) > 190  # of 250 frames sent after the resume
         settled = [m for m in probe.states[""] if to_sec(m.header.stamp) - t0 > 3.5]
         _, x, truth = _matched_errors(settled, run, offset=t0)
-        assert np.sqrt(np.mean((x[:, 1] - truth[:, 1]) ** 2)) < 0.05  # vx right again
         assert proc.stop(signal.SIGINT)[1] == 0
+        return d, len(after), float(np.sqrt(np.mean((x[:, 1] - truth[:, 1]) ** 2)))
     finally:
         probe.close()
         if proc.proc.poll() is None:
