@@ -3,6 +3,7 @@ test process plays the controller over DDS on loopback. Faults are injected by t
 
 from __future__ import annotations
 
+import collections
 import json
 import re
 import signal
@@ -113,19 +114,36 @@ def test_end_to_end_commands_imu_clamping_and_the_watchdog(env, tmp_path):
         d = rig.last_diag()
         assert int(d["commands_clamped"]) == 1 and d["watchdog_active"] == "True"
         assert d["level"] == 1 and "watchdog" in d["message"]
-        # IMU: values as the firmware sent them, REP-145, stamped at sampling time
-        logged = _logged_imu(rig.fw_log())
-        matched = 0
-        for t_recv, m in rig.imu[20:]:
+        # IMU: values as the firmware sent them, REP-145, stamped at sampling time. The stamp
+        # is checked against the firmware's own log of when it sampled (its monotonic clock,
+        # moved to wall time), not against when this probe received it: beside a busy process
+        # the bridge can be starved for seconds (seen once: a sample 5.5 s old on arrival),
+        # and then a correct stamp is old. What the bridge controls is the clock mapping.
+        log = rig.fw_log()
+        logged = _logged_imu(log)
+        unique = {k for k, n in collections.Counter(
+            (round(r["gyro"][2], 3), round(r["accel"][0], 2), round(r["accel"][1], 2))
+            for r in log if r["kind"] == "imu").items() if n == 1}
+        wall_minus_monotonic = time.time() - time.monotonic()
+        matched, sync_err = 0, []
+        for i, (t_recv, m) in enumerate(rig.imu[20:]):
             key = (round(m.angular_velocity.z, 3), round(m.linear_acceleration.x, 2),
                    round(m.linear_acceleration.y, 2))
-            if key in logged:
-                matched += 1
+            stamp = to_sec(m.header.stamp)
+            matched += key in logged
+            if key in unique and i >= 80:  # after the clock line's first refits (every 50)
+                sync_err.append(stamp - (logged[key]["t"] + wall_minus_monotonic))
             assert m.header.frame_id == "imu_link" and m.orientation_covariance[0] == -1.0
             assert 9.0 < m.linear_acceleration.z < 10.6  # z up: +g at rest
-            age = t_recv - to_sec(m.header.stamp)
-            assert -0.002 < age < 0.25  # sampled before it was read, never after
+            assert t_recv - stamp > -0.002  # sampled before it was read, never after
         assert matched > 0.95 * len(rig.imu[20:])
+        # the lower envelope of the read delays: the stamp is the sampling time plus the least
+        # delay (a fraction of a millisecond here). Percentiles, since a value can still match
+        # a neighbour's (the wire's float32 against the log's float64, rounded)
+        err = np.abs(np.array(sync_err))
+        assert len(err) > 50
+        assert np.median(err) < 0.002 and np.percentile(err, 95) < 0.01, np.percentile(
+            err, [50, 95, 100])
         stamps = np.array([to_sec(m.header.stamp) for _, m in rig.imu[50:]])
         assert np.median(np.diff(stamps)) == pytest.approx(0.005, abs=0.0005)  # 200 Hz
     finally:
