@@ -17,7 +17,7 @@ import argparse
 import numpy as np
 from scipy.optimize import least_squares
 
-from orca_estimator.core.tyres import LATERAL_FORCE_LAWS, fiala_many
+from orca_estimator.core.tyres import LATERAL_FORCE_LAWS, lateral_force_many
 from orca_estimator.sim.scenarios import make_scenario
 from orca_estimator.track import orca_model
 
@@ -38,7 +38,6 @@ def operating_slips(seeds: int) -> tuple[np.ndarray, np.ndarray]:
 def fit_tyres(law_name: str, seeds: int = 3, verbose: bool = False) -> dict[str, float]:
     """The four tyre parameters of a lateral force law, fitted to the ORCA Pacejka curves at
     the operating slips, as 'tyres.<name>' keys."""
-    law = fiala_many if law_name == "fiala" else lambda a, c, f: np.minimum(c * a, f)
     m = orca_model()
     slips = dict(zip(("front", "rear"), operating_slips(seeds)))
     out = {"tyres.lateral_force_law": law_name}
@@ -46,7 +45,8 @@ def fit_tyres(law_name: str, seeds: int = 3, verbose: bool = False) -> dict[str,
         b, c, d = m[f"B{tag}"], m[f"C{tag}"], m[f"D{tag}"]
         alpha = slips[axle]
         pacejka = d * np.sin(c * np.arctan(b * alpha))
-        fit = least_squares(lambda p, a=alpha, y=pacejka: law(a, p[0], p[1]) - y,
+        fit = least_squares(lambda p, a=alpha, y=pacejka: lateral_force_many(
+                                a, p[0], p[1], law_name == "fiala") - y,
                             x0=[b * c * d, d], bounds=([1e-6, 1e-6], [np.inf, 2 * d]))
         if verbose:
             pct = np.degrees(np.percentile(alpha, [50, 90, 99]))

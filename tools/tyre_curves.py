@@ -32,8 +32,9 @@ from msg_adapters import cdr, serialized
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.motor import motor_force
 from orca_estimator.core.params import load_params
-from orca_estimator.core.tyres import fiala_many
+from orca_estimator.core.tyres import LATERAL_FORCE_LAWS, lateral_force_many
 from orca_estimator.eval import real_data
+from orca_estimator.offline.pose_smoothing import smooth
 from orca_estimator.pipeline import CarEstimator, PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +42,6 @@ WINDOW = 21
 MOVING_MPS = 0.8
 EDGES = np.array([-0.3, -0.2, -0.15, -0.1, -0.07, -0.05, -0.03, -0.015, 0.0, 0.015, 0.03, 0.05,
                   0.07, 0.1, 0.15, 0.2, 0.3])
-LAWS = {"linear_saturated": lambda a, c, f: np.clip(c * a, -f, f), "fiala": fiala_many}
 
 
 def measured_forces(bag: Path, params_path: Path):
@@ -57,12 +57,10 @@ def measured_forces(bag: Path, params_path: Path):
             except cdr.CdrError:
                 continue
     dt = float(np.median(np.diff(rec.t)))
-    grid = np.round((rec.t - rec.t[0]) / dt).astype(int)
-    slots = np.arange(grid[-1] + 1)
-    poses = np.stack([np.interp(slots, grid, rec.cog[:, i]) for i in range(3)], axis=1)
-    yaw = savgol_filter(poses[:, 2], WINDOW, 3)
-    rate = savgol_filter(poses, WINDOW, 3, deriv=1, delta=dt, axis=0)
-    cy, sy = np.cos(yaw), np.sin(yaw)
+    sm = smooth(rec.t, rec.cog, WINDOW)  # the whole uniform grid
+    slots = np.arange(len(sm.pose))
+    rate = sm.rate
+    cy, sy = np.cos(sm.pose[:, 2]), np.sin(sm.pose[:, 2])
     vx, vy, r = cy * rate[:, 0] + sy * rate[:, 1], -sy * rate[:, 0] + cy * rate[:, 1], rate[:, 2]
     vy_dot, r_dot = (savgol_filter(v, WINDOW, 3, deriv=1, delta=dt) for v in (vy, r))
     u = np.array([car.command_at(t)[0] for t in rec.t[0] + slots * dt])
@@ -103,14 +101,15 @@ def main() -> None:
                       f"{force[sel].std():.2f} |")
         inside = np.abs(slip) < 0.4
         a, f, e = slip[inside], force[inside], scale[inside]
-        for law, fn in LAWS.items():
-            fit = least_squares(lambda th, fn=fn, a=a, e=e, f=f: e * fn(a, *th) - f,
-                                [stiff, fmax],
+        for law in LATERAL_FORCE_LAWS:
+            fiala = law == "fiala"
+            fit = least_squares(lambda th, fiala=fiala, a=a, e=e, f=f:
+                                e * lateral_force_many(a, *th, fiala) - f, [stiff, fmax],
                                 bounds=([1e-3, 1e-3], [1e4, 1e3]), loss="soft_l1", f_scale=0.5)
-            res = e * fn(a, *fit.x) - f
+            res = e * lateral_force_many(a, *fit.x, fiala) - f
             print(f"{law}: best C {fit.x[0]:.4g} N/rad, F_max {fit.x[1]:.4g} N, "
                   f"RMS {np.sqrt(np.mean(res ** 2)):.3f} N")
-        res = e * LAWS["fiala" if c.fiala_law else "linear_saturated"](a, stiff, fmax) - f
+        res = e * lateral_force_many(a, stiff, fmax, c.fiala_law) - f
         print(f"the params' curve: RMS {np.sqrt(np.mean(res ** 2)):.3f} N")
 
 

@@ -1,6 +1,6 @@
 """Lateral tyre force laws. Scalar functions on floats: they sit on the filter's hot path
-(lateral_force, the params' choice of law); fiala_many is Fiala's law over arrays, for the batch
-model of offline identification."""
+(lateral_force, the params' choice of law); lateral_force_many is the same choice over arrays,
+for offline identification and the tools."""
 
 from __future__ import annotations
 
@@ -52,6 +52,14 @@ def lateral_force(alpha: float, stiffness: float, f_max: float,
     if fiala_law:
         return fiala(alpha, stiffness, f_max)
     return linear_saturated(alpha, stiffness, f_max)
+
+
+def lateral_force_many(alpha: np.ndarray, stiffness: float, f_max: float,
+                       fiala_law: bool) -> np.ndarray:
+    """lateral_force()'s force over an array of slip angles."""
+    if fiala_law:
+        return fiala_many(alpha, stiffness, f_max)
+    return np.minimum(np.maximum(stiffness * alpha, -f_max), f_max)
 
 
 def fiala_many(alpha: np.ndarray, stiffness: float, f_max: float) -> np.ndarray:

@@ -36,6 +36,10 @@ from orca_estimator.core.model import (
     wheel_forces,
 )
 
+# FusionEKF's IMU states after the six (d_ax, d_ay, b_gz, b_ax, b_ay): its layout, which
+# test_compiled.py's IMU measurement test holds this to
+DAX, DAY, BGZ, BAX, BAY = range(6, 11)
+
 
 @njit(cache=True)
 def _derivatives(c, kinematic, x, u0, u1):
@@ -252,28 +256,28 @@ def horizon(c: ModelConstants, kinematic: bool, x0: np.ndarray, plan: np.ndarray
 @njit(cache=True)
 def imu_measurement(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.ndarray, gyro: float,
                     accel_x: float, accel_y: float, u0: float, u1: float, var_max: float):
-    """FusionEKF.imu_measurement (its state layout: d_ax, d_ay, b_gz, b_ax, b_ay at 6 to 10):
-    (H, innovation); the gyro's row alone while the velocity variance exceeds var_max."""
+    """FusionEKF.imu_measurement, in its state layout (DAX .. BAY): (H, innovation); the gyro's
+    row alone while the velocity variance exceeds var_max."""
     nx = len(x)
     if P[VX, VX] > var_max or P[VY, VY] > var_max:
         H = np.zeros((1, nx))
-        H[0, PSI_DOT] = H[0, 8] = 1.0
+        H[0, PSI_DOT] = H[0, BGZ] = 1.0
         e = np.empty(1)
-        e[0] = gyro - x[PSI_DOT] - x[8]
+        e[0] = gyro - x[PSI_DOT] - x[BGZ]
         return H, e
     xd, j = _derivatives(c, kinematic, x, u0, u1)
     vx, vy, r = x[VX], x[VY], x[PSI_DOT]
     ax, ay = xd[1] - vy * r, xd[3] + vx * r  # SingleTrackModel.specific_force
     H = np.zeros((3, nx))
-    H[0, PSI_DOT] = H[0, 8] = 1.0
+    H[0, PSI_DOT] = H[0, BGZ] = 1.0
     if abs(vx) > c.vx_min:
         H[1, VX], H[1, VY], H[1, PSI_DOT] = j[6], j[7] - r, j[8] - vy
         H[2, VX], H[2, VY], H[2, PSI_DOT] = j[9] + r, j[10], j[11] + vx
-    H[1, 6] = H[1, 9] = H[2, 7] = H[2, 10] = 1.0
+    H[1, DAX] = H[1, BAX] = H[2, DAY] = H[2, BAY] = 1.0
     e = np.empty(3)
-    e[0] = gyro - (x[PSI_DOT] + x[8])
-    e[1] = accel_x - (ax + x[6] + x[9])
-    e[2] = accel_y - (ay + x[7] + x[10])
+    e[0] = gyro - (x[PSI_DOT] + x[BGZ])
+    e[1] = accel_x - (ax + x[DAX] + x[BAX])
+    e[2] = accel_y - (ay + x[DAY] + x[BAY])
     return H, e
 
 

@@ -42,9 +42,6 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
     us = [float(u[0]), float(u[1])]
     plan = [us] * steps if inputs is None else [[float(a), float(b)] for a, b in inputs]
     plan.append(plan[-1] if plan else us)  # the last state's slip angles: the last input
-    x = [float(v) for v in x0[:NX]]
-    X = np.empty((steps + 1, NX))
-    alpha = np.empty((steps + 1, 2))
     dx, dy, dr = disturbance.x, disturbance.y, disturbance.yaw
     phi_xy, phi_r = (math.exp(-ts / tau) for tau in (disturbance.tau_xy_s,
                                                      disturbance.tau_yaw_s))
@@ -54,6 +51,9 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
                                     np.asarray(x0, float), np.array(plan), steps, ts, substeps,
                                     np.array((dx, dy, dr)), phi_xy, phi_r)
         return Horizon(t, X, alpha[:, 0].copy(), alpha[:, 1].copy(), (us[0], us[1]))
+    x = [float(v) for v in x0[:NX]]
+    X = np.empty((steps + 1, NX))
+    alpha = np.empty((steps + 1, 2))
     h = ts / substeps
     for k in range(steps + 1):
         X[k] = x

@@ -35,7 +35,7 @@ from orca_estimator.core.params import (
     to_flat,
 )
 from orca_estimator.core.stability import stable_substeps
-from orca_estimator.core.tyres import fiala_many
+from orca_estimator.core.tyres import lateral_force_many
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import substep_counts
 from orca_estimator.offline.camera_noise import fit_wobble
@@ -195,12 +195,8 @@ class BatchModel:
         d_eff = np.where(duty > dz, duty - dz, np.where(duty < -dz, duty + dz, 0.0))
         fx = _clip((p["CM0"] - self.cm1 * vx) * d_eff - p["C0"] * ramp - p["C1"] * vx,
                    p["Fx_max"])
-        if self.fiala_law:
-            ffy = fiala_many(alpha_f, p["Cf"], p["Ff_max"])
-            fry = fiala_many(alpha_r, p["Cr"], p["Fr_max"])
-        else:
-            ffy = _clip(p["Cf"] * alpha_f, p["Ff_max"])
-            fry = _clip(p["Cr"] * alpha_r, p["Fr_max"])
+        ffy = lateral_force_many(alpha_f, p["Cf"], p["Ff_max"], self.fiala_law)
+        fry = lateral_force_many(alpha_r, p["Cr"], p["Fr_max"], self.fiala_law)
         if self.degradation:
             rho = np.minimum(np.abs(fx) / p["Fx_max"], self.ratio_max)
             fry = fry * np.sqrt(1.0 - rho * rho)
