@@ -14,7 +14,7 @@
     child_frame_id: base_link
     camera_timeout_s: 0.5
     command_timeout_s: 0.3       # the car-side stream logs commands at ~10 Hz
-    actuation_delay_s: 0.1   # fitted by orca_identify --fit-delay (0 to 0.2 s grid)
+    actuation_delay_s: 0.06  # orca_identify --fit-delay --fit-lag (0 to 0.2 s grid, with the lag)
     time_jump_back_s: 1.0
     nis_reset_threshold: 50.0
     diagnostics_period_s: 1.0
@@ -27,18 +27,18 @@
     wheel_joint_names: [rear_left_wheel_joint, rear_right_wheel_joint]
     vehicle:
       mass_kg: 1.58
-      inertia_z_kg_m2: 5.426e-3   # orca_identify --fit-inertia, with the Fiala tyres (the prior: DART's box m (l^2 + w^2) / 12, 4.806e-3)
+      inertia_z_kg_m2: 5.404e-3   # orca_identify --fit-inertia, with the Fiala tyres (the prior: DART's box m (l^2 + w^2) / 12, 4.806e-3)
       lf_m: 0.08049                # l = 0.1735, loads 0.847 kg front, 0.733 kg rear
       lr_m: 0.09301
     tyres:
       # Fiala's law: the curves measured on this car bend gradually towards the limit
-      # (docs/real_data.md, "The tyres' curve"). orca_identify --fit-inertia --fit-trim on
-      # car_1_2024-09-16_10_02_28, the delay fitted before (--fit-delay); the prior: the
-      # curves by inverse dynamics, 54, 82, 7.0, 4.9
-      cornering_stiffness_front_n_per_rad: 51.94
-      cornering_stiffness_rear_n_per_rad: 68.38
-      saturation_force_front_n: 6.914
-      saturation_force_rear_n: 5.403
+      # (docs/real_data.md, "The tyres' curve"). orca_identify --fit-delay --fit-lag
+      # --fit-inertia --fit-trim on car_1_2024-09-16_10_02_28; the first prior: the curves by
+      # inverse dynamics, 54, 82, 7.0, 4.9
+      cornering_stiffness_front_n_per_rad: 52.78
+      cornering_stiffness_rear_n_per_rad: 69.08
+      saturation_force_front_n: 6.792
+      saturation_force_rear_n: 5.353
       lateral_force_law: fiala
       rear_force_degradation: true
       friction_ellipse_ratio_max: 0.99
@@ -46,7 +46,7 @@
       # DART's fit: Fx = (25.358 - 4.8153 vx)(tau - 0.16378) for tau above 0.16378, rolling
       # resistance 1.266 tanh(7.67 vx) + 0.7393 vx; the drive split by the axle loads.
       # CM0 identified (C0, C1: not identified, the runs never coast; DART's kept)
-      cm0_n: 24.27
+      cm0_n: 24.22
       c0_n: 1.266
       c1_n_s_per_m: 0.7393
       frx_max_n: 10.8      # mu ~0.7 of the weight
@@ -70,9 +70,9 @@
       duty_min: 0.0
       duty_max: 1.0
       steering_max_rad: 0.52    # DART's curve at s = +-1
-      steering_offset_rad: 0.00804   # the servo's trim, 0.5 deg left (orca_identify --fit-trim)
+      steering_offset_rad: 0.0080    # the servo's trim, 0.5 deg left (orca_identify --fit-trim)
       duty_time_constant_s: 0.084   # DART's throttle lag
-      steering_time_constant_s: 0.0
+      steering_time_constant_s: 0.04  # the servo's lag (orca_identify --fit-lag, with the delay)
     noise:
       # Vicon: 0.1 mm and 1 mrad white (residuals about a 7-frame smoothing of the poses; the
       # marker's ringing is its own states, marker.wobble_*); Q small:

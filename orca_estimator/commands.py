@@ -54,6 +54,11 @@ class CommandBuffer:
     def __len__(self) -> int:
         return len(self._cmds)
 
+    @property
+    def lagged(self) -> bool:
+        """An actuator has a first-order lag: the input is the lag's output."""
+        return self._lagged
+
     def clear(self) -> None:
         self._cmds.clear()
 
@@ -95,23 +100,33 @@ class CommandBuffer:
     def planned(self, t0: float, times: list[float]) -> list[Input]:
         """The input at each of `times` (after t0) from the commands stamped by t0 alone: with
         an actuation delay, those already sent act over the next `delay` seconds. Beyond them,
-        or once stale, the newest command by t0 is held (the MPC's horizon convention). Reads only
-        the newest commands, back to the one acting at the first of `times`."""
-        known = []  # newest first: stamped by t0, back to the one acting at the earliest time
-        first = min(times, default=t0)
+        or once stale, the newest command by t0 is held (the MPC's horizon convention). With a
+        lag, the lag's output: from its value at t0, driven by those commands (times ascending).
+        Reads only the newest commands, back to the one acting at t0."""
+        known = []  # newest first: stamped by t0, back to the one acting at t0
         for c in reversed(self._cmds):
             if c[0] <= t0:
                 known.append(c)
-                if c[0] + self.delay <= first:
+                if c[0] + self.delay <= t0:
                     break
         if not known:
             return [NEUTRAL] * len(times)
-        newest = known[0]
-        out = []
-        for t in times:
-            chosen = next((c for c in known if c[0] + self.delay <= t), None)
-            out.append((newest[1], newest[2]) if chosen is None or chosen is newest
-                       else (chosen[1], chosen[2]))
+        newest, delay = known[0], self.delay
+
+        def command(t: float) -> Input:
+            chosen = next((c for c in known if c[0] + delay <= t), None)
+            return ((newest[1], newest[2]) if chosen is None or chosen is newest
+                    else (chosen[1], chosen[2]))
+
+        if not self._lagged:
+            return [command(t) for t in times]
+        starts = sorted(c[0] + delay for c in known if c[0] + delay > t0)
+        y, t_prev, out = self._lagged_at(t0), t0, []
+        for t in times:  # the lag through the pieces of piecewise-constant command
+            for s in [s for s in starts if t_prev < s < t] + [t]:
+                y, _ = _lag(y, command(t_prev), s - t_prev, self._tau)
+                t_prev = s
+            out.append(y)
         return out
 
     def segments(self, a: float, b: float) -> list[tuple[Input, float]]:

@@ -512,7 +512,8 @@ class CarEstimator:
     def horizon(self, steps: int) -> Horizon | None:
         """The last output predicted over `steps` steps of Ts with the latest command held
         (neutral if it is stale). With an actuation delay, the commands already sent act at
-        their times first. None before the first estimate."""
+        their times first; with an actuator lag, the lag runs on through them. None before
+        the first estimate."""
         est = self.last_estimate
         if est is None or not self.ekf.initialized:
             return None
@@ -520,7 +521,7 @@ class CarEstimator:
         u, stale = self.command_at(t0)
         f = self.params.filter
         plan = None
-        if self.config.actuation_delay_s > 0.0 and not stale:
+        if (self.config.actuation_delay_s > 0.0 or self.commands.lagged) and not stale:
             plan = self.commands.planned(t0, [t0 + (k + 0.5) * f.ts_s for k in range(steps)])
         return predict_horizon(self.ekf.model, est.x, t0, u, steps, f.ts_s, self._substeps,
                                self.ekf.disturbance(), plan)

@@ -66,3 +66,26 @@ def test_the_plan_uses_the_commands_already_sent_then_holds_the_newest():
     buf.add(0.15, 0.9, 0.3)  # stamped after t0: not known at t0
     plan = buf.planned(0.10, [0.12, 0.17, 0.22, 0.30])
     assert plan == [(0.1, 0.0), (0.2, 0.1), (0.3, 0.2), (0.3, 0.2)]
+
+
+def test_with_a_lag_the_plan_is_the_lags_output_and_runs_on_past_the_commands_sent():
+    """The horizon's inputs: the lag's output from its value at t0, through the commands
+    already sent, then on towards the newest one (not the raw commands)."""
+    buf = _lagged(delay=0.1)
+    buf.add(0.00, 0.5, 0.0)
+    buf.add(0.05, 0.5, 0.2)  # acts from 0.15
+    buf.add(0.15, 0.9, 0.3)  # stamped after t0: not known at t0
+    (_, s), _ = buf.at(0.10)
+    plan = buf.planned(0.10, [0.12, 0.17, 0.30])
+    assert [p[0] for p in plan] == pytest.approx([0.5, 0.5, 0.5], rel=1e-12)
+    expected = [0.0, 0.2 * (1 - math.exp(-0.02 / TAU_S)), 0.2 * (1 - math.exp(-0.15 / TAU_S))]
+    assert [p[1] for p in plan] == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    assert s == 0.0
+    # without a delay the newest command is known at once, and the lag runs towards it
+    buf = _lagged()
+    buf.add(0.0, 0.0, 0.0)
+    buf.add(1.0, 0.0, 0.2)
+    (_, s0), _ = buf.at(1.02)
+    plan = buf.planned(1.02, [1.03, 1.07])
+    assert [p[1] for p in plan] == pytest.approx(
+        [0.2 + (s0 - 0.2) * math.exp(-dt / TAU_S) for dt in (0.01, 0.05)], rel=1e-9)

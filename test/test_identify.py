@@ -108,6 +108,28 @@ def test_the_batch_model_is_the_filter_model(params, rng, trim, law):
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
 
 
+def test_fits_the_steering_lag(tmp_path, params):
+    """A servo with a 40 ms first-order lag: the lag's grid finds it, and it is written. The
+    grid is judged with the prior's model, so the prior here is the plant's tyres (as on a
+    car whose tyres were identified first): a prior far off would take a lag for what its
+    tyres get wrong."""
+    truth = params.replace(**TRUE)
+    sc = make_scenario("identification", 4, duration_s=20.0)
+    sc.config = dataclasses.replace(sc.config, dt_s=0.01, steering_time_constant_s=0.04)
+    run = sc.run(4, plant=FilterModelPlant(truth))
+    bag = write_run(run, tmp_path / "lagged.mcap", truth=False)
+    f = fit(bag, truth, fit_lag=True, passes=1)
+    assert f.steering_lag_s == pytest.approx(0.04, abs=0.021), f.lag_rms
+    assert min(f.lag_rms.values()) < f.lag_rms[0.0]
+    assert not f.delay_rms  # the delay was not fitted
+    # the prior's tyres are the plant's, so only the timing can gain: the gate compares with
+    # the params file at its own (lag-free) timing, and passes
+    assert not f.kept_prior and f.rms_held < f.rms_held_prior
+    out = tmp_path / "identified.yaml"
+    new = write_params(f, default_params_path(), out, truth)
+    assert new.limits.steering_time_constant_s == f.steering_lag_s
+
+
 def test_fits_the_actuation_delay_and_bounds_come_from_the_prior(tmp_path, params):
     """Commands that act 60 ms after their stamps, on a servo trimmed 0.02 rad left: the delay
     and trim fits find them; and the bounds are 10x the prior of any car (not the dNano's)."""

@@ -3,6 +3,7 @@
     orca_identify BAG [--pose-topic /camera/pose] [--command-topic /command]
                   [--params config/dnano.yaml] [--out out/identified.yaml]
                   [--report out/identify] [--fit-inertia] [--fit-ellipse] [--fit-delay]
+                  [--fit-lag] [--fit-trim]
 
 Exit status: 0 written; 2 bad input; 3 the quality gate kept the prior (the fit predicted the
 held-back data worse than the prior did): nothing written.
@@ -37,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="fit the actuation delay (0 to 0.2 s) before the parameters")
     ap.add_argument("--fit-trim", action="store_true",
                     help="fit the steering trim (limits.steering_offset_rad) with the tyres")
+    ap.add_argument("--fit-lag", action="store_true",
+                    help="fit the steering servo's first-order lag "
+                         "(limits.steering_time_constant_s, 0 to 0.1 s) with the delay")
     args = ap.parse_args(argv)
     base_path = Path(args.params) if args.params else default_params_path()
     try:
@@ -44,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         config = PipelineConfig.from_params_file(base_path)
         f = fit(args.bag, params, args.pose_topic, args.command_topic, args.window,
                 fit_inertia=args.fit_inertia, fit_ellipse=args.fit_ellipse, config=config,
-                fit_delay=args.fit_delay, fit_trim=args.fit_trim)
+                fit_delay=args.fit_delay, fit_trim=args.fit_trim, fit_lag=args.fit_lag)
     except (BagError, IdentificationError, ParameterError, ValueError) as exc:
         print(f"orca_identify: {exc}", file=sys.stderr)
         return 2

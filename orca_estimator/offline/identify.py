@@ -64,6 +64,7 @@ ZERO_PRIOR_SCALE = 0.5
 AT_BOUND = 1e-3  # relative distance to a bound at which a value is "at its bound"
 ROBUST_SCALE = 3.0  # soft-L1 loss: residuals beyond ~3 noise scales count linearly (outliers)
 DELAYS_S = tuple(0.02 * k for k in range(11))  # actuation delays tried: 0 to 0.2 s
+STEERING_LAGS_S = tuple(0.02 * k for k in range(6))  # steering time constants tried: 0 to 0.1 s
 POS_SIGMA_M = 1e-3  # residual scales: about the model's 10-frame prediction error
 YAW_SIGMA_RAD = 0.01
 MIN_RUN_S = 2.0  # shortest run worth fitting
@@ -248,10 +249,14 @@ class Fit:
     windows: int
     delay_s: float  # the actuation delay chosen (the prior's when not fitted)
     delay_rms: dict[float, float]  # delay tried -> residual RMS with the prior parameters
-    kept_prior: bool  # the quality gate: the fit predicted held-back data worse than the prior
+    # (with fit_lag: at the best steering lag for that delay)
+    kept_prior: bool  # the quality gate: the fit (its timing included) predicted held-back
+    # data worse than the prior (the params file's parameters, delay and lags)
     seconds: float
     paths: list  # (measured [N,2], predicted [N,2], prior-predicted [N,2]) on held-back windows
     sensors: list = field(default_factory=list)  # sensor_calibration.Calibration
+    steering_lag_s: float = 0.0  # limits.steering_time_constant_s chosen (or the prior's)
+    lag_rms: dict[float, float] = field(default_factory=dict)  # lag tried -> RMS, best delay
 
 
 def windows(n: int, length: int, every: int) -> np.ndarray:
@@ -335,8 +340,11 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
         command_topic: str = "/command", window_s: float = 0.5, every_s: float = 0.25,
         fit_inertia: bool = False, fit_ellipse: bool = False, passes: int = 2,
         config: PipelineConfig | None = None, fit_delay: bool = False,
-        fit_trim: bool = False) -> Fit:
-    """Identify the model parameters of a bag's run (the module docstring has the method)."""
+        fit_trim: bool = False, fit_lag: bool = False) -> Fit:
+    """Identify the model parameters of a bag's run (the module docstring has the method).
+    fit_delay, fit_lag: first choose the actuation delay (DELAYS_S) and the steering's
+    first-order lag (STEERING_LAGS_S), on a grid, by the prior's residual on the training
+    windows; the fit then runs with them."""
     t0 = time.perf_counter()
     config = config or PipelineConfig()
     t, z, cmds = load_run(bag, pose_topic, command_topic)
@@ -352,14 +360,29 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     held = starts[::HELD_BACK_EVERY]
     train = np.setdiff1d(starts, held)
     delay_rms: dict[float, float] = {}
-    if fit_delay:  # the delay that lets the prior model predict the training windows best
-        for d in DELAYS_S:
-            cfg = dataclasses.replace(config, actuation_delay_s=d)
-            run_d = Run(t, z, *reversed(estimate_states(t, z, cmds, params, cfg)))
-            r = residuals([prior[n] for n in names], names, model, run_d, train, length, prior)
-            delay_rms[d] = float(np.sqrt(np.mean(r**2)))
-        config = dataclasses.replace(config, actuation_delay_s=min(delay_rms,
-                                                                   key=delay_rms.get))
+    lag_rms: dict[float, float] = {}
+    params_file, config_file = params, config  # the prior's timing, for the quality gate
+    if fit_delay or fit_lag:  # the timing that lets the prior predict the training windows best
+        grid: dict[tuple[float, float], float] = {}
+        lag_key = "limits.steering_time_constant_s"
+        for d in DELAYS_S if fit_delay else (config.actuation_delay_s,):
+            for lag in STEERING_LAGS_S if fit_lag else (params.limits.steering_time_constant_s,):
+                cfg = dataclasses.replace(config, actuation_delay_s=d)
+                p_dl = params.replace(**{lag_key: lag})
+                run_d = Run(t, z, *reversed(estimate_states(t, z, cmds, p_dl, cfg)))
+                r = residuals([prior[n] for n in names], names, model, run_d, train, length,
+                              prior)
+                grid[(d, lag)] = float(np.sqrt(np.mean(r**2)))
+        for (d, lag), r in grid.items():
+            delay_rms[d] = min(r, delay_rms.get(d, math.inf))
+            lag_rms[lag] = min(r, lag_rms.get(lag, math.inf))
+        d, lag = min(grid, key=grid.get)
+        config = dataclasses.replace(config, actuation_delay_s=d)
+        params = params.replace(**{lag_key: lag})
+        if not fit_delay:
+            delay_rms = {}
+        if not fit_lag:
+            lag_rms = {}
     x_est, u = estimate_states(t, z, cmds, params, config)
     run = Run(t, z, u, x_est)
     not_identified = identifiability(model, run, prior, names)
@@ -385,8 +408,8 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     good = [n for n in free if n not in not_identified]
     fitted_p = {**prior, **{n: values[n] for n in good}}
 
-    def rms(p_dict, starts_):
-        r = residuals([p_dict[n] for n in names], names, model, run, starts_, length, p_dict)
+    def rms(p_dict, starts_, run_=run):
+        r = residuals([p_dict[n] for n in names], names, model, run_, starts_, length, p_dict)
         return float(np.sqrt(np.mean(r**2)))
 
     paths = [_paths(model, run, s, length * 4, fitted_p, prior)
@@ -398,14 +421,18 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     cog = z.copy()
     cog[:, 2] = np.unwrap(cog[:, 2])  # the calibrations differentiate the yaw
     sensors = calibrate(bag, topic_prefix(pose_topic), t, cog, kappa) + fit_wobble(t, cog)
-    rms_held, rms_prior = rms(fitted_p, held), rms(prior, held)
+    run_prior = run  # the prior is the params file: its parameters at its own timing
+    if (config.actuation_delay_s != config_file.actuation_delay_s
+            or params.limits != params_file.limits):
+        run_prior = Run(t, z, *reversed(estimate_states(t, z, cmds, params_file, config_file)))
+    rms_held, rms_prior = rms(fitted_p, held), rms(prior, held, run_prior)
     kept_prior = not rms_held < rms_prior  # the quality gate
     if kept_prior:
         good, values = [], dict(prior)
     return Fit(good, values, dict(zip(free, std)), prior, not_identified,
                rms(fitted_p, train), rms_held, rms_prior, len(starts),
                config.actuation_delay_s, delay_rms, kept_prior, time.perf_counter() - t0,
-               paths, sensors)
+               paths, sensors, params.limits.steering_time_constant_s, lag_rms)
 
 
 def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: list[str],
@@ -464,6 +491,8 @@ def write_params(fit_: Fit, base_path: Path, out: Path, params: EstimatorParams)
     for n in fit_.names:
         flat[PARAMETERS[n]] = float(fit_.values[n])
     section_extra = {"actuation_delay_s": float(fit_.delay_s)} if fit_.delay_rms else {}
+    if fit_.lag_rms:
+        flat["limits.steering_time_constant_s"] = float(fit_.steering_lag_s)
     for cal in fit_.sensors:
         if cal.value is not None:
             flat[cal.key] = float(cal.value)
@@ -488,12 +517,16 @@ def report(fit_: Fit, out_dir: Path) -> Path:
     lines = ["# Identification report", "",
              f"{fit_.windows} windows; fitted in {fit_.seconds:.1f} s. Residual RMS in units of "
              f"the noise scales ({POS_SIGMA_M * 1e3:g} mm, {YAW_SIGMA_RAD:g} rad): fit windows "
-             f"{fit_.rms_fit:.3f}; held-back windows {fit_.rms_held:.3f} (prior parameters: "
-             f"{fit_.rms_held_prior:.3f}).", "",
+             f"{fit_.rms_fit:.3f}; held-back windows {fit_.rms_held:.3f} (the prior: the params "
+             f"file's parameters at its own delay and lags: {fit_.rms_held_prior:.3f}).", "",
              f"Actuation delay: {fit_.delay_s:.3f} s" + (
                  " (fitted: " + ", ".join(f"{d:.2f} s {r:.2f}" for d, r in
                                            fit_.delay_rms.items()) + ")"
                  if fit_.delay_rms else " (the params file's; not fitted)."), "",
+             f"Steering lag: {fit_.steering_lag_s:.3f} s" + (
+                 " (fitted: " + ", ".join(f"{d:.2f} s {r:.2f}" for d, r in
+                                           fit_.lag_rms.items()) + ")"
+                 if fit_.lag_rms else " (the params file's; not fitted)."), "",
              *(["**Quality gate: the identified parameters predict the held-back windows worse "
                 "than the prior does. The prior is kept; nothing was written.**", ""]
                if fit_.kept_prior else []),

@@ -54,6 +54,7 @@ class SimConfig:
     dt_s: float = 0.001  # plant step (RK4)
     control_rate_hz: float = 100.0
     actuation_delay_s: float = 0.0
+    steering_time_constant_s: float = 0.0  # the servo's first-order lag on delta (0: none)
     camera: CameraConfig = field(default_factory=CameraConfig)
     imu: ImuConfig | None = None
     wheel: WheelConfig | None = None
@@ -112,7 +113,9 @@ def simulate(cfg: SimConfig, controller: Controller, seed: int = 0,
     pending: list[tuple[int, tuple[float, float]]] = []  # (apply at step, u)
 
     x = list(cfg.x0)
-    u_plant = (0.0, 0.0)
+    u_plant = u_target = (0.0, 0.0)
+    tau = cfg.steering_time_constant_s
+    decay = math.exp(-h / tau) if tau > 0.0 else 0.0  # the servo's lag over one plant step
     for k in range(n):
         if k % ctrl_every == 0:
             cmd = controller(t[k], np.array(x))
@@ -124,7 +127,8 @@ def simulate(cfg: SimConfig, controller: Controller, seed: int = 0,
         f = plant.forces(x, u_plant)
         F[k] = (f.slip_angle_front, f.slip_angle_rear, f.Ffy, f.Fry, f.Frx)
         while pending and pending[0][0] <= k:
-            u_plant = pending.pop(0)[1]
+            u_target = pending.pop(0)[1]
+        u_plant = (u_target[0], u_target[1] + (u_plant[1] - u_target[1]) * decay)
         xdot, _ = plant.derivatives(x, u_plant)
         X[k] = x
         U[k] = u_plant
