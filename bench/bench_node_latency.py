@@ -8,6 +8,10 @@ at 100 Hz per car, with 1 car and with 8 cars in one node process; and the node'
 the camera software put on the lab PC), and reports the share of frames answered, the latency
 and the node's resets (its log's "re-initialised" and "filter reset" lines) under that load.
 
+--command-phase-ms P sends each frame's command P ms after its pose, as an MPC that replies to
+the state does (default 0: each command just before the next pose, in the same burst): then
+the node wakes up twice a frame.
+
 --imu also publishes each car's IMU at 200 Hz (two samples before each frame) and fuses it;
 --horizon-steps sets the node's horizon (config/dnano.yaml: 10; 0 publishes none).
 
@@ -106,7 +110,7 @@ def floor_node(cars: list[str], horizon_steps: int, imu: bool) -> None:
 
 def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon_steps: int = 10,
             imu: bool = False, busy: int = 0, variant: str = "this tree",
-            tree: str | None = None) -> dict[str, float]:
+            tree: str | None = None, command_phase_s: float = 0.0) -> dict[str, float]:
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
@@ -183,9 +187,17 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
         z = run.cam_z[k]
         pose = cdr.encode_pose_stamped(stamp, "track", (float(z[0]), float(z[1]), 0.0,
                                                         *xyzw_from_yaw(float(z[2]))))
-        command = (cdr.encode_joint_state(int(round(run.cmd_t[k - 1] * 1e9)), "",
-                                          ["throttle", "steering"],
-                                          [float(v) for v in run.cmd_u[k - 1]]) if k else None)
+        if command_phase_s > 0.0:  # this frame's command, sent after the pose (an MPC's reply)
+            command = None
+            late_command = cdr.encode_joint_state(int(round(run.cmd_t[k] * 1e9)), "",
+                                                  ["throttle", "steering"],
+                                                  [float(v) for v in run.cmd_u[k]])
+        else:
+            command = (cdr.encode_joint_state(int(round(run.cmd_t[k - 1] * 1e9)), "",
+                                              ["throttle", "steering"],
+                                              [float(v) for v in run.cmd_u[k - 1]])
+                       if k else None)
+            late_command = None
         for car in cars:
             for m in samples:
                 imu_pubs[car].publish(m)
@@ -193,11 +205,19 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
                 cmd_pubs[car].publish(command)
             sent[(car, stamp)] = time.perf_counter()
             pose_pubs[car].publish(pose)
+        t_command = t_next + command_phase_s
         t_next += 0.01
         while True:  # serve the replies until the next 10 ms tick
-            left = t_next - time.perf_counter()
+            now = time.perf_counter()
+            if late_command is not None and now >= t_command:
+                for car in cars:
+                    cmd_pubs[car].publish(late_command)
+                late_command = None
+            left = (t_next if late_command is None else t_command) - now
             if left <= 0:
-                break
+                if late_command is None:
+                    break
+                continue
             ex.spin_once(timeout_sec=min(left, 0.002))
     cpu1, wall1 = _cpu_seconds(node_proc.pid), time.monotonic()
     end = time.monotonic() + 1.0
@@ -231,6 +251,9 @@ def main() -> None:
     ap.add_argument("--cars", type=int, nargs="*", default=[1, 8])
     ap.add_argument("--horizon-steps", type=int, default=10)
     ap.add_argument("--imu", action="store_true")
+    ap.add_argument("--command-phase-ms", type=float, default=0.0,
+                    help="send each frame's command this long after its pose, as an MPC "
+                         "replying to the state does (0: before the pose)")
     ap.add_argument("--busy", type=int, nargs="*", default=[0],
                     help="busy processes beside the node, one run per value")
     ap.add_argument("--compare", metavar="TREE", default=None,
@@ -256,7 +279,8 @@ def main() -> None:
         import rclpy
 
         rclpy.init()
-        rows = [measure(n, args.duration, env, tmp, args.horizon_steps, args.imu, b, name, tree)
+        rows = [measure(n, args.duration, env, tmp, args.horizon_steps, args.imu, b, name, tree,
+                        args.command_phase_ms * 1e-3)
                 for b in args.busy for n in args.cars for _ in range(args.repeats)
                 for name, tree in variants]
         rclpy.shutdown()
