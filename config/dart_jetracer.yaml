@@ -15,6 +15,8 @@
     camera_timeout_s: 0.5
     command_timeout_s: 0.3       # the car-side stream logs commands at ~10 Hz
     actuation_delay_s: 0.06  # orca_identify --fit-delay --fit-lag (0 to 0.2 s grid, with the lag)
+    command_time_uncertainty_s: 0.05   # the log samples the commands at 10 Hz: each change is
+                                       # known to +-50 ms (docs/real_data.md)
     time_jump_back_s: 1.0
     nis_reset_threshold: 50.0
     diagnostics_period_s: 1.0

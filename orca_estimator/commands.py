@@ -129,6 +129,19 @@ class CommandBuffer:
             out.append(y)
         return out
 
+    def changes(self, a: float, b: float) -> list[tuple[float, Input, Input]]:
+        """The changes of command that act within [a, b]: (time it acts, the command before,
+        the command after), in time order; commands equal to the one before are no change."""
+        out, prev = [], None
+        for stamp, d, s, _ in self._cmds:
+            start = stamp + self.delay
+            if prev is not None and a <= start <= b and (d, s) != prev:
+                out.append((start, prev, (d, s)))
+            if start > b:
+                break
+            prev = (d, s)
+        return out
+
     def segments(self, a: float, b: float) -> list[tuple[Input, float]]:
         """The input over (a, b] as (u, duration) pieces: the commands', or with a lag its
         output, averaged over pieces of at most LAG_PIECE_S."""

@@ -84,6 +84,10 @@ class PipelineConfig:
         "predicted to the node's clock"})
     wheel_timeout_s: float = spec(
         0.1, 0.001, 60.0, "older wheel speed: slip ratio from the model instead [s]")
+    command_time_uncertainty_s: float = spec(
+        0.0, 0.0, 1.0, "a command may have acted this much earlier or later than its stamp "
+        "says (a log that samples the commands at 10 Hz: 0.05): within that of a change of "
+        "command, the prediction carries either input's effect as noise [s]")
 
     def __post_init__(self) -> None:
         try:
@@ -451,8 +455,16 @@ class CarEstimator:
         ekf = self.ekf
         u = None
         if t1 > t0:
+            T = self.config.command_time_uncertainty_s
+            changes = self.commands.changes(t0 - T, t1 + T) if T > 0.0 else ()
+            s = t0
             for u, dt in self.input_segments(t0, t1):
                 ekf.predict(np.asarray(u, float), dt)
+                if changes:
+                    alt = _other_input(changes, s, s + dt, T)
+                    if alt is not None:
+                        ekf.add_input_noise(np.asarray(u, float), np.asarray(alt, float), dt)
+                s += dt
         if kind == CAMERA:
             return ekf.update_pose(np.asarray(z))
         u_now = np.asarray(u if u is not None else self.command_at(t1)[0], float)
@@ -556,6 +568,17 @@ class CarEstimator:
             self.ekf.set_state(FilterState(old.x, old.P, True))
         else:  # a sensor switched on or off: the state changed shape
             self._reset_filter()
+
+
+def _other_input(changes: list[tuple[float, Input, Input]], a: float, b: float, T: float,
+                 ) -> Input | None:
+    """The input that may have acted over (a, b] instead: where a change of command acts within
+    T of it, the command on the change's other side (after it, for a piece before the change;
+    before it, for a piece after)."""
+    for tc, before, after in changes:
+        if a < tc + T and b > tc - T:
+            return after if b <= tc else before
+    return None
 
 
 def _finite(e: Estimate) -> bool:

@@ -89,3 +89,15 @@ def test_with_a_lag_the_plan_is_the_lags_output_and_runs_on_past_the_commands_se
     plan = buf.planned(1.02, [1.03, 1.07])
     assert [p[1] for p in plan] == pytest.approx(
         [0.2 + (s0 - 0.2) * math.exp(-dt / TAU_S) for dt in (0.01, 0.05)], rel=1e-9)
+
+
+def test_changes_lists_each_change_of_command_acting_in_a_window():
+    buf = CommandBuffer(InputLimits(), actuation_delay_s=0.05, timeout_s=1.0)
+    buf.add(0.00, 0.2, 0.0)
+    buf.add(0.10, 0.2, 0.0)  # the same command again: no change
+    buf.add(0.20, 0.8, 0.1)  # acts from 0.25
+    buf.add(0.30, 0.8, -0.1)  # acts from 0.35
+    (t, before, after), = buf.changes(0.2, 0.3)
+    assert t == pytest.approx(0.25) and before == (0.2, 0.0) and after == (0.8, 0.1)
+    assert [c[0] for c in buf.changes(0.0, 1.0)] == pytest.approx([0.25, 0.35])
+    assert buf.changes(0.26, 0.34) == []

@@ -210,3 +210,37 @@ def test_single_bad_frames_are_gated_and_do_not_trip_divergence(params, run, imm
     c = car.counters
     assert c.gated == 2 and c.divergences == 0 and c.resets == 0
     assert car.healthy
+
+
+def test_an_uncertain_command_time_grows_the_rates_covariance_near_each_change(params, run):
+    """command_time_uncertainty_s: around a change of command the prediction carries the
+    difference the other command would make (ThesisEKF.add_input_noise), and nowhere else."""
+    from orca_estimator.filters.thesis_ekf import ThesisEKF
+
+    ekf = ThesisEKF(params)
+    ekf.initialize(np.zeros(3))
+    ekf.x = np.array([0.0, 1.0, 0.0, 0.05, 0.0, 0.5])
+    u, alt = np.array([0.1, 0.0]), np.array([0.6, 0.2])
+    P0 = ekf.P.copy()
+    ekf.add_input_noise(u, alt, 0.01)
+    rates = [1, 3, 5]
+    d = (ekf.model.derivatives(ekf.x, alt) - ekf.model.derivatives(ekf.x, u))[rates] * 0.005
+    dP = ekf.P - P0
+    np.testing.assert_allclose(dP[np.ix_(rates, rates)], np.outer(d, d), rtol=1e-12)
+    dP[np.ix_(rates, rates)] = 0.0
+    assert not dP.any() and d[0] > 0.0  # more throttle: faster
+    # through the pipeline: larger vx variance than with exact stamps, the same state otherwise
+    plain = CarEstimator(params)
+    unsure = CarEstimator(params, PipelineConfig(command_time_uncertainty_s=0.05))
+    a, b = _feed(plain, run, 0, 300), _feed(unsure, run, 0, 300)
+    var_a = np.array([r.estimate.P[1, 1] for r in a[50:]])
+    var_b = np.array([r.estimate.P[1, 1] for r in b[50:]])
+    assert np.all(var_b >= var_a * (1 - 1e-9)) and np.mean(var_b > var_a * 1.01) > 0.5
+    # commands that never change: nothing added
+    steady = CarEstimator(params, PipelineConfig(command_time_uncertainty_s=0.05))
+    ref = CarEstimator(params)
+    for k in range(100):
+        for car in (steady, ref):
+            car.on_command(run.cam_t[k] - 0.005, 0.3, 0.0)
+            car.on_pose(run.cam_t[k], run.cam_z[k])
+    assert steady.ekf.P[1, 1] == ref.ekf.P[1, 1]

@@ -113,6 +113,11 @@ class IMMFilter(CameraFilter):
             m.predict(u, dt)
         self._combine()
 
+    def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
+        for m in self.modes:  # the kinematic mode's model has no input: nothing there
+            m.add_input_noise(u, u_alt, dt)
+        self._combine()
+
     def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
         """Each mode fuses the sample with its own model; the mode probabilities are the
         camera's to decide (its innovations are the ones both modes predict alike)."""

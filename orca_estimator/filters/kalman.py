@@ -211,6 +211,10 @@ class Filter(Protocol):
     def predict(self, u: np.ndarray, dt: float) -> None:
         """Time update over dt [s] with the input u = [D, delta] held."""
 
+    def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
+        """The input over the dt just predicted was u or, as likely, u_alt (a change of command
+        whose time is not known exactly): grow P by what that does to the state."""
+
     def update_pose(self, z: np.ndarray) -> Update:
         """Fuse a camera pose z = [Px, Py, psi]."""
 
@@ -249,6 +253,9 @@ class CameraFilter:
 
     def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
         raise ValueError(f"{self.name} fuses no {kind} measurements")
+
+    def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
+        """No input model (a kinematic filter): the input's uncertainty adds nothing."""
 
     def forget(self, kind: str) -> None:
         """Nothing is derived from other sensors here."""

@@ -18,7 +18,7 @@ import numpy as np
 from orca_estimator.core import jit
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate
-from orca_estimator.core.model import NX, SingleTrackModel
+from orca_estimator.core.model import NX, PSI_DOT, VX, VY, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.core.stability import stable_substeps
 from orca_estimator.filters.camera import camera_r, cog_pose, marker_measurement
@@ -38,6 +38,7 @@ if jit.NUMBA:
     from orca_estimator.filters import compiled
 
 CAM = CAMERA_ROWS  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
+_RATES = np.array([VX, VY, PSI_DOT])  # the rows an input acts on within a step
 
 
 class ThesisEKF(CameraFilter):
@@ -110,6 +111,21 @@ class ThesisEKF(CameraFilter):
             P = F.dot(P).dot(F.T)  # ndarray.dot: less call overhead than @ at 6x6
             P += q
         self.x, self.P = x, P
+
+    def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
+        """The input over the last dt was u or, as likely, u_alt: the rates of vx, vy and the
+        yaw rate differ by f(x, u_alt) - f(x, u), so their covariance grows by that times dt/2,
+        squared (the spread of an even mixture of the two), correlations included."""
+        if self.model.kinematic or dt <= 0.0:
+            return
+        x6 = self.x[:NX]
+        d = self.model.derivatives(x6, u_alt) - self.model.derivatives(x6, u)
+        d = d[_RATES] * (0.5 * dt)
+        if not np.all(np.isfinite(d)):
+            return
+        P = self.P.copy()
+        P[np.ix_(_RATES, _RATES)] += np.outer(d, d)
+        self.P = P
 
     def update_pose(self, z: np.ndarray) -> Update:
         """Measurement update with a camera pose z = [Px, Py, psi] (eqs. 2.1-2.5)."""
