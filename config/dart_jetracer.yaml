@@ -29,7 +29,7 @@
     wheel_joint_names: [rear_left_wheel_joint, rear_right_wheel_joint]
     vehicle:
       mass_kg: 1.58
-      inertia_z_kg_m2: 5.404e-3   # orca_identify --fit-inertia, with the Fiala tyres (the prior: DART's box m (l^2 + w^2) / 12, 4.806e-3)
+      inertia_z_kg_m2: 5.432e-3   # orca_identify --fit-inertia, with the Fiala tyres (the prior: DART's box m (l^2 + w^2) / 12, 4.806e-3)
       lf_m: 0.08049                # l = 0.1735, loads 0.847 kg front, 0.733 kg rear
       lr_m: 0.09301
     tyres:
@@ -37,10 +37,10 @@
       # (docs/real_data.md, "The tyres' curve"). orca_identify --fit-delay --fit-lag
       # --fit-inertia --fit-trim on car_1_2024-09-16_10_02_28; the first prior: the curves by
       # inverse dynamics, 54, 82, 7.0, 4.9
-      cornering_stiffness_front_n_per_rad: 52.78
-      cornering_stiffness_rear_n_per_rad: 69.08
-      saturation_force_front_n: 6.792
-      saturation_force_rear_n: 5.353
+      cornering_stiffness_front_n_per_rad: 52.82
+      cornering_stiffness_rear_n_per_rad: 69.19
+      saturation_force_front_n: 6.800
+      saturation_force_rear_n: 5.354
       lateral_force_law: fiala
       rear_force_degradation: true
       friction_ellipse_ratio_max: 0.99
@@ -48,7 +48,7 @@
       # DART's fit: Fx = (25.358 - 4.8153 vx)(tau - 0.16378) for tau above 0.16378, rolling
       # resistance 1.266 tanh(7.67 vx) + 0.7393 vx; the drive split by the axle loads.
       # CM0 identified (C0, C1: not identified, the runs never coast; DART's kept)
-      cm0_n: 24.22
+      cm0_n: 24.21
       c0_n: 1.266
       c1_n_s_per_m: 0.7393
       frx_max_n: 10.8      # mu ~0.7 of the weight
@@ -73,7 +73,7 @@
       duty_max: 1.0
       steering_max_rad: 0.52    # DART's curve at s = +-1
       steering_offset_rad: 0.0080    # the servo's trim, 0.5 deg left (orca_identify --fit-trim)
-      duty_time_constant_s: 0.084   # DART's throttle lag
+      duty_time_constant_s: 0.0     # DART's 0.084 s as the prior; orca_identify --fit-lag: 0
       steering_time_constant_s: 0.04  # the servo's lag (orca_identify --fit-lag, with the delay)
     noise:
       # Vicon: 0.1 mm and 1 mrad white (residuals about a 7-frame smoothing of the poses; the

@@ -122,6 +122,7 @@ def test_fits_the_steering_lag(tmp_path, params):
     assert f.steering_lag_s == pytest.approx(0.04, abs=0.021), f.lag_rms
     assert min(f.lag_rms.values()) < f.lag_rms[0.0]
     assert not f.delay_rms  # the delay was not fitted
+    assert f.duty_lag_s <= 0.021, f.duty_lag_rms  # the plant's throttle has no lag
     # the prior's tyres are the plant's, so only the timing can gain: the gate compares with
     # the params file at its own (lag-free) timing, and passes
     assert not f.kept_prior and f.rms_held < f.rms_held_prior

@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="fit the steering trim (limits.steering_offset_rad) with the tyres")
     ap.add_argument("--fit-lag", action="store_true",
                     help="fit the steering servo's first-order lag "
-                         "(limits.steering_time_constant_s, 0 to 0.1 s) with the delay")
+                         "(limits.steering_time_constant_s, 0 to 0.1 s) with the delay, then "
+                         "the throttle's (limits.duty_time_constant_s, 0 to 0.12 s)")
     args = ap.parse_args(argv)
     base_path = Path(args.params) if args.params else default_params_path()
     try:

@@ -65,6 +65,7 @@ AT_BOUND = 1e-3  # relative distance to a bound at which a value is "at its boun
 ROBUST_SCALE = 3.0  # soft-L1 loss: residuals beyond ~3 noise scales count linearly (outliers)
 DELAYS_S = tuple(0.02 * k for k in range(11))  # actuation delays tried: 0 to 0.2 s
 STEERING_LAGS_S = tuple(0.02 * k for k in range(6))  # steering time constants tried: 0 to 0.1 s
+THROTTLE_LAGS_S = tuple(0.02 * k for k in range(7))  # throttle time constants tried: 0 to 0.12 s
 POS_SIGMA_M = 1e-3  # residual scales: about the model's 10-frame prediction error
 YAW_SIGMA_RAD = 0.01
 MIN_RUN_S = 2.0  # shortest run worth fitting
@@ -257,6 +258,8 @@ class Fit:
     sensors: list = field(default_factory=list)  # sensor_calibration.Calibration
     steering_lag_s: float = 0.0  # limits.steering_time_constant_s chosen (or the prior's)
     lag_rms: dict[float, float] = field(default_factory=dict)  # lag tried -> RMS, best delay
+    duty_lag_s: float = 0.0  # limits.duty_time_constant_s chosen (or the prior's)
+    duty_lag_rms: dict[float, float] = field(default_factory=dict)  # throttle lag -> RMS
 
 
 def windows(n: int, length: int, every: int) -> np.ndarray:
@@ -344,7 +347,8 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     """Identify the model parameters of a bag's run (the module docstring has the method).
     fit_delay, fit_lag: first choose the actuation delay (DELAYS_S) and the steering's
     first-order lag (STEERING_LAGS_S), on a grid, by the prior's residual on the training
-    windows; the fit then runs with them."""
+    windows, then (fit_lag) the throttle's lag (THROTTLE_LAGS_S) at them; the fit then runs
+    with them."""
     t0 = time.perf_counter()
     config = config or PipelineConfig()
     t, z, cmds = load_run(bag, pose_topic, command_topic)
@@ -361,24 +365,33 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     train = np.setdiff1d(starts, held)
     delay_rms: dict[float, float] = {}
     lag_rms: dict[float, float] = {}
+    duty_lag_rms: dict[float, float] = {}
     params_file, config_file = params, config  # the prior's timing, for the quality gate
+
+    def timing_rms(delay: float, p: EstimatorParams) -> float:
+        """The prior's residual on the training windows with this delay and these lags."""
+        cfg = dataclasses.replace(config, actuation_delay_s=delay)
+        run_d = Run(t, z, *reversed(estimate_states(t, z, cmds, p, cfg)))
+        r = residuals([prior[n] for n in names], names, model, run_d, train, length, prior)
+        return float(np.sqrt(np.mean(r**2)))
+
     if fit_delay or fit_lag:  # the timing that lets the prior predict the training windows best
         grid: dict[tuple[float, float], float] = {}
         lag_key = "limits.steering_time_constant_s"
         for d in DELAYS_S if fit_delay else (config.actuation_delay_s,):
             for lag in STEERING_LAGS_S if fit_lag else (params.limits.steering_time_constant_s,):
-                cfg = dataclasses.replace(config, actuation_delay_s=d)
-                p_dl = params.replace(**{lag_key: lag})
-                run_d = Run(t, z, *reversed(estimate_states(t, z, cmds, p_dl, cfg)))
-                r = residuals([prior[n] for n in names], names, model, run_d, train, length,
-                              prior)
-                grid[(d, lag)] = float(np.sqrt(np.mean(r**2)))
+                grid[(d, lag)] = timing_rms(d, params.replace(**{lag_key: lag}))
         for (d, lag), r in grid.items():
             delay_rms[d] = min(r, delay_rms.get(d, math.inf))
             lag_rms[lag] = min(r, lag_rms.get(lag, math.inf))
         d, lag = min(grid, key=grid.get)
-        config = dataclasses.replace(config, actuation_delay_s=d)
         params = params.replace(**{lag_key: lag})
+        if fit_lag:  # then the throttle's lag, at that delay and steering lag
+            duty_key = "limits.duty_time_constant_s"
+            for lag_d in THROTTLE_LAGS_S:
+                duty_lag_rms[lag_d] = timing_rms(d, params.replace(**{duty_key: lag_d}))
+            params = params.replace(**{duty_key: min(duty_lag_rms, key=duty_lag_rms.get)})
+        config = dataclasses.replace(config, actuation_delay_s=d)
         if not fit_delay:
             delay_rms = {}
         if not fit_lag:
@@ -432,7 +445,8 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     return Fit(good, values, dict(zip(free, std)), prior, not_identified,
                rms(fitted_p, train), rms_held, rms_prior, len(starts),
                config.actuation_delay_s, delay_rms, kept_prior, time.perf_counter() - t0,
-               paths, sensors, params.limits.steering_time_constant_s, lag_rms)
+               paths, sensors, params.limits.steering_time_constant_s, lag_rms,
+               params.limits.duty_time_constant_s, duty_lag_rms)
 
 
 def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: list[str],
@@ -493,6 +507,8 @@ def write_params(fit_: Fit, base_path: Path, out: Path, params: EstimatorParams)
     section_extra = {"actuation_delay_s": float(fit_.delay_s)} if fit_.delay_rms else {}
     if fit_.lag_rms:
         flat["limits.steering_time_constant_s"] = float(fit_.steering_lag_s)
+    if fit_.duty_lag_rms:
+        flat["limits.duty_time_constant_s"] = float(fit_.duty_lag_s)
     for cal in fit_.sensors:
         if cal.value is not None:
             flat[cal.key] = float(cal.value)
@@ -527,6 +543,10 @@ def report(fit_: Fit, out_dir: Path) -> Path:
                  " (fitted: " + ", ".join(f"{d:.2f} s {r:.2f}" for d, r in
                                            fit_.lag_rms.items()) + ")"
                  if fit_.lag_rms else " (the params file's; not fitted)."), "",
+             f"Throttle lag: {fit_.duty_lag_s:.3f} s" + (
+                 " (fitted at that delay and steering lag: " + ", ".join(
+                     f"{d:.2f} s {r:.2f}" for d, r in fit_.duty_lag_rms.items()) + ")"
+                 if fit_.duty_lag_rms else " (the params file's; not fitted)."), "",
              *(["**Quality gate: the identified parameters predict the held-back windows worse "
                 "than the prior does. The prior is kept; nothing was written.**", ""]
                if fit_.kept_prior else []),
