@@ -50,3 +50,22 @@ def test_mode_probabilities_follow_the_fit(params, limit_run):
         est = run_estimator(f, limit_run)
         probs[name] = float(np.mean(est.extras["model_probability"][200:]))
     assert probs["fits"] > 0.9 and probs["wrong"] < probs["fits"], probs
+
+
+def test_an_uncertain_input_reaches_the_dynamic_mode_only(params):
+    """add_input_noise: the dynamic mode's rates grow; the kinematic mode has no input, and
+    the blend's covariance is the modes' again."""
+    imm = IMMFilter(params)
+    imm.initialize(np.zeros(3))
+    for m in imm.modes:
+        m.x = np.array([0.0, 1.0, 0.0, 0.05, 0.0, 0.5])
+    imm._combine()
+    before = [m.P.copy() for m in imm.modes]
+    imm.add_input_noise(np.array([0.1, 0.0]), np.array([0.6, 0.2]), 0.01)
+    dyn, kin = (m.P - b for m, b in zip(imm.modes, before))
+    assert dyn[1, 1] > 0.0 and dyn[5, 5] > 0.0
+    assert not kin.any()
+    expected = IMMFilter(params)
+    expected.modes, expected.mu = imm.modes, imm.mu
+    expected._combine()
+    np.testing.assert_array_equal(imm.P, expected.P)
