@@ -132,15 +132,16 @@ class CommandBuffer:
     def changes(self, a: float, b: float) -> list[tuple[float, Input, Input]]:
         """The changes of command that act within [a, b]: (time it acts, the command before,
         the command after), in time order; commands equal to the one before are no change."""
-        out, prev = [], None
-        for stamp, d, s, _ in self._cmds:
+        cmds, out = self._cmds, []
+        for i in range(len(cmds) - 1, 0, -1):  # from the newest: a window is near the head
+            stamp, d, s, _ = cmds[i]
             start = stamp + self.delay
-            if prev is not None and a <= start <= b and (d, s) != prev:
-                out.append((start, prev, (d, s)))
-            if start > b:
+            if start < a:
                 break
-            prev = (d, s)
-        return out
+            before = cmds[i - 1][1:3]
+            if start <= b and (d, s) != before:
+                out.append((start, before, (d, s)))
+        return out[::-1]
 
     def segments(self, a: float, b: float) -> list[tuple[Input, float]]:
         """The input over (a, b] as (u, duration) pieces: the commands', or with a lag its

@@ -459,11 +459,12 @@ class CarEstimator:
             changes = self.commands.changes(t0 - T, t1 + T) if T > 0.0 else ()
             s = t0
             for u, dt in self.input_segments(t0, t1):
-                ekf.predict(np.asarray(u, float), dt)
+                uu = np.asarray(u, float)
+                ekf.predict(uu, dt)
                 if changes:
                     alt = _other_input(changes, s, s + dt, T)
                     if alt is not None:
-                        ekf.add_input_noise(np.asarray(u, float), np.asarray(alt, float), dt)
+                        ekf.add_input_noise(uu, np.asarray(alt, float), dt)
                 s += dt
         if kind == CAMERA:
             return ekf.update_pose(np.asarray(z))

@@ -39,6 +39,7 @@ if jit.NUMBA:
 
 CAM = CAMERA_ROWS  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
 _RATES = np.array([VX, VY, PSI_DOT])  # the rows an input acts on within a step
+_RATES_BLOCK = np.ix_(_RATES, _RATES)
 
 
 class ThesisEKF(CameraFilter):
@@ -124,7 +125,7 @@ class ThesisEKF(CameraFilter):
         if not np.all(np.isfinite(d)):
             return
         P = self.P.copy()
-        P[np.ix_(_RATES, _RATES)] += np.outer(d, d)
+        P[_RATES_BLOCK] += np.outer(d, d)
         self.P = P
 
     def update_pose(self, z: np.ndarray) -> Update:

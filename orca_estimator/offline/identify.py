@@ -381,9 +381,11 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
         for d in DELAYS_S if fit_delay else (config.actuation_delay_s,):
             for lag in STEERING_LAGS_S if fit_lag else (params.limits.steering_time_constant_s,):
                 grid[(d, lag)] = timing_rms(d, params.replace(**{lag_key: lag}))
-        for (d, lag), r in grid.items():
-            delay_rms[d] = min(r, delay_rms.get(d, math.inf))
-            lag_rms[lag] = min(r, lag_rms.get(lag, math.inf))
+        for (d, lag), r in grid.items():  # each value tried: its best residual over the other
+            if fit_delay:
+                delay_rms[d] = min(r, delay_rms.get(d, math.inf))
+            if fit_lag:
+                lag_rms[lag] = min(r, lag_rms.get(lag, math.inf))
         d, lag = min(grid, key=grid.get)
         params = params.replace(**{lag_key: lag})
         if fit_lag:  # then the throttle's lag, at that delay and steering lag
@@ -392,10 +394,6 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
                 duty_lag_rms[lag_d] = timing_rms(d, params.replace(**{duty_key: lag_d}))
             params = params.replace(**{duty_key: min(duty_lag_rms, key=duty_lag_rms.get)})
         config = dataclasses.replace(config, actuation_delay_s=d)
-        if not fit_delay:
-            delay_rms = {}
-        if not fit_lag:
-            lag_rms = {}
     x_est, u = estimate_states(t, z, cmds, params, config)
     run = Run(t, z, u, x_est)
     not_identified = identifiability(model, run, prior, names)
