@@ -8,7 +8,10 @@ which the params file's noise was chosen) is scored against the smoothing-deriva
 (orca_estimator/eval/real_data.py): RMSE of vx, vy, yaw rate and rear slip for the EKF as the
 params file configures it (camera only), the EKF with the IMU (and the encoder), the Appendix A
 filter and causal differencing, and the 100 ms horizon against constant turn rate. Prints
-markdown tables.
+markdown tables, the last one the goals' ratios per run (docs/real_data.md, "Against the
+goals"): the EKF's RMSE over causal differencing's, over the better Appendix A's, the horizon
+over CTRV's, and whether each goal is met. Any folder of logs in this layout can be scored
+(--data, --tuning none to score every run).
 """
 
 from __future__ import annotations
@@ -53,6 +56,9 @@ def main() -> int:
              "max speed err [m/s] | resets |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     horizon = ["", "| run | EKF 100 ms horizon [mm] | CTRV from the same estimate [mm] | "
                "ratio |", "|---|---:|---:|---:|"]
+    goals = ["", "| run | slip / diff | vy / diff | yaw rate / diff | slip / App. A | "
+             "vy / App. A | yaw rate / App. A | horizon / CTRV | resets | worst speed err [m/s] "
+             "| goals met |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     with tempfile.TemporaryDirectory() as tmp:
         for log in logs:
             if log.stem == args.tuning:
@@ -65,7 +71,7 @@ def main() -> int:
             enc = imu.replace(**{"sensors.wheel_enabled": True})
             ekf = rd.run_estimator(rec, params, config, horizon=True)
             rows = {
-                "EKF (params file)": (ekf.states, ekf.resets + ekf.divergences),
+                "EKF (params file)": _run(ekf),
                 "EKF + IMU": _run(rd.run_estimator(rec, imu, config)),
                 "EKF + IMU + encoder": _run(rd.run_estimator(rec, enc, config)),
                 "Appendix A": _run(rd.run_estimator(rec, params, config, baseline=True)),
@@ -79,24 +85,49 @@ def main() -> int:
             rows |= {
                 "causal differencing": (rd.causal_difference(rec, params), 0),
             }
+            scores = {}
             for name, (states, resets) in rows.items():
-                r = rd.rmse(states, ref, rec.t)
+                r = scores[name] = rd.rmse(states, ref, rec.t)
                 lines.append(f"| {log.stem[6:]} | {name} | {r['vx']:.4f} | {r['vy']:.4f} | "
                              f"{r['yaw_rate']:.4f} | {math.degrees(r['slip_rear']):.3f} | "
                              f"{r['max_speed_err']:.3f} | {resets} |")
             h = float(np.sqrt(np.mean(ekf.horizon_err**2)))
             c = float(np.sqrt(np.mean(ekf.ctrv_err**2)))
             horizon.append(f"| {log.stem[6:]} | {1e3 * h:.2f} | {1e3 * c:.2f} | {h / c:.2f} |")
+            goals.append(_goals_row(log.stem[6:], scores, h / c, ekf))
             print("\n".join(lines[-len(rows):]), flush=True)
-    out = "\n".join(lines + horizon)
+    out = "\n".join(lines + horizon + goals)
     print(out)
     if args.md:
         args.md.write_text(out + "\n")
     return 0
 
 
-def _run(run: rd.EstimatorRun) -> tuple[np.ndarray, int]:
-    return run.states, run.resets + run.divergences
+def _goals_row(run: str, scores: dict[str, dict[str, float]], horizon_ratio: float,
+               ekf: rd.EstimatorRun) -> str:
+    """The issue's goals for one run: rear slip, vy and yaw rate at most 0.5x differencing's;
+    slip and vy at most 0.8x Appendix A's and the yaw rate at most its (the better of its
+    rows); no reset and no speed more than 1 m/s off; the horizon at most 0.7x CTRV's."""
+    e, d = scores["EKF (params file)"], scores["causal differencing"]
+    base = {q: min(v[q] for k, v in scores.items() if k.startswith("Appendix A"))
+            for q in ("slip_rear", "vy", "yaw_rate")}
+    ratios = [e[q] / d[q] for q in ("slip_rear", "vy", "yaw_rate")]
+    ratios += [e[q] / base[q] for q in ("slip_rear", "vy", "yaw_rate")]
+    limits = (0.5, 0.5, 0.5, 0.8, 0.8, 1.0)
+    resets = ekf.resets + ekf.divergences - min(ekf.resets_at_breaks,
+                                                ekf.resets + ekf.divergences)
+    met = [r <= lim for r, lim in zip(ratios, limits)]
+    met += [horizon_ratio <= 0.7, resets == 0 and e["max_speed_err"] <= 1.0]
+    cells = " | ".join(f"{r:.2f}" for r in ratios)
+    return (f"| {run} | {cells} | {horizon_ratio:.2f} | {resets} | {e['max_speed_err']:.3f} | "
+            f"{sum(met)} of {len(met)} |")
+
+
+def _run(run: rd.EstimatorRun) -> tuple[np.ndarray, int | str]:
+    """The states, and the restarts: those after a tracking break (eval/real_data.py) apart."""
+    n = run.resets + run.divergences
+    k = min(run.resets_at_breaks, n)
+    return run.states, f"{n - k} (+{k} at tracking breaks)" if k else n
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ car:
   wheel_radius_m: 0.0325         # must equal sensors.wheel_radius_m of the car's params file
   duty: throttle                 # 0..1 -> D
   duty_scale: 1.0
+  enable: safety_value           # the operator's dead-man switch: D = 0 while it reads 0
+                                 # (below enable_threshold, 0.5), whatever the throttle column says
   steering: steering             # -1..1 -> delta [rad] through steering_map
 steering_map:
   # DART's fitted servo curve: w = (tanh(30 (s + c)) + 1) / 2,

@@ -19,12 +19,14 @@ EPOCH = 1726473600.0
 CAR_CLOCK = 0.5  # the car's clock reads this at the log's start
 LATENCY = 0.05  # a car sample reaches the log this long after it was measured
 COLUMNS = ["elapsed time sensors", "acc x (IMU)", "acc y (IMU)", "W (IMU)", "vel encoder",
-           "throttle", "steering", "vicon time", "vicon x", "vicon y", "vicon yaw"]
+           "safety_value", "throttle", "steering", "vicon time", "vicon x", "vicon y",
+           "vicon yaw"]
 
 
-def _write_log(path, rng, seconds=20.0, corrupt_row=True):
+def _write_log(path, rng, seconds=20.0, corrupt_row=True, switch_off_s=math.inf):
     """A car on a wavy circle, logged as DART logs: 100 Hz Vicon rows with jittered receive
-    times; car-side columns at 10 Hz, held, on their own clock."""
+    times; car-side columns at 10 Hz, held, on their own clock. From switch_off_s on, the
+    dead-man switch is released while the throttle column still asks for 0.3."""
     t = np.arange(int(seconds * 100)) * 0.01
     r = 1.0 + 0.8 * np.sin(0.9 * t)  # yaw rate
     yaw = np.cumsum(r) * 0.01
@@ -36,7 +38,8 @@ def _write_log(path, rng, seconds=20.0, corrupt_row=True):
         j = math.floor((tk - LATENCY) / 0.1 + 1e-9)  # newest car sample that has arrived
         tj = j * 0.1
         car = [tj + CAR_CLOCK, 0.1, v * np.interp(tj, t, r),
-               np.interp(tj, t, r), v, 0.3, 0.1] if j >= 0 else [0.0] * 7
+               np.interp(tj, t, r), v, float(tj < switch_off_s), 0.3, 0.1] if j >= 0 \
+            else [0.0] * 8
         rows.append([*car, recv[k], x[k], y[k], math.remainder(yaw[k], 2 * math.pi)])
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
@@ -89,3 +92,22 @@ def test_a_log_that_does_not_fit_the_map_is_a_clear_error(tmp_path, rng, cmap, c
     cols = default_params_path().parent / "csv_dart.yaml"
     assert import_main([str(path), str(tmp_path / "x.mcap"), "--columns", str(cols)]) == 2
     assert "no column" in capsys.readouterr().err
+
+
+def test_the_dead_man_switch_cuts_the_throttle(tmp_path, rng, cmap):
+    """DART's logs keep the throttle asked for after the operator lets go of the switch; the car
+    stands still. The bag's commands must say D = 0 there, or the model drives a parked car."""
+    _write_log(tmp_path / "log.csv", rng, seconds=10.0, switch_off_s=6.0)
+    rep = import_csv(tmp_path / "log.csv", cmap[0], tmp_path / "log.mcap")
+    duty = {}
+    with open(tmp_path / "log.mcap", "rb") as f:
+        for _s, channel, _m, ros in make_reader(
+                f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            if channel.topic == "/command":
+                t = ros.header.stamp.sec + ros.header.stamp.nanosec * 1e-9 - EPOCH
+                duty[round(t, 2)] = ros.position[0]
+    on = [d for t, d in duty.items() if t < 5.9]
+    off = [d for t, d in duty.items() if t > 6.1]
+    assert on and off and all(d == pytest.approx(0.3) for d in on)
+    assert all(d == 0.0 for d in off)
+    assert any("dead-man switch (safety_value) was off" in n for n in rep.notes)

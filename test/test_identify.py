@@ -4,6 +4,7 @@ params file the estimator accepts."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -13,11 +14,13 @@ from orca_estimator.offline.identify import (
     PARAMETERS,
     IdentificationError,
     bounds_from_prior,
+    combine_calibrations,
     fit,
     report,
     write_params,
 )
 from orca_estimator.offline.replay import replay
+from orca_estimator.offline.sensor_calibration import Calibration
 from orca_estimator.sim.plant import FilterModelPlant
 from orca_estimator.sim.scenarios import make_scenario
 from orca_estimator.sim.sim_bag import write_run
@@ -77,6 +80,45 @@ def test_says_which_parameters_a_gentle_run_cannot_identify(tmp_path, params):
     out = tmp_path / "gentle.yaml"
     write_params(f, default_params_path(), out, params)
     assert "not identified, prior kept: Fr_max" in out.read_text()
+
+
+def test_several_runs_fit_as_one(tmp_path, params):
+    """A gentle run alone cannot tell the tyres' limits or the resistance; with a run that
+    can, fitted together, every parameter is recovered. Both runs' clocks start at 0, so a
+    window that crossed from one into the other would blow up the residuals."""
+    truth = params.replace(**TRUE)
+    sc = make_scenario("nominal", 4, duration_s=12.0)
+    sc.config = dataclasses.replace(sc.config, dt_s=0.01)
+    sc.driver.cfg = dataclasses.replace(sc.driver.cfg, a_lat_mps2=1.0, v_max_mps=1.0)
+    sc.driver.profile = np.minimum(sc.driver.profile, 1.0)
+    gentle = write_run(sc.run(4, plant=FilterModelPlant(truth)), tmp_path / "gentle.mcap",
+                       truth=False)
+    hard, _ = _model_bag(tmp_path, params, seconds=20.0)
+    one = fit(gentle, params, passes=1)
+    assert {"Ff_max", "Fr_max", "C0"} <= set(one.not_identified)
+    both = fit([gentle, hard], params, passes=1)
+    assert both.runs == ["gentle.mcap", "identification.mcap"]
+    assert not both.not_identified, both.not_identified
+    assert both.windows > one.windows
+    for name in both.names:
+        sec, field = PARAMETERS[name].split(".")
+        assert both.values[name] == pytest.approx(getattr(getattr(truth, sec), field),
+                                                  rel=0.1), name
+    assert both.rms_held < both.rms_held_prior
+    out = tmp_path / "both.yaml"
+    write_params(both, default_params_path(), out, params)
+    assert "gentle.mcap, identification.mcap" in out.read_text()
+
+
+def test_calibrations_of_several_runs_combine_by_their_certainty():
+    a = Calibration("sensors.gyro_scale", 1.0, 0.01, 100, "gyro")
+    b = Calibration("sensors.gyro_scale", 1.1, 0.02, 100, "gyro")
+    none = Calibration("sensors.wheel_radius_m", None, math.nan, 3, "encoder: 3 samples")
+    out = {c.key: c for c in combine_calibrations([[a, none], [b, none]])}
+    assert out["sensors.gyro_scale"].value == pytest.approx((1.0 / 1e-4 + 1.1 / 4e-4)
+                                                           / (1 / 1e-4 + 1 / 4e-4))
+    assert out["sensors.gyro_scale"].std < 0.01 and out["sensors.gyro_scale"].samples == 200
+    assert out["sensors.wheel_radius_m"].value is None
 
 
 def test_a_too_short_bag_is_a_clear_error(tmp_path, params):

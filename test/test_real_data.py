@@ -7,6 +7,8 @@ import numpy as np
 
 from orca_estimator.core.params import MarkerParams
 from orca_estimator.eval import real_data as rd
+from orca_estimator.offline.pose_smoothing import smooth
+from orca_estimator.pipeline import PipelineConfig
 
 
 def _circle(params, rng, noise=(1e-4, 1e-3)):
@@ -43,3 +45,37 @@ def test_reference_recovers_the_motion_and_beats_differencing(params, rng):
     # differencing rotated at the chord's mean yaw carries no vy bias on a steady circle
     d = rd.causal_difference(rec, params)
     assert abs(float(np.mean(d[100:, 1])) - 0.1) < 0.003
+
+
+def _with_messages(rec):
+    """The recording's poses as the bag messages the estimators read."""
+    from msg_adapters import cdr
+    from msg_adapters.geometry import xyzw_from_yaw
+    from orca_estimator.bag.reader import BagMessage
+    msgs = []
+    for t, z in zip(rec.t, rec.z):
+        ns = int(round(t * 1e9))
+        data = cdr.encode_pose_stamped(ns, "track", (z[0], z[1], 0.0, *xyzw_from_yaw(z[2])))
+        msgs.append(BagMessage("/camera/pose", "geometry_msgs/msg/PoseStamped", ns, ns, data))
+    return rd.Recording(rec.t, rec.z, rec.cog, msgs)
+
+
+def test_tracking_faults_are_kept_out_of_the_reference(params, rng):
+    """A one-frame yaw glitch is dropped, and a jump of 5 m (the tracker took another object)
+    splits the run: the reference stays true on both sides, the second after the warm-up is not
+    scored, and the estimator's restart there is counted as at the break."""
+    rec, truth = _circle(params, rng)
+    rec.z[300, 2] += 0.5
+    rec.cog[300, 2] += 0.5
+    rec.z[600:, 0] += 5.0
+    rec.cog[600:, 0] += 5.0
+    s = smooth(rec.t, rec.cog)
+    assert list(s.glitches) == [300] and list(s.breaks) == [600]
+    ref = rd.reference(rec, params)
+    after = (rec.t >= rec.t[600]) & (rec.t < rec.t[600] + rd.WARMUP_S)
+    assert np.all(np.isnan(ref[after])) and np.all(np.isfinite(ref[~after]))
+    err = rd.rmse(ref, truth, rec.t)
+    assert err["vy"] < 0.005 and err["yaw_rate"] < 0.02, err
+    run = rd.run_estimator(_with_messages(rec), params, PipelineConfig())
+    assert run.resets_at_breaks >= 1
+    assert any(0.0 <= t - rec.t[600] < rd.WARMUP_S for t in run.reinit_times)

@@ -1,9 +1,12 @@
 """`orca_identify`: fit the filter model's parameters to a recorded run.
 
-    orca_identify BAG [--pose-topic /camera/pose] [--command-topic /command]
+    orca_identify BAG [BAG ...] [--pose-topic /camera/pose] [--command-topic /command]
                   [--params config/dnano.yaml] [--out out/identified.yaml]
                   [--report out/identify] [--fit-inertia] [--fit-ellipse] [--fit-delay]
                   [--fit-lag] [--fit-trim]
+
+Several bags (runs of the same car) are fitted as one: each estimated by its own EKF, windows
+inside each, every fifth of each held back.
 
 Exit status: 0 written; 2 bad input; 3 the quality gate kept the prior (the fit predicted the
 held-back data worse than the prior did): nothing written.
@@ -25,7 +28,7 @@ from orca_estimator.pipeline import PipelineConfig
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="orca_identify", description=__doc__.split("\n\n")[0])
-    ap.add_argument("bag")
+    ap.add_argument("bag", nargs="+", help="one or more runs of the car")
     ap.add_argument("--pose-topic", default="/camera/pose")
     ap.add_argument("--command-topic", default="/command")
     ap.add_argument("--params", default=None)

@@ -12,6 +12,10 @@ Estimators scored, all from the same bag:
   frame, the simplest estimate a user has.
 The horizon: the EKF's 100 ms prediction against constant-turn-rate-and-velocity (CTRV)
 extrapolation of the same estimate, both scored on the reference CoG position.
+
+Where the tracker breaks (offline.pose_smoothing: it lost the car or took another object), the
+estimators rightly restart: the WARMUP_S after each break is not scored, like the run's first,
+and a restart within it is counted apart from the resets (`EstimatorRun.resets_at_breaks`).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.factory import make_ekf
 from orca_estimator.offline.pose_smoothing import WINDOW_FRAMES, smooth
 from orca_estimator.offline.replay import in_stamp_order
-from orca_estimator.pipeline import CarEstimator, PipelineConfig
+from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
 
 REFERENCE_WINDOW = WINDOW_FRAMES
 MOVING_MPS = 0.5  # slip angles are scored where the reference speed is above this
@@ -81,11 +85,27 @@ def car_frame(gvel: np.ndarray, yaw: np.ndarray, r: np.ndarray, lr: float,
 
 
 def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
-    """[K, 4] vx, vy, yaw rate, rear slip by the smoothing derivative (module docstring)."""
-    vx, vy, r = smooth(rec.t, rec.cog, REFERENCE_WINDOW).car_frame()
+    """[K, 4] vx, vy, yaw rate, rear slip by the smoothing derivative (module docstring); NaN
+    where it is not scored (within WARMUP_S after a tracking break, or no segment)."""
+    s = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
+    vx, vy, r = s.car_frame()
     lr, vx_min = params.vehicle.lr_m, params.filter.low_speed_vx_min_mps
-    return np.stack([vx, vy, r, np.arctan2(lr * r - vy, np.maximum(np.abs(vx), vx_min))],
-                    axis=1)
+    ref = np.stack([vx, vy, r, np.arctan2(lr * r - vy, np.maximum(np.abs(vx), vx_min))], axis=1)
+    ref[_after_breaks(rec, s)] = np.nan
+    return ref
+
+
+def tracking_breaks(rec: Recording) -> np.ndarray:
+    """The times [s] at which the tracker broke (offline.pose_smoothing)."""
+    s = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
+    return rec.t[0] + s.breaks * float(np.median(np.diff(rec.t)))
+
+
+def _after_breaks(rec: Recording, s) -> np.ndarray:
+    after = np.zeros(len(rec.t), bool)
+    for tb in rec.t[0] + s.breaks * float(np.median(np.diff(rec.t))):
+        after |= (rec.t >= tb) & (rec.t < tb + WARMUP_S)
+    return after
 
 
 def causal_difference(rec: Recording, params: EstimatorParams) -> np.ndarray:
@@ -109,6 +129,8 @@ class EstimatorRun:
     gated: int
     horizon_err: np.ndarray | None = None  # [M] position error at the horizon's end [m]
     ctrv_err: np.ndarray | None = None
+    reinit_times: list[float] = field(default_factory=list)  # each restart's frame [s]
+    resets_at_breaks: int = 0  # restarts within WARMUP_S after a tracking break (of the above)
 
 
 def run_estimator(rec: Recording, params: EstimatorParams, config: PipelineConfig,
@@ -122,12 +144,15 @@ def run_estimator(rec: Recording, params: EstimatorParams, config: PipelineConfi
     starts: list[tuple[int, np.ndarray, tuple]] = []
     lr, vx_min = params.vehicle.lr_m, params.filter.low_speed_vx_min_mps
     frames = 0
+    reinit_times: list[float] = []
     for m in rec.messages:
         topic = m.topic[len(ns):]
         try:
             if topic == "/camera/pose":
                 stamp, pose = serialized.pose(m.data)
                 res = car.on_pose(stamp, pose)
+                if res.event is Event.REINITIALISED:
+                    reinit_times.append(stamp)
                 k = index.get(stamp)
                 if res.estimate is None or k is None:
                     continue
@@ -148,7 +173,10 @@ def run_estimator(rec: Recording, params: EstimatorParams, config: PipelineConfi
         except cdr.CdrError:
             continue
     c = car.counters
-    run = EstimatorRun(out, c.resets + c.time_jumps + c.camera_timeouts, c.divergences, c.gated)
+    breaks = tracking_breaks(rec)
+    at_breaks = sum(any(0.0 <= t - tb < WARMUP_S for tb in breaks) for t in reinit_times)
+    run = EstimatorRun(out, c.resets + c.time_jumps + c.camera_timeouts, c.divergences, c.gated,
+                       reinit_times=reinit_times, resets_at_breaks=at_breaks)
     if horizon:
         run.horizon_err, run.ctrv_err = _horizon_errors(rec, starts, params)
     return run
@@ -161,9 +189,11 @@ def _horizon_errors(rec: Recording, starts, params: EstimatorParams):
     smoothed = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
     grid, ref = smoothed.grid, smoothed.pose
     he, ce = [], []
+    seg, after = smoothed.segment, _after_breaks(rec, smoothed)
     for k, x_end, x0 in starts:
         g = grid[k] + HORIZON_STEPS
-        if g >= len(ref) or rec.t[k] - rec.t[0] < WARMUP_S:
+        if (g >= len(ref) or rec.t[k] - rec.t[0] < WARMUP_S or seg[g] != seg[grid[k]]
+                or after[k] or not np.isfinite(ref[g, 0])):
             continue
         he.append(math.hypot(x_end[0] - ref[g, 0], x_end[2] - ref[g, 1]))
         px, vx, py, vy, psi, r = x0
@@ -181,7 +211,8 @@ def _horizon_errors(rec: Recording, starts, params: EstimatorParams):
 
 def rmse(est: np.ndarray, ref: np.ndarray, t: np.ndarray) -> dict[str, float]:
     """RMSE of each of STATES after the warm-up; slip only where the car moves."""
-    ok = (t - t[0] >= WARMUP_S) & np.all(np.isfinite(est), axis=1)
+    ok = ((t - t[0] >= WARMUP_S) & np.all(np.isfinite(est), axis=1)
+          & np.all(np.isfinite(ref), axis=1))
     moving = ok & (ref[:, 0] > MOVING_MPS)
     out = {}
     for i, name in enumerate(STATES):

@@ -37,6 +37,8 @@ def fit_wobble(t: np.ndarray, cog: np.ndarray) -> list[Calibration]:
         return _none(f"{len(t)} frames, needs {MIN_FRAMES}")
     dt = float(np.median(np.diff(t)))
     res = cog - s.pose[s.grid]
+    res[s.glitches] = 0.0  # the tracker's faults are not the marker's noise
+    res[~np.all(np.isfinite(res), axis=1)] = 0.0
     f, psd = welch(res, fs=1.0 / dt, nperseg=256, axis=0)
     band = (f >= BAND_LOW_HZ) & (f < 0.95 * f[-1])
     f, psd = f[band], psd[band]

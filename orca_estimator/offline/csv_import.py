@@ -7,7 +7,8 @@ are held between the car's own, slower updates. A column map in YAML names the c
 
   camera/pose   geometry_msgs/PoseStamped  the marker's pose as recorded (the params file's
                                            marker section takes it to the CoG)
-  command       sensor_msgs/JointState     [throttle, steering] -> D [-], delta [rad]
+  command       sensor_msgs/JointState     [throttle, steering] -> D [-], delta [rad]; D = 0
+                                           while the log's dead-man switch is off
   imu/data_raw  sensor_msgs/Imu            gyro z [rad/s]; specific force x, y [m/s^2]
   wheel_speeds  sensor_msgs/JointState     encoder speed / wheel radius [rad/s]
 
@@ -82,6 +83,8 @@ class ColumnMap:
     duty: str | None = None
     steering: str | None = None
     duty_scale: float = 1.0
+    enable: str | None = None  # the dead-man switch: below enable_threshold the motor is cut
+    enable_threshold: float = 0.5
     steering_map: SteeringMap = field(default_factory=SteeringMap)
     wheel_radius_m: float = 0.03
     accel_includes_gravity: bool = False
@@ -100,6 +103,8 @@ class ColumnMap:
                 accel_x=car.get("accel_x"), accel_y=car.get("accel_y"),
                 wheel_speed_mps=car.get("wheel_speed_mps"), duty=car.get("duty"),
                 steering=car.get("steering"), duty_scale=float(car.get("duty_scale", 1.0)),
+                enable=car.get("enable"),
+                enable_threshold=float(car.get("enable_threshold", 0.5)),
                 wheel_radius_m=float(car.get("wheel_radius_m", 0.03)),
                 accel_includes_gravity=bool(car.get("accel_includes_gravity", False)),
                 steering_map=SteeringMap(sm.get("kind", "linear"), float(sm.get("gain_rad", 1.0)),
@@ -202,7 +207,7 @@ def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
                ns: str = "") -> ImportReport:
     """Write the bag; returns what was found about the clocks."""
     car_cols = [c for c in (cmap.car_time, cmap.gyro_z, cmap.accel_x, cmap.accel_y,
-                            cmap.wheel_speed_mps, cmap.duty, cmap.steering) if c]
+                            cmap.wheel_speed_mps, cmap.duty, cmap.steering, cmap.enable) if c]
     cols = read_columns(csv_path, [cmap.camera_time, cmap.x, cmap.y, cmap.yaw, *car_cols])
     t_recv = cols[cmap.camera_time]
     finite = np.isfinite(t_recv)
@@ -261,6 +266,16 @@ def _car_events(cols, cmap: ColumnMap, t_recv, t_cam, yaw, shift, ns, events, to
     if cmap.duty and cmap.steering:
         topics[f"{ns}/command"] = "sensor_msgs/msg/JointState"
         duty = cols[cmap.duty][idx] * cmap.duty_scale
+        if cmap.enable:
+            # the throttle column logs what was asked; with the switch released the car's
+            # motor gets nothing (DART's own processing zeroes the throttle there too)
+            off = cols[cmap.enable][idx] < cmap.enable_threshold
+            asked = int(np.count_nonzero(off & (duty != 0.0)))
+            duty = np.where(off, 0.0, duty)
+            if asked:
+                report.notes.append(f"car: the dead-man switch ({cmap.enable}) was off for "
+                                    f"{asked} of {len(idx)} samples that asked for throttle: "
+                                    "D = 0 there")
         delta = cmap.steering_map.angle(cols[cmap.steering][idx])
         for s, r, d, a in zip(stamps, recv, duty, delta):
             events.append((int(r), 1, f"{ns}/command", cdr.encode_joint_state(

@@ -12,6 +12,10 @@ Gauss-Newton covariance s^2 (J^T J)^-1 at the solution.
 A parameter the run cannot identify (the tyres never saturate, speed and throttle move together
 so the motor terms trade off, ...) is not fitted: it keeps its prior and the report says which
 and why.
+
+Several runs (bags) fit as one: each is estimated by its own EKF, its windows stay inside it,
+and every fifth window of each is held back. The sensor calibrations are made per run and
+combined (inverse-variance weighted where they have a std).
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.kalman import substep_counts
 from orca_estimator.offline.camera_noise import fit_wobble
 from orca_estimator.offline.replay import check_topics, topic_prefix
-from orca_estimator.offline.sensor_calibration import calibrate
+from orca_estimator.offline.sensor_calibration import Calibration, calibrate
 from orca_estimator.pipeline import CarEstimator, PipelineConfig
 
 # name -> params key. Bounds come from the prior (any car): a factor BOUND_FACTOR either way,
@@ -91,6 +95,43 @@ class Run:
     z: np.ndarray  # [K, 3] measured x, y, yaw (unwrapped)
     u: np.ndarray  # [K, 2] input over [t_k, t_{k+1})
     x_est: np.ndarray  # [K, 6] EKF estimate at each frame (updated per pass)
+    last: np.ndarray | None = None  # [K] index of the last frame of each frame's recording
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One bag's camera frames (the CoG poses, yaw unwrapped) and commands."""
+
+    bag: Path
+    t: np.ndarray
+    z: np.ndarray
+    cmds: np.ndarray
+
+
+def load_recordings(bags: list[Path], pose_topic: str, command_topic: str,
+                    params: EstimatorParams) -> list[Recording]:
+    out = []
+    for bag in bags:
+        t, z, cmds = load_run(bag, pose_topic, command_topic)
+        z = np.array([cog_pose(zz, params.marker) for zz in z])  # the model's poses: the CoG's
+        z[:, 2] = np.unwrap(z[:, 2])
+        out.append(Recording(Path(bag), t, z, cmds))
+    return out
+
+
+def estimate_all(recs: list[Recording], params: EstimatorParams, config: PipelineConfig,
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """estimate_states of each recording, one EKF each, end to end."""
+    parts = [estimate_states(r.t, r.z, r.cmds, params, config) for r in recs]
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def make_run(recs: list[Recording], params: EstimatorParams, config: PipelineConfig) -> Run:
+    x_est, u = estimate_all(recs, params, config)
+    ends = np.cumsum([len(r.t) for r in recs])
+    last = np.concatenate([np.full(len(r.t), e - 1) for r, e in zip(recs, ends)])
+    return Run(np.concatenate([r.t for r in recs]), np.concatenate([r.z for r in recs]), u,
+               x_est, last)
 
 
 def load_run(bag: str | Path, pose_topic: str, command_topic: str) -> tuple[np.ndarray, ...]:
@@ -260,6 +301,7 @@ class Fit:
     lag_rms: dict[float, float] = field(default_factory=dict)  # lag tried -> RMS, best delay
     duty_lag_s: float = 0.0  # limits.duty_time_constant_s chosen (or the prior's)
     duty_lag_rms: dict[float, float] = field(default_factory=dict)  # throttle lag -> RMS
+    runs: list[str] = field(default_factory=list)  # the bags fitted
 
 
 def windows(n: int, length: int, every: int) -> np.ndarray:
@@ -339,7 +381,8 @@ def identifiability(model: BatchModel, run: Run, p: dict[str, float], names: lis
     return why
 
 
-def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
+def fit(bag: str | Path | list[str | Path], params: EstimatorParams,
+        pose_topic: str = "/camera/pose",
         command_topic: str = "/command", window_s: float = 0.5, every_s: float = 0.25,
         fit_inertia: bool = False, fit_ellipse: bool = False, passes: int = 2,
         config: PipelineConfig | None = None, fit_delay: bool = False,
@@ -351,18 +394,23 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     with them."""
     t0 = time.perf_counter()
     config = config or PipelineConfig()
-    t, z, cmds = load_run(bag, pose_topic, command_topic)
-    z = np.array([cog_pose(zz, params.marker) for zz in z])  # the model's poses are the CoG's
-    z[:, 2] = np.unwrap(z[:, 2])
+    bags = [Path(bag)] if isinstance(bag, (str, Path)) else [Path(b) for b in bag]
+    if not bags:
+        raise IdentificationError("no bag to identify from")
+    recs = load_recordings(bags, pose_topic, command_topic, params)
     names = ["Cf", "Cr", "Ff_max", "Fr_max", "CM0", "C0", "C1"]
     names += ["Iz"] * fit_inertia + ["Fx_max"] * fit_ellipse + ["delta0"] * fit_trim
-    ts = float(np.median(np.diff(t)))
+    ts = float(np.median(np.diff(recs[0].t)))
     length, every = max(5, int(round(window_s / ts))), max(1, int(round(every_s / ts)))
     model = BatchModel(params)
     prior = model.base
-    starts = windows(len(t), length, every)
-    held = starts[::HELD_BACK_EVERY]
+    offsets = np.cumsum([0] + [len(r.t) for r in recs[:-1]])
+    per_run = [windows(len(r.t), length, every) + o for r, o in zip(recs, offsets)]
+    starts = np.concatenate(per_run)
+    held = np.concatenate([w[::HELD_BACK_EVERY] for w in per_run])
     train = np.setdiff1d(starts, held)
+    if len(train) == 0 or len(held) == 0:
+        raise IdentificationError(f"too few {window_s:g} s windows to fit and to hold back")
     delay_rms: dict[float, float] = {}
     lag_rms: dict[float, float] = {}
     duty_lag_rms: dict[float, float] = {}
@@ -371,7 +419,7 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     def timing_rms(delay: float, p: EstimatorParams) -> float:
         """The prior's residual on the training windows with this delay and these lags."""
         cfg = dataclasses.replace(config, actuation_delay_s=delay)
-        run_d = Run(t, z, *reversed(estimate_states(t, z, cmds, p, cfg)))
+        run_d = make_run(recs, p, cfg)
         r = residuals([prior[n] for n in names], names, model, run_d, train, length, prior)
         return float(np.sqrt(np.mean(r**2)))
 
@@ -394,14 +442,13 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
                 duty_lag_rms[lag_d] = timing_rms(d, params.replace(**{duty_key: lag_d}))
             params = params.replace(**{duty_key: min(duty_lag_rms, key=duty_lag_rms.get)})
         config = dataclasses.replace(config, actuation_delay_s=d)
-    x_est, u = estimate_states(t, z, cmds, params, config)
-    run = Run(t, z, u, x_est)
+    run = make_run(recs, params, config)
     not_identified = identifiability(model, run, prior, names)
     free = [n for n in names if n not in not_identified]
     if not free:
         raise IdentificationError("nothing can be identified from this run: " + "; ".join(
             f"{k}: {v}" for k, v in not_identified.items()))
-    sol = _solve(model, run, (t, z, cmds, config), params, free, prior, train, length, passes)
+    sol = _solve(model, run, (recs, config), params, free, prior, train, length, passes)
     theta, std = sol.x[:len(free)], _std(sol, len(free))
     values = {**prior, **dict(zip(free, theta))}
     lo, hi = bounds_from_prior(prior, free, model.steering_max)
@@ -429,13 +476,16 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
     kappa = np.array([track.rear_drive_force(d, v)[0] for d, v in zip(run.u[:, 0],
                                                                       run.x_est[:, 1])])
     kappa /= params.sensors.wheel_slip_stiffness_n
-    cog = z.copy()
-    cog[:, 2] = np.unwrap(cog[:, 2])  # the calibrations differentiate the yaw
-    sensors = calibrate(bag, topic_prefix(pose_topic), t, cog, kappa) + fit_wobble(t, cog)
+    per_rec = []
+    for r, o in zip(recs, offsets):  # the calibrations differentiate the (unwrapped) yaw
+        k = kappa[o:o + len(r.t)]
+        per_rec.append(calibrate(r.bag, topic_prefix(pose_topic), r.t, r.z, k)
+                       + fit_wobble(r.t, r.z))
+    sensors = combine_calibrations(per_rec)
     run_prior = run  # the prior is the params file: its parameters at its own timing
     if (config.actuation_delay_s != config_file.actuation_delay_s
             or params.limits != params_file.limits):
-        run_prior = Run(t, z, *reversed(estimate_states(t, z, cmds, params_file, config_file)))
+        run_prior = make_run(recs, params_file, config_file)
     rms_held, rms_prior = rms(fitted_p, held), rms(prior, held, run_prior)
     kept_prior = not rms_held < rms_prior  # the quality gate
     if kept_prior:
@@ -444,7 +494,7 @@ def fit(bag: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pos
                rms(fitted_p, train), rms_held, rms_prior, len(starts),
                config.actuation_delay_s, delay_rms, kept_prior, time.perf_counter() - t0,
                paths, sensors, params.limits.steering_time_constant_s, lag_rms,
-               params.limits.duty_time_constant_s, duty_lag_rms)
+               params.limits.duty_time_constant_s, duty_lag_rms, [b.name for b in bags])
 
 
 def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: list[str],
@@ -466,9 +516,31 @@ def _solve(model: BatchModel, run: Run, data, params: EstimatorParams, free: lis
                             loss="soft_l1", f_scale=ROBUST_SCALE, max_nfev=MAX_EVALUATIONS)
         theta = sol.x[:k]
         current = current.replace(**{PARAMETERS[n]: float(v) for n, v in zip(free, theta)})
-        t, z, cmds, config = data
-        run.x_est, run.u = estimate_states(t, z, cmds, current, config)
+        recs, config = data
+        run.x_est, run.u = estimate_all(recs, current, config)
     return sol
+
+
+def combine_calibrations(per_run: list[list[Calibration]]) -> list[Calibration]:
+    """One calibration per key from each run's: the identified values weighted by 1/std^2
+    (by samples where there is no std); not identified where no run identified it."""
+    if len(per_run) == 1:
+        return per_run[0]
+    out = []
+    for key in dict.fromkeys(c.key for cals in per_run for c in cals):
+        cals = [c for cals in per_run for c in cals if c.key == key]
+        ok = [c for c in cals if c.value is not None]
+        if not ok:
+            out.append(dataclasses.replace(cals[0], note=f"{cals[0].note} ({len(cals)} runs)"))
+            continue
+        with_std = all(math.isfinite(c.std) and c.std > 0.0 for c in ok)
+        w = np.array([1.0 / c.std**2 if with_std else float(c.samples) for c in ok])
+        w = w / w.sum() if w.sum() > 0 else np.full(len(ok), 1.0 / len(ok))
+        value = float(np.dot(w, [c.value for c in ok]))
+        std = float(1.0 / math.sqrt(sum(1.0 / c.std**2 for c in ok))) if with_std else math.nan
+        out.append(Calibration(key, value, std, sum(c.samples for c in ok),
+                               f"{ok[0].note} ({len(ok)} of {len(cals)} runs)"))
+    return out
 
 
 def _std(sol, k: int) -> np.ndarray:
@@ -484,7 +556,8 @@ def _std(sol, k: int) -> np.ndarray:
 
 
 def _paths(model, run, s, length, fitted, prior):
-    length = min(length, len(run.t) - s - 2)
+    end = len(run.t) - 1 if run.last is None else int(run.last[s])
+    length = min(length, end - s - 1)  # inside its recording
     out = []
     for p in (fitted, prior):
         x = run.x_est[[s]].copy()
@@ -518,8 +591,10 @@ def write_params(fit_: Fit, base_path: Path, out: Path, params: EstimatorParams)
         section.setdefault(sec, {})[name] = value
     section.update(section_extra)
     out.parent.mkdir(parents=True, exist_ok=True)
-    header = ["# Identified by orca_identify from a recorded run; unchanged keys come from",
-              f"# {base_path}. Fitted: {', '.join(fit_.names) or 'none'}."]
+    header = ["# Identified by orca_identify from "
+              + (", ".join(fit_.runs) if fit_.runs else "a recorded run")
+              + "; unchanged keys come from", f"# {base_path}. Fitted: "
+              f"{', '.join(fit_.names) or 'none'}."]
     for n, why in fit_.not_identified.items():
         header.append(f"# not identified, prior kept: {n}: {why}")
     out.write_text("\n".join(header) + "\n" + yaml.safe_dump(doc, sort_keys=False))
@@ -529,6 +604,7 @@ def write_params(fit_: Fit, base_path: Path, out: Path, params: EstimatorParams)
 def report(fit_: Fit, out_dir: Path) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     lines = ["# Identification report", "",
+             *([f"Runs: {', '.join(fit_.runs)}.", ""] if fit_.runs else []),
              f"{fit_.windows} windows; fitted in {fit_.seconds:.1f} s. Residual RMS in units of "
              f"the noise scales ({POS_SIGMA_M * 1e3:g} mm, {YAW_SIGMA_RAD:g} rad): fit windows "
              f"{fit_.rms_fit:.3f}; held-back windows {fit_.rms_held:.3f} (the prior: the params "

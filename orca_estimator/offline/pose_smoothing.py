@@ -1,24 +1,42 @@
 """A smoothing (non-causal) derivative of the CoG poses: what real-data scoring and the sensor
 calibration measure against, since motion-capture runs have no other truth. Savitzky-Golay,
 cubic, over WINDOW_FRAMES of the uniform frame grid; missing frames are interpolated on the
-grid first, so the window always spans the same time."""
+grid first, so the window always spans the same time.
+
+The tracker's faults are not motion, so they are kept out of the smoothing:
+- a glitch (a frame far from the median of its neighbours, as when the yaw jumps 0.5 rad for one
+  frame) is dropped, and its slot interpolated like a missing frame;
+- a break (a step no car makes between two frames: the tracker lost the car, took another
+  object, or the car was carried) ends one segment and starts another. Each segment is smoothed
+  on its own; a segment shorter than the window has no smoothed values (NaN).
+"""
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import median_filter
 from scipy.signal import savgol_filter
 
 WINDOW_FRAMES = 15  # 0.15 s at 100 Hz
 POLY_ORDER = 3
+GLITCH_FRAMES = 5  # the median's width: a fault of up to 2 frames is a glitch
+GLITCH_M = 0.05  # a frame this far from the median of its neighbours is a glitch
+GLITCH_RAD = 0.2
+BREAK_SPEED_MPS = 30.0  # faster than this between two frames: a break, not motion
+BREAK_YAW_RATE_RAD_S = 100.0
 
 
 @dataclass(frozen=True)
 class SmoothedPoses:
     grid: np.ndarray  # [K] each frame's slot on the uniform grid
-    pose: np.ndarray  # [N, 3] smoothed x, y, yaw on the whole grid
+    pose: np.ndarray  # [N, 3] smoothed x, y, yaw on the whole grid (NaN outside segments)
     rate: np.ndarray  # [N, 3] their time derivatives
+    segment: np.ndarray  # [N] each slot's segment (0, 1, ... after each break; -1: none)
+    glitches: np.ndarray  # the frames dropped as glitches
+    breaks: np.ndarray  # the slots where a segment after a break starts
 
     def car_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(vx, vy, yaw rate) at the frames: the smoothed velocity in the car frame."""
@@ -28,6 +46,14 @@ class SmoothedPoses:
                 rate[:, 2])
 
 
+def glitch_frames(cog: np.ndarray) -> np.ndarray:
+    """Whether each frame [x, y, unwrapped yaw] is far from the median of its neighbours."""
+    if len(cog) < GLITCH_FRAMES:
+        return np.zeros(len(cog), bool)
+    dev = np.abs(cog - median_filter(cog, size=(GLITCH_FRAMES, 1), mode="nearest"))
+    return (np.hypot(dev[:, 0], dev[:, 1]) > GLITCH_M) | (dev[:, 2] > GLITCH_RAD)
+
+
 def smooth(t: np.ndarray, cog: np.ndarray, window: int = WINDOW_FRAMES) -> SmoothedPoses | None:
     """Smooth the CoG poses [K, 3] (x, y, unwrapped yaw) at stamps t; None when there are fewer
     grid slots than the window."""
@@ -35,9 +61,24 @@ def smooth(t: np.ndarray, cog: np.ndarray, window: int = WINDOW_FRAMES) -> Smoot
     if len(t) < 2 or not dt > 0.0:
         return None
     grid = np.round((t - t[0]) / dt).astype(int)
-    slots = np.arange(grid[-1] + 1)
-    if len(slots) < window:
+    n = int(grid[-1]) + 1
+    if n < window:
         return None
-    full = np.stack([np.interp(slots, grid, cog[:, i]) for i in range(3)], axis=1)
-    return SmoothedPoses(grid, savgol_filter(full, window, POLY_ORDER, axis=0),
-                         savgol_filter(full, window, POLY_ORDER, deriv=1, delta=dt, axis=0))
+    glitch = glitch_frames(cog)
+    kept = np.flatnonzero(~glitch)
+    g, p = grid[kept], cog[kept]
+    step_s = np.maximum(np.diff(g), 1) * dt
+    jump = ((np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1])) > BREAK_SPEED_MPS * step_s)
+            | (np.abs(np.diff(p[:, 2])) > BREAK_YAW_RATE_RAD_S * step_s))
+    starts = np.concatenate([[0], np.flatnonzero(jump) + 1, [len(kept)]])
+    pose, rate = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+    segment = np.full(n, -1)
+    for i, (a, b) in enumerate(itertools.pairwise(starts)):
+        slots = np.arange(g[a], g[b - 1] + 1)
+        segment[slots] = i
+        if len(slots) < window:
+            continue
+        full = np.stack([np.interp(slots, g[a:b], p[a:b, j]) for j in range(3)], axis=1)
+        pose[slots] = savgol_filter(full, window, POLY_ORDER, axis=0)
+        rate[slots] = savgol_filter(full, window, POLY_ORDER, deriv=1, delta=dt, axis=0)
+    return SmoothedPoses(grid, pose, rate, segment, np.flatnonzero(glitch), g[starts[1:-1]])
