@@ -111,3 +111,10 @@ def test_the_dead_man_switch_cuts_the_throttle(tmp_path, rng, cmap):
     assert on and off and all(d == pytest.approx(0.3) for d in on)
     assert all(d == 0.0 for d in off)
     assert any("dead-man switch (safety_value) was off" in n for n in rep.notes)
+    # a log without the switch's column: the throttle as logged, and said so
+    rows = (tmp_path / "log.csv").read_text().splitlines()
+    keep = [i for i, c in enumerate(rows[0].split(",")) if c != "safety_value"]
+    (tmp_path / "bare.csv").write_text("\n".join(
+        ",".join(r.split(",")[i] for i in keep if i < len(r.split(","))) for r in rows) + "\n")
+    rep = import_csv(tmp_path / "bare.csv", cmap[0], tmp_path / "bare.mcap")
+    assert any("no 'safety_value' column" in n for n in rep.notes)

@@ -138,13 +138,16 @@ class ImportReport:
         return out + self.notes
 
 
-def read_columns(path: str | Path, wanted: list[str]) -> dict[str, np.ndarray]:
+def read_columns(path: str | Path, wanted: list[str], optional: tuple[str, ...] = (),
+                 ) -> dict[str, np.ndarray]:
+    """The wanted columns as arrays; an optional one the log lacks is left out."""
     with open(path, newline="") as f:
         reader = csv.reader(f)
         header = [h.strip() for h in next(reader, [])]
-        missing = [w for w in wanted if w not in header]
+        missing = [w for w in wanted if w not in header and w not in optional]
         if missing:
             raise CsvImportError(f"{path}: no column(s) {missing}; it has {header}")
+        wanted = [w for w in wanted if w in header]
         idx = [header.index(w) for w in wanted]
         rows = []
         for row in reader:
@@ -208,7 +211,8 @@ def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
     """Write the bag; returns what was found about the clocks."""
     car_cols = [c for c in (cmap.car_time, cmap.gyro_z, cmap.accel_x, cmap.accel_y,
                             cmap.wheel_speed_mps, cmap.duty, cmap.steering, cmap.enable) if c]
-    cols = read_columns(csv_path, [cmap.camera_time, cmap.x, cmap.y, cmap.yaw, *car_cols])
+    cols = read_columns(csv_path, [cmap.camera_time, cmap.x, cmap.y, cmap.yaw, *car_cols],
+                        optional=(cmap.enable,) if cmap.enable else ())
     t_recv = cols[cmap.camera_time]
     finite = np.isfinite(t_recv)
     if finite.sum() < 2 or np.any(np.diff(t_recv[finite]) < 0):
@@ -266,7 +270,10 @@ def _car_events(cols, cmap: ColumnMap, t_recv, t_cam, yaw, shift, ns, events, to
     if cmap.duty and cmap.steering:
         topics[f"{ns}/command"] = "sensor_msgs/msg/JointState"
         duty = cols[cmap.duty][idx] * cmap.duty_scale
-        if cmap.enable:
+        if cmap.enable and cmap.enable not in cols:
+            report.notes.append(f"car: no {cmap.enable!r} column (the dead-man switch): the "
+                                "throttle is taken as logged")
+        elif cmap.enable:
             # the throttle column logs what was asked; with the switch released the car's
             # motor gets nothing (DART's own processing zeroes the throttle there too)
             off = cols[cmap.enable][idx] < cmap.enable_threshold
