@@ -26,7 +26,7 @@ import numpy as np
 
 from orca_estimator.core.params import load_params
 from orca_estimator.eval import real_data as rd
-from orca_estimator.offline.csv_import import ColumnMap, import_csv
+from orca_estimator.offline.csv_import import ColumnMap, CsvImportError, import_csv
 from orca_estimator.pipeline import PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,7 +64,11 @@ def main() -> int:
             if log.stem == args.tuning:
                 continue
             bag = Path(tmp) / f"{log.stem}.mcap"
-            import_csv(log, cmap, bag)
+            try:
+                import_csv(log, cmap, bag)
+            except CsvImportError as exc:  # a broken log is reported, the others scored
+                print(f"skipped: {exc}", file=sys.stderr)
+                continue
             rec = rd.load(bag, params.marker)
             ref = rd.reference(rec, params)
             imu = params.replace(**{"sensors.imu_enabled": True})
