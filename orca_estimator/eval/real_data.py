@@ -88,6 +88,8 @@ def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
     """[K, 4] vx, vy, yaw rate, rear slip by the smoothing derivative (module docstring); NaN
     where it is not scored (within WARMUP_S after a tracking break, or no segment)."""
     s = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
+    if s is None:  # too short a run to smooth: nothing to score against
+        return np.full((len(rec.t), 4), np.nan)
     vx, vy, r = s.car_frame()
     lr, vx_min = params.vehicle.lr_m, params.filter.low_speed_vx_min_mps
     ref = np.stack([vx, vy, r, np.arctan2(lr * r - vy, np.maximum(np.abs(vx), vx_min))], axis=1)
@@ -98,6 +100,8 @@ def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
 def tracking_breaks(rec: Recording) -> np.ndarray:
     """The times [s] at which the tracker broke (offline.pose_smoothing)."""
     s = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
+    if s is None:
+        return np.array([])
     return rec.t[0] + s.breaks * float(np.median(np.diff(rec.t)))
 
 
@@ -187,6 +191,8 @@ def _horizon_errors(rec: Recording, starts, params: EstimatorParams):
     reference CoG position HORIZON_STEPS frames later."""
     T = HORIZON_STEPS * params.filter.ts_s
     smoothed = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
+    if smoothed is None:
+        return np.array([]), np.array([])
     grid, ref = smoothed.grid, smoothed.pose
     he, ce = [], []
     seg, after = smoothed.segment, _after_breaks(rec, smoothed)
