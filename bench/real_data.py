@@ -64,7 +64,7 @@ def main() -> int:
             if log.stem == args.tuning:
                 continue
             bag = Path(tmp) / f"{log.stem}.mcap"
-            name = log.stem[6:] if log.stem.startswith("car_") else log.stem  # "car_1_"
+            run_name = log.stem[6:] if log.stem.startswith("car_") else log.stem  # "car_1_"
             try:
                 import_csv(log, cmap, bag)
             except CsvImportError as exc:  # a broken log is reported, the others scored
@@ -93,13 +93,13 @@ def main() -> int:
             scores = {}
             for name, (states, resets) in rows.items():
                 r = scores[name] = rd.rmse(states, ref, rec.t)
-                lines.append(f"| {name} | {name} | {r['vx']:.4f} | {r['vy']:.4f} | "
+                lines.append(f"| {run_name} | {name} | {r['vx']:.4f} | {r['vy']:.4f} | "
                              f"{r['yaw_rate']:.4f} | {math.degrees(r['slip_rear']):.3f} | "
                              f"{r['max_speed_err']:.3f} | {resets} |")
             h = float(np.sqrt(np.mean(ekf.horizon_err**2)))
             c = float(np.sqrt(np.mean(ekf.ctrv_err**2)))
-            horizon.append(f"| {name} | {1e3 * h:.2f} | {1e3 * c:.2f} | {h / c:.2f} |")
-            goals.append(_goals_row(name, scores, h / c, ekf))
+            horizon.append(f"| {run_name} | {1e3 * h:.2f} | {1e3 * c:.2f} | {h / c:.2f} |")
+            goals.append(_goals_row(run_name, scores, h / c, ekf))
             print("\n".join(lines[-len(rows):]), flush=True)
     out = "\n".join(lines + horizon + goals)
     print(out)
