@@ -139,6 +139,7 @@ class Counters:
     wheel_fused: int = 0
     wheel_rejected: int = 0
     sensor_ignored: int = 0  # IMU/wheel before the first camera frame, or with the sensor off
+    pose_steps: int = 0  # the camera's level jumped and stayed: the pose moved to it
 
 
 @dataclass
@@ -336,6 +337,12 @@ class CarEstimator:
             self._t_accepted = max(tm, self._t_accepted or tm)
         elif est.status is UpdateStatus.GATED:
             c.gated += 1
+        elif est.status is UpdateStatus.STEPPED:
+            c.pose_steps += 1
+            self._t_accepted = max(tm, self._t_accepted or tm)
+            e = est.innovation
+            frame.log = (f"camera pose stepped by {1e3 * math.hypot(e[0], e[1]):.1f} mm, "
+                         f"{e[2]:.4f} rad and stayed: position moved to it, velocities kept")
         if math.isfinite(est.nis):
             self.last_nis = est.nis
             if est.status is UpdateStatus.ACCEPTED:  # gated outliers are not the filter's fault

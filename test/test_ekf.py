@@ -173,3 +173,63 @@ def test_a_marker_off_the_cog_is_taken_out_by_the_measurement_model(params):
     at_cog = pos_rmse(params, run.cam_z)
     assert pos_rmse(told, marked) < 1.2 * at_cog + 1e-4
     assert pos_rmse(params, marked) > 0.02  # untold: about the 3.2 cm lever arm
+
+
+STEP_M = 0.02
+
+
+@pytest.mark.parametrize("kind", ["thesis", "imm", "marker off the CoG"])
+def test_a_step_of_the_pose_moves_the_position_and_keeps_the_velocity(params, model, rng, kind):
+    """The motion-capture system re-fits its marker: from one frame on, every pose is 1 cm to
+    the side. Two refused frames that differ only as the motion does: the pose moves to the new
+    level once (STEPPED), and vy stays right. Fused as motion, the step becomes a burst of vy."""
+    from orca_estimator.filters.imm import IMMFilter
+
+    _t, X, U, Z = model_trajectory(model, 5.0, rng)
+    p = params
+    if kind == "imm":
+        p = params.replace(**{"filter.imm_enabled": True, "filter.imm_sigma_accel_mps2": 0.5,
+                              "filter.imm_sigma_yaw_accel_rad_s2": 2.0})
+    if kind == "marker off the CoG":
+        p = params.replace(**{"marker.x_m": 0.02, "marker.y_m": -0.01})
+        c, s = np.cos(Z[:, 2]), np.sin(Z[:, 2])
+        Z = np.column_stack([Z[:, 0] + 0.02 * c + 0.01 * s, Z[:, 1] + 0.02 * s - 0.01 * c,
+                             Z[:, 2]])
+    Z = Z.copy()
+    Z[300:, 1] += STEP_M
+
+    def run(steps: bool):
+        f = IMMFilter(p) if kind == "imm" else ThesisEKF(p)
+        f.camera_gate.steps = steps
+        est = run_filter(f, Z, U)
+        vy_err = max(abs(e.x[3] - X[k, 3]) for k, e in enumerate(est[295:360], 295))
+        return [e.status for e in est], vy_err
+
+    statuses, vy_err = run(steps=True)
+    assert statuses.count(UpdateStatus.STEPPED) == 1
+    assert statuses[300] is UpdateStatus.GATED and statuses[301] is UpdateStatus.STEPPED
+    assert all(s is UpdateStatus.ACCEPTED for s in statuses[302:])
+    _, vy_err_fused = run(steps=False)
+    assert vy_err < 0.05 < vy_err_fused, (vy_err, vy_err_fused)
+
+
+def test_a_step_is_taken_once_per_run_of_refused_frames_and_the_forced_update_still_comes():
+    """A filter that is really off sees refused innovations that grow steadily, each like the
+    one before: it may move its pose once, but the run keeps counting to the forced update."""
+    from orca_estimator.filters.kalman import Gate
+
+    g = Gate(chi2=40.0, max_consecutive=5, steps=True)
+    S = np.eye(3) * 1e-6
+    steps, admitted = [], []
+    for k in range(8):
+        e = np.array([0.02 + 1e-4 * k, 0.0, 0.0])  # 400 sigma, creeping by 0.1 sigma a frame
+        ok = g.admits(float(e @ np.linalg.solve(S, e)))
+        admitted.append(ok)
+        steps.append(not ok and g.is_step(e, S))
+    assert steps == [False, True, False, False, False, False, False, True]  # once a run
+    assert admitted == [False] * 5 + [True, False, False]  # the 6th is forced in; a new run
+    # a run of frames that jump about (outliers, not a level): never a step
+    g = Gate(chi2=40.0, max_consecutive=5, steps=True)
+    for k in range(4):
+        e = np.array([0.02 * (-1) ** k, 0.0, 0.0])
+        assert not g.admits(float(e @ np.linalg.solve(S, e))) and not g.is_step(e, S)

@@ -16,6 +16,8 @@ class UpdateStatus(enum.Enum):
     PREDICTED = "predicted"  # no measurement this step (dropout): prediction only
     REJECTED_NONFINITE = "rejected_nonfinite"  # NaN / Inf in the measurement: state unchanged
     GATED = "gated"  # Mahalanobis gate refused it (outlier)
+    STEPPED = "stepped"  # the camera's level jumped (the tracker re-fitted the marker): the
+    # position moved to it, the velocities kept (kalman.Gate.is_step)
     INITIALISED = "initialised"  # first frame: state set from the measurement
     REJECTED_DUPLICATE = "rejected_duplicate"  # a sample with a stamp already fused
     REJECTED_TOO_OLD = "rejected_too_old"  # older than the state history: not inserted

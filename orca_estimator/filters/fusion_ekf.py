@@ -303,7 +303,7 @@ class FusionEKF(ThesisEKF):
     # -- state ---------------------------------------------------------------------------------
     def get_state(self) -> FilterState:
         return FilterState(self.x.copy(), self.P.copy(), self.initialized,
-                           (self.camera_gate.in_a_row, self.sensor_gate.in_a_row,
+                           (self.camera_gate.state(), self.sensor_gate.in_a_row,
                             self.wheel_kappa))
 
     def set_state(self, state: FilterState) -> None:

@@ -40,6 +40,7 @@ from orca_estimator.filters.kalman import (
     Update,
     kalman_update,
     positive_definite,
+    shift_pose,
 )
 
 DYNAMIC, KINEMATIC = 0, 1
@@ -87,7 +88,7 @@ class IMMFilter(CameraFilter):
         self.PI = np.array([[1.0 - p, p], [p, 1.0 - p]])  # pi_ij: from mode i to mode j
         self.mu0 = np.array([f.imm_dynamic_prior, 1.0 - f.imm_dynamic_prior])
         self.mu = self.mu0.copy()
-        self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive)
+        self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive, steps=True)
         self.marker = params.marker
         self.R = dyn.R
         self.x = np.zeros(self.nx)
@@ -96,7 +97,7 @@ class IMMFilter(CameraFilter):
     # -- lifecycle -----------------------------------------------------------------------------
     def reset(self) -> None:
         self._initialized = False
-        self.camera_gate.in_a_row = 0
+        self.camera_gate.clear()
         for m in self.modes:
             m.reset()
 
@@ -149,7 +150,13 @@ class IMMFilter(CameraFilter):
         if not all(math.isfinite(v) for v in nis):
             return Update(UpdateStatus.DIVERGED, math.nan)
         if not self.camera_gate.admits(nis[best]):
-            return Update(UpdateStatus.GATED, nis[best], fused[best][0])
+            e, _, S = fused[best]
+            if not self.camera_gate.is_step(e, S):
+                return Update(UpdateStatus.GATED, nis[best], e)
+            for m, (e_m, H_m, _) in zip(self.modes, fused):  # each mode to the new level
+                m.x = shift_pose(m.x, e_m, H_m)
+            self._combine()
+            return Update(UpdateStatus.STEPPED, nis[best], e)
         log_l = np.empty(2)
         for j, (m, (e, H, S)) in enumerate(zip(self.modes, fused)):
             m.x, m.P, _, status = kalman_update(m.x, m.P, e, self.R, H)
@@ -211,12 +218,13 @@ class IMMFilter(CameraFilter):
     def get_state(self) -> FilterState:
         modes = tuple(m.get_state() for m in self.modes)
         return FilterState(self.x.copy(), self.P.copy(), self._initialized,
-                           (self.camera_gate.in_a_row, self.mu.copy(), modes))
+                           (self.camera_gate.state(), self.mu.copy(), modes))
 
     def set_state(self, state: FilterState) -> None:
         self.x, self.P, self._initialized = state.x.copy(), state.P.copy(), state.initialized
         if len(state.memory) == 3:
-            self.camera_gate.in_a_row, mu, modes = state.memory
+            gate, mu, modes = state.memory
+            self.camera_gate.restore(gate)
             self.mu = mu.copy()
             for m, s in zip(self.modes, modes):
                 m.set_state(s)

@@ -28,6 +28,7 @@ if jit.NUMBA:
 
 CAMERA, IMU, WHEEL = "camera", "imu", "wheel"
 CAMERA_ROWS = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the single-track state
+POSE_STATES = (0, 2, 4)  # the same, as indices
 _NO_INNOVATION = np.zeros(3)
 _NO_INNOVATION.flags.writeable = False
 
@@ -70,20 +71,73 @@ class FilterState:
 class Gate:
     """Mahalanobis gate on the NIS (chi2 <= 0: off). An outlier is refused; a run of more than
     `max_consecutive` means the filter, not the sensor, is off (after a long dropout, say): then
-    the next measurement is fused anyway."""
+    the next measurement is fused anyway.
 
-    __slots__ = ("chi2", "in_a_row", "max_consecutive")
+    steps (the camera's gate): a motion-capture system that re-fits its marker model moves the
+    pose by a centimetre between two frames and keeps it there. Fusing that as motion turns it
+    into a burst of velocity; refusing it until the forced update does the same, later. So when
+    a refused frame's innovation differs from the refused frame's before it only as much as one
+    frame's innovation may (its NIS within chi2: the level jumped, the motion did not), the
+    caller moves the pose to the measurement and keeps the velocities (is_step). Once per run
+    of refused frames, which keeps counting, so a filter that is really off still reaches the
+    forced update."""
 
-    def __init__(self, chi2: float, max_consecutive: int) -> None:
+    __slots__ = ("chi2", "in_a_row", "last_e", "max_consecutive", "stepped", "steps")
+
+    def __init__(self, chi2: float, max_consecutive: int, steps: bool = False) -> None:
         self.chi2, self.max_consecutive, self.in_a_row = chi2, max_consecutive, 0
+        self.steps = steps
+        self.last_e: np.ndarray | None = None  # the refused innovation before this one
+        self.stepped = False
 
     def admits(self, nis: float) -> bool:
         if self.chi2 > 0.0 and nis > self.chi2:
             self.in_a_row += 1
             if self.in_a_row <= self.max_consecutive:
                 return False
-        self.in_a_row = 0
+        self.clear()
         return True
+
+    def is_step(self, e: np.ndarray, S: np.ndarray) -> bool:
+        """After admits() refused innovation e (covariance S): whether it is a step of the
+        measurement's level (the class docstring)."""
+        prev, self.last_e = self.last_e, np.array(e, float)
+        if not self.steps or prev is None or self.stepped or prev.shape != self.last_e.shape:
+            return False
+        d = self.last_e - prev
+        try:
+            nis_d = float(d.dot(np.linalg.solve(S, d)))
+        except np.linalg.LinAlgError:
+            return False
+        if not nis_d <= self.chi2:
+            return False
+        self.stepped, self.last_e = True, None
+        return True
+
+    def clear(self, in_a_row: int = 0) -> None:
+        self.in_a_row, self.last_e, self.stepped = in_a_row, None, False
+
+    def state(self) -> tuple:
+        return (self.in_a_row, None if self.last_e is None else self.last_e.copy(), self.stepped)
+
+    def restore(self, state) -> None:
+        """From state() (or a bare count, as older states hold)."""
+        if isinstance(state, tuple):
+            self.in_a_row, last_e, self.stepped = state
+            self.last_e = None if last_e is None else last_e.copy()
+        else:
+            self.clear(int(state))
+
+
+def shift_pose(x: np.ndarray, e: np.ndarray, H: np.ndarray | slice) -> np.ndarray:
+    """x with its pose (Px, Py, psi) moved so that the camera would measure e more: the
+    velocities, and the marker's ringing states, as they were."""
+    x = x.copy()
+    if isinstance(H, slice):
+        x[H] += e
+    else:
+        x[list(POSE_STATES)] += np.linalg.solve(H[:, list(POSE_STATES)], e)
+    return x
 
 
 def inv_sym3_and_nis(S: np.ndarray, e0: float, e1: float, e2: float) -> tuple[np.ndarray, float]:
@@ -132,7 +186,7 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
-        return x, P, nis, UpdateStatus.GATED
+        return _refused(x, P, e, S, H, nis, gate)
     K = PHt.dot(Sinv)
     x = x + K.dot(e)
     if rows is not None:
@@ -158,7 +212,7 @@ def _camera_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.n
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
-        return x, P, nis, UpdateStatus.GATED
+        return _refused(x, P, e, P[CAMERA_ROWS, CAMERA_ROWS] + R, CAMERA_ROWS, nis, gate)
     return x1, P1, nis, UpdateStatus.ACCEPTED
 
 
@@ -173,8 +227,15 @@ def _dense_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.nd
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
-        return x, P, nis, UpdateStatus.GATED
+        return _refused(x, P, e, H.dot(P).dot(H.T) + R, H, float(nis), gate)
     return x1, P1, float(nis), UpdateStatus.ACCEPTED
+
+
+def _refused(x, P, e, S, H, nis: float, gate: Gate):
+    """A measurement the gate refused: GATED, or STEPPED with the pose moved to it."""
+    if gate.steps and len(e) == 3 and gate.is_step(e, S):
+        return shift_pose(x, e, H), P, nis, UpdateStatus.STEPPED
+    return x, P, nis, UpdateStatus.GATED
 
 
 def positive_definite(x: np.ndarray, P: np.ndarray) -> bool:

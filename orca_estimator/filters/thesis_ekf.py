@@ -59,7 +59,7 @@ class ThesisEKF(CameraFilter):
         self.ts_s = f.ts_s
         self.substeps = stable_substeps(params)  # filter.substeps, more if Euler needs them
         self.trapezoid = f.trapezoid_kinematics
-        self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive)
+        self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive, steps=True)
         self.marker = params.marker
         self._F = np.eye(NX)  # the state-transition Jacobian, refilled by each predict
         self.x = np.zeros(NX)
@@ -70,7 +70,7 @@ class ThesisEKF(CameraFilter):
 
     def reset(self) -> None:
         self._initialized = False
-        self.camera_gate.in_a_row = 0
+        self.camera_gate.clear()
 
     def initialize(self, z: np.ndarray) -> None:
         """Start at the measured pose, at rest, with a broad velocity prior (cf. Appendix B)."""
@@ -160,11 +160,11 @@ class ThesisEKF(CameraFilter):
     # -- state ---------------------------------------------------------------------------------
     def get_state(self) -> FilterState:
         return FilterState(self.x.copy(), self.P.copy(), self._initialized,
-                           (self.camera_gate.in_a_row,))
+                           (self.camera_gate.state(),))
 
     def set_state(self, state: FilterState) -> None:
         self.x, self.P, self._initialized = state.x.copy(), state.P.copy(), state.initialized
-        (self.camera_gate.in_a_row,) = state.memory[:1] or (0,)
+        self.camera_gate.restore(state.memory[0] if state.memory else 0)
 
     def healthy(self) -> bool:
         return positive_definite(self.x, self.P)
