@@ -233,3 +233,13 @@ def test_a_step_is_taken_once_per_run_of_refused_frames_and_the_forced_update_st
     for k in range(4):
         e = np.array([0.02 * (-1) ** k, 0.0, 0.0])
         assert not g.admits(float(e @ np.linalg.solve(S, e))) and not g.is_step(e, S)
+
+
+def test_a_jump_of_metres_is_no_step(params, model, rng):
+    """The tracker took another object 2 m away: no step, the filter is left to restart."""
+    _t, _X, U, Z = model_trajectory(model, 5.0, rng)
+    Z = Z.copy()
+    Z[300:, 0] += 2.0
+    statuses = [e.status for e in run_filter(ThesisEKF(params), Z, U)]
+    assert statuses[300:305] == [UpdateStatus.GATED] * 5  # then the forced update, and the
+    # pipeline's divergence check restarts it (test_pipeline)

@@ -244,3 +244,27 @@ def test_an_uncertain_command_time_grows_the_rates_covariance_near_each_change(p
             car.on_command(run.cam_t[k] - 0.005, 0.3, 0.0)
             car.on_pose(run.cam_t[k], run.cam_z[k])
     assert steady.ekf.P[1, 1] == ref.ekf.P[1, 1]
+
+
+@pytest.mark.parametrize("jump_m", [0.015, 2.0])
+def test_a_step_of_the_tracker_is_followed_and_a_jump_of_metres_restarts(params, run, jump_m):
+    """From frame 200 on every pose is off by jump_m: 1.5 cm (the tracker re-fitted its marker)
+    is one pose step, logged and counted, with no restart and vy kept; 2 m (another object) is
+    gated, fused after the run of gated frames, and restarts the filter. Never a NaN."""
+    import copy
+
+    shifted = copy.copy(run)
+    shifted.cam_z = run.cam_z.copy()
+    shifted.cam_z[200:, 1] += jump_m
+    car = CarEstimator(params)
+    res = _feed(car, shifted, 0, 300)
+    assert all(r.estimate is not None and np.all(np.isfinite(r.estimate.x)) for r in res)
+    restarts = [k for k, r in enumerate(res) if r.event is Event.REINITIALISED]
+    if jump_m < 0.1:
+        assert car.counters.pose_steps == 1 and not restarts
+        assert any(r.log and "camera pose stepped by 1" in r.log for r in res[200:203])
+        truth = run.x[run.truth_index(run.cam_t[195:260])]
+        vy = np.array([r.estimate.x[3] for r in res[195:260]])
+        assert np.max(np.abs(vy - truth[:, 3])) < 0.05
+    else:
+        assert car.counters.pose_steps == 0 and restarts and 200 < restarts[0] < 260

@@ -29,6 +29,8 @@ if jit.NUMBA:
 CAMERA, IMU, WHEEL = "camera", "imu", "wheel"
 CAMERA_ROWS = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the single-track state
 POSE_STATES = (0, 2, 4)  # the same, as indices
+STEP_MAX_M = 0.1  # the largest step of the camera's level taken as one (a marker re-fit: cm)
+STEP_MAX_RAD = 0.2
 _NO_INNOVATION = np.zeros(3)
 _NO_INNOVATION.flags.writeable = False
 
@@ -80,7 +82,8 @@ class Gate:
     frame's innovation may (its NIS within chi2: the level jumped, the motion did not), the
     caller moves the pose to the measurement and keeps the velocities (is_step). Once per run
     of refused frames, which keeps counting, so a filter that is really off still reaches the
-    forced update."""
+    forced update; and only up to STEP_MAX_M and STEP_MAX_RAD, beyond which the tracker has
+    taken another object or the car was carried, and the filter rather restarts."""
 
     __slots__ = ("chi2", "in_a_row", "last_e", "max_consecutive", "stepped", "steps")
 
@@ -104,6 +107,8 @@ class Gate:
         prev, self.last_e = self.last_e, np.array(e, float)
         if not self.steps or prev is None or self.stepped or prev.shape != self.last_e.shape:
             return False
+        if math.hypot(e[0], e[1]) > STEP_MAX_M or abs(e[2]) > STEP_MAX_RAD:
+            return False  # metres: another object, or the car carried; the filter restarts
         d = self.last_e - prev
         try:
             nis_d = float(d.dot(np.linalg.solve(S, d)))
