@@ -61,16 +61,19 @@ def _with_messages(rec):
 
 
 def test_tracking_faults_are_kept_out_of_the_reference(params, rng):
-    """A one-frame yaw glitch is dropped, and a jump of 5 m (the tracker took another object)
-    splits the run: the reference stays true on both sides, the second after the warm-up is not
-    scored, and the estimator's restart there is counted as at the break."""
+    """A one-frame yaw glitch is dropped, a jump of 5 m (the tracker took another object) and a
+    step of 1 cm (it re-fitted the marker) split the run: the reference stays true on every side,
+    the second after the break is not scored, and the estimator's restart there is counted as at
+    the break."""
     rec, truth = _circle(params, rng)
     rec.z[300, 2] += 0.5
     rec.cog[300, 2] += 0.5
     rec.z[600:, 0] += 5.0
     rec.cog[600:, 0] += 5.0
+    rec.z[800:, 1] += 0.01
+    rec.cog[800:, 1] += 0.01
     s = smooth(rec.t, rec.cog)
-    assert list(s.glitches) == [300] and list(s.breaks) == [600]
+    assert list(s.glitches) == [300] and list(s.breaks) == [600] and list(s.steps) == [800]
     ref = rd.reference(rec, params)
     after = (rec.t >= rec.t[600]) & (rec.t < rec.t[600] + rd.WARMUP_S)
     assert np.all(np.isnan(ref[after])) and np.all(np.isfinite(ref[~after]))

@@ -8,7 +8,10 @@ The tracker's faults are not motion, so they are kept out of the smoothing:
   frame) is dropped, and its slot interpolated like a missing frame;
 - a break (a step no car makes between two frames: the tracker lost the car, took another
   object, or the car was carried) ends one segment and starts another. Each segment is smoothed
-  on its own; a segment shorter than the window has no smoothed values (NaN).
+  on its own; a segment shorter than the window has no smoothed values (NaN);
+- a step of the level (the tracker re-fitted its marker: every pose a centimetre off from one
+  frame on) splits the segments too. It shows as two second differences of the poses, one frame
+  apart, as large as each other and opposite (a car's acceleration makes one, and smaller).
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ GLITCH_M = 0.05  # a frame this far from the median of its neighbours is a glitc
 GLITCH_RAD = 0.2
 BREAK_SPEED_MPS = 30.0  # faster than this between two frames: a break, not motion
 BREAK_YAW_RATE_RAD_S = 100.0
+STEP_M = 0.005  # second differences beyond these (a car at 10 m/s^2 makes 1 mm, 50 rad/s^2 5 mrad)
+STEP_RAD = 0.03
 
 
 @dataclass(frozen=True)
@@ -37,6 +42,7 @@ class SmoothedPoses:
     segment: np.ndarray  # [N] each slot's segment (0, 1, ... after each break; -1: none)
     glitches: np.ndarray  # the frames dropped as glitches
     breaks: np.ndarray  # the slots where a segment after a break starts
+    steps: np.ndarray  # the slots where one after a step of the level starts
 
     def car_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(vx, vy, yaw rate) at the frames: the smoothed velocity in the car frame."""
@@ -52,6 +58,23 @@ def glitch_frames(cog: np.ndarray) -> np.ndarray:
         return np.zeros(len(cog), bool)
     dev = np.abs(cog - median_filter(cog, size=(GLITCH_FRAMES, 1), mode="nearest"))
     return (np.hypot(dev[:, 0], dev[:, 1]) > GLITCH_M) | (dev[:, 2] > GLITCH_RAD)
+
+
+def level_steps(g: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Of frames on slots g with poses p [x, y, yaw]: the indices i where the level steps
+    between frame i - 1 and frame i (module docstring)."""
+    if len(p) < 4:
+        return np.zeros(0, int)
+    d2 = p[2:] - 2.0 * p[1:-1] + p[:-2]  # at frames 1 .. K-2
+    valid = (np.diff(g[1:]) == 1) & (np.diff(g[:-1]) == 1)
+    a, b, ok = d2[:-1], d2[1:], valid[:-1] & valid[1:]  # at frames j and j + 1
+    na, nb = np.hypot(a[:, 0], a[:, 1]), np.hypot(b[:, 0], b[:, 1])
+    pos = ((na > STEP_M) & (nb > STEP_M) & (np.minimum(na, nb) > 0.5 * np.maximum(na, nb))
+           & (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] < -0.5 * na * nb))
+    ya, yb = np.abs(a[:, 2]), np.abs(b[:, 2])
+    yaw = ((ya > STEP_RAD) & (yb > STEP_RAD) & (np.minimum(ya, yb) > 0.5 * np.maximum(ya, yb))
+           & (a[:, 2] * b[:, 2] < 0.0))
+    return np.flatnonzero(ok & (pos | yaw)) + 2
 
 
 def smooth(t: np.ndarray, cog: np.ndarray, window: int = WINDOW_FRAMES) -> SmoothedPoses | None:
@@ -70,7 +93,8 @@ def smooth(t: np.ndarray, cog: np.ndarray, window: int = WINDOW_FRAMES) -> Smoot
     step_s = np.maximum(np.diff(g), 1) * dt
     jump = ((np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1])) > BREAK_SPEED_MPS * step_s)
             | (np.abs(np.diff(p[:, 2])) > BREAK_YAW_RATE_RAD_S * step_s))
-    starts = np.concatenate([[0], np.flatnonzero(jump) + 1, [len(kept)]])
+    step = level_steps(g, p)
+    starts = np.unique(np.concatenate([[0], np.flatnonzero(jump) + 1, step, [len(kept)]]))
     pose, rate = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
     segment = np.full(n, -1)
     for i, (a, b) in enumerate(itertools.pairwise(starts)):
@@ -81,4 +105,6 @@ def smooth(t: np.ndarray, cog: np.ndarray, window: int = WINDOW_FRAMES) -> Smoot
         full = np.stack([np.interp(slots, g[a:b], p[a:b, j]) for j in range(3)], axis=1)
         pose[slots] = savgol_filter(full, window, POLY_ORDER, axis=0)
         rate[slots] = savgol_filter(full, window, POLY_ORDER, deriv=1, delta=dt, axis=0)
-    return SmoothedPoses(grid, pose, rate, segment, np.flatnonzero(glitch), g[starts[1:-1]])
+    breaks = np.flatnonzero(jump) + 1
+    return SmoothedPoses(grid, pose, rate, segment, np.flatnonzero(glitch), g[breaks],
+                         g[np.setdiff1d(step, breaks)])
