@@ -215,24 +215,32 @@ def test_a_step_of_the_pose_moves_the_position_and_keeps_the_velocity(params, mo
 
 def test_a_step_is_taken_once_per_run_of_refused_frames_and_the_forced_update_still_comes():
     """A filter that is really off sees refused innovations that grow steadily, each like the
-    one before: it may move its pose once, but the run keeps counting to the forced update."""
+    one before: it may move its pose once, but the run keeps counting to the forced update, and
+    after a forced update (or a drift across the gate) there is no step."""
     from orca_estimator.filters.kalman import Gate
 
-    g = Gate(chi2=40.0, max_consecutive=5, steps=True)
     S = np.eye(3) * 1e-6
-    steps, admitted = [], []
-    for k in range(8):
-        e = np.array([0.02 + 1e-4 * k, 0.0, 0.0])  # 400 sigma, creeping by 0.1 sigma a frame
-        ok = g.admits(float(e @ np.linalg.solve(S, e)))
-        admitted.append(ok)
-        steps.append(not ok and g.is_step(e, S))
-    assert steps == [False, True, False, False, False, False, False, True]  # once a run
-    assert admitted == [False] * 5 + [True, False, False]  # the 6th is forced in; a new run
-    # a run of frames that jump about (outliers, not a level): never a step
-    g = Gate(chi2=40.0, max_consecutive=5, steps=True)
-    for k in range(4):
-        e = np.array([0.02 * (-1) ** k, 0.0, 0.0])
-        assert not g.admits(float(e @ np.linalg.solve(S, e))) and not g.is_step(e, S)
+
+    def feed(g, es):
+        out = []
+        for e in es:
+            e = np.asarray(e, float)
+            ok = g.admits(float(e @ np.linalg.solve(S, e)))
+            out.append("A" if ok else "S" if g.is_step(e, S) else "G")
+        return "".join(out)
+
+    creeping = [[0.02 + 1e-4 * k, 0.0, 0.0] for k in range(8)]  # 400 sigma^2, creeping
+    assert feed(Gate(40.0, 5, steps=True), [[1e-3, 0, 0]] + creeping) == "AGSGGGAGG"
+    # the same without a clean frame before it (a filter just forced in): never a step
+    assert "S" not in feed(Gate(40.0, 5, steps=True), creeping)
+    # a drift across the gate (NIS 45, 60, 80, ...): never a step
+    drift = [[1e-3 * k, 0.0, 0.0] for k in (1, 6.7, 7.7, 8.9, 9.5, 9.6)]
+    assert feed(Gate(40.0, 5, steps=True), drift) == "AGGGGG"
+    # frames that jump about (outliers, not a level): never a step
+    assert feed(Gate(40.0, 5, steps=True),
+                [[1e-3, 0, 0]] + [[0.02 * (-1) ** k, 0, 0] for k in range(4)]) == "AGGGG"
+    # and a sensor's gate never steps
+    assert "S" not in feed(Gate(40.0, 5), [[1e-3, 0, 0]] + creeping)
 
 
 def test_a_jump_of_metres_is_no_step(params, model, rng):

@@ -76,7 +76,9 @@ def test_tracking_faults_are_kept_out_of_the_reference(params, rng):
     assert list(s.glitches) == [300] and list(s.breaks) == [600] and list(s.steps) == [800]
     ref = rd.reference(rec, params)
     after = (rec.t >= rec.t[600]) & (rec.t < rec.t[600] + rd.WARMUP_S)
-    assert np.all(np.isnan(ref[after])) and np.all(np.isfinite(ref[~after]))
+    one_sided = np.abs(np.arange(len(rec.t)) - 800) <= rd.REFERENCE_WINDOW // 2
+    unscored = after | one_sided
+    assert np.all(np.isnan(ref[unscored])) and np.all(np.isfinite(ref[~unscored]))
     err = rd.rmse(ref, truth, rec.t)
     assert err["vy"] < 0.005 and err["yaw_rate"] < 0.02, err
     run = rd.run_estimator(_with_messages(rec), params, PipelineConfig())

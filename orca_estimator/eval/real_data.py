@@ -86,7 +86,8 @@ def car_frame(gvel: np.ndarray, yaw: np.ndarray, r: np.ndarray, lr: float,
 
 def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
     """[K, 4] vx, vy, yaw rate, rear slip by the smoothing derivative (module docstring); NaN
-    where it is not scored (within WARMUP_S after a tracking break, or no segment)."""
+    where it is not scored (within WARMUP_S after a tracking break, within half a window of a
+    step of the level, or no segment)."""
     s = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
     if s is None:  # too short a run to smooth: nothing to score against
         return np.full((len(rec.t), 4), np.nan)
@@ -94,6 +95,9 @@ def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
     lr, vx_min = params.vehicle.lr_m, params.filter.low_speed_vx_min_mps
     ref = np.stack([vx, vy, r, np.arctan2(lr * r - vy, np.maximum(np.abs(vx), vx_min))], axis=1)
     ref[_after_breaks(rec, s)] = np.nan
+    half = REFERENCE_WINDOW // 2  # beside a step of the level the smoothing has one side only
+    for slot in s.steps:
+        ref[np.abs(s.grid - slot) <= half] = np.nan
     return ref
 
 

@@ -31,6 +31,10 @@ CAMERA_ROWS = slice(0, 5, 2)  # Px, Py, psi: the camera's rows of the single-tra
 POSE_STATES = (0, 2, 4)  # the same, as indices
 STEP_MAX_M = 0.1  # the largest step of the camera's level taken as one (a marker re-fit: cm)
 STEP_MAX_RAD = 0.2
+STEP_FIRST_NIS = 4.0  # x chi2: the NIS at which a run of refused frames starts, for a step
+STEP_BEFORE = 0.5  # x chi2: the NIS of the frame admitted before it, at most
+STEP_AGREEMENT = 0.5  # x chi2: the NIS of the two refused innovations' difference, at most (it is
+# two frames' noise, 2R, measured in S >= R: about the 99 % point of its chi-square)
 _NO_INNOVATION = np.zeros(3)
 _NO_INNOVATION.flags.writeable = False
 
@@ -78,43 +82,54 @@ class Gate:
     steps (the camera's gate): a motion-capture system that re-fits its marker model moves the
     pose by a centimetre between two frames and keeps it there. Fusing that as motion turns it
     into a burst of velocity; refusing it until the forced update does the same, later. So when
-    a refused frame's innovation differs from the refused frame's before it only as much as one
-    frame's innovation may (its NIS within chi2: the level jumped, the motion did not), the
-    caller moves the pose to the measurement and keeps the velocities (is_step). Once per run
-    of refused frames, which keeps counting, so a filter that is really off still reaches the
-    forced update; and only up to STEP_MAX_M and STEP_MAX_RAD, beyond which the tracker has
+    the second refused frame of a run sits where the first did, to within two frames' noise
+    (the level jumped, the motion did not), the run began far beyond the gate, and the frame
+    before it was well inside (a filter that is off drifts across the gate, or comes from a
+    forced update), the caller moves the pose to the measurement and keeps the velocities
+    (is_step). Once per run, which keeps counting, so a filter that is really off still reaches
+    the forced update; and only up to STEP_MAX_M and STEP_MAX_RAD, beyond which the tracker has
     taken another object or the car was carried, and the filter rather restarts."""
 
-    __slots__ = ("chi2", "in_a_row", "last_e", "max_consecutive", "stepped", "steps")
+    __slots__ = ("admitted_nis", "chi2", "first_nis", "in_a_row", "last_e", "max_consecutive",
+                 "nis_before", "stepped", "steps")
 
     def __init__(self, chi2: float, max_consecutive: int, steps: bool = False) -> None:
         self.chi2, self.max_consecutive, self.in_a_row = chi2, max_consecutive, 0
         self.steps = steps
         self.last_e: np.ndarray | None = None  # the refused innovation before this one
         self.stepped = False
+        self.admitted_nis = math.inf  # of the last frame admitted
+        self.first_nis = self.nis_before = math.inf  # of the run's first, and of the one before
 
     def admits(self, nis: float) -> bool:
         if self.chi2 > 0.0 and nis > self.chi2:
             self.in_a_row += 1
+            if self.in_a_row == 1:
+                self.first_nis, self.nis_before = nis, self.admitted_nis
             if self.in_a_row <= self.max_consecutive:
                 return False
         self.clear()
+        self.admitted_nis = nis
         return True
 
     def is_step(self, e: np.ndarray, S: np.ndarray) -> bool:
         """After admits() refused innovation e (covariance S): whether it is a step of the
         measurement's level (the class docstring)."""
         prev, self.last_e = self.last_e, np.array(e, float)
-        if not self.steps or prev is None or self.stepped or prev.shape != self.last_e.shape:
+        if (not self.steps or prev is None or self.stepped or self.in_a_row != 2
+                or prev.shape != self.last_e.shape):
             return False
         if math.hypot(e[0], e[1]) > STEP_MAX_M or abs(e[2]) > STEP_MAX_RAD:
             return False  # metres: another object, or the car carried; the filter restarts
+        if not (self.first_nis >= STEP_FIRST_NIS * self.chi2
+                and self.nis_before <= STEP_BEFORE * self.chi2):
+            return False
         d = self.last_e - prev
         try:
             nis_d = float(d.dot(np.linalg.solve(S, d)))
         except np.linalg.LinAlgError:
             return False
-        if not nis_d <= self.chi2:
+        if not nis_d <= STEP_AGREEMENT * self.chi2:
             return False
         self.stepped, self.last_e = True, None
         return True
@@ -123,12 +138,14 @@ class Gate:
         self.in_a_row, self.last_e, self.stepped = in_a_row, None, False
 
     def state(self) -> tuple:
-        return (self.in_a_row, None if self.last_e is None else self.last_e.copy(), self.stepped)
+        return (self.in_a_row, None if self.last_e is None else self.last_e.copy(), self.stepped,
+                self.admitted_nis, self.first_nis, self.nis_before)
 
     def restore(self, state) -> None:
         """From state() (or a bare count, as older states hold)."""
         if isinstance(state, tuple):
-            self.in_a_row, last_e, self.stepped = state
+            (self.in_a_row, last_e, self.stepped, self.admitted_nis, self.first_nis,
+             self.nis_before) = state
             self.last_e = None if last_e is None else last_e.copy()
         else:
             self.clear(int(state))
