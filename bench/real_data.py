@@ -110,17 +110,17 @@ def main() -> int:
 
 def _goals_row(run: str, scores: dict[str, dict[str, float]], horizon_ratio: float,
                ekf: rd.EstimatorRun) -> str:
-    """The issue's goals for one run: rear slip, vy and yaw rate at most 0.5x differencing's;
-    slip and vy at most 0.8x Appendix A's and the yaw rate at most its (the better of its
-    rows); no reset and no speed more than 1 m/s off; the horizon at most 0.7x CTRV's."""
+    """The goals for one run (docs/real_data.md): rear slip, vy and yaw rate at most 0.5x
+    differencing's; slip and vy at most 0.8x Appendix A's and the yaw rate at most its (the
+    better of its rows); no reset and no speed more than 1 m/s off; the horizon at most 0.7x
+    CTRV's."""
     e, d = scores["EKF (params file)"], scores["causal differencing"]
     base = {q: min(v[q] for k, v in scores.items() if k.startswith("Appendix A"))
             for q in ("slip_rear", "vy", "yaw_rate")}
     ratios = [e[q] / d[q] for q in ("slip_rear", "vy", "yaw_rate")]
     ratios += [e[q] / base[q] for q in ("slip_rear", "vy", "yaw_rate")]
     limits = (0.5, 0.5, 0.5, 0.8, 0.8, 1.0)
-    resets = ekf.resets + ekf.divergences - min(ekf.resets_at_breaks,
-                                                ekf.resets + ekf.divergences)
+    resets, _ = _restarts(ekf)
     met = [r <= lim for r, lim in zip(ratios, limits)]
     met += [horizon_ratio <= 0.7, resets == 0 and e["max_speed_err"] <= 1.0]
     cells = " | ".join(f"{r:.2f}" for r in ratios)
@@ -128,11 +128,17 @@ def _goals_row(run: str, scores: dict[str, dict[str, float]], horizon_ratio: flo
             f"{sum(met)} of {len(met)} |")
 
 
-def _run(run: rd.EstimatorRun) -> tuple[np.ndarray, int | str]:
-    """The states, and the restarts: those after a tracking break (eval/real_data.py) apart."""
+def _restarts(run: rd.EstimatorRun) -> tuple[int, int]:
+    """(the restarts a tracking break does not explain, those it does: eval/real_data.py)."""
     n = run.resets + run.divergences
     k = min(run.resets_at_breaks, n)
-    return run.states, f"{n - k} (+{k} at tracking breaks)" if k else n
+    return n - k, k
+
+
+def _run(run: rd.EstimatorRun) -> tuple[np.ndarray, int | str]:
+    """The states, and the restarts, those after a tracking break apart."""
+    n, k = _restarts(run)
+    return run.states, f"{n} (+{k} at tracking breaks)" if k else n
 
 
 if __name__ == "__main__":

@@ -101,9 +101,10 @@ def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
     return ref
 
 
-def tracking_breaks(rec: Recording) -> np.ndarray:
-    """The times [s] at which the tracker broke (offline.pose_smoothing)."""
-    s = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
+def tracking_breaks(rec: Recording, s=None) -> np.ndarray:
+    """The times [s] at which the tracker broke (offline.pose_smoothing; s: its smoothing of
+    rec, where the caller has it)."""
+    s = s if s is not None else smooth(rec.t, rec.cog, REFERENCE_WINDOW)
     if s is None:
         return np.array([])
     return rec.t[0] + s.breaks * float(np.median(np.diff(rec.t)))
@@ -111,7 +112,7 @@ def tracking_breaks(rec: Recording) -> np.ndarray:
 
 def _after_breaks(rec: Recording, s) -> np.ndarray:
     after = np.zeros(len(rec.t), bool)
-    for tb in rec.t[0] + s.breaks * float(np.median(np.diff(rec.t))):
+    for tb in tracking_breaks(rec, s):
         after |= (rec.t >= tb) & (rec.t < tb + WARMUP_S)
     return after
 

@@ -115,9 +115,10 @@ class Gate:
     def is_step(self, e: np.ndarray, S: np.ndarray) -> bool:
         """After admits() refused innovation e (covariance S): whether it is a step of the
         measurement's level (the class docstring)."""
+        if not self.steps:
+            return False
         prev, self.last_e = self.last_e, np.array(e, float)
-        if (not self.steps or prev is None or self.stepped or self.in_a_row != 2
-                or prev.shape != self.last_e.shape):
+        if prev is None or self.stepped or self.in_a_row != 2 or prev.shape != self.last_e.shape:
             return False
         if math.hypot(e[0], e[1]) > STEP_MAX_M or abs(e[2]) > STEP_MAX_RAD:
             return False  # metres: another object, or the car carried; the filter restarts
@@ -208,7 +209,7 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
-        return _refused(x, P, e, S, H, nis, gate)
+        return _refused(x, P, e, R, H, nis, gate, S)
     K = PHt.dot(Sinv)
     x = x + K.dot(e)
     if rows is not None:
@@ -234,7 +235,7 @@ def _camera_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.n
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
-        return _refused(x, P, e, P[CAMERA_ROWS, CAMERA_ROWS] + R, CAMERA_ROWS, nis, gate)
+        return _refused(x, P, e, R, CAMERA_ROWS, nis, gate)
     return x1, P1, nis, UpdateStatus.ACCEPTED
 
 
@@ -249,14 +250,18 @@ def _dense_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.nd
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
-        return _refused(x, P, e, H.dot(P).dot(H.T) + R, H, float(nis), gate)
+        return _refused(x, P, e, R, H, float(nis), gate)
     return x1, P1, float(nis), UpdateStatus.ACCEPTED
 
 
-def _refused(x, P, e, S, H, nis: float, gate: Gate):
-    """A measurement the gate refused: GATED, or STEPPED with the pose moved to it."""
-    if gate.steps and len(e) == 3 and gate.is_step(e, S):
-        return shift_pose(x, e, H), P, nis, UpdateStatus.STEPPED
+def _refused(x, P, e, R, H, nis: float, gate: Gate, S: np.ndarray | None = None):
+    """A measurement the gate refused: GATED, or STEPPED with the pose moved to it (S, the
+    innovation covariance, is formed here only for a gate that steps)."""
+    if gate.steps and len(e) == 3:
+        if S is None:
+            S = P[H, H] + R if isinstance(H, slice) else H.dot(P).dot(H.T) + R
+        if gate.is_step(e, S):
+            return shift_pose(x, e, H), P, nis, UpdateStatus.STEPPED
     return x, P, nis, UpdateStatus.GATED
 
 
