@@ -68,6 +68,11 @@ class Proc:
         except OSError:
             return None
 
+    def cpu_s(self) -> float | None:
+        """User + system CPU time [s] the process has used so far (Linux /proc; None
+        elsewhere or once it has exited)."""
+        return cpu_seconds(self.p.pid)
+
     def _pump(self) -> None:
         for line in self.p.stdout:
             self.lines.append(line.rstrip("\n"))
@@ -89,6 +94,23 @@ class Proc:
         self.t.join(timeout=1.0)
         self.log.close()
         return self.p.returncode
+
+
+def cpu_seconds(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            stat = f.read()
+    except OSError:
+        return None
+    fields = stat[stat.rfind(")") + 2:].split()  # after the command name, which may hold spaces
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
+
+def cpu_shares(before: dict[str, float | None], after: dict[str, float | None],
+               wall_s: float) -> dict[str, float]:
+    """Each process's CPU between two samples, as a share of one core [%]."""
+    return {n: round(100.0 * (after[n] - a) / wall_s, 1) for n, a in before.items()
+            if a is not None and after.get(n) is not None and wall_s > 0}
 
 
 def _find(lines: list[str], pattern: str) -> list[tuple[str, ...]]:
@@ -209,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{what} {how}", flush=True)
 
     health: dict[str, dict] = {}
+    # CPU from here to the end of the drive: the laps, not the processes' start-up
+    cpu0 = {**{n: p.cpu_s() for n, p in procs.items()}, "orca_rig": time.process_time()}
+    t_cpu0 = time.monotonic()
 
     def on_diag(msg: DiagnosticArray) -> None:
         for st in msg.status:
@@ -242,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
         if now > timeout:
             failed = f"timeout after {timeout:.0f} s with {len(laps)} laps"
             break
+    cpu1 = {**{n: p.cpu_s() for n, p in procs.items()}, "orca_rig": time.process_time()}
+    cpu = cpu_shares(cpu0, cpu1, time.monotonic() - t_cpu0)
     ex.shutdown()
     probe.destroy_node()
     rclpy.shutdown()
@@ -252,11 +279,11 @@ def main(argv: list[str] | None = None) -> int:
     rc["recorder"] = procs["recorder"].stop()
     laps = [float(t) for _, t in _find(procs["controller"].lines, LAP_LINE)]
     return analyse(args, out, bag, procs, rc, laps, failed, health, time.monotonic() - t0,
-                   niceness)
+                   niceness, cpu)
 
 
 def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall,
-            niceness: dict[str, int | None]) -> int:
+            niceness: dict[str, int | None], cpu: dict[str, float]) -> int:
     from orca_estimator.bag import BagReader
     from orca_estimator.core.params import default_params_path, load_params
     from orca_estimator.offline.replay import accuracy, recorded_track, replay
@@ -293,6 +320,7 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall,
         "estimator_frames": int(health.get("car", {}).get("frames", 0)),
         "bridge_commands_in": int(health.get("bridge", {}).get("commands_in", 0)),
         "niceness": niceness,
+        "cpu_percent": {**cpu, "total": round(sum(cpu.values()), 1)},
         "accuracy": acc, "plots": figs,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -305,6 +333,10 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall,
     print(f"  commands: controller sent {summary['commands_from_controller']}, recorded "
           f"{counts.get('/command', 0)}, bridge got {summary['bridge_commands_in']}, firmware got"
           f" {summary['commands_at_firmware']} (the bridge sends at its own fixed rate)")
+    if cpu:
+        print("  CPU while driving [% of one core]: " + ", ".join(f"{n} {v:.1f}" for n, v in
+                                                           cpu.items())
+              + f"; total {sum(cpu.values()):.1f}")
     print(f"  bag {bag}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
     if acc:
         print("  estimation error against the simulator's truth (live: the node's recorded "
