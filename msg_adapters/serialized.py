@@ -99,6 +99,23 @@ def tyres_cdr(est: Estimate, stamp_ns: int, frame_id: str) -> bytes:
 _TYRES = struct.Struct(f"<{len(ESTIMATE_TYRE_NAMES)}d")
 
 
+def pose_cdr(stamp_ns: int, frame_id: str, x: float, y: float, yaw: float) -> bytes:
+    """A camera pose (geometry_msgs/PoseStamped, z = 0, yaw about z), serialized."""
+    return cdr.encode_pose_stamped(stamp_ns, frame_id, (x, y, 0.0, *xyzw_from_yaw(yaw)))
+
+
+def true_state_cdr(x: Sequence[float], stamp_ns: int, frame_id: str,
+                   child_frame_id: str) -> bytes:
+    """A simulator's true state [Px, vx, Py, vy, psi, psi_dot] as nav_msgs/Odometry (as the
+    node's `state`, with no covariances), serialized."""
+    return cdr.encode_odometry(stamp_ns, frame_id, child_frame_id,
+                               (x[0], x[2], 0.0, *xyzw_from_yaw(x[4])), _ZEROS36,
+                               (x[1], x[3], 0.0, 0.0, 0.0, x[5]), _ZEROS36)
+
+
+_ZEROS36 = (0.0,) * 36
+
+
 @functools.lru_cache(maxsize=64)
 def _odometry_frames(frame_id: str, child_frame_id: str) -> bytes:
     """The bytes of an Odometry between its stamp and its 85 doubles."""
@@ -115,7 +132,7 @@ def _tyres_layout(frame_id: str) -> tuple[bytes, bytes]:
     return full[12:len(full) - 8 - 8 * n], full[len(full) - 8:]
 
 
-def _ns(t: float) -> int:
+def ns_from_sec(t: float) -> int:
     """Seconds -> ns exactly as msg_adapters.time.from_sec splits them."""
     sec = int(t // 1)
     return sec * 1_000_000_000 + int(round((t - sec) * 1e9))
@@ -123,7 +140,7 @@ def _ns(t: float) -> int:
 
 def horizon_path_cdr(h: Horizon, frame_id: str) -> bytes:
     """horizon/path (nav_msgs/Path) serialized, as msg_adapters.horizon.path builds it."""
-    stamps = [_ns(t) for t in h.t.tolist()]
+    stamps = [ns_from_sec(t) for t in h.t.tolist()]
     poses = [(x[0], x[2], 0.0, *xyzw_from_yaw(x[4])) for x in h.x.tolist()]
     return cdr.encode_path(stamps[0], frame_id, stamps, poses)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import json
+import math
 import re
 import signal
 import time
@@ -97,6 +98,9 @@ def test_end_to_end_commands_imu_clamping_and_the_watchdog(env, tmp_path):
             rig.send(duty, steer)
             t_last = time.monotonic()
             spin_for(rig.ex, 0.01)
+        # refused, counted, and no fresher than the last good one for the watchdog
+        rig.cmd_pub.publish(joint_state_command(from_sec(time.time()), math.nan, 0.1))
+        rig.cmd_pub.publish(b"\x00\x01\x00\x00not a JointState")  # malformed bytes
         spin_for(rig.ex, 0.6)  # the controller falls silent
         log = rig.fw_log()
         cmds = [r for r in log if r["kind"] == "command"]
@@ -113,6 +117,7 @@ def test_end_to_end_commands_imu_clamping_and_the_watchdog(env, tmp_path):
         assert neutral[0]["duty"] == 0.0 and neutral[0]["steering"] == 0.0
         d = rig.last_diag()
         assert int(d["commands_clamped"]) == 1 and d["watchdog_active"] == "True"
+        assert int(d["commands_rejected"]) == 2
         assert d["level"] == 1 and "watchdog" in d["message"]
         # IMU: values as the firmware sent them, REP-145, stamped at sampling time. The stamp
         # is checked against the firmware's own log of when it sampled (its monotonic clock,

@@ -166,3 +166,48 @@ def test_the_nodes_cached_output_layouts_are_the_encoders_bytes(rng, frames):
     assert serialized.tyres_cdr(est, stamp, frames[1]) == cdr.encode_joint_state(
         stamp, frames[1], ESTIMATE_TYRE_NAMES, (t.slip_angle_front, t.slip_angle_rear, t.Ffy,
                                                 t.Fry, t.Frx, 0.1, 0.2))
+
+
+def test_the_rig_nodes_cdr_is_the_message_they_built_before(rng):
+    """sim_car and bridge_node publish CDR bytes; each decodes to the Python message those
+    nodes used to fill (the stamp split as from_sec splits it)."""
+    from sensor_msgs.msg import Imu
+
+    from msg_adapters import serialized
+    from msg_adapters.pose import quaternion_from_yaw
+    from msg_adapters.time import from_sec
+
+    for t in (1_765_000_000.123456789, 0.9999999996, 12.5):
+        stamp = serialized.ns_from_sec(t)
+        x = [float(v) for v in rng.normal(size=6)]
+        truth = Odometry()
+        truth.header.stamp, truth.header.frame_id = from_sec(t), "track"
+        truth.child_frame_id = "base_link"
+        truth.pose.pose.position.x, truth.pose.pose.position.y = x[0], x[2]
+        truth.pose.pose.orientation = quaternion_from_yaw(x[4])
+        truth.twist.twist.linear.x, truth.twist.twist.linear.y = x[1], x[3]
+        truth.twist.twist.angular.z = x[5]
+        got = deserialize_message(serialized.true_state_cdr(x, stamp, "track", "base_link"),
+                                  Odometry)
+        assert got == truth
+        pose = PoseStamped()
+        pose.header.stamp, pose.header.frame_id = from_sec(t), "track"
+        pose.pose.position.x, pose.pose.position.y = x[0], x[2]
+        pose.pose.orientation = quaternion_from_yaw(x[4])
+        assert deserialize_message(serialized.pose_cdr(stamp, "track", x[0], x[2], x[4]),
+                                   PoseStamped) == pose
+        imu = Imu()
+        imu.header.stamp, imu.header.frame_id = from_sec(t), "imu_link"
+        imu.orientation_covariance[0] = -1.0
+        imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = x[:3]
+        imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = x[3:]
+        imu.angular_velocity_covariance = [2.5e-5, 0.0, 0.0, 0.0, 2.5e-5, 0.0, 0.0, 0.0, 2.5e-5]
+        imu.linear_acceleration_covariance = [1e-3, 0.0, 0.0, 0.0, 1e-3, 0.0, 0.0, 0.0, 1e-3]
+        assert deserialize_message(cdr.encode_imu(stamp, "imu_link", x[:3], x[3:], 2.5e-5, 1e-3),
+                                   Imu) == imu
+        wheel = JointState()
+        wheel.header.stamp = from_sec(t)
+        wheel.name = ["rear_left_wheel_joint", "rear_right_wheel_joint"]
+        wheel.velocity = x[:2]
+        assert deserialize_message(cdr.encode_joint_state(stamp, "", wheel.name, (), x[:2]),
+                                   JointState) == wheel

@@ -29,12 +29,12 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, JointState
 
-from msg_adapters.command import command_from_joint_state, joint_state_command
-from msg_adapters.time import from_sec
+from msg_adapters import cdr, serialized
+from msg_adapters.joints import STEERING, THROTTLE
 from orca_estimator.bridge.clock_sync import ClockSync
 from orca_estimator.bridge.links import CanLink, LinkError, SerialLink
 from orca_estimator.bridge.protocol import VERSION, Command, FirmwareStatus, ImuSample, WheelSample
-from orca_estimator.nodes.runner import run
+from orca_estimator.nodes.runner import clock_ns, run
 
 PARAMS = {
     "transport": ("serial", "serial or can"),
@@ -64,6 +64,7 @@ class BridgeNode(Node):
                                                                    read_only=True))
         p = {k: self.get_parameter(k).value for k in PARAMS}
         self.p = p
+        self.now_ns = clock_ns(self)
         if p["transport"] == "serial":
             self.link = SerialLink(p["port"], int(p["baudrate"]))
         elif p["transport"] == "can":
@@ -76,8 +77,10 @@ class BridgeNode(Node):
         self.wheel_pub = self.create_publisher(JointState, "wheel_speeds", 20)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.sent_pub = self.create_publisher(JointState, "command_sent", 10)
+        # raw subscription, CDR bytes out (msg_adapters): no Python message per sample
         self.create_subscription(JointState, "command", self.on_command, QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+            depth=10, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+        self._wheel_names = list(p["wheel_joint_names"])
         self.cmd: tuple[float, float] | None = None
         self.t_cmd = -math.inf
         self.seq = 0
@@ -135,7 +138,7 @@ class BridgeNode(Node):
                 with self.lock:
                     self.lost(exc)
                 continue
-            host_now = self.get_clock().now().nanoseconds * 1e-9
+            host_now = self.now_ns() * 1e-9
             for m in msgs:
                 if isinstance(m, ImuSample):
                     self.on_imu(m, host_now)
@@ -159,31 +162,26 @@ class BridgeNode(Node):
             self.counts["imu"] += 1
             self._period_counts["imu"] += 1
             stamp = self.sync["imu"].add(s.t_us, host_now)
-        msg = Imu()
-        msg.header.stamp = from_sec(stamp)
-        msg.header.frame_id = self.p["imu_frame_id"]
-        msg.orientation_covariance[0] = -1.0  # REP-145: no orientation estimate
-        msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = s.gyro
-        msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = s.accel
-        g, a = self.p["gyro_variance"], self.p["accel_variance"]
-        msg.angular_velocity_covariance = [g, 0.0, 0.0, 0.0, g, 0.0, 0.0, 0.0, g]
-        msg.linear_acceleration_covariance = [a, 0.0, 0.0, 0.0, a, 0.0, 0.0, 0.0, a]
-        self.imu_pub.publish(msg)
+        # REP-145: no orientation estimate (orientation_covariance[0] = -1)
+        self.imu_pub.publish(cdr.encode_imu(
+            serialized.ns_from_sec(stamp), self.p["imu_frame_id"], s.gyro, s.accel,
+            self.p["gyro_variance"], self.p["accel_variance"]))
 
     def on_wheel(self, s: WheelSample, host_now: float) -> None:
         with self.lock:
             self.counts["wheel"] += 1
             self._period_counts["wheel"] += 1
             stamp = self.sync["wheel"].add(s.t_us, host_now)
-        msg = JointState()
-        msg.header.stamp = from_sec(stamp)
-        msg.name = list(self.p["wheel_joint_names"])
-        msg.velocity = [s.rear_left, s.rear_right]
-        self.wheel_pub.publish(msg)
+        self.wheel_pub.publish(cdr.encode_joint_state(
+            serialized.ns_from_sec(stamp), "", self._wheel_names, (),
+            (s.rear_left, s.rear_right)))
 
     # -- commands ------------------------------------------------------------------------------
-    def on_command(self, msg: JointState) -> None:
-        _, duty, steer = command_from_joint_state(msg, 0.0)
+    def on_command(self, data: bytes) -> None:
+        try:
+            _, duty, steer = serialized.command(data, 0.0)
+        except serialized.CdrError:  # a malformed message: rejected, as a NaN command is
+            duty = steer = math.nan
         with self.lock:
             self.counts["commands_in"] += 1
             if not (math.isfinite(duty) and math.isfinite(steer)):
@@ -218,8 +216,8 @@ class BridgeNode(Node):
                 self.lost(exc)
                 sent = False
         if sent:
-            self.sent_pub.publish(joint_state_command(self.get_clock().now().to_msg(), duty,
-                                                      steer))
+            self.sent_pub.publish(cdr.encode_joint_state(
+                self.now_ns(), "", (THROTTLE, STEERING), (duty, steer)))
 
     # -- diagnostics ---------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:

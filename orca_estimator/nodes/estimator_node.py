@@ -43,7 +43,7 @@ from msg_adapters import diagnostics, serialized
 from msg_adapters.joints import REAR_WHEEL_JOINTS
 from msg_adapters.pose import POSE_TYPES
 from orca_estimator.core.params import ParameterError, field_specs, from_flat
-from orca_estimator.nodes.runner import run
+from orca_estimator.nodes.runner import clock_ns, run
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
 from orca_estimator.realtime import LagGate
 
@@ -263,6 +263,7 @@ class Car:
 class EstimatorNode(Node):
     def __init__(self) -> None:
         super().__init__("estimator_node")
+        self._now_ns = clock_ns(self)
         for key, (default, doc, rng, ro) in NODE_PARAMS.items():
             integer = isinstance(default, int) and not isinstance(default, bool)
             self.declare_parameter(key, default, _descriptor(doc, rng, ro, integer))
@@ -320,7 +321,7 @@ class EstimatorNode(Node):
         return dataclasses.replace(PipelineConfig(), **vals)
 
     def now_sec(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        return self._now_ns() * 1e-9
 
     def on_reset_all(self, request, response):
         for car in self.cars:

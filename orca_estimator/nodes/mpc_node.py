@@ -42,7 +42,7 @@ from orca_estimator.control.mpcc import Mpcc, MpccConfig, MpccDriver
 from orca_estimator.control.pacing import SolvePacer
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import ParameterError, default_params_path, load_params
-from orca_estimator.nodes.runner import run
+from orca_estimator.nodes.runner import clock_ns, run
 from orca_estimator.track import Track
 
 NODE_PARAMS = {
@@ -71,6 +71,7 @@ class MpcCounters:
 class MpcNode(Node):
     def __init__(self) -> None:
         super().__init__("mpc_node")
+        self._now_ns = clock_ns(self)
         for key, default in NODE_PARAMS.items():
             self.declare_parameter(key, default)
         for f in dataclasses.fields(MpccConfig):
@@ -110,7 +111,7 @@ class MpcNode(Node):
             f"MPCC: N = {self.config.horizon_steps}, Ts = {self.config.ts_s} s, model {path}")
 
     def now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        return self._now_ns() * 1e-9
 
     # -- inputs ----------------------------------------------------------------------------------
     def on_state(self, data: bytes) -> None:

@@ -24,7 +24,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from msg_adapters import cdr
 from msg_adapters.qos import offered_qos
 from orca_estimator.bag import BagWriter
-from orca_estimator.nodes.runner import run
+from orca_estimator.nodes.runner import clock_ns, run
 
 DEFAULT_TOPICS = ["camera/pose", "command", "state", "tyres", "imu/data_raw", "wheel_speeds",
                   "/diagnostics"]
@@ -63,7 +63,9 @@ class Recorder(Node):
         self.wanted = [self.resolve_topic_name(t) for t in self.get_parameter("topics").value]
         self.subs: dict[str, object] = {}
         self._has_header: dict[str, bool] = {}
-        self.create_timer(self.get_parameter("discovery_period_s").value, self.discover)
+        self.now_ns = clock_ns(self)
+        self._discovery = self.create_timer(self.get_parameter("discovery_period_s").value,
+                                            self.discover)
         self.discover()
         self.get_logger().info(f"recording {', '.join(self.wanted)} to {output}")
 
@@ -90,9 +92,11 @@ class Recorder(Node):
                 cls, topic, lambda data, t=topic: self.on_message(t, data), qos, raw=True)
             self.get_logger().info(f"recording {topic} ({msgtype}, "
                                    f"{'reliable' if reliable else 'best effort'})")
+        if len(self.subs) == len(set(self.wanted)):  # every topic found: no more graph queries
+            self._discovery.cancel()
 
     def on_message(self, topic: str, data: bytes) -> None:
-        now = self.get_clock().now().nanoseconds
+        now = self.now_ns()
         stamp = None
         if self._has_header[topic]:
             try:

@@ -1,17 +1,21 @@
-"""What every node's main() shares: rclpy without its own signal handlers, a spin_once loop
-that stops on the first SIGINT or SIGTERM (a blocked rclpy.spin() can miss the first SIGINT),
-and a clean shutdown that lets the node flush what it writes."""
+"""What every node's main() shares: rclpy without its own signal handlers, a spin loop that
+stops on the first SIGINT or SIGTERM (a blocked rclpy.spin() can miss the first SIGINT), a
+clean shutdown that lets the node flush what it writes, and a cheap clock."""
 
 from __future__ import annotations
 
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+
+SPIN_SLICE_S = 0.05  # how often the loop looks for a signal
 
 
 def make_executor():
@@ -48,9 +52,10 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         return 2
     executor = make_executor()
     executor.add_node(node)
-    try:
+    never = Future()  # spin in slices: every event of a slice is served inside the executor
+    try:  # (the EventsExecutor: in C++), not one Python loop turn per message
         while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -60,3 +65,13 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def clock_ns(node) -> Callable[[], int]:
+    """The node's clock now [ns], as a cheap call: time.time_ns while the node runs on the
+    system clock (use_sim_time false, read once here), which is what rclpy's ROS clock then
+    reads, at a fiftieth of Clock.now()'s cost; with simulated time, the ROS clock."""
+    if node.get_parameter("use_sim_time").value:
+        clock = node.get_clock()
+        return lambda: clock.now().nanoseconds
+    return time.time_ns

@@ -11,10 +11,11 @@ and serves the pty at `link` (IMU and wheel frames go back to the bridge from th
 
 from __future__ import annotations
 
-import collections
 import math
+import queue
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -22,15 +23,17 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from msg_adapters import TYRE_NAMES
-from msg_adapters.pose import quaternion_from_yaw
-from msg_adapters.time import from_sec
-from orca_estimator.nodes.runner import run
+from msg_adapters import TYRE_NAMES, cdr, serialized
+from orca_estimator.nodes.runner import clock_ns, run
 from orca_estimator.sim.firmware_sim import Firmware, PtyPort, parser
 from orca_estimator.track import Track
 
 
 class SimCar(Node):
+    """The messages are built as CDR bytes and published from a thread of their own that
+    sleeps until each frame is due: no timer wakes the executor, which only serves the
+    node's parameters (the rig's CPU, docs/benchmarks.md)."""
+
     def __init__(self) -> None:
         super().__init__("sim_car")
         self.declare_parameter("link", "/tmp/orca/ttyORCA")
@@ -40,8 +43,6 @@ class SimCar(Node):
         self.declare_parameter("start_s", 0.0)  # arc length of the start on the track [m]
         self.declare_parameter("seed", 0)
         self.declare_parameter("firmware_args", "")  # extra firmware_sim options
-        from pathlib import Path
-
         g = self.get_parameter
         link = Path(g("link").value)
         link.parent.mkdir(parents=True, exist_ok=True)
@@ -50,9 +51,6 @@ class SimCar(Node):
         self.port = PtyPort(link)
         self.fw = Firmware(args, self.port, None, x0=[x0, 0.0, y0, 0.0, h0, 0.0])
         self.fw.capture_period_s = 1.0 / g("camera_rate_hz").value
-        self.stop: list[int] = []
-        self.thread = threading.Thread(target=self.fw.run, args=(self.stop,), daemon=True)
-        self.thread.start()
         self.rng = np.random.default_rng(g("seed").value)
         self.std = np.sqrt([2.05e-8, 5.3e-8, 4.1e-5])
         self.drop = g("camera_drop_prob").value
@@ -60,54 +58,53 @@ class SimCar(Node):
         self.pose_pub = self.create_publisher(PoseStamped, "camera/pose", 10)
         self.truth_pub = self.create_publisher(Odometry, "truth/state", 10)
         self.truth_tyres_pub = self.create_publisher(JointState, "truth/tyres", 10)
-        self.pending: collections.deque = collections.deque()
         self.frames = self.dropped = 0
-        self.create_timer(0.002, self.deliver)
+        self.now_ns = clock_ns(self)
+        self.stop: list[int] = []
+        self.thread = threading.Thread(target=self.fw.run, args=(self.stop,), daemon=True)
+        self.camera = threading.Thread(target=self.camera_loop, daemon=True)
+        self.thread.start()
+        self.camera.start()
         self.get_logger().info(f"sim car on {link}")
 
-    def now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+    def camera_loop(self) -> None:
+        """Each frame the firmware captured: the truth at once, the pose camera_latency_s
+        after its capture (stamped at the capture, on the ROS clock)."""
+        while not self.stop:
+            try:
+                t_x, x, u = self.fw.captures.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            offset = self.now_ns() * 1e-9 - time.monotonic()
+            pose = self.capture(t_x + offset, x, u)
+            if pose is None:
+                continue
+            wait = t_x + self.latency - time.monotonic()
+            if wait > 0.0:
+                time.sleep(wait)
+            self.pose_pub.publish(pose)
+            self.frames += 1
 
-    def capture(self, t_x: float, x, u, offset: float) -> None:
-        """A frame of the plant state at monotonic time t_x (stamped on the ROS clock)."""
-        t = t_x + offset
-        stamp = from_sec(t)
-        truth = Odometry()
-        truth.header.stamp, truth.header.frame_id = stamp, "track"
-        truth.child_frame_id = "base_link"
-        truth.pose.pose.position.x, truth.pose.pose.position.y = x[0], x[2]
-        truth.pose.pose.orientation = quaternion_from_yaw(x[4])
-        truth.twist.twist.linear.x, truth.twist.twist.linear.y = x[1], x[3]
-        truth.twist.twist.angular.z = x[5]
+    def capture(self, t: float, x, u) -> bytes | None:
+        """Publish the truth of a frame of the plant state at ROS time t; its camera pose as
+        CDR bytes, or None where the frame is dropped on purpose."""
+        stamp = serialized.ns_from_sec(t)
         f = self.fw.plant.forces(x, u)
-        ty = JointState()
-        ty.header.stamp, ty.header.frame_id = stamp, "base_link"
-        ty.name = list(TYRE_NAMES)
-        ty.position = [f.slip_angle_front, f.slip_angle_rear, f.Ffy, f.Fry, f.Frx]
-        self.truth_pub.publish(truth)
-        self.truth_tyres_pub.publish(ty)
+        self.truth_pub.publish(serialized.true_state_cdr(x, stamp, "track", "base_link"))
+        self.truth_tyres_pub.publish(cdr.encode_joint_state(
+            stamp, "base_link", TYRE_NAMES,
+            (f.slip_angle_front, f.slip_angle_rear, f.Ffy, f.Fry, f.Frx)))
         if self.rng.random() < self.drop:
             self.dropped += 1
-            return
+            return None
         z = np.array([x[0], x[2], x[4]]) + self.rng.standard_normal(3) * self.std
-        msg = PoseStamped()
-        msg.header.stamp, msg.header.frame_id = stamp, "track"
-        msg.pose.position.x, msg.pose.position.y = float(z[0]), float(z[1])
-        msg.pose.orientation = quaternion_from_yaw(math.remainder(float(z[2]), 2 * math.pi))
-        self.pending.append((t + self.latency, msg))
-
-    def deliver(self) -> None:
-        t = self.now()
-        offset = t - time.monotonic()  # ROS time minus monotonic time
-        while self.fw.captures:
-            self.capture(*self.fw.captures.popleft(), offset)
-        while self.pending and self.pending[0][0] <= t:
-            self.pose_pub.publish(self.pending.popleft()[1])
-            self.frames += 1
+        return serialized.pose_cdr(stamp, "track", float(z[0]), float(z[1]),
+                                   math.remainder(float(z[2]), 2 * math.pi))
 
     def close(self) -> None:
         self.stop.append(1)
         self.thread.join(timeout=2.0)
+        self.camera.join(timeout=1.0)
         self.port.unplug()
 
 

@@ -15,10 +15,10 @@ Fault injection: --bit-flip-rate, --garbage-every, --partial-every, --version, -
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import math
 import os
+import queue
 import random
 import select
 import signal
@@ -118,9 +118,10 @@ class Firmware:
         self.x = list(x0) if x0 is not None else [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         self.state = (time.monotonic(), list(self.x), (0.0, 0.0))  # (monotonic t, x, u) together
         # Camera frames taken on the plant's own clock, every capture_period_s of plant time,
-        # so a stalled reader delays their delivery but never moves their stamps.
+        # so a stalled reader delays their delivery but never moves their stamps. A queue:
+        # the reader (sim_car's camera) blocks on it instead of polling.
         self.capture_period_s = 0.0
-        self.captures: collections.deque = collections.deque(maxlen=1000)
+        self.captures: queue.SimpleQueue = queue.SimpleQueue()
         self.u = (0.0, 0.0)
         self.failsafe = True
         self.last_seq: int | None = None
@@ -214,7 +215,7 @@ class Firmware:
                 self.x = self.plant.step(self.x, self.u, dt_plant)
                 t_plant += dt_plant
                 if self.capture_period_s > 0 and t_plant >= next_capture - 1e-9:
-                    self.captures.append((t_plant, self.x, self.u))
+                    self.captures.put((t_plant, self.x, self.u))
                     next_capture += self.capture_period_s
             self.state = (t_plant, self.x, self.u)  # one assignment: readers see a whole sample
             for kind in ("imu", "wheel", "status"):
