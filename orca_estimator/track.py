@@ -9,6 +9,8 @@ from importlib import resources
 
 import numpy as np
 
+PROJECT_BEHIND, PROJECT_AHEAD = 20, 40  # project()'s window about its hint [segments]
+
 
 def _load_json(name: str) -> dict:
     path = resources.files("orca_estimator").joinpath(f"data/orca_mpcc/{name}")
@@ -79,16 +81,22 @@ class Track:
     def project(self, x: float, y: float, hint: int | None = None) -> Projection:
         """Nearest point on the centreline; `hint` (last segment) limits the search window."""
         n = len(self.xy)
-        idx = np.arange(n) if hint is None else (np.arange(hint - 20, hint + 40) % n)
-        d = np.array([x, y]) - self.xy[idx]
-        t = np.clip(np.einsum("ij,ij->i", d, self.tangent[idx]) / self.seg_len[idx], 0.0, 1.0)
-        foot = self.xy[idx] + (t * self.seg_len[idx])[:, None] * self.tangent[idx]
-        dist2 = np.sum((np.array([x, y]) - foot) ** 2, axis=1)
-        j = int(np.argmin(dist2))
-        i = int(idx[j])
+        if hint is None:
+            idx = slice(0, n)
+        elif PROJECT_BEHIND <= hint <= n - PROJECT_AHEAD:  # a view: no copies (the MPC, 100 Hz)
+            idx = slice(hint - PROJECT_BEHIND, hint + PROJECT_AHEAD)
+        else:  # the window wraps past the start line
+            idx = np.arange(hint - PROJECT_BEHIND, hint + PROJECT_AHEAD) % n
+        xy, tangent, seg_len = self.xy[idx], self.tangent[idx], self.seg_len[idx]
+        p = np.array([x, y])
+        d = p - xy
+        t = np.clip(np.einsum("ij,ij->i", d, tangent) / seg_len, 0.0, 1.0)
+        foot = xy + (t * seg_len)[:, None] * tangent
+        rel = p - foot
+        j = int(np.argmin(np.einsum("ij,ij->i", rel, rel)))
+        i = j + idx.start if isinstance(idx, slice) else int(idx[j])
         tx, ty = self.tangent[i]
-        rel = np.array([x, y]) - foot[j]
-        lateral = float(tx * rel[1] - ty * rel[0])
+        lateral = float(tx * rel[j, 1] - ty * rel[j, 0])
         return Projection(
             s=float(self.s[i] + t[j] * self.seg_len[i]),
             lateral=lateral,

@@ -12,7 +12,7 @@ import pytest
 from scipy import sparse
 
 from orca_estimator.control.mpcc import S_IDX, Mpcc, MpccConfig, MpccDriver
-from orca_estimator.control.pacing import SolvePacer, caution
+from orca_estimator.control.pacing import SolvePacer, caution, percentile
 from orca_estimator.control.recovery import Recovery
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import load_section
@@ -115,6 +115,14 @@ def test_config_fields_all_reach_the_node_parameters():
     text = (ROOT / "config" / "mpcc.yaml").read_text()
     for f in dataclasses.fields(MpccConfig):
         assert f"mpc.{f.name}:" in text, f.name
+
+
+def test_the_pacers_percentiles_are_numpys(rng):
+    for n in (1, 2, 10, 25):
+        vals = rng.exponential(0.01, size=n)
+        for q in (0.0, 50.0, 90.0, 100.0):
+            assert percentile(sorted(vals), q) == pytest.approx(np.percentile(vals, q),
+                                                                rel=1e-12)
 
 
 def test_the_pacer_solves_less_often_and_more_cautiously_as_solves_slow_down():

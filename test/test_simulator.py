@@ -161,6 +161,23 @@ def test_track_projection_and_edges():
     assert not track.on_track(*far, hint=p.index)
 
 
+def test_the_windowed_projection_is_the_full_search_near_its_hint(rng):
+    """project() with a hint searches a window (a view where it does not wrap past the start
+    line): near the hint it finds what the search over every segment finds."""
+    track = Track.orca()
+    n = len(track.xy)
+    for hint in (0, 5, 19, 20, 100, n - 41, n - 40, n - 39, n - 1):
+        for _ in range(20):
+            s = track.s[(hint + int(rng.integers(-5, 15))) % n] + float(rng.uniform(0, 0.01))
+            x, y, h = track.point_at(s % track.length)
+            off = float(rng.uniform(-0.2, 0.2))
+            x, y = x - off * math.sin(h), y + off * math.cos(h)
+            full, near = track.project(x, y), track.project(x, y, hint)
+            assert near.index == full.index
+            assert (near.s, near.lateral, near.heading) == pytest.approx(
+                (full.s, full.lateral, full.heading), abs=1e-12)
+
+
 def test_driver_laps_the_track_on_track():
     track = Track.orca()
     x0, y0, h0 = track.point_at(0.0)

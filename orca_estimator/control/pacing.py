@@ -19,8 +19,6 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from orca_estimator.control.mpcc import MpccConfig
 
 
@@ -49,14 +47,22 @@ class SolvePacer:
         self._times.append(solve_s)
         if len(self._times) > self.window:
             self._times.popleft()
-        c, t = self.config, np.fromiter(self._times, float)
-        if len(t) < self.warm_up:
+        if len(self._times) < self.warm_up:
             return
-        self.expected_solve_s = float(np.median(t))
-        slow = float(np.percentile(t, 90))
+        c, t = self.config, sorted(self._times)  # 25 floats: plain Python beats numpy's setup
+        self.expected_solve_s = percentile(t, 50.0)
+        slow = percentile(t, 90.0)
         self.every = min(max(math.ceil(slow / (c.solve_budget_share * c.ts_s)), 1),
                          c.max_solve_interval)
         self.caution = caution(c, self.every, self.expected_solve_s)
+
+
+def percentile(ordered: list[float], q: float) -> float:
+    """The q-th percentile of sorted values, as numpy.percentile's default (linear) gives it."""
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (pos - lo) * (ordered[hi] - ordered[lo])
 
 
 def caution(c: MpccConfig, every: int, solve_s: float) -> float:
