@@ -72,6 +72,9 @@ class SerialLink:
             return []
         try:
             data = self.port.read(max(1, self.port.in_waiting))
+            waiting = self.port.in_waiting if data else 0
+            if waiting:  # woken by a frame's first byte: take the rest of it in this turn
+                data += self.port.read(waiting)
         except (serial.SerialException, OSError, TypeError) as exc:
             self.close()
             raise LinkError(f"{self.url}: read failed: {exc}") from None
