@@ -52,10 +52,12 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         return 2
     executor = make_executor()
     executor.add_node(node)
-    never = Future()  # spin in slices: every event of a slice is served inside the executor
-    try:  # (the EventsExecutor: in C++), not one Python loop turn per message
+    try:
         while not stop and rclpy.ok():
-            executor.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
+            # a slice: every event in it is served inside the executor (the EventsExecutor:
+            # in C++), not one Python loop turn per message. A new future each time, since
+            # the Python executors add a callback to it per call.
+            executor.spin_until_future_complete(Future(), timeout_sec=SPIN_SLICE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
