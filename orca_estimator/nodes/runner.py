@@ -38,8 +38,15 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
     start (SystemExit, a parameter out of range) returns 2 with its reason on stderr."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []
-    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    current = [Future()]  # the spin slice in progress
+
+    def on_signal(*_) -> None:
+        stop.append(1)
+        if not current[0].done():  # the slice returns now: under a flood of messages the
+            current[0].set_result(None)  # executor can overrun its timeout by a second
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     try:
         node = make_node()
     except SystemExit as exc:
@@ -57,7 +64,10 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
             # a slice: every event in it is served inside the executor (the EventsExecutor:
             # in C++), not one Python loop turn per message. A new future each time, since
             # the Python executors add a callback to it per call.
-            executor.spin_until_future_complete(Future(), timeout_sec=SPIN_SLICE_S)
+            current[0] = Future()
+            if stop:  # a signal before the new future: it completed the old one
+                break
+            executor.spin_until_future_complete(current[0], timeout_sec=SPIN_SLICE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
