@@ -197,10 +197,16 @@ def test_unplug_replug_and_firmware_reset(env, tmp_path):
         d = rig.last_diag()
         assert int(d["disconnects"]) >= 1 and int(d["reconnects"]) >= 2
         assert int(d["firmware_resets"]) >= 1
-        after = [m for t, m in rig.imu if t > _wall(next(r["t"] for r in log
-                                                          if r["kind"] == "reset")) + 0.3]
+        t_reset = next(r["t"] for r in log if r["kind"] == "reset")
+        after = [m for t, m in rig.imu if t > _wall(t_reset) + 0.3]
         st = np.array([to_sec(m.header.stamp) for m in after])
-        assert len(st) > 50 and np.all(np.diff(st) > 0) and np.max(np.diff(st)) < 0.05
+        # No gap of the bridge's own. The firmware simulator beside a busy process can itself
+        # be starved (seen: 79 ms between two samples, and the same gap in the stamps), so a
+        # gap is measured against its log of when it sampled, from a little before the window.
+        sampled = [r["t"] for r in log if r["kind"] == "imu" and r["t"] > t_reset + 0.2]
+        fw_gap = float(np.max(np.diff(sampled)))
+        assert len(st) > 50 and np.all(np.diff(st) > 0)
+        assert np.max(np.diff(st)) < max(0.05, fw_gap + 0.01), (np.max(np.diff(st)), fw_gap)
         assert rig.bridge.proc.poll() is None  # the node stayed up throughout
     finally:
         rig.close()
