@@ -4,6 +4,7 @@ clean shutdown that lets the node flush what it writes, and a cheap clock."""
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -57,6 +58,10 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         print(f"{name}: cannot start: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    # Everything imported and built so far lives as long as the node: out of the collector's
+    # reach, a full collection scans only what came later (with rclpy, numpy and the
+    # estimator loaded, one took 60 ms here, longer than a control period)
+    gc.freeze()
     executor = make_executor()
     executor.add_node(node)
     try:
