@@ -41,6 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
+from orca_estimator.eval.cpu import cpu_seconds
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -51,11 +53,6 @@ def _env(tmp: str) -> dict[str, str]:
     env.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 50 + 50))
     env["AMENT_PREFIX_PATH"] = sys.prefix
     return env
-
-
-def _cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 BUSY_LOOP = "while True: pass"
@@ -176,7 +173,7 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
         if k == warmup:
             lat.clear()
             sent.clear()
-            cpu0, wall0 = _cpu_seconds(node_proc.pid), time.monotonic()
+            cpu0, wall0 = cpu_seconds(node_proc.pid), time.monotonic()
         samples = []  # serialized here, so the probe loads the machine as little as it can
         while imu and imu_i < len(run.imu_t) and run.imu_t[imu_i] <= run.cam_t[k]:
             g, ax, ay = (float(v) for v in run.imu[imu_i, :3])
@@ -219,7 +216,7 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
                     break
                 continue
             ex.spin_once(timeout_sec=min(left, 0.002))
-    cpu1, wall1 = _cpu_seconds(node_proc.pid), time.monotonic()
+    cpu1, wall1 = cpu_seconds(node_proc.pid), time.monotonic()
     end = time.monotonic() + 1.0
     while time.monotonic() < end and sent:
         ex.spin_once(timeout_sec=0.01)

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from orca_estimator.eval.cpu import cpu_seconds
+
 
 class NamespaceError(RuntimeError):
     """The two hosts could not be made (no root, no `ip`, no veth support)."""
@@ -230,7 +232,7 @@ def run_fleet(n_cars: int, processes: int, seconds: float, out_dir: Path,
                                       "-p", f"output:={bag}",
                                       "-p", f"topics:=[{', '.join(topics)}]"]),
             env=env, stdout=rec_log, stderr=subprocess.STDOUT)
-        cpu0 = [_cpu_seconds(proc.pid) for _, proc, _ in estimators]
+        cpu0 = [cpu_seconds(proc.pid) for _, proc, _ in estimators]
         t0 = time.monotonic()
         probe = subprocess.run(
             hosts.command(hosts.lab, [sys.executable, "-m", "orca_estimator.eval.fleet",
@@ -240,7 +242,7 @@ def run_fleet(n_cars: int, processes: int, seconds: float, out_dir: Path,
         wall = time.monotonic() - t0
         results = []
         for (cars, proc, log), c0 in zip(estimators, cpu0):
-            cpu = (_cpu_seconds(proc.pid) - c0) / wall
+            cpu = (cpu_seconds(proc.pid) - c0) / wall
             results.append((cars, _stop(proc), cpu, ""))
             log.close()
         rec_rc = _stop(recorder)
@@ -252,15 +254,6 @@ def run_fleet(n_cars: int, processes: int, seconds: float, out_dir: Path,
     estimators_out = [(cars, rc, cpu, (out_dir / f"estimator_{i}.log").read_text())
                       for i, (cars, rc, cpu, _) in enumerate(results)]
     return FleetRun(report, estimators_out, rec_rc, (out_dir / "recorder.log").read_text(), bag)
-
-
-def _cpu_seconds(pid: int) -> float:
-    """CPU seconds of the process under `ip netns exec` (exec replaces it: the same pid)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return float("nan")
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _stop(proc: subprocess.Popen) -> int:

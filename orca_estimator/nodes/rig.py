@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import re
@@ -26,6 +27,8 @@ import sys
 import threading
 import time
 from pathlib import Path
+
+from orca_estimator.eval.cpu import cpu_seconds
 
 # The estimator takes its input from the bridge's command_sent (each command as it went out to
 # the car, stamped with its send time), not from the controller: the car gets a command at the
@@ -68,9 +71,8 @@ class Proc:
         except OSError:
             return None
 
-    def cpu_s(self) -> float | None:
-        """User + system CPU time [s] the process has used so far (Linux /proc; None
-        elsewhere or once it has exited)."""
+    def cpu_s(self) -> float:
+        """User + system CPU time [s] the process has used so far (NaN where unreadable)."""
         return cpu_seconds(self.p.pid)
 
     def _pump(self) -> None:
@@ -96,21 +98,12 @@ class Proc:
         return self.p.returncode
 
 
-def cpu_seconds(pid: int) -> float | None:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            stat = f.read()
-    except OSError:
-        return None
-    fields = stat[stat.rfind(")") + 2:].split()  # after the command name, which may hold spaces
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
-
-
-def cpu_shares(before: dict[str, float | None], after: dict[str, float | None],
+def cpu_shares(before: dict[str, float], after: dict[str, float],
                wall_s: float) -> dict[str, float]:
-    """Each process's CPU between two samples, as a share of one core [%]."""
+    """Each process's CPU between two samples, as a share of one core [%] (where both were
+    read)."""
     return {n: round(100.0 * (after[n] - a) / wall_s, 1) for n, a in before.items()
-            if a is not None and after.get(n) is not None and wall_s > 0}
+            if math.isfinite(a) and math.isfinite(after.get(n, math.nan)) and wall_s > 0}
 
 
 def _find(lines: list[str], pattern: str) -> list[tuple[str, ...]]:
