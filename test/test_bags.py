@@ -244,3 +244,75 @@ def test_replay_fuses_the_bags_imu_and_wheel_speeds(bag_folder, sim_run, params)
         return float(np.sqrt(np.mean((x[keep, 5] - truth[keep]) ** 2)))
 
     assert yaw_rate_rmse(fused) < 0.5 * yaw_rate_rmse(cam)
+
+
+def test_the_lean_writer_writes_the_bytes_mcaps_writer_writes(tmp_path):
+    """bag/lean_mcap.LeanWriter packs each message in one call: the file must be mcap's own,
+    byte for byte (chunks, message indexes, statistics), over several chunks and channels, with
+    log times out of order, and in each compression."""
+    from mcap.writer import CompressionType, Writer
+
+    from orca_estimator.bag.lean_mcap import LeanWriter
+
+    rng = np.random.default_rng(3)
+    messages = [(int(rng.integers(1, 4)), int(t + rng.integers(-5_000, 5_000)),
+                 rng.bytes(int(rng.integers(1, 900))), int(t))
+                for t in np.arange(3000) * 10_000_000 + 1_000_000]
+    for compression in (CompressionType.ZSTD, CompressionType.LZ4, CompressionType.NONE):
+        files = []
+        for cls in (Writer, LeanWriter):
+            path = tmp_path / f"{cls.__name__}_{compression.name}.mcap"
+            with open(path, "wb") as f:
+                w = cls(f, chunk_size=50_000, compression=compression)
+                w.start(profile="ros2", library="test")
+                sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+                for topic in ("/a", "/b", "/c"):
+                    w.register_channel(topic, "cdr", sid)
+                for ch, log, data, pub in messages:
+                    w.add_message(channel_id=ch, log_time=log, data=data, publish_time=pub)
+                w.finish()
+            files.append(path.read_bytes())
+        assert files[0] == files[1], compression.name
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        assert summary.statistics.message_count == len(messages)
+        assert len(summary.chunk_indexes) > 10
+
+
+def test_chunks_open_as_mcaps_reader_opens_them(bag_folder, tmp_path):
+    """lean_mcap.chunk_messages against mcap's breakup_chunk, chunk by chunk; a chunk whose
+    bytes are damaged ends the read there, reported, with every message before it."""
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    from orca_estimator.bag.lean_mcap import chunk_messages
+
+    src = next(Path(bag_folder).glob("*.mcap"))
+    chunks = []
+    with open(src, "rb") as f:
+        for rec in StreamReader(f, emit_chunks=True).records:
+            if isinstance(rec, Chunk):
+                chunks.append(rec)
+    assert len(chunks) > 3
+    for chunk in chunks:
+        ref = breakup_chunk(chunk, validate_crc=True)
+        ours = list(chunk_messages(chunk, validate_crc=True))
+        assert len(ours) == len(ref)
+        for a, b in zip(ours, ref):
+            if isinstance(b, Message):
+                assert a == (b.channel_id, b.log_time, b.publish_time, b.data)
+            else:
+                assert a == b
+    # damage the third chunk's compressed bytes: the first two chunks' messages still come
+    data = bytearray(src.read_bytes())
+    third = bytes(chunks[2].data)
+    at = data.find(third)
+    data[at + 20: at + 60] = bytes(40)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    reader = BagReader(bad)
+    got = list(reader.messages())
+    before = sum(isinstance(r, Message) for c in chunks[:2] for r in breakup_chunk(c))
+    assert before <= len(got) < len(_ours(bag_folder))
+    assert reader.report.truncated
+    assert "CRC" in reader.report.error or "decompress" in reader.report.error

@@ -78,6 +78,55 @@ def test_the_camera_update_is_kalman_updates(monkeypatch):
     assert out[3] is kalman.UpdateStatus.DIVERGED and out[0] is x
 
 
+def test_the_pose_update_is_the_filters_across_the_yaw_wrap(params, monkeypatch):
+    """ThesisEKF.update_pose through compiled.camera_pose_fuse (the innovation formed in the
+    kernel, the yaw's wrapped there) against the plain path, with yaws either side of +-pi."""
+    from orca_estimator.filters.thesis_ekf import ThesisEKF
+
+    rng = np.random.default_rng(5)
+    ekf = ThesisEKF(params)
+    seen = set()
+    for _ in range(200):
+        A = rng.normal(size=(6, 6))
+        P = A @ A.T * 1e-4 + np.eye(6) * 1e-6
+        x = states(rng, 1)[0]
+        x[4] = rng.choice([np.pi, -np.pi, 0.0, 7.0]) + rng.normal(0, 0.01)
+        jump = rng.choice([0.0, 0.05])  # some far beyond the gate
+        z = np.array([x[0] + jump + rng.normal(0, 2e-3), x[2] + rng.normal(0, 2e-3),
+                      x[4] + rng.choice([0.0, 2 * np.pi, -2 * np.pi]) + rng.normal(0, 0.02)])
+        out = []
+        for compiled_on in (True, False):
+            ekf.x, ekf.P = x.copy(), P.copy()
+            ekf.camera_gate.clear()
+            with monkeypatch.context() as m:
+                m.setattr(jit, "COMPILED", compiled_on)
+                up = ekf.update_pose(z)
+            out.append((up, ekf.x.copy(), ekf.P.copy()))
+        (got, x_c, P_c), (ref, x_r, P_r) = out
+        assert got.status == ref.status
+        seen.add(got.status)
+        np.testing.assert_allclose(got.innovation, ref.innovation, rtol=0, atol=1e-15)
+        assert got.nis == pytest.approx(ref.nis, rel=1e-12)
+        np.testing.assert_allclose(x_c, x_r, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(P_c, P_r, rtol=1e-10, atol=1e-18)
+    assert len(seen) == 2  # both admitted and gated frames were compared
+
+
+def test_the_tyre_forces_are_the_models(car, monkeypatch):
+    from orca_estimator.filters.thesis_ekf import tyre_forces
+
+    model = SingleTrackModel(car)
+    rng = np.random.default_rng(6)
+    for x in states(rng, 300):
+        u = np.array([rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)])
+        got = tyre_forces(model, x, u)
+        with monkeypatch.context() as m:
+            m.setattr(jit, "COMPILED", False)
+            ref = tyre_forces(model, x, u)
+        np.testing.assert_allclose(list(vars(got).values()), list(vars(ref).values()),
+                                   rtol=1e-13, atol=1e-15)
+
+
 @pytest.mark.parametrize("rows", [1, 3])
 def test_the_dense_update_is_kalman_updates(monkeypatch, rows):
     """A dense H: the IMU (three rows, or the gyro alone), the wheel, a marker off the CoG."""
@@ -200,7 +249,7 @@ def test_the_imu_measurement_is_the_filters(car):
             z = np.array([rng.normal(), rng.normal(0, 3), rng.normal(0, 3)])
             u = np.array([rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)])
             H_ref, e_ref, _ = ekf.imu_measurement(z, u)
-            H, e = compiled.imu_measurement(m.constants, m.kinematic, x, P, z[0], z[1], z[2],
+            H, e = compiled.imu_measurement(m.constants_record, m.kinematic, x, P, z[0], z[1], z[2],
                                             u[0], u[1], ekf._accel_var_max)
             np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-14)
             np.testing.assert_allclose(e, e_ref, rtol=1e-12, atol=1e-13)

@@ -11,15 +11,17 @@ from pathlib import Path
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Schema
 from mcap.stream_reader import StreamReader
+
+from orca_estimator.bag.lean_mcap import data_records
 
 
 class BagError(RuntimeError):
     """A bag that cannot be read as asked: the message says what is wrong."""
 
 
-@dataclass
+@dataclass(slots=True)
 class BagMessage:
     topic: str
     msgtype: str
@@ -143,15 +145,14 @@ class BagReader:
             with open(f, "rb") as stream:
                 good = 0
                 try:
-                    for rec in StreamReader(stream, emit_chunks=False).records:
-                        if isinstance(rec, Message):
-                            ch = channels.get(rec.channel_id)
+                    for rec in data_records(stream, size):
+                        if type(rec) is tuple:  # a message (lean_mcap: a tuple)
+                            ch = channels.get(rec[0])
                             if ch is None:
                                 continue
                             if topics is None or ch[0] in topics:
                                 rep.messages += 1
-                                yield BagMessage(ch[0], ch[1], rec.log_time, rec.publish_time,
-                                                 rec.data)
+                                yield BagMessage(ch[0], ch[1], rec[1], rec[2], rec[3])
                         elif isinstance(rec, Schema):
                             schemas[rec.id] = rec.name
                         elif isinstance(rec, Channel):
@@ -161,3 +162,4 @@ class BagReader:
                     rep.truncated = True
                     rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                     rep.bytes_lost += max(0, size - good)
+

@@ -9,8 +9,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import yaml
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
+from orca_estimator.bag.lean_mcap import LeanWriter
 from orca_estimator.bag.msgdef import full_definition, normalise
 from orca_estimator.bag.qos import DEFAULT_OFFER, OfferedQos, offered_qos_yaml
 
@@ -33,8 +34,8 @@ class BagWriter:
             path.parent.mkdir(parents=True, exist_ok=True)
             self.file = path
         self._stream = open(self.file, "wb")
-        self._writer = Writer(self._stream, chunk_size=chunk_size,
-                              compression=COMPRESSION[compression])
+        self._writer = LeanWriter(self._stream, chunk_size=chunk_size,
+                                  compression=COMPRESSION[compression])
         self._writer.start(profile="ros2", library="orca_estimator")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}

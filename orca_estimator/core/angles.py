@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import math
 
+from orca_estimator.core.jit import register_jitable
+
 TWO_PI = 2.0 * math.pi
 
 
+@register_jitable
 def wrap(angle: float) -> float:
     """Wrap to [-pi, pi)."""
     return (angle + math.pi) % TWO_PI - math.pi

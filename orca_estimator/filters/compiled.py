@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from orca_estimator.core import jit
+from orca_estimator.core.angles import wrap
 from orca_estimator.core.model import (
     PSI,
     PSI_DOT,
@@ -96,10 +97,11 @@ def step_jacobian(c: ModelConstants, kinematic: bool, x: np.ndarray, u0: float, 
 
 
 @njit(cache=True)
-def predict(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.ndarray, u0: float,
+def predict(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray, u0: float,
             u1: float, dtc: float, substeps: int, chunks: int, Q: np.ndarray, trapezoid: bool):
     """ThesisEKF.predict: per chunk of dtc, x and F in `substeps` steps, P = F P F^T + Q (Q
-    already for dtc)."""
+    already for dtc). ca: the model's constants_record."""
+    c = ca[0]
     xs = x
     for _ in range(chunks):
         xs, F = step_jacobian(c, kinematic, xs, u0, u1, dtc / substeps, substeps, trapezoid)
@@ -109,11 +111,12 @@ def predict(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.ndarray, u0
 
 
 @njit(cache=True)
-def predict_augmented(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.ndarray,
+def predict_augmented(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray,
                       u0: float, u1: float, h: float, n: int, F: np.ndarray, Q: np.ndarray,
                       trapezoid: bool):
     """FusionEKF.predict with states after the six: F and Q are the cached step's (F's first
     six rows beyond column six carry h where a disturbance acts). n steps of h."""
+    c = ca[0]
     F = F.copy()
     coupling, Fe = F[:6, 6:].copy(), F[6:, 6:].copy()
     nx = len(x)
@@ -190,6 +193,17 @@ def camera_fuse(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarray)
 
 
 @njit(cache=True)
+def camera_pose_fuse(x: np.ndarray, P: np.ndarray, zx: float, zy: float, zpsi: float,
+                     R_diag: np.ndarray):
+    """ThesisEKF.update_pose's innovation of a pose at the CoG (the yaw's wrapped) and
+    camera_fuse, in one call: (nis, x+, P+, innovation)."""
+    e = np.empty(3)
+    e[0], e[1], e[2] = zx - x[PX], zy - x[PY], wrap(zpsi - x[PSI])
+    nis, x1, P1 = camera_fuse(x, P, e, R_diag)
+    return nis, x1, P1, e
+
+
+@njit(cache=True)
 def dense_nis(P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray):
     """kalman_update with a dense H, up to the gate: P H^T, S = H P H^T + R (symmetrised),
     S^-1 (by cofactors for three rows, as kalman.inv_sym3_and_nis) and e^T S^-1 e. S singular
@@ -224,11 +238,12 @@ def dense_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: 
 
 
 @njit(cache=True)
-def horizon(c: ModelConstants, kinematic: bool, x0: np.ndarray, plan: np.ndarray, steps: int,
+def horizon(ca: np.ndarray, kinematic: bool, x0: np.ndarray, plan: np.ndarray, steps: int,
             ts: float, substeps: int, d: np.ndarray, phi_xy: float, phi_r: float):
     """predict_horizon: Euler steps of ts / substeps from x0 with plan[k] (D, delta) held over
     step k, the disturbances d = (x, y, yaw) added and decaying; the states [steps + 1, 6] and
     the front and rear slip angles at each."""
+    c = ca[0]
     X = np.empty((steps + 1, 6))
     alpha = np.empty((steps + 1, 2))
     x = x0[:6].copy()
@@ -254,10 +269,11 @@ def horizon(c: ModelConstants, kinematic: bool, x0: np.ndarray, plan: np.ndarray
 
 
 @njit(cache=True)
-def imu_measurement(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.ndarray, gyro: float,
+def imu_measurement(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray, gyro: float,
                     accel_x: float, accel_y: float, u0: float, u1: float, var_max: float):
     """FusionEKF.imu_measurement, in its state layout (DAX .. BAY): (H, innovation); the gyro's
     row alone while the velocity variance exceeds var_max."""
+    c = ca[0]
     nx = len(x)
     if P[VX, VX] > var_max or P[VY, VY] > var_max:
         H = np.zeros((1, nx))
@@ -279,6 +295,15 @@ def imu_measurement(c: ModelConstants, kinematic: bool, x: np.ndarray, P: np.nda
     e[1] = accel_x - (ax + x[DAX] + x[BAX])
     e[2] = accel_y - (ay + x[DAY] + x[BAY])
     return H, e
+
+
+@njit(cache=True)
+def tyre_forces(ca: np.ndarray, vx: float, vy: float, r: float, duty: float, delta: float):
+    """SingleTrackModel.tyre_forces' numbers at the commanded steering angle delta: (slip angle
+    front, rear, Ffy, Fry, Frx, Ffx)."""
+    c = ca[0]
+    f = wheel_forces(c, vx, vy, r, duty, delta + c.delta0)
+    return f[0], f[1], f[2], f[3], f[4], f[5]
 
 
 @njit(cache=True)
@@ -313,8 +338,9 @@ def _compile_all() -> None:
     from orca_estimator.core.model import SingleTrackModel
     from orca_estimator.core.params import default_params_path, load_params
 
-    c = SingleTrackModel(load_params(default_params_path())).constants
+    c = SingleTrackModel(load_params(default_params_path())).constants_record
     x, P, Q = np.zeros(6), np.eye(6), np.eye(6)
+    tyre_forces(c, 1.0, 0.0, 0.0, 0.1, 0.0)
     for kinematic in (False, True):
         predict(c, kinematic, x, P, 0.1, 0.0, 0.01, 1, 1, Q, False)
         predict_augmented(c, kinematic, np.zeros(8), np.eye(8), 0.1, 0.0, 0.01, 1, np.eye(8),
@@ -322,6 +348,7 @@ def _compile_all() -> None:
         horizon(c, kinematic, x, np.zeros((11, 2)), 10, 0.01, 1, np.zeros(3), 0.9, 0.9)
         imu_measurement(c, kinematic, np.zeros(11), np.eye(11), 0.0, 0.0, 0.0, 0.1, 0.0, 1.0)
     camera_fuse(x, P, np.zeros(3), np.ones(3))
+    camera_pose_fuse(x, P, 0.0, 0.0, 0.0, np.ones(3))
     for m in (1, 3):
         dense_fuse(x, P, np.ones((m, 6)), np.zeros(m), np.eye(m))
 

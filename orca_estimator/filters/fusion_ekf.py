@@ -50,7 +50,7 @@ from orca_estimator.filters.kalman import (
     substep_count,
 )
 from orca_estimator.filters.marker_wobble import MEASURED, N_WOBBLE, MarkerWobble
-from orca_estimator.filters.thesis_ekf import ThesisEKF
+from orca_estimator.filters.thesis_ekf import ThesisEKF, tyre_forces
 
 if jit.NUMBA:
     from orca_estimator.filters import compiled
@@ -151,8 +151,8 @@ class FusionEKF(ThesisEKF):
         if jit.COMPILED:
             m = self.model
             self.x, self.P = compiled.predict_augmented(
-                m.constants, m.kinematic, self.x, self.P, float(u[0]), float(u[1]), h, n, F, Q,
-                self.trapezoid)
+                m.constants_record, m.kinematic, self.x, self.P, float(u[0]), float(u[1]), h, n, F,
+                Q, self.trapezoid)
             return
         Fe = F[NX:, NX:]  # the added states are linear: disturbance, biases, wobble
         u = np.asarray(u, float)
@@ -236,7 +236,7 @@ class FusionEKF(ThesisEKF):
             return NONFINITE
         if jit.COMPILED:
             m = self.model
-            H, e = compiled.imu_measurement(m.constants, m.kinematic, self.x, self.P, gyro,
+            H, e = compiled.imu_measurement(m.constants_record, m.kinematic, self.x, self.P, gyro,
                                             float(accel_x), float(accel_y), float(u[0]),
                                             float(u[1]), self._accel_var_max)
             return self._fuse(H, e, self._R_imu if len(e) == 3 else self._R_imu[:1, :1])
@@ -314,7 +314,7 @@ class FusionEKF(ThesisEKF):
     # -- outputs -------------------------------------------------------------------------------
     def estimate(self, u: np.ndarray, update: Update) -> Estimate:
         x6 = self.x[:NX].copy()
-        tyres = self.model.tyre_forces(x6, u)
+        tyres = tyre_forces(self.model, x6, u)
         # thesis footnote 3's ratio (vx / R) / omega is 1 / (1 + kappa)
         kappa = tyres.Frx / self._c_kappa
         bias = None

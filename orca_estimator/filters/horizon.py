@@ -47,7 +47,7 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
                                                      disturbance.tau_yaw_s))
     t = t0 + ts * np.arange(steps + 1)
     if jit.COMPILED:
-        X, alpha = compiled.horizon(model.constants, model.kinematic,
+        X, alpha = compiled.horizon(model.constants_record, model.kinematic,
                                     np.asarray(x0, float), np.array(plan), steps, ts, substeps,
                                     np.array((dx, dy, dr)), phi_xy, phi_r)
         return Horizon(t, X, alpha[:, 0].copy(), alpha[:, 1].copy(), (us[0], us[1]))

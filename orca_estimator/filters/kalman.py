@@ -232,6 +232,14 @@ def _camera_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.n
                                                         UpdateStatus]:
     """kalman_update for the camera's rows, by filters/compiled.py's kernels."""
     nis, x1, P1 = compiled.camera_fuse(x, P, e, R.diagonal().copy())
+    return camera_gated(x, P, e, R, gate, nis, x1, P1)
+
+
+def camera_gated(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray, gate: Gate | None,
+                 nis: float, x1: np.ndarray, P1: np.ndarray,
+                 ) -> tuple[np.ndarray, np.ndarray, float, UpdateStatus]:
+    """kalman_update for the camera's rows, from the compiled update (x1, P1) of innovation e
+    at (x, P): what the NIS and the gate make of it."""
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):

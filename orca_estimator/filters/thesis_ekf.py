@@ -18,7 +18,7 @@ import numpy as np
 from orca_estimator.core import jit
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate
-from orca_estimator.core.model import NX, PSI_DOT, VX, VY, SingleTrackModel
+from orca_estimator.core.model import NX, PSI_DOT, VX, VY, SingleTrackModel, TyreForces
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.core.stability import stable_substeps
 from orca_estimator.filters.camera import camera_r, cog_pose, marker_measurement
@@ -29,6 +29,7 @@ from orca_estimator.filters.kalman import (
     FilterState,
     Gate,
     Update,
+    camera_gated,
     kalman_update,
     positive_definite,
     substep_count,
@@ -40,6 +41,15 @@ if jit.NUMBA:
 CAM = CAMERA_ROWS  # Px, Py, psi: the camera's rows of the state (a view, not a copy)
 _RATES = np.array([VX, VY, PSI_DOT])  # the rows an input acts on within a step
 _RATES_BLOCK = np.ix_(_RATES, _RATES)
+
+
+def tyre_forces(model: SingleTrackModel, x: np.ndarray, u: np.ndarray) -> TyreForces:
+    """model.tyre_forces(x, u), by the compiled kernel where there is one (a fifth of the time)."""
+    if jit.COMPILED:
+        return TyreForces(*compiled.tyre_forces(model.constants_record, float(x[VX]),
+                                                float(x[VY]), float(x[PSI_DOT]), float(u[0]),
+                                                float(u[1])))
+    return model.tyre_forces(x, u)
 
 
 class ThesisEKF(CameraFilter):
@@ -65,6 +75,16 @@ class ThesisEKF(CameraFilter):
         self.x = np.zeros(NX)
         self.P = np.eye(NX)
         self._initialized = False
+
+    @property
+    def R(self) -> np.ndarray:
+        """The camera's measurement covariance (3x3)."""
+        return self._R
+
+    @R.setter
+    def R(self, value: np.ndarray) -> None:
+        self._R = value
+        self._R_diag = np.diagonal(value).copy()  # what the compiled update takes
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -101,7 +121,7 @@ class ThesisEKF(CameraFilter):
         q = self.Q if dtc == self.ts_s else self.Q * (dtc / self.ts_s)
         if jit.COMPILED:
             m = self.model
-            self.x, self.P = compiled.predict(m.constants, m.kinematic, self.x, self.P,
+            self.x, self.P = compiled.predict(m.constants_record, m.kinematic, self.x, self.P,
                                               float(u[0]), float(u[1]), dtc, self.substeps,
                                               chunks, q, self.trapezoid)
             return
@@ -138,6 +158,12 @@ class ThesisEKF(CameraFilter):
             self.x, self.P, nis, status = kalman_update(self.x, self.P, eps, self.R, H,
                                                         self.camera_gate)
             return Update(status, nis, eps)
+        if jit.COMPILED:
+            nis, x1, P1, eps = compiled.camera_pose_fuse(self.x, self.P, zx, zy, zpsi,
+                                                         self._R_diag)
+            self.x, self.P, nis, status = camera_gated(self.x, self.P, eps, self.R,
+                                                       self.camera_gate, nis, x1, P1)
+            return Update(status, nis, eps)
         px, py, psi = self.x[CAM].tolist()
         eps = np.array((zx - px, zy - py, wrap(zpsi - psi)))
         self.x, self.P, nis, status = kalman_update(self.x, self.P, eps, self.R, CAM,
@@ -151,7 +177,7 @@ class ThesisEKF(CameraFilter):
         return Estimate(
             x=self.x.copy(),
             P=self.P.copy(),
-            tyres=self.model.tyre_forces(self.x, u),
+            tyres=tyre_forces(self.model, self.x, u),
             status=update.status,
             nis=update.nis,
             innovation=update.innovation,
