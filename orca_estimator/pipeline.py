@@ -464,15 +464,20 @@ class CarEstimator:
         if t1 > t0:
             T = self.config.command_time_uncertainty_s
             changes = self.commands.changes(t0 - T, t1 + T) if T > 0.0 else ()
-            s = t0
-            for u, dt in self.input_segments(t0, t1):
-                uu = np.asarray(u, float)
-                ekf.predict(uu, dt)
-                if changes:
+            segments = self.input_segments(t0, t1)
+            if segments:
+                u = segments[-1][0]
+            if not changes:
+                ekf.predict_segments(segments)
+            else:
+                s = t0
+                for uk, dt in segments:
+                    uu = np.asarray(uk, float)
+                    ekf.predict(uu, dt)
                     alt = _other_input(changes, s, s + dt, T)
                     if alt is not None:
                         ekf.add_input_noise(uu, np.asarray(alt, float), dt)
-                s += dt
+                    s += dt
         if kind == CAMERA:
             return ekf.update_pose(np.asarray(z))
         u_now = np.asarray(u if u is not None else self.command_at(t1)[0], float)
@@ -512,8 +517,7 @@ class CarEstimator:
         left as it was (latency compensation)."""
         ekf = self.ekf
         keep = ekf.get_state()
-        for u, dt in self.input_segments(self._t_head, t):
-            ekf.predict(np.asarray(u, float), dt)
+        ekf.predict_segments(self.input_segments(self._t_head, t))
         est = ekf.estimate(np.array(self.command_at(t)[0]), Update(status))
         ekf.set_state(keep)
         return est

@@ -78,6 +78,35 @@ def test_the_camera_update_is_kalman_updates(monkeypatch):
     assert out[3] is kalman.UpdateStatus.DIVERGED and out[0] is x
 
 
+def test_a_frames_input_pieces_predict_as_one_call_or_many(car, monkeypatch):
+    """ThesisEKF.predict_segments (one kernel call for the pieces of input between two
+    measurements) against predict() piece by piece, compiled and plain: nominal frames, a
+    piece of zero length, and a dropout cut into chunks."""
+    from orca_estimator.filters.thesis_ekf import ThesisEKF
+
+    rng = np.random.default_rng(7)
+    ekf = ThesisEKF(car)
+    for x in states(rng, 100):
+        A = rng.normal(size=(6, 6))
+        P = A @ A.T * 1e-4 + np.eye(6) * 1e-6
+        segments = [((rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)), dt)
+                    for dt in rng.choice([0.0, 0.0031, 0.0069, 0.01, 0.0100001, 0.047],
+                                         size=int(rng.integers(2, 5)))]
+        ekf.x, ekf.P = x.copy(), P.copy()
+        ekf.predict_segments(segments)
+        got = ekf.x.copy(), ekf.P.copy()
+        for compiled_on in (True, False):
+            ekf.x, ekf.P = x.copy(), P.copy()
+            with monkeypatch.context() as m:
+                m.setattr(jit, "COMPILED", compiled_on)
+                for u, dt in segments:
+                    ekf.predict(np.asarray(u, float), dt)
+            np.testing.assert_allclose(got[0], ekf.x, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(got[1], ekf.P, rtol=1e-10, atol=1e-18)
+            if compiled_on:  # the same kernel, the same order of operations: equal
+                assert np.array_equal(got[0], ekf.x) and np.array_equal(got[1], ekf.P)
+
+
 def test_the_pose_update_is_the_filters_across_the_yaw_wrap(params, monkeypatch):
     """ThesisEKF.update_pose through compiled.camera_pose_fuse (the innovation formed in the
     kernel, the yaw's wrapped there) against the plain path, with yaws either side of +-pi."""

@@ -59,12 +59,19 @@ class _MessageIndex(MessageIndex):
 
 class LeanWriter(Writer):
     """mcap.writer.Writer whose add_message packs the record in one call. The chunk builder and
-    statistics it updates are Writer's own (name-mangled, hence the spelled-out attributes)."""
+    statistics it updates are Writer's own (name-mangled, hence the spelled-out attributes).
+    A Writer without them (an mcap other than the pinned one) keeps its own add_message."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._lean = all(hasattr(self, a) for a in (
+            "_Writer__chunk_builder", "_Writer__statistics", "_Writer__chunk_size",
+            "_Writer__finalize_chunk"))
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
-        cb = self._Writer__chunk_builder
-        if cb is None:  # unchunked files: mcap's own path
+        cb = self._Writer__chunk_builder if self._lean else None
+        if cb is None:  # unchunked files, or another mcap: mcap's own path
             super().add_message(channel_id, log_time, data, publish_time, sequence)
             return
         st = self._Writer__statistics

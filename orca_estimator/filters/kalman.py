@@ -307,6 +307,10 @@ class Filter(Protocol):
     def predict(self, u: np.ndarray, dt: float) -> None:
         """Time update over dt [s] with the input u = [D, delta] held."""
 
+    def predict_segments(self, segments) -> None:
+        """predict() over each (u, dt) of a sequence in turn (the input's pieces between two
+        measurements)."""
+
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         """The input over the dt just predicted was u or, as likely, u_alt (a change of command
         whose time is not known exactly): grow P by what that does to the state."""
@@ -349,6 +353,11 @@ class CameraFilter:
 
     def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
         raise ValueError(f"{self.name} fuses no {kind} measurements")
+
+    def predict_segments(self, segments) -> None:
+        """predict() over each (u, dt) in turn."""
+        for u, dt in segments:
+            self.predict(np.asarray(u, float), dt)
 
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         """No input model (a kinematic filter): the input's uncertainty adds nothing."""

@@ -12,6 +12,7 @@ model.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -25,6 +26,7 @@ from orca_estimator.filters.camera import camera_r, cog_pose, marker_measurement
 from orca_estimator.filters.kalman import (
     CAMERA_ROWS,
     NONFINITE,
+    STEP_SLACK,
     CameraFilter,
     FilterState,
     Gate,
@@ -132,6 +134,18 @@ class ThesisEKF(CameraFilter):
             P = F.dot(P).dot(F.T)  # ndarray.dot: less call overhead than @ at 6x6
             P += q
         self.x, self.P = x, P
+
+    def predict_segments(self, segments: Sequence[tuple[Sequence[float], float]]) -> None:
+        """predict() over each (u, dt) in turn: with the kernels, in one call."""
+        if jit.COMPILED and len(segments) > 1 and len(self.x) == NX:
+            m = self.model
+            seg = np.array([(u[0], u[1], dt) for u, dt in segments], dtype=float)
+            self.x, self.P = compiled.predict_segments(m.constants_record, m.kinematic, self.x,
+                                                       self.P, seg, self.ts_s, self.substeps,
+                                                       self.Q, self.trapezoid, STEP_SLACK)
+            return
+        for u, dt in segments:
+            self.predict(np.asarray(u, float), dt)
 
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         """The input over the last dt was u or, as likely, u_alt: the rates of vx, vy and the
