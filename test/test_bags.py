@@ -273,6 +273,9 @@ def test_the_lean_writer_writes_the_bytes_mcaps_writer_writes(tmp_path):
                 w.finish()
             files.append(path.read_bytes())
         assert files[0] == files[1], compression.name
+        got = [(m.topic, m.log_time_ns, m.publish_time_ns, m.data)
+               for m in BagReader(path).messages()]
+        assert got == [(f"/{'abc'[ch - 1]}", log, pub, data) for ch, log, data, pub in messages]
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
         assert summary.statistics.message_count == len(messages)
@@ -316,3 +319,23 @@ def test_chunks_open_as_mcaps_reader_opens_them(bag_folder, tmp_path):
     assert before <= len(got) < len(_ours(bag_folder))
     assert reader.report.truncated
     assert "CRC" in reader.report.error or "decompress" in reader.report.error
+
+
+def test_damaged_bytes_anywhere_end_the_read_cleanly(bag_folder, tmp_path):
+    """Bytes overwritten anywhere in a file (a record's header, a chunk, a schema, the
+    summary): the reader yields what it can and reports the damage, and never raises."""
+    src = next(Path(bag_folder).glob("*.mcap")).read_bytes()
+    full = len(_ours(bag_folder))
+    rng = np.random.default_rng(8)
+    damaged = 0
+    for k in range(60):
+        data = bytearray(src)
+        at, n = int(rng.integers(0, len(data) - 16)), int(rng.integers(1, 16))
+        data[at:at + n] = rng.bytes(n)
+        path = tmp_path / f"d{k}.mcap"
+        path.write_bytes(bytes(data))
+        reader = BagReader(path)
+        got = list(reader.messages())
+        assert len(got) <= full
+        damaged += reader.report.truncated
+    assert damaged > 30  # most overwrites land in a chunk, and its CRC catches them

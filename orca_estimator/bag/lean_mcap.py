@@ -120,15 +120,16 @@ def data_records(stream: BinaryIO, size: int,
         op, length = head(h)
         if length > size - stream.tell():
             raise EOFError(f"a record of {length} bytes runs past the end of the file")
-        if op in (OP_CHUNK, OP_MESSAGE, OP_SCHEMA, OP_CHANNEL):
+        if op == OP_CHUNK:
+            yield from chunk_messages(_parsed(Chunk, read(length)), True)
+        elif op == OP_MESSAGE:
             body = read(length)
-            if op == OP_CHUNK:
-                yield from chunk_messages(Chunk.read(ReadDataStream(BytesIO(body))), True)
-            elif op == OP_MESSAGE:
-                channel_id, _, log_time, publish_time = _MESSAGE_FIELDS.unpack_from(body)
-                yield channel_id, log_time, publish_time, body[_MESSAGE_FIXED:]
-            else:
-                yield _record(op, body)
+            if length < _MESSAGE_FIXED:
+                raise McapError(f"message record of {length} bytes is too short")
+            channel_id, _, log_time, publish_time = _MESSAGE_FIELDS.unpack_from(body)
+            yield channel_id, log_time, publish_time, body[_MESSAGE_FIXED:]
+        elif op in (OP_SCHEMA, OP_CHANNEL):
+            yield _parsed(Schema if op == OP_SCHEMA else Channel, read(length))
         elif op == OP_FOOTER:
             stream.seek(length, 1)
             if read(8) != MAGIC:
@@ -172,9 +173,12 @@ def chunk_messages(chunk: Chunk, validate_crc: bool = False,
             channel_id, _, log_time, publish_time = fields(data, start)
             yield channel_id, log_time, publish_time, data[start + _MESSAGE_FIXED:off]
         elif op in (OP_SCHEMA, OP_CHANNEL):
-            yield _record(op, data[start:off])
+            yield _parsed(Schema if op == OP_SCHEMA else Channel, data[start:off])
 
 
-def _record(op: int, body: bytes) -> Schema | Channel:
-    stream = ReadDataStream(BytesIO(body))
-    return Schema.read(stream) if op == OP_SCHEMA else Channel.read(stream)
+def _parsed(record: type[Chunk] | type[Schema] | type[Channel], body: bytes):
+    """mcap's own parse of a record's body; a malformed one raises McapError."""
+    try:
+        return record.read(ReadDataStream(BytesIO(body)))
+    except (struct.error, EOFError, ValueError) as exc:
+        raise McapError(f"malformed {record.__name__} record ({exc})") from None
