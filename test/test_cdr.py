@@ -211,3 +211,37 @@ def test_the_rig_nodes_cdr_is_the_message_they_built_before(rng):
         wheel.velocity = x[:2]
         assert deserialize_message(cdr.encode_joint_state(stamp, "", wheel.name, (), x[:2]),
                                    JointState) == wheel
+
+
+def test_every_decoder_takes_damaged_bytes_as_cdr_error_or_a_message():
+    """Each decoder the node and the replay use, on valid messages cut short at random lengths
+    or with bytes overwritten: it decodes, or raises CdrError (counted as corrupt), never any
+    other exception."""
+    from msg_adapters import serialized
+
+    rng = np.random.default_rng(0)
+    joint = cdr.encode_joint_state(10**9, "", ["throttle", "steering"], [0.1, 0.2])
+    good = {"pose": serialized.pose_cdr(10**9, "track", 1.0, 2.0, 0.3), "joint": joint,
+            "odom": cdr.encode_odometry(10**9, "track", "base_link", (0.0,) * 7, (0.0,) * 36,
+                                        (0.0,) * 6, (0.0,) * 36)}
+    decoders = [("pose", serialized.pose), ("pose", serialized.pose_ns),
+                ("joint", lambda b: serialized.command(b, 0.0)),
+                ("joint", lambda b: serialized.command_array(b, 0.0)),
+                ("joint", serialized.imu), ("joint", serialized.wheel),
+                ("odom", serialized.state), ("joint", serialized.tyres)]
+    outcomes = {"decoded": 0, "CdrError": 0}
+    for name, decode in decoders:
+        src = good[name]
+        for trial in range(500):
+            b = bytearray(src)
+            if trial % 3 == 0:
+                b = b[:int(rng.integers(0, len(b)))]
+            else:
+                for _ in range(int(rng.integers(1, 6))):
+                    b[int(rng.integers(0, len(b)))] = int(rng.integers(0, 256))
+            try:
+                decode(bytes(b))
+                outcomes["decoded"] += 1
+            except cdr.CdrError:
+                outcomes["CdrError"] += 1
+    assert outcomes["decoded"] > 0 and outcomes["CdrError"] > 0
