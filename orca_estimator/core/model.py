@@ -42,8 +42,8 @@ class TyreForces:
 
 
 class ModelConstants(NamedTuple):
-    """The model's parameters as the functions below take them (a tuple: numba compiles them
-    too, filters/compiled.py)."""
+    """The model's parameters as the functions below take them, by field name. The compiled
+    kernels (filters/compiled.py) take the same fields as a numpy record (constants_record)."""
 
     m: float
     iz: float

@@ -9,6 +9,10 @@ kinematic_dynamics (core/model.py) are plain Python that numba compiles inline h
 test/test_compiled.py keeps it equal to the plain-Python path, which stays the reference:
 without numba, or with ORCA_COMPILED=0, the filters run that path (core/jit.COMPILED).
 
+The kernels called from Python take the model's constants as a one-element record array
+(SingleTrackModel.constants_record): numba unpacks a 21-field tuple argument at every call,
+which cost more than a camera update's arithmetic.
+
 Compiled once per machine into numba's cache beside this file (`make` does it when it installs;
 otherwise the first process to use a kernel takes a few seconds)."""
 
@@ -67,7 +71,8 @@ def _xdot(c, kinematic, x, u0, u1):
 @njit(cache=True)
 def step_jacobian(c: ModelConstants, kinematic: bool, x: np.ndarray, u0: float, u1: float,
                   h: float, n: int, trapezoid: bool):
-    """n Euler steps of h from x (its first six entries) and F = prod(I + h A_k):
+    """n Euler steps of h from x (its first six entries) and F = prod(I + h A_k), with c the
+    constants (a record of constants_record inside the kernels, or the tuple):
     SingleTrackModel.step_jacobian_into."""
     xs = x[:6].copy()
     F = np.eye(6)
