@@ -8,6 +8,11 @@ each repeat replays it with the thesis EKF into a new MCAP with the inputs and t
 The same run with its IMU (200 Hz) and wheel speeds (100 Hz), fused, is the second bag.
 --plain also replays each with the compiled kernels switched off (the plain-Python filters),
 interleaved with the compiled runs.
+
+--breakdown also times the camera-only replay's parts on their own, in process, the best of
+three each [us per camera frame]: reading the bag in stamp order, decoding the inputs, the
+estimator (CarEstimator on the decoded inputs), and encoding and writing the outputs with the
+input copies. Their sum is below the end-to-end figure by what the replay's own loop costs.
 """
 
 from __future__ import annotations
@@ -21,8 +26,11 @@ from pathlib import Path
 import numpy as np
 from bench_ekf_step import kernels_off
 
+from msg_adapters import serialized
+from orca_estimator.bag import BagReader, BagWriter
 from orca_estimator.core.params import default_params_path, load_params
-from orca_estimator.offline.replay import replay
+from orca_estimator.offline.replay import in_stamp_order, replay
+from orca_estimator.pipeline import CarEstimator
 from orca_estimator.sim.scenarios import make_scenario
 from orca_estimator.sim.sim_bag import write_run
 
@@ -32,6 +40,7 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the bag")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--plain", action="store_true", help="also without the compiled kernels")
+    ap.add_argument("--breakdown", action="store_true", help="also time the replay's parts")
     args = ap.parse_args()
     params = load_params(default_params_path())
     fused = params.replace(**{"sensors.imu_enabled": True, "sensors.wheel_enabled": True})
@@ -45,6 +54,7 @@ def main() -> None:
         print(f"input: {args.minutes:g} min simulated, {run.cam_valid.sum()} frames, "
               + ", ".join(f"{k} {b.stat().st_size / 1e6:.1f} MB" for k, (b, _, _) in bags.items())
               + f" (made in {time.time() - t0:.0f} s)")
+        parts = breakdown(bags["camera only"][0], params, Path(tmp)) if args.breakdown else None
         rows = []
         for i in range(args.repeats):
             for kind, (bag, _, p) in bags.items():
@@ -63,6 +73,65 @@ def main() -> None:
             print(f"| {mode} | {frames} | {wall:.2f} | {fps:.0f} |")
         med = float(np.median([r[3] for r in sel]))
         print(f"| {mode}, median of {len(sel)} | | | **{med:.0f}** |")
+    if parts:
+        frames = run.cam_valid.sum()
+        print("\ncamera only, its parts alone (best of 3) [us per camera frame]:")
+        print("| part | us/frame |")
+        print("|---|---:|")
+        for name, seconds in parts.items():
+            print(f"| {name} | {seconds / frames * 1e6:.1f} |")
+
+
+def breakdown(bag: Path, params, tmp: Path) -> dict[str, float]:
+    """The camera-only replay's parts timed on their own (best of 3 each) [s]."""
+    topics = {"/camera/pose", "/command"}
+
+    def best(fn):
+        out, times = None, []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            out = fn()
+            times.append(time.perf_counter() - t0)
+        return min(times), out
+
+    def read():
+        return list(in_stamp_order(BagReader(bag).messages(), topics, 1_000_000_000))
+
+    def decode():
+        return [(0, serialized.pose(m.data)) if m.topic == "/camera/pose"
+                else (1, serialized.command(m.data, m.log_time_ns * 1e-9)) for m in msgs]
+
+    def estimate():
+        car, out = CarEstimator(params), []
+        for kind, v in inputs:
+            if kind == 0:
+                res = car.on_pose(v[0], v[1])
+                if res.estimate is not None:
+                    out.append((res.estimate, serialized.ns_from_sec(res.stamp)))
+            else:
+                car.on_command(*v)
+        return out
+
+    def write():
+        with BagWriter(tmp / "parts.mcap") as w:
+            for topic, msgtype in (("/camera/pose", "geometry_msgs/msg/PoseStamped"),
+                                   ("/command", "sensor_msgs/msg/JointState"),
+                                   ("/state", "nav_msgs/msg/Odometry"),
+                                   ("/tyres", "sensor_msgs/msg/JointState")):
+                w.add_topic(topic, msgtype)
+            for m in msgs:
+                w.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
+            for est, ns in estimates:
+                w.write("/state", serialized.odometry_cdr(est, ns, "track", "base_link"), ns, ns)
+                w.write("/tyres", serialized.tyres_cdr(est, ns, "base_link"), ns, ns)
+
+    t_read, msgs = best(read)
+    t_decode, inputs = best(decode)
+    t_estimate, estimates = best(estimate)
+    t_write, _ = best(write)
+    return {"read, in stamp order": t_read, "decode": t_decode,
+            "estimate (CarEstimator)": t_estimate, "encode and write, with the input copies":
+            t_write}
 
 
 if __name__ == "__main__":
