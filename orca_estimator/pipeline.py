@@ -596,5 +596,7 @@ def _other_input(changes: list[tuple[float, Input, Input]], a: float, b: float, 
 def _finite(e: Estimate) -> bool:
     """Every number finite (a sum is: NaN and Inf propagate through it)."""
     t = e.tyres
-    return math.isfinite(float(e.x.sum()) + float(e.P.sum()) + t.slip_angle_front
-                         + t.slip_angle_rear + t.Ffy + t.Fry + t.Frx)
+    x, P = e.x, e.P
+    s = (compiled.finite_sum(x, P) if jit.COMPILED and x.ndim == 1 and P.ndim == 2
+         and x.dtype == P.dtype == np.float64 else float(x.sum()) + float(P.sum()))
+    return math.isfinite(s + t.slip_angle_front + t.slip_angle_rear + t.Ffy + t.Fry + t.Frx)

@@ -125,6 +125,22 @@ def test_clock_sync_recovers_offset_and_drift_despite_delays():
     assert sync.drift_ppm == pytest.approx(150.0, abs=30.0)
 
 
+def test_clock_sync_starting_while_starved_does_not_jump_later():
+    """The first reads after a reset come 45 ms late (the bridge was starved), then promptly,
+    then late again now and then: the stamps keep the 5 ms sampling period (no jump of the
+    starved start's delay) and never run ahead of the reads."""
+    sync = ClockSync()
+    stamps, reads = [], []
+    for k in range(400):
+        t_true = k * 0.005
+        delay = 0.045 if k < 30 else (0.03 if k % 37 == 0 else 0.0005)
+        reads.append(100.0 + t_true + delay)
+        stamps.append(sync.add(int(t_true * 1e6), reads[-1]))
+    gaps = [b - a for a, b in itertools.pairwise(stamps[30:])]
+    assert max(gaps) < 0.0055 and min(gaps) > 0.0045, (max(gaps), min(gaps))
+    assert all(s <= r for s, r in zip(stamps, reads))
+
+
 def test_clock_sync_handles_the_32_bit_wrap_and_a_firmware_reset():
     sync = ClockSync()
     t0 = WRAP - 50_000

@@ -284,3 +284,46 @@ def test_the_imu_measurement_is_the_filters(car):
             np.testing.assert_allclose(e, e_ref, rtol=1e-12, atol=1e-13)
             seen.add((len(e), bool(np.any(H[1:, 1]))))
     assert seen == {(1, False), (3, False), (3, True)}
+
+
+def test_the_health_check_and_the_finite_sum_are_numpys(monkeypatch):
+    """compiled.positive_definite against kalman.positive_definite's numpy path (a Cholesky
+    factor exists), on covariances that are positive definite, singular, indefinite, slightly
+    asymmetric, or hold NaN or Inf, and states with NaN; compiled.finite_sum against numpy's
+    sums."""
+    from orca_estimator.filters import compiled, kalman
+
+    rng = np.random.default_rng(9)
+    cases = []
+    for n in (6, 9, 11):
+        for _ in range(60):
+            A = rng.normal(size=(n, n))
+            P = A @ A.T + np.eye(n) * rng.choice([1e-9, 1e-3, 1.0])
+            kind = rng.integers(0, 6)
+            if kind == 1:  # indefinite
+                P[0, 0] = -abs(P[0, 0])
+            elif kind == 2:  # singular by a wide margin: a repeated row and column
+                P[1], P[:, 1] = P[0], P[:, 0]
+                P[1, 1] = P[0, 0] - 1.0
+            elif kind == 3:
+                P[2, 3] += 1e-9  # asymmetric by a little
+            elif kind == 4:
+                P[rng.integers(0, n), rng.integers(0, n)] = rng.choice([np.nan, np.inf])
+            x = rng.normal(size=n)
+            if kind == 5:
+                x[rng.integers(0, n)] = np.nan
+            cases.append((x, P))
+    seen = set()
+    for x, P in cases:
+        got = kalman.positive_definite(x, P)
+        with monkeypatch.context() as m:
+            m.setattr(jit, "COMPILED", False)
+            ref = kalman.positive_definite(x, P)
+        assert got == ref
+        seen.add(got)
+        s = compiled.finite_sum(x, P)
+        r = float(x.sum()) + float(P.sum())
+        assert np.isfinite(s) == np.isfinite(r)
+        if np.isfinite(r):
+            assert s == pytest.approx(r, rel=1e-9, abs=1e-9 * np.abs(P).sum())
+    assert seen == {True, False}

@@ -55,6 +55,11 @@ class ClockSync:
         self._n += 1
         if self.offset is None or self._n % self.refit_every == 0:
             self._fit()
+        elif host_s - self.slope * t < self.offset:
+            # read sooner than the line allows: the lower envelope's new point, at once. Left to
+            # the next refit, a line fitted while the bridge was starved (just after a reset,
+            # say) stays late by that delay, and the next sample read late jumps by it.
+            self.offset = host_s - self.slope * t
         return min(self.to_host(t), host_s)
 
     def to_host(self, t_s: float) -> float:

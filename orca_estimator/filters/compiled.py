@@ -339,6 +339,48 @@ def dense_fuse(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np
     return nis, x1, P1
 
 
+@njit(cache=True)
+def positive_definite(x: np.ndarray, P: np.ndarray) -> bool:
+    """kalman.positive_definite: x and P finite, and a Cholesky factor of (P + P^T) / 2 exists
+    (every pivot > 0), by the textbook loop (LAPACK's potrf fails at the same pivots, up to
+    rounding of a pivot within a few ulp of zero)."""
+    n = P.shape[0]
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    for i in range(n):
+        for j in range(n):
+            if not np.isfinite(P[i, j]):
+                return False
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = 0.5 * (P[j, j] + P[j, j])
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return False
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            a = 0.5 * (P[i, j] + P[j, i])
+            for k in range(j):
+                a -= L[i, k] * L[j, k]
+            L[i, j] = a / L[j, j]
+    return True
+
+
+@njit(cache=True)
+def finite_sum(x: np.ndarray, P: np.ndarray) -> float:
+    """sum(x) + sum(P): NaN or Inf where any entry is (the pipeline's check of an estimate)."""
+    s = 0.0
+    for i in range(x.shape[0]):
+        s += x[i]
+    t = 0.0
+    for i in range(P.shape[0]):
+        for j in range(P.shape[1]):
+            t += P[i, j]
+    return s + t
+
+
 _warm = False
 
 
@@ -375,6 +417,8 @@ def _compile_all() -> None:
         imu_measurement(c, kinematic, np.zeros(11), np.eye(11), 0.0, 0.0, 0.0, 0.1, 0.0, 1.0)
     camera_fuse(x, P, np.zeros(3), np.ones(3))
     camera_pose_fuse(x, P, 0.0, 0.0, 0.0, np.ones(3))
+    positive_definite(x, P)
+    finite_sum(x, P)
     for m in (1, 3):
         dense_fuse(x, P, np.ones((m, 6)), np.zeros(m), np.eye(m))
 

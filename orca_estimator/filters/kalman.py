@@ -275,6 +275,8 @@ def _refused(x, P, e, R, H, nis: float, gate: Gate, S: np.ndarray | None = None)
 
 def positive_definite(x: np.ndarray, P: np.ndarray) -> bool:
     """Finite state, and a covariance that is finite, symmetric and positive definite."""
+    if jit.COMPILED and x.ndim == 1 and P.ndim == 2 and x.dtype == P.dtype == np.float64:
+        return compiled.positive_definite(x, P)  # numpy's cholesky sets up an errstate
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
         return False
     try:
