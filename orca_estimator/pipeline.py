@@ -47,6 +47,7 @@ from orca_estimator.filters.kalman import (
     Filter,
     FilterState,
     Update,
+    finite_sum,
 )
 
 if jit.NUMBA:
@@ -596,7 +597,5 @@ def _other_input(changes: list[tuple[float, Input, Input]], a: float, b: float, 
 def _finite(e: Estimate) -> bool:
     """Every number finite (a sum is: NaN and Inf propagate through it)."""
     t = e.tyres
-    x, P = e.x, e.P
-    s = (compiled.finite_sum(x, P) if jit.COMPILED and x.ndim == 1 and P.ndim == 2
-         and x.dtype == P.dtype == np.float64 else float(x.sum()) + float(P.sum()))
-    return math.isfinite(s + t.slip_angle_front + t.slip_angle_rear + t.Ffy + t.Fry + t.Frx)
+    return math.isfinite(finite_sum(e.x, e.P) + t.slip_angle_front + t.slip_angle_rear + t.Ffy
+                         + t.Fry + t.Frx)

@@ -162,4 +162,3 @@ class BagReader:
                     rep.truncated = True
                     rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                     rep.bytes_lost += max(0, size - good)
-

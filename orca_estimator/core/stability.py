@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from orca_estimator.core.jit import register_jitable
 from orca_estimator.core.model import NX, SingleTrackModel
 from orca_estimator.core.params import EstimatorParams
 
@@ -68,4 +69,15 @@ def stable_substeps(params: EstimatorParams) -> int:
     return integration(params).substeps
 
 
-__all__ = ["Integration", "integration", "stable_substeps"]
+STEP_SLACK = 1e-3  # of Ts: stamp jitter (float seconds at epoch times resolve 0.24 us)
+
+
+@register_jitable
+def substep_count(dt: float, ts: float, substeps: int) -> int:
+    """Integration steps over dt: `substeps` per Ts, and a longer gap (a dropout) cut into steps
+    of at most Ts, so Euler stays stable. The slack keeps stamp jitter from doubling the steps
+    of a nominal frame."""
+    return substeps * max(1, math.ceil(dt / ts - STEP_SLACK))
+
+
+__all__ = ["STEP_SLACK", "Integration", "integration", "stable_substeps", "substep_count"]

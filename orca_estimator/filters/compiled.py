@@ -41,6 +41,7 @@ from orca_estimator.core.model import (
     kinematic_dynamics,
     wheel_forces,
 )
+from orca_estimator.core.stability import substep_count
 
 # FusionEKF's IMU states after the six (d_ax, d_ay, b_gz, b_ax, b_ay): its layout, which
 # test_compiled.py's IMU measurement test holds this to
@@ -119,15 +120,15 @@ def predict(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray, u0: f
 @njit(cache=True)
 def predict_segments(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray,
                      segments: np.ndarray, ts: float, substeps: int, Q: np.ndarray,
-                     trapezoid: bool, slack: float):
-    """ThesisEKF.predict over each row (D, delta, dt) of segments in turn, as its plain path
-    cuts each into chunks of at most ts (kalman.substep_count): one call for the pieces of
-    input between two measurements instead of one call each."""
+                     trapezoid: bool):
+    """ThesisEKF.predict over each row (D, delta, dt) of segments in turn, each cut into chunks
+    of at most ts as its plain path cuts it (stability.substep_count): one call for the pieces
+    of input between two measurements instead of one call each."""
     for k in range(segments.shape[0]):
         dt = segments[k, 2]
         if dt <= 0.0:
             continue
-        chunks = max(1, int(math.ceil(dt / ts - slack)))
+        chunks = substep_count(dt, ts, substeps) // substeps
         dtc = dt / chunks
         q = Q if dtc == ts else Q * (dtc / ts)
         x, P = predict(ca, kinematic, x, P, segments[k, 0], segments[k, 1], dtc, substeps,
@@ -410,7 +411,7 @@ def _compile_all() -> None:
     tyre_forces(c, 1.0, 0.0, 0.0, 0.1, 0.0)
     for kinematic in (False, True):
         predict(c, kinematic, x, P, 0.1, 0.0, 0.01, 1, 1, Q, False)
-        predict_segments(c, kinematic, x, P, np.zeros((2, 3)), 0.01, 1, Q, False, 1e-3)
+        predict_segments(c, kinematic, x, P, np.zeros((2, 3)), 0.01, 1, Q, False)
         predict_augmented(c, kinematic, np.zeros(8), np.eye(8), 0.1, 0.0, 0.01, 1, np.eye(8),
                           np.eye(8), True)
         horizon(c, kinematic, x, np.zeros((11, 2)), 10, 0.01, 1, np.zeros(3), 0.9, 0.9)

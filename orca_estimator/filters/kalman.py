@@ -22,6 +22,7 @@ import numpy as np
 from orca_estimator.core import jit
 from orca_estimator.core.estimate import Estimate, UpdateStatus
 from orca_estimator.core.model import SingleTrackModel
+from orca_estimator.core.stability import STEP_SLACK, substep_count  # noqa: F401 (for the filters)
 
 if jit.NUMBA:
     from orca_estimator.filters import compiled
@@ -273,9 +274,21 @@ def _refused(x, P, e, R, H, nis: float, gate: Gate, S: np.ndarray | None = None)
     return x, P, nis, UpdateStatus.GATED
 
 
+def _kernels_take(x: np.ndarray, P: np.ndarray) -> bool:
+    """Whether the compiled kernels run for a state and covariance: float vector and matrix."""
+    return jit.COMPILED and x.ndim == 1 and P.ndim == 2 and x.dtype == P.dtype == np.float64
+
+
+def finite_sum(x: np.ndarray, P: np.ndarray) -> float:
+    """sum(x) + sum(P): NaN or Inf where any entry is."""
+    if _kernels_take(x, P):
+        return compiled.finite_sum(x, P)
+    return float(x.sum()) + float(P.sum())
+
+
 def positive_definite(x: np.ndarray, P: np.ndarray) -> bool:
     """Finite state, and a covariance that is finite, symmetric and positive definite."""
-    if jit.COMPILED and x.ndim == 1 and P.ndim == 2 and x.dtype == P.dtype == np.float64:
+    if _kernels_take(x, P):
         return compiled.positive_definite(x, P)  # numpy's cholesky sets up an errstate
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
         return False
@@ -385,16 +398,6 @@ def step(f: Filter, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
         return f.estimate(u, INITIALISED)
     f.predict(u, dt)
     return f.estimate(u, PREDICTED if z is None else f.update_pose(z))
-
-
-STEP_SLACK = 1e-3  # of Ts: stamp jitter (float seconds at epoch times resolve 0.24 us)
-
-
-def substep_count(dt: float, ts: float, substeps: int) -> int:
-    """Integration steps over dt: `substeps` per Ts, and a longer gap (a dropout) cut into steps
-    of at most Ts, so Euler stays stable. The slack keeps stamp jitter from doubling the steps
-    of a nominal frame."""
-    return substeps * max(1, math.ceil(dt / ts - STEP_SLACK))
 
 
 def substep_counts(dt: np.ndarray, ts: float, substeps: int) -> np.ndarray:

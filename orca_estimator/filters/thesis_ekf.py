@@ -26,7 +26,6 @@ from orca_estimator.filters.camera import camera_r, cog_pose, marker_measurement
 from orca_estimator.filters.kalman import (
     CAMERA_ROWS,
     NONFINITE,
-    STEP_SLACK,
     CameraFilter,
     FilterState,
     Gate,
@@ -142,7 +141,7 @@ class ThesisEKF(CameraFilter):
             seg = np.array([(u[0], u[1], dt) for u, dt in segments], dtype=float)
             self.x, self.P = compiled.predict_segments(m.constants_record, m.kinematic, self.x,
                                                        self.P, seg, self.ts_s, self.substeps,
-                                                       self.Q, self.trapezoid, STEP_SLACK)
+                                                       self.Q, self.trapezoid)
             return
         for u, dt in segments:
             self.predict(np.asarray(u, float), dt)
