@@ -175,11 +175,21 @@ class CommandBuffer:
     def _command_segments(self, a: float, b: float) -> list[tuple[Input, float]]:
         """The commands' input over (a, b] as (u, duration) pieces. A command stamped later
         than b (clocks apart) acts from a."""
+        cmds = self._cmds
+        if cmds:  # the usual case, one command acting over all of (a, b]: what the loop gives
+            stamp, d, s, _ = cmds[-1]
+            start = stamp + self.delay
+            if start <= a and not start + self.timeout < b:
+                return [((d, s), b - a)] if b - a > 0.0 else []
+        return self._command_pieces(a, b)
+
+    def _command_pieces(self, a: float, b: float) -> list[tuple[Input, float]]:
+        """_command_segments for any commands, by walking them."""
         delay, timeout = self.delay, self.timeout
+        cmds = self._cmds
         u: Input | None = None
         since = -math.inf  # when u started to act
         out, t = [], a
-        cmds = self._cmds
         j = max(len(cmds) - 1, 0)  # the newest command acting by a: older ones do not matter
         while j > 0 and cmds[j][0] + delay > a:
             j -= 1

@@ -143,7 +143,7 @@ class Counters:
     pose_steps: int = 0  # the camera's level jumped and stayed: the pose moved to it
 
 
-@dataclass
+@dataclass(slots=True)
 class _Applied:
     """A measurement the filter has fused, and its state afterwards (for re-runs)."""
 
@@ -153,7 +153,7 @@ class _Applied:
     state: FilterState
 
 
-@dataclass
+@dataclass(slots=True)
 class PoseResult:
     event: Event
     estimate: Estimate | None = None  # None when the frame was rejected
@@ -165,7 +165,7 @@ class PoseResult:
     late: bool = False  # the frame was older than the newest measurement: inserted
 
 
-@dataclass
+@dataclass(slots=True)
 class _Frame:
     """A camera frame that passed the checks, and what it asks of the filter."""
 
@@ -199,6 +199,7 @@ class CarEstimator:
         self.commands = CommandBuffer(self.params.limits, c.actuation_delay_s,
                                       c.command_timeout_s)
         self._nis: collections.deque[float] = collections.deque(maxlen=self.config.nis_window)
+        self._nis_sum, self._nis_count = 0.0, 0  # _nis's sum, and appends since it was summed
         self._reset_pending = False
         self.last_estimate: Estimate | None = None
         self.last_stamp = math.nan
@@ -263,7 +264,7 @@ class CarEstimator:
         """Refuse what cannot be fused (counted); decide whether the frame re-initialises
         (a time jump, a camera timeout, a requested reset) or is inserted late."""
         c = self.counters
-        zx, zy, zpsi = (float(v) for v in z)
+        zx, zy, zpsi = map(float, z.tolist() if isinstance(z, np.ndarray) else z)
         if not (math.isfinite(t) and math.isfinite(zx) and math.isfinite(zy)
                 and math.isfinite(zpsi)):
             c.rejected_nonfinite += 1
@@ -347,7 +348,7 @@ class CarEstimator:
         if math.isfinite(est.nis):
             self.last_nis = est.nis
             if est.status is UpdateStatus.ACCEPTED:  # gated outliers are not the filter's fault
-                self._nis.append(est.nis)
+                self._add_nis(est.nis)
         return event
 
     def _diverged(self, est: Estimate) -> tuple[bool, str | None]:
@@ -363,10 +364,23 @@ class CarEstimator:
         if self.counters.frames % self.config.health_check_every == 0 and not self.ekf.healthy():
             return True, "covariance not positive definite or state not finite: filter reset"
         if len(self._nis) == self._nis.maxlen:
-            mean_nis = sum(self._nis) / len(self._nis)
+            mean_nis = self._nis_sum / len(self._nis)
             if mean_nis > self.config.nis_reset_threshold:
                 return True, f"mean NIS {mean_nis:.1f} over {len(self._nis)} frames: filter reset"
         return False, None
+
+    def _add_nis(self, nis: float) -> None:
+        """Append to the NIS window and keep its sum: the dropped value out, the new one in;
+        once per window it is summed afresh, so rounding cannot build up."""
+        w = self._nis
+        full = len(w) == w.maxlen
+        dropped = w[0] if full else 0.0
+        w.append(nis)
+        self._nis_count += 1
+        if self._nis_count >= w.maxlen:
+            self._nis_count, self._nis_sum = 0, sum(w)
+        else:
+            self._nis_sum += nis - dropped
 
     def _restart(self, frame: _Frame, u: Input) -> Estimate:
         """After a divergence: re-initialise from this frame."""
@@ -469,6 +483,8 @@ class CarEstimator:
             if segments:
                 u = segments[-1][0]
             if not changes:
+                if kind == CAMERA:
+                    return ekf.advance_pose(segments, z)
                 ekf.predict_segments(segments)
             else:
                 s = t0
@@ -508,6 +524,7 @@ class CarEstimator:
     def _reset_filter(self) -> None:
         self.ekf.reset()
         self._nis.clear()
+        self._nis_sum, self._nis_count = 0.0, 0
         self._history.clear()
         self._t_head = self._t_cam = None
         self._t_wheel = self._t_shed = -math.inf
@@ -571,6 +588,7 @@ class CarEstimator:
         if config is not None:
             self.config = config
             self._nis = collections.deque(self._nis, maxlen=config.nis_window)
+            self._nis_sum, self._nis_count = sum(self._nis), 0
         c = self.config
         self.commands.configure(params.limits, c.actuation_delay_s, c.command_timeout_s)
         self.ekf = self.filter_factory(params)
@@ -596,6 +614,4 @@ def _other_input(changes: list[tuple[float, Input, Input]], a: float, b: float, 
 
 def _finite(e: Estimate) -> bool:
     """Every number finite (a sum is: NaN and Inf propagate through it)."""
-    t = e.tyres
-    return math.isfinite(finite_sum(e.x, e.P) + t.slip_angle_front + t.slip_angle_rear + t.Ffy
-                         + t.Fry + t.Frx)
+    return math.isfinite(finite_sum(e.x, e.P) + sum(e.tyres))

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from orca_estimator.commands import CommandBuffer
@@ -101,3 +102,24 @@ def test_changes_lists_each_change_of_command_acting_in_a_window():
     assert t == pytest.approx(0.25) and before == (0.2, 0.0) and after == (0.8, 0.1)
     assert [c[0] for c in buf.changes(0.0, 1.0)] == pytest.approx([0.25, 0.35])
     assert buf.changes(0.26, 0.34) == []
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.06])
+def test_the_one_command_shortcut_gives_what_walking_the_commands_gives(delay):
+    """_command_segments answers the usual window (one command acting over all of it) without
+    walking the buffer: over random commands (stamps out of order, gaps past the timeout) and
+    windows, it equals the walk, _command_pieces, piece for piece."""
+    rng = np.random.default_rng(3)
+    shortcut = 0
+    for _ in range(300):
+        buf = CommandBuffer(InputLimits(), actuation_delay_s=delay, timeout_s=0.1)
+        t = 0.0
+        for _ in range(int(rng.integers(0, 6))):
+            t += float(rng.choice([0.01, 0.013, 0.05, 0.2, -0.004]))
+            buf.add(t, float(rng.uniform(-0.1, 1.0)), float(rng.uniform(-0.3, 0.3)))
+        a = float(rng.uniform(-0.05, t + 0.3))
+        b = a + float(rng.choice([0.0, 0.004, 0.01, 0.02, 0.15]))
+        got, walked = buf._command_segments(a, b), buf._command_pieces(a, b)
+        assert got == walked
+        shortcut += bool(len(buf)) and buf._cmds[-1][0] + delay <= a
+    assert 30 < shortcut < 270  # both paths were taken

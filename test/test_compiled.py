@@ -141,6 +141,63 @@ def test_the_pose_update_is_the_filters_across_the_yaw_wrap(params, monkeypatch)
     assert len(seen) == 2  # both admitted and gated frames were compared
 
 
+def test_a_camera_frames_predict_and_update_are_one_kernel_call(car, monkeypatch):
+    """ThesisEKF.advance_pose (compiled.predict_pose_fuse: the input's pieces and the pose
+    update in one call) against predict_segments then update_pose, compiled and plain: frames
+    admitted and gated, across the yaw wrap, with one, two or no pieces of input."""
+    from orca_estimator.filters.thesis_ekf import ThesisEKF
+
+    rng = np.random.default_rng(11)
+    ekf = ThesisEKF(car)
+    seen = set()
+    for _ in range(150):
+        A = rng.normal(size=(6, 6))
+        P = A @ A.T * 1e-4 + np.eye(6) * 1e-6
+        x = states(rng, 1)[0]
+        x[4] = rng.choice([np.pi, -np.pi, 0.0]) + rng.normal(0, 0.01)
+        segments = [((rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)), dt)
+                    for dt in rng.choice([0.004, 0.006, 0.01], size=int(rng.integers(0, 3)))]
+        jump = rng.choice([0.0, 0.08])  # some far beyond the gate
+        z = np.array([x[0] + jump + rng.normal(0, 2e-3), x[2] + rng.normal(0, 2e-3),
+                      x[4] + rng.choice([0.0, 2 * np.pi]) + rng.normal(0, 0.02)])
+        out = []
+        for fused, compiled_on in ((True, True), (False, True), (False, False)):
+            ekf.x, ekf.P = x.copy(), P.copy()
+            ekf.camera_gate.clear()
+            with monkeypatch.context() as m:
+                m.setattr(jit, "COMPILED", compiled_on)
+                if fused:
+                    up = ekf.advance_pose(segments, z)
+                else:
+                    ekf.predict_segments(segments)
+                    up = ekf.update_pose(z)
+            out.append((up, ekf.x.copy(), ekf.P.copy()))
+        got, x_c, P_c = out[0]
+        seen.add(got.status)
+        for ref, x_r, P_r in out[1:]:
+            assert got.status == ref.status
+            np.testing.assert_allclose(got.innovation, ref.innovation, rtol=0, atol=1e-12)
+            assert got.nis == pytest.approx(ref.nis, rel=1e-9)
+            np.testing.assert_allclose(x_c, x_r, rtol=1e-12, atol=1e-13)
+            np.testing.assert_allclose(P_c, P_r, rtol=1e-10, atol=1e-18)
+    assert len(seen) == 2  # both admitted and gated frames were compared
+
+
+def test_every_cars_constants_share_one_record_type(car, params):
+    """numba's dispatcher knows a record array by its dtype object: the constants of any car
+    are records of one dtype, so a second car's filter calls the kernel compiled for the
+    first (no new signature) at the first's speed."""
+    from orca_estimator.filters import compiled
+
+    first = SingleTrackModel(params).constants_record
+    other = SingleTrackModel(car).constants_record
+    assert other.dtype is first.dtype
+    compiled.tyre_forces(first, 1.0, 0.1, 0.5, 0.3, 0.1)
+    n = len(compiled.tyre_forces.signatures)
+    compiled.tyre_forces(other, 1.0, 0.1, 0.5, 0.3, 0.1)
+    assert len(compiled.tyre_forces.signatures) == n
+
+
 def test_the_tyre_forces_are_the_models(car, monkeypatch):
     from orca_estimator.filters.thesis_ekf import tyre_forces
 
@@ -152,7 +209,7 @@ def test_the_tyre_forces_are_the_models(car, monkeypatch):
         with monkeypatch.context() as m:
             m.setattr(jit, "COMPILED", False)
             ref = tyre_forces(model, x, u)
-        np.testing.assert_allclose(list(vars(got).values()), list(vars(ref).values()),
+        np.testing.assert_allclose(list(got), list(ref),
                                    rtol=1e-13, atol=1e-15)
 
 

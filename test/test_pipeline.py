@@ -135,6 +135,23 @@ def test_persistently_high_nis_resets(params, run):
     assert any(r.log and "mean NIS" in r.log for r in res)
 
 
+def test_the_mean_nis_is_the_windows_mean_however_long_the_run(params):
+    """The divergence check's mean NIS comes from a running sum (summed afresh once per
+    window): after every append, and after the window is resized, it is the mean of the last
+    nis_window values, to rounding, over values from 1e-3 to 1e4."""
+    car = CarEstimator(params, PipelineConfig(nis_window=30))
+    car.on_pose(0.0, np.zeros(3))  # initialised: a resize keeps the newest values
+    rng = np.random.default_rng(4)
+    for k in range(1000):
+        car._add_nis(float(10.0 ** rng.uniform(-3, 4)))
+        assert car._nis_sum == pytest.approx(sum(car._nis), rel=1e-12)
+        if k == 500:
+            car.update_params(params, PipelineConfig(nis_window=7))
+            assert len(car._nis) == 7 and car._nis_sum == pytest.approx(sum(car._nis))
+    car._reset_filter()
+    assert car._nis_sum == 0.0 and not car._nis
+
+
 def test_outliers_are_gated_and_counted(params, run):
     car = CarEstimator(params)
     _feed(car, run, 0, 100)

@@ -15,8 +15,8 @@ Departures from the printed text (the scan has slips; the physics decides):
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -31,8 +31,7 @@ STATE_NAMES = ("Px", "vx", "Py", "vy", "psi", "psi_dot")
 NX, NU = 6, 2
 
 
-@dataclass(frozen=True)
-class TyreForces:
+class TyreForces(NamedTuple):
     slip_angle_front: float  # [rad]
     slip_angle_rear: float  # [rad]
     Ffy: float  # front lateral force [N]
@@ -71,10 +70,17 @@ class ModelConstants(NamedTuple):
 def constants_record(c: ModelConstants) -> np.ndarray:
     """The constants as a one-element numpy record array, for the compiled kernels: numba reads
     its fields by name as it reads the tuple's, but takes the array in a fraction of the time it
-    takes to unpack a 21-field tuple at every call (2 us here)."""
-    dtype = np.dtype([(name, np.bool_ if isinstance(v, bool) else np.float64)
-                      for name, v in zip(c._fields, c, strict=True)])
-    return np.array([tuple(c)], dtype=dtype)
+    takes to unpack a 21-field tuple at every call (2 us here). Every record shares one dtype
+    object: numba's dispatcher knows a record array's type by its dtype's identity, and takes
+    an array of any other dtype object 1.5 us slower (the kernels of a second car were)."""
+    return np.array([tuple(c)], dtype=_record_dtype(
+        tuple((name, isinstance(v, bool)) for name, v in zip(c._fields, c, strict=True))))
+
+
+@functools.cache
+def _record_dtype(fields: tuple[tuple[str, bool], ...]) -> np.dtype:
+    """The record dtype of constants_record: (name, is a bool) per field."""
+    return np.dtype([(name, np.bool_ if is_bool else np.float64) for name, is_bool in fields])
 
 
 @register_jitable

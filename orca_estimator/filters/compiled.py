@@ -48,6 +48,57 @@ from orca_estimator.core.stability import substep_count
 DAX, DAY, BGZ, BAX, BAY = range(6, 11)
 
 
+# Products of the filters' small matrices, as loops: numba's @ calls BLAS, whose call and the
+# arrays it allocates cost more than the arithmetic of a 6x6 product (a camera frame's predict
+# and update took 9 us with @).
+@njit(cache=True)
+def mat_mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B."""
+    n, k = A.shape
+    m = B.shape[1]
+    C = np.zeros((n, m))
+    for i in range(n):
+        for j in range(k):
+            a = A[i, j]
+            for col in range(m):
+                C[i, col] += a * B[j, col]
+    return C
+
+
+@njit(cache=True)
+def mat_mul_t(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B.T."""
+    n, k = A.shape
+    m = B.shape[0]
+    C = np.empty((n, m))
+    for i in range(n):
+        for col in range(m):
+            acc = 0.0
+            for j in range(k):
+                acc += A[i, j] * B[col, j]
+            C[i, col] = acc
+    return C
+
+
+@njit(cache=True)
+def mat_vec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A @ v."""
+    n, k = A.shape
+    y = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(k):
+            acc += A[i, j] * v[j]
+        y[i] = acc
+    return y
+
+
+@njit(cache=True)
+def sandwich(F: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """F @ P @ F.T."""
+    return mat_mul_t(mat_mul(F, P), F)
+
+
 @njit(cache=True)
 def _derivatives(c, kinematic, x, u0, u1):
     vx, vy, psi, r = x[VX], x[VY], x[PSI], x[PSI_DOT]
@@ -94,7 +145,7 @@ def step_jacobian(c: ModelConstants, kinematic: bool, x: np.ndarray, u0: float, 
         if k == 0:
             F[:, :] = Fk
         else:
-            F = Fk @ F
+            F = mat_mul(Fk, F)
         for i in range(6):
             x1[i] = xs[i] + h * xd[i]
         if trapezoid:
@@ -112,7 +163,7 @@ def predict(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray, u0: f
     xs = x
     for _ in range(chunks):
         xs, F = step_jacobian(c, kinematic, xs, u0, u1, dtc / substeps, substeps, trapezoid)
-        P = F @ P @ F.T
+        P = sandwich(F, P)
         P += Q
     return xs, P
 
@@ -150,13 +201,13 @@ def predict_augmented(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndar
     for _ in range(n):
         x6, F6 = step_jacobian(c, kinematic, xs, u0, u1, h, 1, trapezoid)
         rest = xs[6:].copy()
-        x6 += coupling @ rest  # the disturbances acting over the step (Euler)
-        xe = Fe @ rest
+        x6 += mat_vec(coupling, rest)  # the disturbances acting over the step (Euler)
+        xe = mat_vec(Fe, rest)
         xs = np.empty(nx)
         xs[:6] = x6
         xs[6:] = xe
         F[:6, :6] = F6
-        P = F @ P @ F.T
+        P = sandwich(F, P)
         P += Q
     return xs, P
 
@@ -197,14 +248,14 @@ def camera_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarra
     Joseph form P+ = AP + (K R - AP H^T) K^T with AP = P - K H P, symmetrised."""
     PHt = np.empty((len(x), 3))
     PHt[:, 0], PHt[:, 1], PHt[:, 2] = P[:, PX], P[:, PY], P[:, PSI]
-    K = PHt @ Sinv
-    x1 = x + K @ e
-    AP = P - K @ PHt.T
+    K = mat_mul(PHt, Sinv)
+    x1 = x + mat_vec(K, e)
+    AP = P - mat_mul_t(K, PHt)
     M = K * R_diag
     M[:, 0] -= AP[:, PX]
     M[:, 1] -= AP[:, PY]
     M[:, 2] -= AP[:, PSI]
-    AP += M @ K.T
+    AP += mat_mul_t(M, K)
     AP = 0.5 * (AP + AP.T)
     return x1, AP
 
@@ -230,12 +281,23 @@ def camera_pose_fuse(x: np.ndarray, P: np.ndarray, zx: float, zy: float, zpsi: f
 
 
 @njit(cache=True)
+def predict_pose_fuse(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray,
+                      segments: np.ndarray, ts: float, substeps: int, Q: np.ndarray,
+                      trapezoid: bool, zx: float, zy: float, zpsi: float, R_diag: np.ndarray):
+    """predict_segments, then camera_pose_fuse at the predicted state: a camera frame's filter
+    work in one call. (x-, P-, nis, x+, P+, innovation)."""
+    x, P = predict_segments(ca, kinematic, x, P, segments, ts, substeps, Q, trapezoid)
+    nis, x1, P1, e = camera_pose_fuse(x, P, zx, zy, zpsi, R_diag)
+    return x, P, nis, x1, P1, e
+
+
+@njit(cache=True)
 def dense_nis(P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray):
     """kalman_update with a dense H, up to the gate: P H^T, S = H P H^T + R (symmetrised),
     S^-1 (by cofactors for three rows, as kalman.inv_sym3_and_nis) and e^T S^-1 e. S singular
     or not positive definite (three rows): nis NaN."""
-    PHt = P @ H.T
-    S = H @ PHt + R
+    PHt = mat_mul_t(P, H)
+    S = mat_mul(H, PHt) + R
     S = 0.5 * (S + S.T)
     m = len(e)
     if m == 3:
@@ -248,7 +310,7 @@ def dense_nis(P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray):
         Sinv[0, 0] = 1.0 / S[0, 0]
         return PHt, Sinv, e[0] * Sinv[0, 0] * e[0]
     Sinv = np.linalg.inv(S)
-    return PHt, Sinv, e @ Sinv @ e
+    return PHt, Sinv, np.sum(e * mat_vec(Sinv, e))
 
 
 @njit(cache=True)
@@ -256,10 +318,10 @@ def dense_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: 
                  PHt: np.ndarray, Sinv: np.ndarray):
     """kalman_update with a dense H once admitted: K = P H^T S^-1, x + K e, and the Joseph
     form (I - K H) P (I - K H)^T + K R K^T, symmetrised."""
-    K = PHt @ Sinv
-    x1 = x + K @ e
-    A = np.eye(len(x)) - K @ H
-    P1 = A @ P @ A.T + K @ R @ K.T
+    K = mat_mul(PHt, Sinv)
+    x1 = x + mat_vec(K, e)
+    A = np.eye(len(x)) - mat_mul(K, H)
+    P1 = sandwich(A, P) + mat_mul_t(mat_mul(K, R), K)
     return x1, 0.5 * (P1 + P1.T)
 
 
@@ -418,6 +480,9 @@ def _compile_all() -> None:
         imu_measurement(c, kinematic, np.zeros(11), np.eye(11), 0.0, 0.0, 0.0, 0.1, 0.0, 1.0)
     camera_fuse(x, P, np.zeros(3), np.ones(3))
     camera_pose_fuse(x, P, 0.0, 0.0, 0.0, np.ones(3))
+    for kinematic in (False, True):
+        predict_pose_fuse(c, kinematic, x, P, np.zeros((1, 3)), 0.01, 1, Q, False, 0.0, 0.0,
+                          0.0, np.ones(3))
     positive_definite(x, P)
     finite_sum(x, P)
     for m in (1, 3):

@@ -14,7 +14,6 @@ cofactors: in floats, np.linalg.inv costs more than the rest of the update at th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -65,9 +64,9 @@ INITIALISED = Update(UpdateStatus.INITIALISED)
 NONFINITE = Update(UpdateStatus.REJECTED_NONFINITE)
 
 
-@dataclass(frozen=True)
-class FilterState:
-    """Everything a filter needs to continue from a point in time (the pipeline's history)."""
+class FilterState(NamedTuple):
+    """Everything a filter needs to continue from a point in time (the pipeline's history; one
+    per measurement, so a NamedTuple: immutable, and quick to build)."""
 
     x: np.ndarray
     P: np.ndarray
@@ -326,6 +325,9 @@ class Filter(Protocol):
         """predict() over each (u, dt) of a sequence in turn (the input's pieces between two
         measurements)."""
 
+    def advance_pose(self, segments, z: np.ndarray) -> Update:
+        """predict_segments(segments), then update_pose(z): a camera frame's filter work."""
+
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         """The input over the dt just predicted was u or, as likely, u_alt (a change of command
         whose time is not known exactly): grow P by what that does to the state."""
@@ -373,6 +375,11 @@ class CameraFilter:
         """predict() over each (u, dt) in turn."""
         for u, dt in segments:
             self.predict(np.asarray(u, float), dt)
+
+    def advance_pose(self, segments, z: np.ndarray) -> Update:
+        """predict_segments(segments), then update_pose(z)."""
+        self.predict_segments(segments)
+        return self.update_pose(z)
 
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         """No input model (a kinematic filter): the input's uncertainty adds nothing."""

@@ -136,15 +136,31 @@ class ThesisEKF(CameraFilter):
 
     def predict_segments(self, segments: Sequence[tuple[Sequence[float], float]]) -> None:
         """predict() over each (u, dt) in turn: with the kernels, in one call."""
-        if jit.COMPILED and len(segments) > 1 and len(self.x) == NX:
+        if jit.COMPILED and len(self.x) == NX:
             m = self.model
-            seg = np.array([(u[0], u[1], dt) for u, dt in segments], dtype=float)
-            self.x, self.P = compiled.predict_segments(m.constants_record, m.kinematic, self.x,
-                                                       self.P, seg, self.ts_s, self.substeps,
-                                                       self.Q, self.trapezoid)
+            self.x, self.P = compiled.predict_segments(
+                m.constants_record, m.kinematic, self.x, self.P, _segment_rows(segments),
+                self.ts_s, self.substeps, self.Q, self.trapezoid)
             return
         for u, dt in segments:
             self.predict(np.asarray(u, float), dt)
+
+    def advance_pose(self, segments: Sequence[tuple[Sequence[float], float]],
+                     z: np.ndarray) -> Update:
+        """predict_segments(segments), then update_pose(z): with the kernels, a pose at the CoG
+        in one call (compiled.predict_pose_fuse)."""
+        zx, zy, zpsi = float(z[0]), float(z[1]), float(z[2])
+        if not (jit.COMPILED and self.marker.at_cog and len(self.x) == NX
+                and math.isfinite(zx) and math.isfinite(zy) and math.isfinite(zpsi)):
+            self.predict_segments(segments)
+            return self.update_pose(z)
+        m = self.model
+        x, P, nis, x1, P1, eps = compiled.predict_pose_fuse(
+            m.constants_record, m.kinematic, self.x, self.P, _segment_rows(segments),
+            self.ts_s, self.substeps, self.Q, self.trapezoid, zx, zy, zpsi, self._R_diag)
+        self.x, self.P, nis, status = camera_gated(x, P, eps, self.R, self.camera_gate, nis,
+                                                   x1, P1)
+        return Update(status, nis, eps)
 
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         """The input over the last dt was u or, as likely, u_alt: the rates of vx, vy and the
@@ -183,9 +199,6 @@ class ThesisEKF(CameraFilter):
                                                     self.camera_gate)
         return Update(status, nis, eps)
 
-
-
-
     def estimate(self, u: np.ndarray, update: Update) -> Estimate:
         return Estimate(
             x=self.x.copy(),
@@ -209,3 +222,9 @@ class ThesisEKF(CameraFilter):
         return positive_definite(self.x, self.P)
 
 
+def _segment_rows(segments: Sequence[tuple[Sequence[float], float]]) -> np.ndarray:
+    """(u, dt) pieces as the kernels' rows (D, delta, dt)."""
+    if len(segments) == 1:
+        (u, dt), = segments
+        return np.array(((u[0], u[1], dt),), dtype=float)
+    return np.array([(u[0], u[1], dt) for u, dt in segments], dtype=float).reshape(-1, 3)
