@@ -475,29 +475,24 @@ class CarEstimator:
     def _advance(self, t0: float, t1: float, kind: str, z: tuple) -> Update:
         """Predict from t0 to t1 through the commands, then fuse z (eqs. 2.1-2.7)."""
         ekf = self.ekf
-        u = None
-        if t1 > t0:
-            T = self.config.command_time_uncertainty_s
-            changes = self.commands.changes(t0 - T, t1 + T) if T > 0.0 else ()
-            segments = self.input_segments(t0, t1)
-            if segments:
-                u = segments[-1][0]
-            if not changes:
-                if kind == CAMERA:
-                    return ekf.advance_pose(segments, z)
-                ekf.predict_segments(segments)
-            else:
-                s = t0
-                for uk, dt in segments:
-                    uu = np.asarray(uk, float)
-                    ekf.predict(uu, dt)
-                    alt = _other_input(changes, s, s + dt, T)
-                    if alt is not None:
-                        ekf.add_input_noise(uu, np.asarray(alt, float), dt)
-                    s += dt
+        segments = self.input_segments(t0, t1) if t1 > t0 else []
+        T = self.config.command_time_uncertainty_s
+        changes = self.commands.changes(t0 - T, t1 + T) if T > 0.0 and segments else ()
+        pending = segments  # the pieces left for the filter's own predict
+        if changes:  # piece by piece, each with the noise of the input it may have been
+            s = t0
+            for uk, dt in segments:
+                uu = np.asarray(uk, float)
+                ekf.predict(uu, dt)
+                alt = _other_input(changes, s, s + dt, T)
+                if alt is not None:
+                    ekf.add_input_noise(uu, np.asarray(alt, float), dt)
+                s += dt
+            pending = []
         if kind == CAMERA:
-            return ekf.update_pose(np.asarray(z))
-        u_now = np.asarray(u if u is not None else self.command_at(t1)[0], float)
+            return ekf.advance_pose(pending, np.asarray(z))
+        ekf.predict_segments(pending)
+        u_now = np.asarray(segments[-1][0] if segments else self.command_at(t1)[0], float)
         return ekf.update_sensor(kind, z, u_now)
 
     def _record(self, t: float, kind: str, z: tuple) -> None:

@@ -107,6 +107,21 @@ def test_a_frames_input_pieces_predict_as_one_call_or_many(car, monkeypatch):
                 assert np.array_equal(got[0], ekf.x) and np.array_equal(got[1], ekf.P)
 
 
+def _state_near_the_wrap(rng, yaws):
+    """A random state whose yaw is near one of `yaws`, and a random covariance."""
+    A = rng.normal(size=(6, 6))
+    P = A @ A.T * 1e-4 + np.eye(6) * 1e-6
+    x = states(rng, 1)[0]
+    x[4] = rng.choice(yaws) + rng.normal(0, 0.01)
+    return x, P
+
+
+def _pose_of(rng, x, jump, wraps):
+    """A camera pose of state x with noise, x shifted by `jump` [m], the yaw by one of `wraps`."""
+    return np.array([x[0] + jump + rng.normal(0, 2e-3), x[2] + rng.normal(0, 2e-3),
+                     x[4] + rng.choice(wraps) + rng.normal(0, 0.02)])
+
+
 def test_the_pose_update_is_the_filters_across_the_yaw_wrap(params, monkeypatch):
     """ThesisEKF.update_pose through compiled.camera_pose_fuse (the innovation formed in the
     kernel, the yaw's wrapped there) against the plain path, with yaws either side of +-pi."""
@@ -116,13 +131,9 @@ def test_the_pose_update_is_the_filters_across_the_yaw_wrap(params, monkeypatch)
     ekf = ThesisEKF(params)
     seen = set()
     for _ in range(200):
-        A = rng.normal(size=(6, 6))
-        P = A @ A.T * 1e-4 + np.eye(6) * 1e-6
-        x = states(rng, 1)[0]
-        x[4] = rng.choice([np.pi, -np.pi, 0.0, 7.0]) + rng.normal(0, 0.01)
+        x, P = _state_near_the_wrap(rng, [np.pi, -np.pi, 0.0, 7.0])
         jump = rng.choice([0.0, 0.05])  # some far beyond the gate
-        z = np.array([x[0] + jump + rng.normal(0, 2e-3), x[2] + rng.normal(0, 2e-3),
-                      x[4] + rng.choice([0.0, 2 * np.pi, -2 * np.pi]) + rng.normal(0, 0.02)])
+        z = _pose_of(rng, x, jump, [0.0, 2 * np.pi, -2 * np.pi])
         out = []
         for compiled_on in (True, False):
             ekf.x, ekf.P = x.copy(), P.copy()
@@ -151,15 +162,11 @@ def test_a_camera_frames_predict_and_update_are_one_kernel_call(car, monkeypatch
     ekf = ThesisEKF(car)
     seen = set()
     for _ in range(150):
-        A = rng.normal(size=(6, 6))
-        P = A @ A.T * 1e-4 + np.eye(6) * 1e-6
-        x = states(rng, 1)[0]
-        x[4] = rng.choice([np.pi, -np.pi, 0.0]) + rng.normal(0, 0.01)
+        x, P = _state_near_the_wrap(rng, [np.pi, -np.pi, 0.0])
         segments = [((rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)), dt)
                     for dt in rng.choice([0.004, 0.006, 0.01], size=int(rng.integers(0, 3)))]
         jump = rng.choice([0.0, 0.08])  # some far beyond the gate
-        z = np.array([x[0] + jump + rng.normal(0, 2e-3), x[2] + rng.normal(0, 2e-3),
-                      x[4] + rng.choice([0.0, 2 * np.pi]) + rng.normal(0, 0.02)])
+        z = _pose_of(rng, x, jump, [0.0, 2 * np.pi])
         out = []
         for fused, compiled_on in ((True, True), (False, True), (False, False)):
             ekf.x, ekf.P = x.copy(), P.copy()

@@ -53,7 +53,7 @@ DAX, DAY, BGZ, BAX, BAY = range(6, 11)
 # and update took 9 us with @).
 @njit(cache=True)
 def mat_mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """A @ B."""
+    """A @ B (B.T for A @ B.T: a view, the same loops)."""
     n, k = A.shape
     m = B.shape[1]
     C = np.zeros((n, m))
@@ -62,21 +62,6 @@ def mat_mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
             a = A[i, j]
             for col in range(m):
                 C[i, col] += a * B[j, col]
-    return C
-
-
-@njit(cache=True)
-def mat_mul_t(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """A @ B.T."""
-    n, k = A.shape
-    m = B.shape[0]
-    C = np.empty((n, m))
-    for i in range(n):
-        for col in range(m):
-            acc = 0.0
-            for j in range(k):
-                acc += A[i, j] * B[col, j]
-            C[i, col] = acc
     return C
 
 
@@ -96,7 +81,7 @@ def mat_vec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
 @njit(cache=True)
 def sandwich(F: np.ndarray, P: np.ndarray) -> np.ndarray:
     """F @ P @ F.T."""
-    return mat_mul_t(mat_mul(F, P), F)
+    return mat_mul(mat_mul(F, P), F.T)
 
 
 @njit(cache=True)
@@ -250,12 +235,12 @@ def camera_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarra
     PHt[:, 0], PHt[:, 1], PHt[:, 2] = P[:, PX], P[:, PY], P[:, PSI]
     K = mat_mul(PHt, Sinv)
     x1 = x + mat_vec(K, e)
-    AP = P - mat_mul_t(K, PHt)
+    AP = P - mat_mul(K, PHt.T)
     M = K * R_diag
     M[:, 0] -= AP[:, PX]
     M[:, 1] -= AP[:, PY]
     M[:, 2] -= AP[:, PSI]
-    AP += mat_mul_t(M, K)
+    AP += mat_mul(M, K.T)
     AP = 0.5 * (AP + AP.T)
     return x1, AP
 
@@ -296,7 +281,7 @@ def dense_nis(P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray):
     """kalman_update with a dense H, up to the gate: P H^T, S = H P H^T + R (symmetrised),
     S^-1 (by cofactors for three rows, as kalman.inv_sym3_and_nis) and e^T S^-1 e. S singular
     or not positive definite (three rows): nis NaN."""
-    PHt = mat_mul_t(P, H)
+    PHt = mat_mul(P, H.T)
     S = mat_mul(H, PHt) + R
     S = 0.5 * (S + S.T)
     m = len(e)
@@ -321,7 +306,7 @@ def dense_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: 
     K = mat_mul(PHt, Sinv)
     x1 = x + mat_vec(K, e)
     A = np.eye(len(x)) - mat_mul(K, H)
-    P1 = sandwich(A, P) + mat_mul_t(mat_mul(K, R), K)
+    P1 = sandwich(A, P) + mat_mul(mat_mul(K, R), K.T)
     return x1, 0.5 * (P1 + P1.T)
 
 

@@ -152,8 +152,7 @@ class ThesisEKF(CameraFilter):
         zx, zy, zpsi = float(z[0]), float(z[1]), float(z[2])
         if not (jit.COMPILED and self.marker.at_cog and len(self.x) == NX
                 and math.isfinite(zx) and math.isfinite(zy) and math.isfinite(zpsi)):
-            self.predict_segments(segments)
-            return self.update_pose(z)
+            return super().advance_pose(segments, z)
         m = self.model
         x, P, nis, x1, P1, eps = compiled.predict_pose_fuse(
             m.constants_record, m.kinematic, self.x, self.P, _segment_rows(segments),
@@ -223,7 +222,8 @@ class ThesisEKF(CameraFilter):
 
 
 def _segment_rows(segments: Sequence[tuple[Sequence[float], float]]) -> np.ndarray:
-    """(u, dt) pieces as the kernels' rows (D, delta, dt)."""
+    """(u, dt) pieces as the kernels' rows (D, delta, dt). One piece, a frame's usual input,
+    without the list (0.7 us less)."""
     if len(segments) == 1:
         (u, dt), = segments
         return np.array(((u[0], u[1], dt),), dtype=float)
