@@ -72,7 +72,7 @@ def constants_record(c: ModelConstants) -> np.ndarray:
     its fields by name as it reads the tuple's, but takes the array in a fraction of the time it
     takes to unpack a 21-field tuple at every call (2 us here). Every record shares one dtype
     object: numba's dispatcher knows a record array's type by its dtype's identity, and takes
-    an array of any other dtype object 1.5 us slower (the kernels of a second car were)."""
+    an array of any other dtype object (a second car's, with one dtype each) 1.5 us slower."""
     return np.array([tuple(c)], dtype=_record_dtype(
         tuple((name, isinstance(v, bool)) for name, v in zip(c._fields, c, strict=True))))
 
