@@ -491,9 +491,8 @@ class CarEstimator:
             pending = []
         if kind == CAMERA:
             return ekf.advance_pose(pending, np.asarray(z))
-        ekf.predict_segments(pending)
         u_now = np.asarray(segments[-1][0] if segments else self.command_at(t1)[0], float)
-        return ekf.update_sensor(kind, z, u_now)
+        return ekf.advance_sensor(pending, kind, z, u_now)
 
     def _record(self, t: float, kind: str, z: tuple) -> None:
         hist_s = self.config.history_s

@@ -190,6 +190,71 @@ def test_a_camera_frames_predict_and_update_are_one_kernel_call(car, monkeypatch
     assert len(seen) == 2  # both admitted and gated frames were compared
 
 
+@pytest.mark.parametrize("extra", [{"sensors.imu_enabled": True},
+                                   {"sensors.imu_enabled": True, "sensors.wheel_enabled": True,
+                                    "noise.disturbance_yaw_accel_std_rad_s2": 5.0}])
+def test_a_fused_filters_sample_and_frame_are_one_kernel_call_each(car, extra, monkeypatch):
+    """FusionEKF.advance_sensor for an IMU sample (compiled.augmented_imu_fuse) and a wheel
+    speed (augmented_wheel_fuse), and advance_pose for a frame (augmented_pose_fuse), against
+    predict_segments then the update, compiled and plain: samples admitted and gated, the
+    gyro's row alone while the velocity is uncertain, frames across the yaw wrap, with one
+    piece of input, none, or two (the filter's own path)."""
+    from orca_estimator.filters.fusion_ekf import FusionEKF
+    from orca_estimator.filters.kalman import IMU, WHEEL
+
+    rng = np.random.default_rng(13)
+    ekf = FusionEKF(car.replace(**extra, **{"sensors.gate_chi2": 16.0}))  # a gate to test
+    nx = ekf.nx
+    kinds = (IMU, WHEEL, "camera") if ekf.wheel_enabled else (IMU, "camera")
+    seen = set()
+    for _ in range(120):
+        x6, P6 = _state_near_the_wrap(rng, [np.pi, -np.pi, 0.0])
+        x = np.r_[x6, rng.normal(0, 0.2, nx - 6)]
+        P = np.eye(nx) * 1e-3
+        P[:6, :6] = P6
+        if rng.random() < 0.2:  # the velocity not known yet: the gyro alone
+            P[1, 1] = P[3, 3] = 10.0
+        u = (rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35))
+        segments = [(u, dt) for dt in rng.choice([0.004, 0.005, 0.01],
+                                                 size=int(rng.choice([1, 1, 1, 0, 2])))]
+        imu = (rng.normal(x[5], rng.choice([0.05, 20.0])), rng.normal(0, 2), rng.normal(0, 2))
+        wheel = (rng.normal(x[1] / ekf._radius, rng.choice([0.5, 200.0])),)
+        z = _pose_of(rng, x6, rng.choice([0.0, 0.08]), [0.0, 2 * np.pi])
+        for kind in kinds:
+            sample = imu if kind == IMU else wheel
+            out = []
+            for fused, compiled_on in ((True, True), (False, True), (False, False)):
+                ekf.x, ekf.P = x.copy(), P.copy()
+                ekf.camera_gate.clear()
+                ekf.sensor_gate.in_a_row, ekf.wheel_kappa = 0, None
+                with monkeypatch.context() as m:
+                    m.setattr(jit, "COMPILED", compiled_on)
+                    if fused:
+                        up = (ekf.advance_pose(segments, z) if kind == "camera"
+                              else ekf.advance_sensor(segments, kind, sample, np.asarray(u)))
+                    else:
+                        ekf.predict_segments(segments)
+                        up = (ekf.update_pose(z) if kind == "camera"
+                              else ekf.update_sensor(kind, sample, np.asarray(u)))
+                out.append((up, ekf.x.copy(), ekf.P.copy(), ekf.wheel_kappa))
+            got, x_c, P_c, kappa = out[0]
+            seen.add((kind, got.status, len(segments) == 1))
+            for (ref, x_r, P_r, kappa_r), plain in zip(out[1:], (False, True)):
+                assert got.status == ref.status
+                assert (kappa is None and kappa_r is None) or kappa == pytest.approx(kappa_r,
+                                                                                     rel=1e-9)
+                if kind == "camera":
+                    np.testing.assert_allclose(got.innovation, ref.innovation, rtol=0, atol=1e-12)
+                assert got.nis == pytest.approx(ref.nis, rel=1e-9)
+                np.testing.assert_allclose(x_c, x_r, rtol=1e-12, atol=1e-13)
+                # the plain path sums in another order: an entry that cancels keeps less
+                atol = 1e-12 * np.abs(P_r).max() if plain else 1e-18
+                np.testing.assert_allclose(P_c, P_r, rtol=1e-10, atol=atol)
+    from orca_estimator.core.estimate import UpdateStatus as S
+    for kind in kinds:  # admitted and gated, by the kernel and not
+        assert {(kind, s, one) for s in (S.ACCEPTED, S.GATED) for one in (True, False)} <= seen
+
+
 def test_every_cars_constants_share_one_record_type(car, params):
     """numba's dispatcher knows a record array by its dtype object: the constants of any car
     are records of one dtype, so a second car's filter calls the kernel compiled for the
@@ -342,8 +407,10 @@ def test_the_imu_measurement_is_the_filters(car):
             z = np.array([rng.normal(), rng.normal(0, 3), rng.normal(0, 3)])
             u = np.array([rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)])
             H_ref, e_ref, _ = ekf.imu_measurement(z, u)
-            H, e = compiled.imu_measurement(m.constants_record, m.kinematic, x, P, z[0], z[1], z[2],
-                                            u[0], u[1], ekf._accel_var_max)
+            H, e = np.full((3, 11), np.nan), np.full(3, np.nan)
+            rows = compiled.imu_measurement(m.constants_record, m.kinematic, x, P, z[0], z[1],
+                                            z[2], u[0], u[1], ekf._accel_var_max, H, e)
+            H, e = H[:rows], e[:rows]
             np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-14)
             np.testing.assert_allclose(e, e_ref, rtol=1e-12, atol=1e-13)
             seen.add((len(e), bool(np.any(H[1:, 1]))))

@@ -11,7 +11,10 @@ without numba, or with ORCA_COMPILED=0, the filters run that path (core/jit.COMP
 
 The kernels called from Python take the model's constants as a one-element record array
 (SingleTrackModel.constants_record): numba unpacks a 21-field tuple argument at every call,
-which cost more than a camera update's arithmetic.
+which cost more than a camera update's arithmetic. They write their arrays into arrays the
+caller allocates (the `*_out` arguments) and return only numbers: numba wraps each array it
+returns to Python in about 1 us, three times np.empty's cost, and a camera frame returned five.
+The kernels they call (the `_` ones) return theirs, which inside numba costs nothing.
 
 Compiled once per machine into numba's cache beside this file (`make` does it when it installs;
 otherwise the first process to use a kernel takes a few seconds)."""
@@ -41,6 +44,7 @@ from orca_estimator.core.model import (
     kinematic_dynamics,
     wheel_forces,
 )
+from orca_estimator.core.motor import motor_force
 from orca_estimator.core.stability import substep_count
 
 # FusionEKF's IMU states after the six (d_ax, d_ay, b_gz, b_ax, b_ay): its layout, which
@@ -141,10 +145,16 @@ def step_jacobian(c: ModelConstants, kinematic: bool, x: np.ndarray, u0: float, 
 
 @njit(cache=True)
 def predict(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray, u0: float,
-            u1: float, dtc: float, substeps: int, chunks: int, Q: np.ndarray, trapezoid: bool):
+            u1: float, dtc: float, substeps: int, chunks: int, Q: np.ndarray, trapezoid: bool,
+            x_out: np.ndarray, P_out: np.ndarray) -> None:
     """ThesisEKF.predict: per chunk of dtc, x and F in `substeps` steps, P = F P F^T + Q (Q
     already for dtc). ca: the model's constants_record."""
-    c = ca[0]
+    x, P = _predict(ca[0], kinematic, x, P, u0, u1, dtc, substeps, chunks, Q, trapezoid)
+    x_out[:], P_out[:, :] = x, P
+
+
+@njit(cache=True)
+def _predict(c, kinematic, x, P, u0, u1, dtc, substeps, chunks, Q, trapezoid):
     xs = x
     for _ in range(chunks):
         xs, F = step_jacobian(c, kinematic, xs, u0, u1, dtc / substeps, substeps, trapezoid)
@@ -156,10 +166,16 @@ def predict(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray, u0: f
 @njit(cache=True)
 def predict_segments(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray,
                      segments: np.ndarray, ts: float, substeps: int, Q: np.ndarray,
-                     trapezoid: bool):
+                     trapezoid: bool, x_out: np.ndarray, P_out: np.ndarray) -> None:
     """ThesisEKF.predict over each row (D, delta, dt) of segments in turn, each cut into chunks
     of at most ts as its plain path cuts it (stability.substep_count): one call for the pieces
     of input between two measurements instead of one call each."""
+    x, P = _predict_segments(ca[0], kinematic, x, P, segments, ts, substeps, Q, trapezoid)
+    x_out[:], P_out[:, :] = x, P
+
+
+@njit(cache=True)
+def _predict_segments(c, kinematic, x, P, segments, ts, substeps, Q, trapezoid):
     for k in range(segments.shape[0]):
         dt = segments[k, 2]
         if dt <= 0.0:
@@ -167,18 +183,23 @@ def predict_segments(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarr
         chunks = substep_count(dt, ts, substeps) // substeps
         dtc = dt / chunks
         q = Q if dtc == ts else Q * (dtc / ts)
-        x, P = predict(ca, kinematic, x, P, segments[k, 0], segments[k, 1], dtc, substeps,
-                       chunks, q, trapezoid)
+        x, P = _predict(c, kinematic, x, P, segments[k, 0], segments[k, 1], dtc, substeps,
+                        chunks, q, trapezoid)
     return x, P
 
 
 @njit(cache=True)
 def predict_augmented(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray,
                       u0: float, u1: float, h: float, n: int, F: np.ndarray, Q: np.ndarray,
-                      trapezoid: bool):
+                      trapezoid: bool, x_out: np.ndarray, P_out: np.ndarray) -> None:
     """FusionEKF.predict with states after the six: F and Q are the cached step's (F's first
     six rows beyond column six carry h where a disturbance acts). n steps of h."""
-    c = ca[0]
+    x, P = _predict_augmented(ca[0], kinematic, x, P, u0, u1, h, n, F, Q, trapezoid)
+    x_out[:], P_out[:, :] = x, P
+
+
+@njit(cache=True)
+def _predict_augmented(c, kinematic, x, P, u0, u1, h, n, F, Q, trapezoid):
     F = F.copy()
     coupling, Fe = F[:6, 6:].copy(), F[6:, 6:].copy()
     nx = len(x)
@@ -246,34 +267,92 @@ def camera_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarra
 
 
 @njit(cache=True)
-def camera_fuse(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarray):
-    """camera_nis and camera_update in one call: (nis, x+, P+). The update is made whatever the
-    NIS; the caller keeps it only where the gate admits it (an outlier costs one update)."""
+def camera_fuse(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarray,
+                x_out: np.ndarray, P_out: np.ndarray) -> float:
+    """camera_nis and camera_update in one call: x+ and P+ into the outputs, and the NIS. The
+    update is made whatever the NIS; the caller keeps it only where the gate admits it (an
+    outlier costs one update)."""
     Sinv, nis = camera_nis(P, e, R_diag)
-    x1, P1 = camera_update(x, P, e, R_diag, Sinv)
-    return nis, x1, P1
+    x_out[:], P_out[:, :] = camera_update(x, P, e, R_diag, Sinv)
+    return nis
 
 
 @njit(cache=True)
 def camera_pose_fuse(x: np.ndarray, P: np.ndarray, zx: float, zy: float, zpsi: float,
-                     R_diag: np.ndarray):
-    """ThesisEKF.update_pose's innovation of a pose at the CoG (the yaw's wrapped) and
-    camera_fuse, in one call: (nis, x+, P+, innovation)."""
-    e = np.empty(3)
-    e[0], e[1], e[2] = zx - x[PX], zy - x[PY], wrap(zpsi - x[PSI])
-    nis, x1, P1 = camera_fuse(x, P, e, R_diag)
-    return nis, x1, P1, e
+                     R_diag: np.ndarray, x_out: np.ndarray, P_out: np.ndarray,
+                     e_out: np.ndarray) -> float:
+    """ThesisEKF.update_pose's innovation of a pose at the CoG (the yaw's wrapped) into e_out,
+    and camera_fuse with it."""
+    e_out[0], e_out[1], e_out[2] = zx - x[PX], zy - x[PY], wrap(zpsi - x[PSI])
+    return camera_fuse(x, P, e_out, R_diag, x_out, P_out)
 
 
 @njit(cache=True)
 def predict_pose_fuse(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray,
                       segments: np.ndarray, ts: float, substeps: int, Q: np.ndarray,
-                      trapezoid: bool, zx: float, zy: float, zpsi: float, R_diag: np.ndarray):
-    """predict_segments, then camera_pose_fuse at the predicted state: a camera frame's filter
-    work in one call. (x-, P-, nis, x+, P+, innovation)."""
-    x, P = predict_segments(ca, kinematic, x, P, segments, ts, substeps, Q, trapezoid)
-    nis, x1, P1, e = camera_pose_fuse(x, P, zx, zy, zpsi, R_diag)
-    return x, P, nis, x1, P1, e
+                      trapezoid: bool, zx: float, zy: float, zpsi: float, R_diag: np.ndarray,
+                      x_out: np.ndarray, P_out: np.ndarray, x1_out: np.ndarray,
+                      P1_out: np.ndarray, e_out: np.ndarray) -> float:
+    """predict_segments into (x_out, P_out), then camera_pose_fuse at the predicted state into
+    (x1_out, P1_out, e_out): a camera frame's filter work in one call. Returns the NIS."""
+    x, P = _predict_segments(ca[0], kinematic, x, P, segments, ts, substeps, Q, trapezoid)
+    x_out[:], P_out[:, :] = x, P
+    return camera_pose_fuse(x, P, zx, zy, zpsi, R_diag, x1_out, P1_out, e_out)
+
+
+@njit(cache=True)
+def augmented_pose_fuse(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray,
+                        u0: float, u1: float, h: float, n: int, F: np.ndarray, Q: np.ndarray,
+                        trapezoid: bool, zx: float, zy: float, zpsi: float,
+                        R_diag: np.ndarray, x_out: np.ndarray, P_out: np.ndarray,
+                        x1_out: np.ndarray, P1_out: np.ndarray, e_out: np.ndarray) -> float:
+    """predict_augmented into (x_out, P_out), then camera_pose_fuse at the predicted state:
+    FusionEKF's camera frame with one piece of input, in one call. Returns the NIS."""
+    x, P = _predict_augmented(ca[0], kinematic, x, P, u0, u1, h, n, F, Q, trapezoid)
+    x_out[:], P_out[:, :] = x, P
+    return camera_pose_fuse(x, P, zx, zy, zpsi, R_diag, x1_out, P1_out, e_out)
+
+
+@njit(cache=True)
+def augmented_imu_fuse(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray,
+                       u0: float, u1: float, h: float, n: int, F: np.ndarray, Q: np.ndarray,
+                       trapezoid: bool, gyro: float, accel_x: float, accel_y: float,
+                       var_max: float, R: np.ndarray, x_out: np.ndarray, P_out: np.ndarray,
+                       x1_out: np.ndarray, P1_out: np.ndarray, H_out: np.ndarray,
+                       e_out: np.ndarray):
+    """predict_augmented into (x_out, P_out), imu_measurement at the predicted state with the
+    same input into (H_out, e_out), and dense_fuse with its rows of R into (x1_out, P1_out):
+    FusionEKF's IMU sample with one piece of input, in one call. Returns (NIS, rows)."""
+    x, P = _predict_augmented(ca[0], kinematic, x, P, u0, u1, h, n, F, Q, trapezoid)
+    x_out[:], P_out[:, :] = x, P
+    rows = imu_measurement(ca, kinematic, x, P, gyro, accel_x, accel_y, u0, u1, var_max, H_out,
+                           e_out)
+    nis = dense_fuse(x, P, H_out[:rows], e_out[:rows], R[:rows, :rows], x1_out, P1_out)
+    return nis, rows
+
+
+@njit(cache=True)
+def augmented_wheel_fuse(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray,
+                         u0: float, u1: float, h: float, n: int, F: np.ndarray, Q: np.ndarray,
+                         trapezoid: bool, omega: float, radius: float, c_kappa: float,
+                         R: np.ndarray, x_out: np.ndarray, P_out: np.ndarray,
+                         x1_out: np.ndarray, P1_out: np.ndarray, H_out: np.ndarray,
+                         e_out: np.ndarray) -> float:
+    """predict_augmented into (x_out, P_out), FusionEKF.wheel_measurement at the predicted
+    state into (H_out [1, nx], e_out [1]), and dense_fuse into (x1_out, P1_out): a rear wheel
+    speed after one piece of input, in one call. Returns the NIS."""
+    c = ca[0]
+    x, P = _predict_augmented(c, kinematic, x, P, u0, u1, h, n, F, Q, trapezoid)
+    x_out[:], P_out[:, :] = x, P
+    vx = x[VX]
+    fx, _, fx_vx = motor_force(u0, vx, c.cm0, c.c0, c.c1, c.frx_max, c.c0_ramp, c.cm1,
+                               c.deadzone)
+    k = 1.0 - c.drive_front  # SingleTrackModel.rear_drive_force
+    frx, frx_vx = k * fx, k * fx_vx
+    H_out[:, :] = 0.0
+    H_out[0, VX] = (1.0 + frx / c_kappa + vx * frx_vx / c_kappa) / radius
+    e_out[0] = omega - vx * (1.0 + frx / c_kappa) / radius
+    return dense_fuse(x, P, H_out, e_out, R, x1_out, P1_out)
 
 
 @njit(cache=True)
@@ -312,13 +391,12 @@ def dense_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: 
 
 @njit(cache=True)
 def horizon(ca: np.ndarray, kinematic: bool, x0: np.ndarray, plan: np.ndarray, steps: int,
-            ts: float, substeps: int, d: np.ndarray, phi_xy: float, phi_r: float):
+            ts: float, substeps: int, d: np.ndarray, phi_xy: float, phi_r: float,
+            X: np.ndarray, alpha_front: np.ndarray, alpha_rear: np.ndarray) -> None:
     """predict_horizon: Euler steps of ts / substeps from x0 with plan[k] (D, delta) held over
-    step k, the disturbances d = (x, y, yaw) added and decaying; the states [steps + 1, 6] and
-    the front and rear slip angles at each."""
+    step k, the disturbances d = (x, y, yaw) added and decaying; the states into X
+    [steps + 1, 6] and the front and rear slip angles at each into alpha_front, alpha_rear."""
     c = ca[0]
-    X = np.empty((steps + 1, 6))
-    alpha = np.empty((steps + 1, 2))
     x = x0[:6].copy()
     dx, dy, dr = d[0], d[1], d[2]
     h = ts / substeps
@@ -326,7 +404,7 @@ def horizon(ca: np.ndarray, kinematic: bool, x0: np.ndarray, plan: np.ndarray, s
         X[k, :] = x
         u0, u1 = plan[k, 0], plan[k, 1]
         f = wheel_forces(c, x[VX], x[VY], x[PSI_DOT], u0, u1 + c.delta0)
-        alpha[k, 0], alpha[k, 1] = f[0], f[1]
+        alpha_front[k], alpha_rear[k] = f[0], f[1]
         if k == steps:
             break
         for _ in range(substeps):
@@ -338,36 +416,32 @@ def horizon(ca: np.ndarray, kinematic: bool, x0: np.ndarray, plan: np.ndarray, s
             x[VY] += ts * dy
             x[PSI_DOT] += ts * dr
             dx, dy, dr = dx * phi_xy, dy * phi_xy, dr * phi_r
-    return X, alpha
 
 
 @njit(cache=True)
 def imu_measurement(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.ndarray, gyro: float,
-                    accel_x: float, accel_y: float, u0: float, u1: float, var_max: float):
-    """FusionEKF.imu_measurement, in its state layout (DAX .. BAY): (H, innovation); the gyro's
-    row alone while the velocity variance exceeds var_max."""
+                    accel_x: float, accel_y: float, u0: float, u1: float, var_max: float,
+                    H_out: np.ndarray, e_out: np.ndarray) -> int:
+    """FusionEKF.imu_measurement, in its state layout (DAX .. BAY): H and the innovation into
+    the first rows of H_out [3, nx] and e_out [3], and how many rows: the gyro's alone (1)
+    while the velocity variance exceeds var_max, else 3."""
     c = ca[0]
-    nx = len(x)
+    H_out[:, :] = 0.0
+    H_out[0, PSI_DOT] = H_out[0, BGZ] = 1.0
     if P[VX, VX] > var_max or P[VY, VY] > var_max:
-        H = np.zeros((1, nx))
-        H[0, PSI_DOT] = H[0, BGZ] = 1.0
-        e = np.empty(1)
-        e[0] = gyro - x[PSI_DOT] - x[BGZ]
-        return H, e
+        e_out[0] = gyro - x[PSI_DOT] - x[BGZ]
+        return 1
     xd, j = _derivatives(c, kinematic, x, u0, u1)
     vx, vy, r = x[VX], x[VY], x[PSI_DOT]
     ax, ay = xd[1] - vy * r, xd[3] + vx * r  # SingleTrackModel.specific_force
-    H = np.zeros((3, nx))
-    H[0, PSI_DOT] = H[0, BGZ] = 1.0
     if abs(vx) > c.vx_min:
-        H[1, VX], H[1, VY], H[1, PSI_DOT] = j[6], j[7] - r, j[8] - vy
-        H[2, VX], H[2, VY], H[2, PSI_DOT] = j[9] + r, j[10], j[11] + vx
-    H[1, DAX] = H[1, BAX] = H[2, DAY] = H[2, BAY] = 1.0
-    e = np.empty(3)
-    e[0] = gyro - (x[PSI_DOT] + x[BGZ])
-    e[1] = accel_x - (ax + x[DAX] + x[BAX])
-    e[2] = accel_y - (ay + x[DAY] + x[BAY])
-    return H, e
+        H_out[1, VX], H_out[1, VY], H_out[1, PSI_DOT] = j[6], j[7] - r, j[8] - vy
+        H_out[2, VX], H_out[2, VY], H_out[2, PSI_DOT] = j[9] + r, j[10], j[11] + vx
+    H_out[1, DAX] = H_out[1, BAX] = H_out[2, DAY] = H_out[2, BAY] = 1.0
+    e_out[0] = gyro - (x[PSI_DOT] + x[BGZ])
+    e_out[1] = accel_x - (ax + x[DAX] + x[BAX])
+    e_out[2] = accel_y - (ay + x[DAY] + x[BAY])
+    return 3
 
 
 @njit(cache=True)
@@ -380,11 +454,12 @@ def tyre_forces(ca: np.ndarray, vx: float, vy: float, r: float, duty: float, del
 
 
 @njit(cache=True)
-def dense_fuse(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray):
-    """dense_nis and dense_update in one call: (nis, x+, P+), as camera_fuse."""
+def dense_fuse(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray,
+               x_out: np.ndarray, P_out: np.ndarray) -> float:
+    """dense_nis and dense_update in one call, as camera_fuse."""
     PHt, Sinv, nis = dense_nis(P, H, e, R)
-    x1, P1 = dense_update(x, P, H, e, R, PHt, Sinv)
-    return nis, x1, P1
+    x_out[:], P_out[:, :] = dense_update(x, P, H, e, R, PHt, Sinv)
+    return nis
 
 
 @njit(cache=True)
@@ -455,24 +530,36 @@ def _compile_all() -> None:
 
     c = SingleTrackModel(load_params(default_params_path())).constants_record
     x, P, Q = np.zeros(6), np.eye(6), np.eye(6)
+    xo, Po, eo = np.empty(6), np.empty((6, 6)), np.empty(3)
+    x8, P8 = np.zeros(8), np.eye(8)
     tyre_forces(c, 1.0, 0.0, 0.0, 0.1, 0.0)
     for kinematic in (False, True):
-        predict(c, kinematic, x, P, 0.1, 0.0, 0.01, 1, 1, Q, False)
-        predict_segments(c, kinematic, x, P, np.zeros((2, 3)), 0.01, 1, Q, False)
-        predict_augmented(c, kinematic, np.zeros(8), np.eye(8), 0.1, 0.0, 0.01, 1, np.eye(8),
-                          np.eye(8), True)
-        horizon(c, kinematic, x, np.zeros((11, 2)), 10, 0.01, 1, np.zeros(3), 0.9, 0.9)
-        imu_measurement(c, kinematic, np.zeros(11), np.eye(11), 0.0, 0.0, 0.0, 0.1, 0.0, 1.0)
-    camera_fuse(x, P, np.zeros(3), np.ones(3))
-    camera_pose_fuse(x, P, 0.0, 0.0, 0.0, np.ones(3))
-    for kinematic in (False, True):
+        predict(c, kinematic, x, P, 0.1, 0.0, 0.01, 1, 1, Q, False, xo, Po)
+        predict_segments(c, kinematic, x, P, np.zeros((2, 3)), 0.01, 1, Q, False, xo, Po)
+        predict_augmented(c, kinematic, x8, P8, 0.1, 0.0, 0.01, 1, P8, P8, True, x8.copy(),
+                          P8.copy())
+        horizon(c, kinematic, x, np.zeros((11, 2)), 10, 0.01, 1, np.zeros(3), 0.9, 0.9,
+                np.empty((11, 6)), np.empty(11), np.empty(11))
+        imu_measurement(c, kinematic, np.zeros(11), np.eye(11), 0.0, 0.0, 0.0, 0.1, 0.0, 1.0,
+                        np.empty((3, 11)), eo)
+        x11, P11 = np.zeros(11), np.eye(11)
+        augmented_pose_fuse(c, kinematic, x11, P11, 0.1, 0.0, 0.01, 1, P11, P11, False, 0.0,
+                            0.0, 0.0, np.ones(3), x11.copy(), P11.copy(), x11.copy(),
+                            P11.copy(), eo)
+        augmented_imu_fuse(c, kinematic, x11, P11, 0.1, 0.0, 0.01, 1, P11, P11, False, 0.0,
+                           0.0, 0.0, 1.0, np.eye(3), x11.copy(), P11.copy(), x11.copy(),
+                           P11.copy(), np.empty((3, 11)), eo)
+        augmented_wheel_fuse(c, kinematic, x11, P11, 0.1, 0.0, 0.01, 1, P11, P11, False, 0.0,
+                             0.01, 10.0, np.eye(1), x11.copy(), P11.copy(), x11.copy(),
+                             P11.copy(), np.empty((1, 11)), np.empty(1))
         predict_pose_fuse(c, kinematic, x, P, np.zeros((1, 3)), 0.01, 1, Q, False, 0.0, 0.0,
-                          0.0, np.ones(3))
+                          0.0, np.ones(3), xo, Po, xo.copy(), Po.copy(), eo)
+    camera_fuse(x, P, np.zeros(3), np.ones(3), xo, Po)
+    camera_pose_fuse(x, P, 0.0, 0.0, 0.0, np.ones(3), xo, Po, eo)
     positive_definite(x, P)
     finite_sum(x, P)
     for m in (1, 3):
-        dense_fuse(x, P, np.ones((m, 6)), np.zeros(m), np.eye(m))
-
+        dense_fuse(x, P, np.ones((m, 6)), np.zeros(m), np.eye(m), xo, Po)
 
 if __name__ == "__main__":
     warm()

@@ -46,6 +46,8 @@ from orca_estimator.filters.kalman import (
     FilterState,
     Gate,
     Update,
+    camera_gated,
+    dense_gated,
     kalman_update,
     substep_count,
 )
@@ -95,6 +97,7 @@ class FusionEKF(ThesisEKF):
         self._gyro_scale = s.gyro_scale  # the gyro reads scale x (psi_dot + bias)
         self._R_imu = np.diag([s.gyro_noise_rad_s**2, s.accel_noise_mps2**2,
                                s.accel_noise_mps2**2])
+        self._R_gyro = self._R_imu[:1, :1].copy()  # the gyro's row alone (contiguous)
         self._R_wheel = np.array([[s.wheel_noise_rad_s**2]])
         self._tau = s.accel_disturbance_tau_s
         self._var_d = s.accel_disturbance_std_mps2**2
@@ -114,6 +117,7 @@ class FusionEKF(ThesisEKF):
             self.imu_enabled and s.imu_trapezoid_kinematics)
         self.x = np.zeros(self.nx)
         self.P = np.eye(self.nx)
+        self._identity = np.eye(self.nx)
         self.wheel_kappa: float | None = None  # slip ratio from the wheel speeds, smoothed
         self._kappa_gain = s.slip_ratio_smoothing
 
@@ -150,9 +154,10 @@ class FusionEKF(ThesisEKF):
         F, Q = self._augmented_step(h)
         if jit.COMPILED:
             m = self.model
-            self.x, self.P = compiled.predict_augmented(
-                m.constants_record, m.kinematic, self.x, self.P, float(u[0]), float(u[1]), h, n, F,
-                Q, self.trapezoid)
+            x, P = np.empty(self.nx), np.empty((self.nx, self.nx))
+            compiled.predict_augmented(m.constants_record, m.kinematic, self.x, self.P,
+                                       float(u[0]), float(u[1]), h, n, F, Q, self.trapezoid, x, P)
+            self.x, self.P = x, P
             return
         Fe = F[NX:, NX:]  # the added states are linear: disturbance, biases, wobble
         u = np.asarray(u, float)
@@ -170,6 +175,94 @@ class FusionEKF(ThesisEKF):
             P = F.dot(P).dot(F.T)
             P += Q
         self.x, self.P = x, P
+
+    def _one_piece(self, segments, u: np.ndarray) -> tuple[float, float, float, int] | None:
+        """(D, delta, h, n) for the fused kernels: n steps of h with the input's one piece, or
+        none (a measurement at the time of the one before; u then). None where they do not
+        take it: not compiled, no states beyond the six, or several pieces."""
+        if not (jit.COMPILED and self.nx > NX and len(segments) <= 1):
+            return None
+        if not segments:
+            return float(u[0]), float(u[1]), 0.0, 0
+        (v, dt), = segments
+        if not dt > 0.0:
+            return None
+        n = substep_count(dt, self.ts_s, self.substeps)
+        return float(v[0]), float(v[1]), dt / n, n
+
+    def _step_of(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(F, Q) for n steps of h; none: any (the kernels take no step)."""
+        if n == 0:
+            return self._identity, self._identity
+        return self._augmented_step(h)
+
+    def advance_pose(self, segments, z: np.ndarray) -> Update:
+        """predict_segments(segments), then update_pose(z): with the kernels, a pose at the CoG
+        after one piece of input in one call (compiled.augmented_pose_fuse)."""
+        piece = (self._one_piece(segments, (0.0, 0.0)) if not self.wobble and self.marker.at_cog
+                 else None)
+        zx, zy, zpsi = float(z[0]), float(z[1]), float(z[2])
+        if piece is None or not (math.isfinite(zx) and math.isfinite(zy)
+                                 and math.isfinite(zpsi)):
+            return super().advance_pose(segments, z)
+        u0, u1, h, n = piece
+        F, Q = self._step_of(h, n)
+        nx, m = self.nx, self.model
+        x, P, x1, P1 = np.empty(nx), np.empty((nx, nx)), np.empty(nx), np.empty((nx, nx))
+        eps = np.empty(3)
+        nis = compiled.augmented_pose_fuse(m.constants_record, m.kinematic, self.x, self.P, u0,
+                                           u1, h, n, F, Q, self.trapezoid, zx, zy, zpsi,
+                                           self._R_diag, x, P, x1, P1, eps)
+        self.x, self.P, nis, status = camera_gated(x, P, eps, self.R, self.camera_gate, nis,
+                                                   x1, P1)
+        return Update(status, nis, eps)
+
+    def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: np.ndarray,
+                       ) -> Update:
+        """predict_segments(segments), then update_sensor(kind, z, u): with the kernels, an IMU
+        sample after one piece of input (whose input is u) in one call
+        (compiled.augmented_imu_fuse)."""
+        fused = (kind == IMU and self.imu_enabled) or (kind == WHEEL and self.wheel_enabled)
+        piece = self._one_piece(segments, u) if fused else None
+        if piece is None:
+            return super().advance_sensor(segments, kind, z, u)
+        if kind == WHEEL:
+            return self._advance_wheel(piece, segments, float(z[0]), u)
+        gyro, accel_x, accel_y = z[0] / self._gyro_scale, float(z[1]), float(z[2])
+        u0, u1, h, n = piece
+        if not (math.isfinite(gyro) and math.isfinite(accel_x) and math.isfinite(accel_y)
+                and (u0, u1) == (float(u[0]), float(u[1]))):
+            return super().advance_sensor(segments, kind, z, u)
+        F, Q = self._step_of(h, n)
+        nx, m = self.nx, self.model
+        x, P, x1, P1 = np.empty(nx), np.empty((nx, nx)), np.empty(nx), np.empty((nx, nx))
+        H, e = np.empty((3, nx)), np.empty(3)
+        nis, rows = compiled.augmented_imu_fuse(
+            m.constants_record, m.kinematic, self.x, self.P, u0, u1, h, n, F, Q,
+            self.trapezoid, gyro, accel_x, accel_y, self._accel_var_max, self._R_imu, x, P, x1,
+            P1, H, e)
+        R = self._R_imu if rows == 3 else self._R_gyro
+        self.x, self.P, nis, status = dense_gated(x, P, e[:rows], R, H[:rows],
+                                                  self.sensor_gate, nis, x1, P1)
+        return Update(status, nis)
+
+    def _advance_wheel(self, piece: tuple[float, float, float, int], segments, omega: float,
+                       u: np.ndarray) -> Update:
+        """advance_sensor for a wheel speed, by compiled.augmented_wheel_fuse."""
+        u0, u1, h, n = piece
+        if not math.isfinite(omega) or u0 != float(u[0]):
+            return super().advance_sensor(segments, WHEEL, (omega,), u)
+        F, Q = self._step_of(h, n)
+        nx, m = self.nx, self.model
+        x, P, x1, P1 = np.empty(nx), np.empty((nx, nx)), np.empty(nx), np.empty((nx, nx))
+        H, e = np.empty((1, nx)), np.empty(1)
+        nis = compiled.augmented_wheel_fuse(
+            m.constants_record, m.kinematic, self.x, self.P, u0, u1, h, n, F, Q,
+            self.trapezoid, omega, self._radius, self._c_kappa, self._R_wheel, x, P, x1, P1, H,
+            e)
+        self.x, self.P, nis, status = dense_gated(x, P, e, self._R_wheel, H, self.sensor_gate,
+                                                  nis, x1, P1)
+        return self._wheel_slip(Update(status, nis), omega)
 
     def _augmented_step(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """(F, Q) over a step of h with every state; F's first NX square is the caller's to
@@ -236,10 +329,13 @@ class FusionEKF(ThesisEKF):
             return NONFINITE
         if jit.COMPILED:
             m = self.model
-            H, e = compiled.imu_measurement(m.constants_record, m.kinematic, self.x, self.P, gyro,
-                                            float(accel_x), float(accel_y), float(u[0]),
-                                            float(u[1]), self._accel_var_max)
-            return self._fuse(H, e, self._R_imu if len(e) == 3 else self._R_imu[:1, :1])
+            H, e = np.empty((3, self.nx)), np.empty(3)
+            rows = compiled.imu_measurement(m.constants_record, m.kinematic, self.x, self.P,
+                                            gyro, float(accel_x), float(accel_y), float(u[0]),
+                                            float(u[1]), self._accel_var_max, H, e)
+            if rows == 3:
+                return self._fuse(H, e, self._R_imu)
+            return self._fuse(H[:1], e[:1], self._R_gyro)
         z = np.array((gyro, accel_x, accel_y), float)
         H, e, R = self.imu_measurement(z, np.asarray(u, float))
         return self._fuse(H, e, R)
@@ -254,7 +350,7 @@ class FusionEKF(ThesisEKF):
             # C0 ramp and collapse its variance). The gyro alone until the camera has settled.
             H = np.zeros((1, self.nx))
             H[0, PSI_DOT] = H[0, BGZ] = 1.0
-            return H, np.array([z[0] - x[PSI_DOT] - x[BGZ]]), self._R_imu[:1, :1]
+            return H, np.array([z[0] - x[PSI_DOT] - x[BGZ]]), self._R_gyro
         (ax, ay), (jx, jy) = self.model.specific_force(x[:NX], u)
         H = np.zeros((3, self.nx))
         H[0, PSI_DOT] = H[0, BGZ] = 1.0
@@ -272,7 +368,10 @@ class FusionEKF(ThesisEKF):
         if not math.isfinite(omega):
             return NONFINITE
         H, e = self.wheel_measurement(omega, u)
-        update = self._fuse(H, e, self._R_wheel)
+        return self._wheel_slip(self._fuse(H, e, self._R_wheel), omega)
+
+    def _wheel_slip(self, update: Update, omega: float) -> Update:
+        """After a wheel speed's update: an accepted one refreshes the smoothed slip ratio."""
         if update.status is UpdateStatus.ACCEPTED:
             # one encoder sample resolves kappa to about +-0.1 (2 pi / 32 counts in 10 ms):
             # smoothed over a few samples, it is a measurement of the slip; thesis footnote 3

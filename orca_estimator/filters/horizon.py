@@ -47,10 +47,11 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
                                                      disturbance.tau_yaw_s))
     t = t0 + ts * np.arange(steps + 1)
     if jit.COMPILED:
-        X, alpha = compiled.horizon(model.constants_record, model.kinematic,
-                                    np.asarray(x0, float), np.array(plan), steps, ts, substeps,
-                                    np.array((dx, dy, dr)), phi_xy, phi_r)
-        return Horizon(t, X, alpha[:, 0].copy(), alpha[:, 1].copy(), (us[0], us[1]))
+        X, front, rear = np.empty((steps + 1, NX)), np.empty(steps + 1), np.empty(steps + 1)
+        compiled.horizon(model.constants_record, model.kinematic, np.asarray(x0, float),
+                         np.array(plan), steps, ts, substeps, np.array((dx, dy, dr)), phi_xy,
+                         phi_r, X, front, rear)
+        return Horizon(t, X, front, rear, (us[0], us[1]))
     x = [float(v) for v in x0[:NX]]
     X = np.empty((steps + 1, NX))
     alpha = np.empty((steps + 1, 2))

@@ -231,7 +231,8 @@ def _camera_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.n
                             gate: Gate | None) -> tuple[np.ndarray, np.ndarray, float,
                                                         UpdateStatus]:
     """kalman_update for the camera's rows, by filters/compiled.py's kernels."""
-    nis, x1, P1 = compiled.camera_fuse(x, P, e, R.diagonal().copy())
+    x1, P1 = np.empty_like(x), np.empty_like(P)
+    nis = compiled.camera_fuse(x, P, e, R.diagonal().copy(), x1, P1)
     return camera_gated(x, P, e, R, gate, nis, x1, P1)
 
 
@@ -254,12 +255,22 @@ def _dense_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.nd
     (contiguous float arrays: one compiled signature)."""
     c = np.ascontiguousarray
     x, P, e, R, H = c(x, float), c(P, float), c(e, float), c(R, float), c(H, float)
-    nis, x1, P1 = compiled.dense_fuse(x, P, H, e, R)
+    x1, P1 = np.empty_like(x), np.empty_like(P)
+    nis = compiled.dense_fuse(x, P, H, e, R, x1, P1)
+    return dense_gated(x, P, e, R, H, gate, nis, x1, P1)
+
+
+def dense_gated(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray, H: np.ndarray,
+                gate: Gate | None, nis: float, x1: np.ndarray, P1: np.ndarray,
+                ) -> tuple[np.ndarray, np.ndarray, float, UpdateStatus]:
+    """kalman_update with a dense H, from the compiled update (x1, P1) of innovation e at
+    (x, P): what the NIS and the gate make of it."""
+    nis = float(nis)
     if not math.isfinite(nis):
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
-        return _refused(x, P, e, R, H, float(nis), gate)
-    return x1, P1, float(nis), UpdateStatus.ACCEPTED
+        return _refused(x, P, e, R, H, nis, gate)
+    return x1, P1, nis, UpdateStatus.ACCEPTED
 
 
 def _refused(x, P, e, R, H, nis: float, gate: Gate, S: np.ndarray | None = None):
@@ -338,6 +349,11 @@ class Filter(Protocol):
     def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
         """Fuse one sample of an on-car sensor (a kind in `sensors`), with the input acting."""
 
+    def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: np.ndarray,
+                       ) -> Update:
+        """predict_segments(segments), then update_sensor(kind, z, u): a sample's filter
+        work."""
+
     def forget(self, kind: str) -> None:
         """The sensor `kind` went quiet: drop what was derived from it."""
 
@@ -380,6 +396,12 @@ class CameraFilter:
         """predict_segments(segments), then update_pose(z)."""
         self.predict_segments(segments)
         return self.update_pose(z)
+
+    def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: np.ndarray,
+                       ) -> Update:
+        """predict_segments(segments), then update_sensor(kind, z, u)."""
+        self.predict_segments(segments)
+        return self.update_sensor(kind, z, u)
 
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         """No input model (a kinematic filter): the input's uncertainty adds nothing."""

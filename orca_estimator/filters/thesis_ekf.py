@@ -122,9 +122,10 @@ class ThesisEKF(CameraFilter):
         q = self.Q if dtc == self.ts_s else self.Q * (dtc / self.ts_s)
         if jit.COMPILED:
             m = self.model
-            self.x, self.P = compiled.predict(m.constants_record, m.kinematic, self.x, self.P,
-                                              float(u[0]), float(u[1]), dtc, self.substeps,
-                                              chunks, q, self.trapezoid)
+            x, P = np.empty_like(self.x), np.empty_like(self.P)
+            compiled.predict(m.constants_record, m.kinematic, self.x, self.P, float(u[0]),
+                             float(u[1]), dtc, self.substeps, chunks, q, self.trapezoid, x, P)
+            self.x, self.P = x, P
             return
         F, u = self._F, np.asarray(u, float)
         x, P = self.x, self.P
@@ -138,9 +139,11 @@ class ThesisEKF(CameraFilter):
         """predict() over each (u, dt) in turn: with the kernels, in one call."""
         if jit.COMPILED and len(self.x) == NX:
             m = self.model
-            self.x, self.P = compiled.predict_segments(
-                m.constants_record, m.kinematic, self.x, self.P, _segment_rows(segments),
-                self.ts_s, self.substeps, self.Q, self.trapezoid)
+            x, P = np.empty(NX), np.empty((NX, NX))
+            compiled.predict_segments(m.constants_record, m.kinematic, self.x, self.P,
+                                      _segment_rows(segments), self.ts_s, self.substeps, self.Q,
+                                      self.trapezoid, x, P)
+            self.x, self.P = x, P
             return
         for u, dt in segments:
             self.predict(np.asarray(u, float), dt)
@@ -154,9 +157,12 @@ class ThesisEKF(CameraFilter):
                 and math.isfinite(zx) and math.isfinite(zy) and math.isfinite(zpsi)):
             return super().advance_pose(segments, z)
         m = self.model
-        x, P, nis, x1, P1, eps = compiled.predict_pose_fuse(
+        x, P, x1, P1 = np.empty(NX), np.empty((NX, NX)), np.empty(NX), np.empty((NX, NX))
+        eps = np.empty(3)
+        nis = compiled.predict_pose_fuse(
             m.constants_record, m.kinematic, self.x, self.P, _segment_rows(segments),
-            self.ts_s, self.substeps, self.Q, self.trapezoid, zx, zy, zpsi, self._R_diag)
+            self.ts_s, self.substeps, self.Q, self.trapezoid, zx, zy, zpsi, self._R_diag,
+            x, P, x1, P1, eps)
         self.x, self.P, nis, status = camera_gated(x, P, eps, self.R, self.camera_gate, nis,
                                                    x1, P1)
         return Update(status, nis, eps)
@@ -187,8 +193,9 @@ class ThesisEKF(CameraFilter):
                                                         self.camera_gate)
             return Update(status, nis, eps)
         if jit.COMPILED:
-            nis, x1, P1, eps = compiled.camera_pose_fuse(self.x, self.P, zx, zy, zpsi,
-                                                         self._R_diag)
+            x1, P1, eps = np.empty_like(self.x), np.empty_like(self.P), np.empty(3)
+            nis = compiled.camera_pose_fuse(self.x, self.P, zx, zy, zpsi, self._R_diag, x1, P1,
+                                            eps)
             self.x, self.P, nis, status = camera_gated(self.x, self.P, eps, self.R,
                                                        self.camera_gate, nis, x1, P1)
             return Update(status, nis, eps)
