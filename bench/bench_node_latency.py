@@ -13,6 +13,8 @@ the state does (default 0: each command just before the next pose, in the same b
 the node wakes up twice a frame.
 
 --imu also publishes each car's IMU at 200 Hz (two samples before each frame) and fuses it;
+with --imu-spread each sample at its own time instead (one with the frame, one 5 ms after it),
+as a bridge on its own clock sends them;
 --horizon-steps sets the node's horizon (config/dnano.yaml: 10; 0 publishes none).
 
 --compare TREE also runs, case by case in the same run, the estimator_node of another source
@@ -105,9 +107,18 @@ def floor_node(cars: list[str], horizon_steps: int, imu: bool) -> None:
     raise SystemExit(run(make, None, None, "floor"))
 
 
+def _imu_message(run, i: int) -> bytes:
+    from msg_adapters import cdr
+
+    g, ax, ay = (float(v) for v in run.imu[i, :3])
+    return cdr.encode_imu(int(round(run.imu_t[i] * 1e9)), "base_link", (0.0, 0.0, g),
+                          (ax, ay, 9.81))
+
+
 def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon_steps: int = 10,
             imu: bool = False, busy: int = 0, variant: str = "this tree",
-            tree: str | None = None, command_phase_s: float = 0.0) -> dict[str, float]:
+            tree: str | None = None, command_phase_s: float = 0.0,
+            imu_spread: bool = False) -> dict[str, float]:
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
@@ -175,26 +186,30 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
             sent.clear()
             cpu0, wall0 = cpu_seconds(node_proc.pid), time.monotonic()
         samples = []  # serialized here, so the probe loads the machine as little as it can
+        timed = []  # (seconds after this frame's burst, publishers, message): sent in the wait
         while imu and imu_i < len(run.imu_t) and run.imu_t[imu_i] <= run.cam_t[k]:
-            g, ax, ay = (float(v) for v in run.imu[imu_i, :3])
-            samples.append(cdr.encode_imu(int(round(run.imu_t[imu_i] * 1e9)), "base_link",
-                                          (0.0, 0.0, g), (ax, ay, 9.81)))
+            samples.append(_imu_message(run, imu_i))
             imu_i += 1
+        if imu and imu_spread and k + 1 < n_frames:  # the samples between two frames, each at
+            while (imu_i < len(run.imu_t)  # its own time (a bridge's, not the camera's, clock)
+                   and run.imu_t[imu_i] < run.cam_t[k + 1] - 1e-4):
+                timed.append((run.imu_t[imu_i] - run.cam_t[k], imu_pubs, _imu_message(run, imu_i)))
+                imu_i += 1
         stamp = int(round(run.cam_t[k] * 1e9))
         z = run.cam_z[k]
         pose = cdr.encode_pose_stamped(stamp, "track", (float(z[0]), float(z[1]), 0.0,
                                                         *xyzw_from_yaw(float(z[2]))))
         if command_phase_s > 0.0:  # this frame's command, sent after the pose (an MPC's reply)
             command = None
-            late_command = cdr.encode_joint_state(int(round(run.cmd_t[k] * 1e9)), "",
-                                                  ["throttle", "steering"],
-                                                  [float(v) for v in run.cmd_u[k]])
+            timed.append((command_phase_s, cmd_pubs,
+                          cdr.encode_joint_state(int(round(run.cmd_t[k] * 1e9)), "",
+                                                 ["throttle", "steering"],
+                                                 [float(v) for v in run.cmd_u[k]])))
         else:
             command = (cdr.encode_joint_state(int(round(run.cmd_t[k - 1] * 1e9)), "",
                                               ["throttle", "steering"],
                                               [float(v) for v in run.cmd_u[k - 1]])
                        if k else None)
-            late_command = None
         for car in cars:
             for m in samples:
                 imu_pubs[car].publish(m)
@@ -202,17 +217,17 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
                 cmd_pubs[car].publish(command)
             sent[(car, stamp)] = time.perf_counter()
             pose_pubs[car].publish(pose)
-        t_command = t_next + command_phase_s
+        timed = sorted(((t_next + dt, pubs, m) for dt, pubs, m in timed), key=lambda e: e[0])
         t_next += 0.01
-        while True:  # serve the replies until the next 10 ms tick
+        while True:  # serve the replies until the next 10 ms tick, sending what is timed
             now = time.perf_counter()
-            if late_command is not None and now >= t_command:
+            while timed and now >= timed[0][0]:
+                _, pubs, m = timed.pop(0)
                 for car in cars:
-                    cmd_pubs[car].publish(late_command)
-                late_command = None
-            left = (t_next if late_command is None else t_command) - now
+                    pubs[car].publish(m)
+            left = (timed[0][0] if timed else t_next) - now
             if left <= 0:
-                if late_command is None:
+                if not timed:
                     break
                 continue
             ex.spin_once(timeout_sec=min(left, 0.002))
@@ -251,6 +266,8 @@ def main() -> None:
     ap.add_argument("--command-phase-ms", type=float, default=0.0,
                     help="send each frame's command this long after its pose, as an MPC "
                          "replying to the state does (0: before the pose)")
+    ap.add_argument("--imu-spread", action="store_true",
+                    help="with --imu, send each IMU sample at its own time, not with the frame")
     ap.add_argument("--busy", type=int, nargs="*", default=[0],
                     help="busy processes beside the node, one run per value")
     ap.add_argument("--compare", metavar="TREE", default=None,
@@ -277,7 +294,7 @@ def main() -> None:
 
         rclpy.init()
         rows = [measure(n, args.duration, env, tmp, args.horizon_steps, args.imu, b, name, tree,
-                        args.command_phase_ms * 1e-3)
+                        args.command_phase_ms * 1e-3, args.imu_spread)
                 for b in args.busy for n in args.cars for _ in range(args.repeats)
                 for name, tree in variants]
         rclpy.shutdown()

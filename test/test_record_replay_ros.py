@@ -122,18 +122,24 @@ def test_ten_topics_at_100_hz_are_recorded_without_loss(env, tmp_path):
         node.destroy_node()
 
 
-def test_live_replay_gives_the_offline_estimates(env, tmp_path, params):
+@pytest.mark.parametrize("sensors", [False, True], ids=["camera", "imu+wheel"])
+def test_live_replay_gives_the_offline_estimates(env, tmp_path, params, sensors):
+    """The node, fed a bag by orca_play, publishes what the offline replay estimates. With the
+    IMU and wheel speeds, which the node hands to the pipeline just before each frame, in the
+    order they came, rather than as each arrives."""
     e, _ = env
     run = make_scenario("nominal", 13, duration_s=4.0).run(13)
     bag = write_run(run, tmp_path / "live.mcap")
-    offline = replay(bag, params, keep_tracks=True)
+    on = {"sensors.imu_enabled": sensors, "sensors.wheel_enabled": sensors}
+    offline = replay(bag, params.replace(**on), keep_tracks=True)
     off = {round(t, 6): x for t, x in zip(offline.tracks["ekf"].t, offline.tracks["ekf"].x)}
     node_proc = Process(["estimator_node", "--ros-args", "--params-file",
                          str(ROOT / "config/dnano.yaml"), "-p", "use_sim_time:=true",
                          "-p", "qos_reliability:=reliable",
                          # every frame, as the offline replay: nothing shed on a busy machine
-                         "-p", "max_input_lag_s:=0.0", "-p", "input_queue_depth:=100"], e,
-                        tmp_path / "node.log")
+                         "-p", "max_input_lag_s:=0.0", "-p", "input_queue_depth:=100",
+                         *(a for k, v in on.items() for a in ("-p", f"{k}:={str(v).lower()}"))],
+                        e, tmp_path / "node.log")
     probe = rclpy.create_node("live_probe")
     ex = SingleThreadedExecutor()
     ex.add_node(probe)
@@ -143,7 +149,9 @@ def test_live_replay_gives_the_offline_estimates(env, tmp_path, params):
         assert spin_until(ex, lambda: probe.count_publishers("/state") > 0, 15.0)
         spin_for(ex, 0.5)
         player = Process(["orca_play", str(bag), "--rate", "2.0", "--wait-subscribers", "10",
-                          "--topics", "/camera/pose", "/command"], e, tmp_path / "play.log")
+                          "--topics", "/camera/pose", "/command",
+                          *(("/imu/data_raw", "/wheel_speeds") if sensors else ())], e,
+                         tmp_path / "play.log")
         assert spin_until(ex, lambda: player.proc.poll() is not None, 30.0)
         assert player.proc.returncode == 0, player.output()
         spin_until(ex, lambda: len(states) >= offline.frames, 3.0)

@@ -68,6 +68,9 @@ NODE_PARAMS = {
     "wheel_joint_names": (list(REAR_WHEEL_JOINTS),
                           "wheel_speeds joints averaged into the rear wheel speed", None, True),
 }
+# Commands, IMU and wheel samples queued for the pipeline at most: past this many, they are
+# handed over without waiting for the next frame (the camera lost, or a slow one).
+PENDING_MAX = 16
 PIPELINE_FIELDS = {f.name: f for f in dataclasses.fields(PipelineConfig)}
 PIPELINE_KEYS = tuple(PIPELINE_FIELDS)
 # switching a sensor adds or drops subscriptions and filter states: only at start
@@ -90,7 +93,15 @@ class Car:
     """One car's subscriptions, publishers, service and CarEstimator. Every subscription is raw
     and every output is published as CDR bytes (msg_adapters.serialized, the codec of replay
     and the recorder): no Python message object on the per-frame path. Bytes that do not
-    decode are counted (`malformed_messages`) and logged, never fused."""
+    decode are counted (`malformed_messages`) and logged, never fused.
+
+    Commands, IMU and wheel samples are decoded and checked for lateness as they arrive, and
+    handed to the pipeline, in the order they came, just before the next frame (or once
+    PENDING_MAX wait, and before diagnostics and parameter changes). The pipeline makes the
+    same calls in the same order, so the estimates are the same; but its code runs once per
+    frame instead of once per message. On this VM that is what a message costs: after the
+    10 ms between frames the caches hold none of it, and a frame's pipeline work took 310 us
+    against 50 us run back to back (docs/node.md, "What a message costs")."""
 
     def __init__(self, node: EstimatorNode, name: str, estimator: CarEstimator) -> None:
         self.node, self.name, self.estimator = node, name, estimator
@@ -128,6 +139,7 @@ class Car:
         self.commands_in_period = 0
         self.malformed = 0
         self.last_pose_wall: float | None = None
+        self._pending: list[tuple] = []  # (pipeline method, args), in arrival order
 
     def _malformed(self, topic: str, exc: Exception) -> None:
         self.malformed += 1
@@ -141,9 +153,23 @@ class Car:
         except serialized.CdrError as exc:
             self._malformed("command", exc)
             return
+        self._queue(self._command, (t, duty, steering))
+
+    def _command(self, t: float, duty: float, steering: float) -> None:
         if not self.estimator.on_command(t, duty, steering):
             self.node.get_logger().warn(f"{self.label}: command with NaN/Inf refused",
                                         throttle_duration_sec=1.0)
+
+    def _queue(self, method, args: tuple) -> None:
+        self._pending.append((method, args))
+        if len(self._pending) >= PENDING_MAX:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the queued commands and samples to the pipeline, oldest first."""
+        pending, self._pending = self._pending, []
+        for method, args in pending:
+            method(*args)
 
     def on_imu(self, data: bytes) -> None:
         try:
@@ -152,7 +178,7 @@ class Car:
             self._malformed("imu/data_raw", exc)
             return
         if self.imu_gate.fresh(self.node.now_sec(), sample[0]):
-            self.estimator.on_imu(*sample)
+            self._queue(self.estimator.on_imu, sample)
 
     def on_wheel(self, data: bytes) -> None:
         try:
@@ -161,7 +187,7 @@ class Car:
             self._malformed("wheel_speeds", exc)
             return
         if self.wheel_gate.fresh(self.node.now_sec(), t):
-            self.estimator.on_wheel(t, omega)
+            self._queue(self.estimator.on_wheel, (t, omega))
 
     def on_pose(self, data: bytes) -> None:
         self.poses_in_period += 1
@@ -173,6 +199,8 @@ class Car:
             return
         t = stamp_in * 1e-9
         now = self.node.now_sec()
+        if self._pending:
+            self.flush()
         if not self.pose_gate.fresh(now, t):
             self.estimator.on_shed_frame(t)
             return
@@ -214,6 +242,7 @@ class Car:
         return self.name or "car"
 
     def diagnostic(self, period: float):
+        self.flush()
         est, c = self.estimator, self.estimator.counters
         wall_age = (float("inf") if self.last_pose_wall is None
                     else time.monotonic() - self.last_pose_wall)
@@ -354,6 +383,7 @@ class EstimatorNode(Node):
         except (ParameterError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         for car in self.cars:
+            car.flush()  # what came before the change is fused as it was
             car.estimator.update_params(params, config)
         for p in changes:
             if p.name in ("frame_id", "child_frame_id"):
