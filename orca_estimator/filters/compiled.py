@@ -307,7 +307,8 @@ def augmented_pose_fuse(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.nd
                         R_diag: np.ndarray, x_out: np.ndarray, P_out: np.ndarray,
                         x1_out: np.ndarray, P1_out: np.ndarray, e_out: np.ndarray) -> float:
     """predict_augmented into (x_out, P_out), then camera_pose_fuse at the predicted state:
-    FusionEKF's camera frame with one piece of input, in one call. Returns the NIS."""
+    FusionEKF's camera frame after one piece of input (n steps of h; n = 0: none), in one call.
+    Returns the NIS."""
     x, P = _predict_augmented(ca[0], kinematic, x, P, u0, u1, h, n, F, Q, trapezoid)
     x_out[:], P_out[:, :] = x, P
     return camera_pose_fuse(x, P, zx, zy, zpsi, R_diag, x1_out, P1_out, e_out)
@@ -322,7 +323,8 @@ def augmented_imu_fuse(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.nda
                        e_out: np.ndarray):
     """predict_augmented into (x_out, P_out), imu_measurement at the predicted state with the
     same input into (H_out, e_out), and dense_fuse with its rows of R into (x1_out, P1_out):
-    FusionEKF's IMU sample with one piece of input, in one call. Returns (NIS, rows)."""
+    FusionEKF's IMU sample after one piece of input (or none), in one call. Returns (NIS,
+    rows)."""
     x, P = _predict_augmented(ca[0], kinematic, x, P, u0, u1, h, n, F, Q, trapezoid)
     x_out[:], P_out[:, :] = x, P
     rows = imu_measurement(ca, kinematic, x, P, gyro, accel_x, accel_y, u0, u1, var_max, H_out,
@@ -340,7 +342,7 @@ def augmented_wheel_fuse(ca: np.ndarray, kinematic: bool, x: np.ndarray, P: np.n
                          e_out: np.ndarray) -> float:
     """predict_augmented into (x_out, P_out), FusionEKF.wheel_measurement at the predicted
     state into (H_out [1, nx], e_out [1]), and dense_fuse into (x1_out, P1_out): a rear wheel
-    speed after one piece of input, in one call. Returns the NIS."""
+    speed after one piece of input (or none), in one call. Returns the NIS."""
     c = ca[0]
     x, P = _predict_augmented(c, kinematic, x, P, u0, u1, h, n, F, Q, trapezoid)
     x_out[:], P_out[:, :] = x, P

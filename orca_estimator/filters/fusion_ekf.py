@@ -196,9 +196,14 @@ class FusionEKF(ThesisEKF):
             return self._identity, self._identity
         return self._augmented_step(h)
 
+    def _kernel_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Arrays for a fused kernel to write into: predicted x and P, and updated x and P."""
+        nx = self.nx
+        return np.empty(nx), np.empty((nx, nx)), np.empty(nx), np.empty((nx, nx))
+
     def advance_pose(self, segments, z: np.ndarray) -> Update:
         """predict_segments(segments), then update_pose(z): with the kernels, a pose at the CoG
-        after one piece of input in one call (compiled.augmented_pose_fuse)."""
+        after one piece of input, or none, in one call (compiled.augmented_pose_fuse)."""
         piece = (self._one_piece(segments, (0.0, 0.0)) if not self.wobble and self.marker.at_cog
                  else None)
         zx, zy, zpsi = float(z[0]), float(z[1]), float(z[2])
@@ -207,8 +212,8 @@ class FusionEKF(ThesisEKF):
             return super().advance_pose(segments, z)
         u0, u1, h, n = piece
         F, Q = self._step_of(h, n)
-        nx, m = self.nx, self.model
-        x, P, x1, P1 = np.empty(nx), np.empty((nx, nx)), np.empty(nx), np.empty((nx, nx))
+        m = self.model
+        x, P, x1, P1 = self._kernel_outputs()
         eps = np.empty(3)
         nis = compiled.augmented_pose_fuse(m.constants_record, m.kinematic, self.x, self.P, u0,
                                            u1, h, n, F, Q, self.trapezoid, zx, zy, zpsi,
@@ -220,8 +225,8 @@ class FusionEKF(ThesisEKF):
     def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: np.ndarray,
                        ) -> Update:
         """predict_segments(segments), then update_sensor(kind, z, u): with the kernels, an IMU
-        sample after one piece of input (whose input is u) in one call
-        (compiled.augmented_imu_fuse)."""
+        sample or a wheel speed after one piece of input (whose input is u), or none, in one
+        call (compiled.augmented_imu_fuse, augmented_wheel_fuse)."""
         fused = (kind == IMU and self.imu_enabled) or (kind == WHEEL and self.wheel_enabled)
         piece = self._one_piece(segments, u) if fused else None
         if piece is None:
@@ -234,9 +239,9 @@ class FusionEKF(ThesisEKF):
                 and (u0, u1) == (float(u[0]), float(u[1]))):
             return super().advance_sensor(segments, kind, z, u)
         F, Q = self._step_of(h, n)
-        nx, m = self.nx, self.model
-        x, P, x1, P1 = np.empty(nx), np.empty((nx, nx)), np.empty(nx), np.empty((nx, nx))
-        H, e = np.empty((3, nx)), np.empty(3)
+        m = self.model
+        x, P, x1, P1 = self._kernel_outputs()
+        H, e = np.empty((3, self.nx)), np.empty(3)
         nis, rows = compiled.augmented_imu_fuse(
             m.constants_record, m.kinematic, self.x, self.P, u0, u1, h, n, F, Q,
             self.trapezoid, gyro, accel_x, accel_y, self._accel_var_max, self._R_imu, x, P, x1,
@@ -253,9 +258,9 @@ class FusionEKF(ThesisEKF):
         if not math.isfinite(omega) or u0 != float(u[0]):
             return super().advance_sensor(segments, WHEEL, (omega,), u)
         F, Q = self._step_of(h, n)
-        nx, m = self.nx, self.model
-        x, P, x1, P1 = np.empty(nx), np.empty((nx, nx)), np.empty(nx), np.empty((nx, nx))
-        H, e = np.empty((1, nx)), np.empty(1)
+        m = self.model
+        x, P, x1, P1 = self._kernel_outputs()
+        H, e = np.empty((1, self.nx)), np.empty(1)
         nis = compiled.augmented_wheel_fuse(
             m.constants_record, m.kinematic, self.x, self.P, u0, u1, h, n, F, Q,
             self.trapezoid, omega, self._radius, self._c_kappa, self._R_wheel, x, P, x1, P1, H,
