@@ -3,6 +3,7 @@ pose, CarEstimator.on_command and on_pose, encode `state` and `tyres` (with --ho
 the horizon and its two messages too), as estimator_node's callbacks do.
 
     python bench/bench_frame_cost.py [--frames 1500] [--repeats 3] [--compare TREE] [--stages]
+                                     [--spin]
 
 Each frame is timed alone (thread CPU time), in two ways:
 - back to back: frame after frame, as a replay or a microbenchmark runs it;
@@ -10,6 +11,9 @@ Each frame is timed alone (thread CPU time), in two ways:
 On this shared VM the paced frame costs 3 to 5 times the back-to-back one: between frames
 the caches and branch predictors go cold. The paced figure is what the node's CPU share is
 made of (bench_node_latency.py measures that share with DDS), so code is judged paced.
+--spin adds a third way: paced, but waiting for the next tick in a busy loop instead of a
+sleep. The CPU never idles then; if the frame still costs what it costs after a sleep, the
+CPU's idle states are not the cause, and the caches refilled in between are.
 
 --stages measures, paced, how the cost builds up: nothing at all (the timer), the two decodes
 alone, the decodes and the estimator, and everything; the first few microseconds of Python
@@ -37,10 +41,13 @@ ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("nothing", "decode", "decode + estimate", "decode + estimate + encode")
 
 
-def measure(frames: int, horizon_steps: int, paced: bool, stage: int = len(STAGES) - 1,
+MODES = ("back to back", "paced 100 Hz", "paced 100 Hz, busy wait")  # the `paced` values
+
+
+def measure(frames: int, horizon_steps: int, paced: int, stage: int = len(STAGES) - 1,
             ) -> dict[str, float]:
     """Median and mean thread CPU time [us] of one frame's work (up to STAGES[stage]), after 100
-    frames of warm-up."""
+    frames of warm-up; paced: an index of MODES."""
     from msg_adapters import cdr, serialized
     from msg_adapters.geometry import xyzw_from_yaw
     from orca_estimator.core.params import default_params_path, load_params
@@ -62,7 +69,11 @@ def measure(frames: int, horizon_steps: int, paced: bool, stage: int = len(STAGE
     for k in range(1, min(frames + warmup, len(poses))):
         if paced:
             tick += 0.01
-            time.sleep(max(0.0, tick - time.perf_counter()))
+            if paced == 2:
+                while time.perf_counter() < tick:
+                    pass
+            else:
+                time.sleep(max(0.0, tick - time.perf_counter()))
         c0 = clock()
         if stage >= 1:
             t, duty, steering = serialized.command(commands[k - 1], 0.0)
@@ -85,11 +96,11 @@ def measure(frames: int, horizon_steps: int, paced: bool, stage: int = len(STAGE
             "p99_us": float(np.percentile(a, 99)), "frames": len(a)}
 
 
-def _child(tree: Path | None, frames: int, horizon_steps: int, paced: bool,
+def _child(tree: Path | None, frames: int, horizon_steps: int, paced: int,
            stage: int = len(STAGES) - 1) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree or ROOT))
     out = subprocess.run([sys.executable, __file__, "--as-child", str(frames),
-                          str(horizon_steps), str(int(paced)), str(stage)], env=env,
+                          str(horizon_steps), str(paced), str(stage)], env=env,
                          cwd=tree or ROOT,
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -102,17 +113,19 @@ def main() -> None:
     ap.add_argument("--horizon-steps", type=int, default=0)
     ap.add_argument("--compare", metavar="TREE", type=Path, default=None)
     ap.add_argument("--stages", action="store_true", help="the paced cost stage by stage")
+    ap.add_argument("--spin", action="store_true",
+                    help="also paced with a busy wait between frames instead of a sleep")
     ap.add_argument("--as-child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.as_child:
         frames, steps, paced, stage = (int(v) for v in args.as_child)
-        print(json.dumps(measure(frames, steps, bool(paced), stage)))
+        print(json.dumps(measure(frames, steps, paced, stage)))
         return
     if args.stages:
         runs = {name: [] for name in STAGES}
         for _ in range(args.repeats):
             for i, name in enumerate(STAGES):
-                runs[name].append(_child(None, args.frames, args.horizon_steps, True, i))
+                runs[name].append(_child(None, args.frames, args.horizon_steps, 1, i))
         print(f"paced 100 Hz, CPU per frame [us], {args.frames} frames a run, {args.repeats} "
               "runs (median of the run medians; each run's median)")
         print("| work per frame | median | runs |")
@@ -124,11 +137,10 @@ def main() -> None:
     trees = [("this tree", None)] + ([(str(args.compare), args.compare)] if args.compare else [])
     rows: dict[tuple[str, str], list[dict]] = {}
     for _ in range(args.repeats):
-        for paced in (False, True):
+        for paced in range(3 if args.spin else 2):
             for label, tree in trees:
                 r = _child(tree, args.frames, args.horizon_steps, paced)
-                rows.setdefault((label, "paced 100 Hz" if paced else "back to back"),
-                                []).append(r)
+                rows.setdefault((label, MODES[paced]), []).append(r)
     print(f"CPU per frame [us], {args.frames} frames a run, {args.repeats} runs, horizon "
           f"{args.horizon_steps}, {os.cpu_count()} cores")
     print("| tree | mode | median of run medians | mean | p99 | ratio to this tree (per run) |")
