@@ -196,11 +196,6 @@ class FusionEKF(ThesisEKF):
             return self._identity, self._identity
         return self._augmented_step(h)
 
-    def _kernel_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Arrays for a fused kernel to write into: predicted x and P, and updated x and P."""
-        nx = self.nx
-        return np.empty(nx), np.empty((nx, nx)), np.empty(nx), np.empty((nx, nx))
-
     def advance_pose(self, segments, z: np.ndarray) -> Update:
         """predict_segments(segments), then update_pose(z): with the kernels, a pose at the CoG
         after one piece of input, or none, in one call (compiled.augmented_pose_fuse)."""

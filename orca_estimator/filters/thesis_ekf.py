@@ -157,7 +157,7 @@ class ThesisEKF(CameraFilter):
                 and math.isfinite(zx) and math.isfinite(zy) and math.isfinite(zpsi)):
             return super().advance_pose(segments, z)
         m = self.model
-        x, P, x1, P1 = np.empty(NX), np.empty((NX, NX)), np.empty(NX), np.empty((NX, NX))
+        x, P, x1, P1 = self._kernel_outputs()
         eps = np.empty(3)
         nis = compiled.predict_pose_fuse(
             m.constants_record, m.kinematic, self.x, self.P, _segment_rows(segments),
@@ -166,6 +166,12 @@ class ThesisEKF(CameraFilter):
         self.x, self.P, nis, status = camera_gated(x, P, eps, self.R, self.camera_gate, nis,
                                                    x1, P1)
         return Update(status, nis, eps)
+
+    def _kernel_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Arrays for a predict-and-update kernel to write into: predicted x and P, updated x
+        and P, of this filter's state size."""
+        n = len(self.x)
+        return np.empty(n), np.empty((n, n)), np.empty(n), np.empty((n, n))
 
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         """The input over the last dt was u or, as likely, u_alt: the rates of vx, vy and the
