@@ -26,6 +26,8 @@
     camera_latency_s: 0.0         # stamps are capture times (the rig's camera); else its latency
     publish_time: measurement     # or now: the state predicted to the node's clock
     horizon_steps: 10             # horizon/path and horizon/slip_angles: 10 x Ts = 100 ms
+    horizon_bias_tau_s: 1.0       # the horizon's own one-step error, averaged (chosen on the
+                                  # tuning run: docs/real_data.md)
     wheel_joint_names: [rear_left_wheel_joint, rear_right_wheel_joint]
     vehicle:
       mass_kg: 1.58

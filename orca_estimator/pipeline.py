@@ -38,12 +38,13 @@ from orca_estimator.core.params import (
 )
 from orca_estimator.core.stability import integration
 from orca_estimator.filters.factory import make_ekf
-from orca_estimator.filters.horizon import Horizon, predict_horizon
+from orca_estimator.filters.horizon import Horizon, HorizonBias, predict_horizon
 from orca_estimator.filters.kalman import (
     CAMERA,
     IMU,
     INITIALISED,
     WHEEL,
+    Disturbance,
     Filter,
     FilterState,
     Update,
@@ -89,6 +90,10 @@ class PipelineConfig:
         0.0, 0.0, 1.0, "a command may have acted this much earlier or later than its stamp "
         "says (a log that samples the commands at 10 Hz: 0.05): within that of a change of "
         "command, the prediction carries either input's effect as noise [s]")
+
+    horizon_bias_tau_s: float = spec(
+        0.0, 0.0, 60.0, "the horizon adds its own one-step error, averaged over this long "
+        "(filters.horizon.HorizonBias); 0: off [s]")
 
     def __post_init__(self) -> None:
         try:
@@ -206,6 +211,8 @@ class CarEstimator:
         self.last_nis = math.nan
         self.command_stale = False
         self.healthy = True
+        tau = self.config.horizon_bias_tau_s
+        self.horizon_bias = HorizonBias(tau) if tau > 0.0 else None
 
     # -- inputs --------------------------------------------------------------------------------
     def on_command(self, t: float, duty: float, steering: float) -> bool:
@@ -258,6 +265,8 @@ class CarEstimator:
         else:
             self.healthy = True
         est, stamp = self._output(est, frame.t, now)
+        if self.horizon_bias is not None:
+            self._observe_horizon(event, frame, est, stamp)
         return PoseResult(event, est, u, stale, log or frame.log, level, stamp, frame.late)
 
     def _classify(self, t: float, z: np.ndarray) -> _Frame | PoseResult:
@@ -548,19 +557,36 @@ class CarEstimator:
     def horizon(self, steps: int) -> Horizon | None:
         """The last output predicted over `steps` steps of Ts with the latest command held
         (neutral if it is stale). With an actuation delay, the commands already sent act at
-        their times first; with an actuator lag, the lag runs on through them. None before
-        the first estimate."""
+        their times first; with an actuator lag, the lag runs on through them. With
+        horizon_bias_tau_s, the horizon's averaged one-step error is added to the
+        disturbance it carries. None before the first estimate."""
         est = self.last_estimate
         if est is None or not self.ekf.initialized:
             return None
-        t0 = self.last_stamp
+        d = self.ekf.disturbance()
+        if self.horizon_bias is not None:
+            d = self.horizon_bias.applied(d)
+        return self._predict_horizon(est.x, self.last_stamp, steps, self.params.filter.ts_s, d)
+
+    def _predict_horizon(self, x0: np.ndarray, t0: float, steps: int, ts: float,
+                         d: Disturbance) -> Horizon:
         u, stale = self.command_at(t0)
-        f = self.params.filter
         plan = None
         if (self.config.actuation_delay_s > 0.0 or self.commands.lagged) and not stale:
-            plan = self.commands.planned(t0, [t0 + (k + 0.5) * f.ts_s for k in range(steps)])
-        return predict_horizon(self.ekf.model, est.x, t0, u, steps, f.ts_s, self._substeps,
-                               self.ekf.disturbance(), plan)
+            plan = self.commands.planned(t0, [t0 + (k + 0.5) * ts for k in range(steps)])
+        return predict_horizon(self.ekf.model, x0, t0, u, steps, ts, self._substeps, d, plan)
+
+    def _observe_horizon(self, event: Event, frame: _Frame, est: Estimate, stamp: float,
+                         ) -> None:
+        """HorizonBias's input: each in-order estimate (a late frame's is not the newest);
+        a restart starts its average again."""
+        bias = self.horizon_bias
+        if event is not Event.ESTIMATED:
+            bias.reset()
+        if event is not Event.ESTIMATED or frame.late:
+            return
+        bias.observe(stamp, est.x, self.ekf.disturbance(),
+                     lambda x0, t0, dt, d: self._predict_horizon(x0, t0, 1, dt, d).x[1])
 
     # -- state ---------------------------------------------------------------------------------
     @property
@@ -589,6 +615,8 @@ class CarEstimator:
         self.integration = integration(params)
         self._substeps = self.integration.substeps
         self._history.clear()  # states of the old filter: late data before now is refused
+        tau = c.horizon_bias_tau_s  # another model: its horizon's error is averaged afresh
+        self.horizon_bias = HorizonBias(tau) if tau > 0.0 else None
         if old.initialized and old.x.shape == self.ekf.get_state().x.shape:
             self.ekf.set_state(FilterState(old.x, old.P, True))
         else:  # a sensor switched on or off: the state changed shape

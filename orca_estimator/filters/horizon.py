@@ -5,6 +5,7 @@ prediction"). No covariance: the MPC takes the mean path."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,3 +72,53 @@ def predict_horizon(model: SingleTrackModel, x0: np.ndarray, t0: float, u: tuple
             x[PSI_DOT] += ts * dr
             dx, dy, dr = dx * phi_xy, dy * phi_xy, dr * phi_r
     return Horizon(t, X, alpha[:, 0].copy(), alpha[:, 1].copy(), (float(u[0]), float(u[1])))
+
+
+class HorizonBias:
+    """The horizon's own one-step error, averaged, as an acceleration it adds.
+
+    The disturbance states carry a lasting model error only in part: a Gauss-Markov state
+    decays by exp(-Ts / tau) each step and the camera's update restores only a share of that,
+    so a persistent yaw-moment error settles at a fraction of its size. The filter hides the
+    rest (the camera pulls its state back every frame); a horizon, which has no camera, shows
+    it: the model relaxes to its own equilibrium within 100 ms. So at each frame the horizon
+    from the previous estimate is run one step to this one, and what it missed in vx, vy and
+    the yaw rate, per second, is averaged over tau_s and added to the disturbance the horizon
+    carries. Where the model and its disturbances fit, the average is zero."""
+
+    MAX_GAP_S = 0.05  # a longer gap (dropped frames) is another prediction: not averaged
+
+    __slots__ = ("_prev", "tau_s", "value")
+
+    def __init__(self, tau_s: float) -> None:
+        self.tau_s = tau_s
+        self.value = np.zeros(3)  # [m/s^2, m/s^2, rad/s^2]
+        self._prev: tuple[float, np.ndarray, Disturbance] | None = None
+
+    def reset(self) -> None:
+        self.value = np.zeros(3)
+        self._prev = None
+
+    def observe(self, t: float, x: np.ndarray, disturbance: Disturbance,
+                one_step: Callable[[np.ndarray, float, float, Disturbance], np.ndarray],
+                ) -> None:
+        """The estimate x at t, with the filter's disturbance then. one_step(x0, t0, dt, d):
+        the horizon's state dt after x0 at t0 with disturbance d (the filter's alone: the
+        average is of the horizon's error without the bias)."""
+        x = np.array(x[:NX], float)
+        if self._prev is not None:
+            t0, x0, d0 = self._prev
+            dt = t - t0
+            if 0.0 < dt <= self.MAX_GAP_S:
+                miss = (x[_RATES] - one_step(x0, t0, dt, d0)[_RATES]) / dt
+                if np.all(np.isfinite(miss)):
+                    self.value = self.value + min(1.0, dt / self.tau_s) * (miss - self.value)
+        self._prev = (t, x, disturbance)
+
+    def applied(self, d: Disturbance) -> Disturbance:
+        """d with the averaged error added (it decays along the horizon as d does)."""
+        bx, by, br = self.value.tolist()
+        return d._replace(x=d.x + bx, y=d.y + by, yaw=d.yaw + br)
+
+
+_RATES = np.array([VX, VY, PSI_DOT])

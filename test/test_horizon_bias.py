@@ -1,0 +1,104 @@
+"""The horizon's own one-step error, averaged (filters/horizon.py HorizonBias,
+PipelineConfig.horizon_bias_tau_s): zero where the horizon predicts right, the plant's missing
+acceleration where it does not, and on the simulated car with a mis-identified model a better
+100 ms horizon against the truth."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from orca_estimator.core.model import SingleTrackModel
+from orca_estimator.eval.evaluation import run_pipeline
+from orca_estimator.filters.horizon import HorizonBias, predict_horizon
+from orca_estimator.filters.kalman import Disturbance
+from orca_estimator.pipeline import CarEstimator, PipelineConfig
+from orca_estimator.sim.scenarios import make_scenario
+
+TS = 0.01
+U = (0.3, 0.15)
+EXTRA = np.array([0.4, -0.6, 3.0])  # what the plant has and the model lacks [m/s^2, rad/s^2]
+
+
+def _one_step(model):
+    def step(x0, t0, dt, d):
+        return predict_horizon(model, x0, t0, U, 1, dt, 2, d).x[1]
+    return step
+
+
+def _drive(bias: HorizonBias, model, plant_extra: np.ndarray, frames: int,
+           gap_at: int | None = None) -> np.ndarray:
+    """A plant that is the horizon's model plus plant_extra, observed frame by frame."""
+    step = _one_step(model)
+    x, t = np.array([0.0, 1.5, 0.0, 0.05, 0.0, 0.8]), 0.0
+    none = Disturbance()
+    values = []
+    for k in range(frames):
+        dt = 0.2 if k == gap_at else TS
+        x = step(x, t, dt, none)
+        x[[1, 3, 5]] += dt * plant_extra
+        t += dt
+        bias.observe(t, x, none, step)
+        values.append(bias.value.copy())
+    return np.array(values)
+
+
+def test_where_the_horizon_predicts_right_the_bias_stays_zero(params):
+    values = _drive(HorizonBias(1.0), SingleTrackModel(params), np.zeros(3), 200)
+    assert np.max(np.abs(values)) < 1e-9
+
+
+def test_it_learns_what_the_plant_adds_and_the_horizon_then_follows_the_plant(params):
+    model = SingleTrackModel(params)
+    bias = HorizonBias(0.2)
+    values = _drive(bias, model, EXTRA, 300)  # 3 s, 15 averaging times
+    assert values[-1] == pytest.approx(EXTRA, rel=1e-3)
+    assert np.abs(values[10] - EXTRA).max() > 0.3 * np.abs(EXTRA).max()  # it is an average
+    # the horizon with the bias follows the plant over 100 ms; without it, it does not
+    x0 = np.array([0.0, 1.5, 0.0, 0.05, 0.0, 0.8])
+    plant, x = [x0], x0.copy()
+    for _ in range(10):
+        x = _one_step(model)(x, 0.0, TS, Disturbance())
+        x[[1, 3, 5]] += TS * EXTRA
+        plant.append(x)
+    held = Disturbance(tau_xy_s=np.inf, tau_yaw_s=np.inf)
+    with_bias = predict_horizon(model, x0, 0.0, U, 10, TS, 2, bias.applied(held)).x
+    without = predict_horizon(model, x0, 0.0, U, 10, TS, 2, held).x
+    assert np.abs(with_bias[-1] - plant[-1]).max() < 1e-3 * np.abs(without[-1] - plant[-1]).max()
+
+
+def test_a_gap_is_not_averaged_and_reset_starts_again(params):
+    model = SingleTrackModel(params)
+    bias = HorizonBias(0.5)
+    values = _drive(bias, model, EXTRA, 50, gap_at=30)
+    assert np.array_equal(values[30], values[29])  # the 0.2 s step: another prediction
+    assert not np.array_equal(values[31], values[30])
+    bias.reset()
+    assert not bias.value.any()
+    bias.observe(1.0, np.zeros(6), Disturbance(), _one_step(model))  # a first frame: no step
+    assert not bias.value.any()
+
+
+def test_on_the_simulated_car_the_horizon_gets_closer_to_the_truth(params):
+    """The simulated car (Pacejka plant, not the filter's tyre law), estimated with its own
+    parameters and with the inertia 1.5x and the rear cornering stiffness 0.7x (with a yaw
+    disturbance state): the 100 ms horizon's end against the true position, with and without
+    the bias."""
+    wrong = params.replace(**{
+        "vehicle.inertia_z_kg_m2": 1.5 * params.vehicle.inertia_z_kg_m2,
+        "tyres.cornering_stiffness_rear_n_per_rad":
+            0.7 * params.tyres.cornering_stiffness_rear_n_per_rad,
+        "noise.disturbance_yaw_accel_std_rad_s2": 5.0})
+    run = make_scenario("limit", 3, duration_s=12.0).run(3)
+
+    def horizon_error(p, tau_s: float) -> float:
+        car = CarEstimator(p, dataclasses.replace(PipelineConfig(), horizon_bias_tau_s=tau_s))
+        log = run_pipeline(car, run, imu=False, wheel=False, horizon_steps=10)
+        keep = (log.t > 1.0) & (log.t + 10 * TS < run.t[-1])
+        truth = run.x[run.truth_index(log.t[keep] + 10 * TS)][:, [0, 2]]
+        err = np.hypot(*(log.extras["horizon_xy"][keep, -1] - truth).T)
+        return float(np.sqrt(np.mean(err**2)))
+
+    for p in (params, wrong):
+        off, on = horizon_error(p, 0.0), horizon_error(p, 0.3)
+        assert on < 0.96 * off, (on, off)
