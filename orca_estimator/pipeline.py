@@ -211,8 +211,7 @@ class CarEstimator:
         self.last_nis = math.nan
         self.command_stale = False
         self.healthy = True
-        tau = self.config.horizon_bias_tau_s
-        self.horizon_bias = HorizonBias(tau) if tau > 0.0 else None
+        self.horizon_bias = HorizonBias.configured(self.config.horizon_bias_tau_s)
 
     # -- inputs --------------------------------------------------------------------------------
     def on_command(self, t: float, duty: float, steering: float) -> bool:
@@ -583,7 +582,8 @@ class CarEstimator:
         bias = self.horizon_bias
         if event is not Event.ESTIMATED:
             bias.reset()
-        if event is not Event.ESTIMATED or frame.late:
+            return
+        if frame.late:
             return
         bias.observe(stamp, est.x, self.ekf.disturbance(),
                      lambda x0, t0, dt, d: self._predict_horizon(x0, t0, 1, dt, d).x[1])
@@ -615,8 +615,8 @@ class CarEstimator:
         self.integration = integration(params)
         self._substeps = self.integration.substeps
         self._history.clear()  # states of the old filter: late data before now is refused
-        tau = c.horizon_bias_tau_s  # another model: its horizon's error is averaged afresh
-        self.horizon_bias = HorizonBias(tau) if tau > 0.0 else None
+        # another model: its horizon's error is averaged afresh
+        self.horizon_bias = HorizonBias.configured(c.horizon_bias_tau_s)
         if old.initialized and old.x.shape == self.ekf.get_state().x.shape:
             self.ekf.set_state(FilterState(old.x, old.P, True))
         else:  # a sensor switched on or off: the state changed shape

@@ -115,6 +115,11 @@ class HorizonBias:
                     self.value = self.value + min(1.0, dt / self.tau_s) * (miss - self.value)
         self._prev = (t, x, disturbance)
 
+    @classmethod
+    def configured(cls, tau_s: float) -> HorizonBias | None:
+        """The bias for a configured averaging time; None where it is off (0)."""
+        return cls(tau_s) if tau_s > 0.0 else None
+
     def applied(self, d: Disturbance) -> Disturbance:
         """d with the averaged error added (it decays along the horizon as d does)."""
         bx, by, br = self.value.tolist()
