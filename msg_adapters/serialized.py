@@ -14,6 +14,7 @@ import numpy as np
 from msg_adapters import ESTIMATE_TYRE_NAMES, SLIP_FIELDS, TYRE_NAMES, cdr
 from msg_adapters.geometry import odometry_values, xyzw_from_yaw, yaw_from_xyzw
 from msg_adapters.joints import command_values, wheel_speed
+from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate
 from orca_estimator.filters.horizon import Horizon
 
@@ -83,17 +84,32 @@ def odometry_cdr(est: Estimate, stamp_ns: int, frame_id: str, child_frame_id: st
     twist (vx, vy, yaw rate) in the car frame (child_frame_id) as REP-105 odometry has it, and
     the filter's covariances. Only the stamp and the numbers change from frame to frame, so the
     bytes between them come from a cache (test_cdr.py checks them against cdr.encode_odometry)."""
+    return odometry_cdr_of(est.x, est.P, stamp_ns, frame_id, child_frame_id)
+
+
+def odometry_cdr_of(x: np.ndarray, P: np.ndarray, stamp_ns: int, frame_id: str,
+                    child_frame_id: str) -> bytes:
+    """odometry_cdr for a state x ([Px, vx, Py, vy, psi, psi_dot]) and its 6x6 covariance P."""
     return (cdr.stamp_bytes(stamp_ns) + _odometry_frames(frame_id, child_frame_id)
-            + odometry_values(est.x, est.yaw, est.P).tobytes())
+            + odometry_values(x, wrap(float(x[4])), P).tobytes())
 
 
 def tyres_cdr(est: Estimate, stamp_ns: int, frame_id: str) -> bytes:
     """The node's `tyres` message for an estimate, serialized (ESTIMATE_TYRE_NAMES)."""
-    t = est.tyres
+    return tyres_cdr_of(estimate_tyre_values(est), stamp_ns, frame_id)
+
+
+def tyres_cdr_of(values: Sequence[float], stamp_ns: int, frame_id: str) -> bytes:
+    """tyres_cdr for the values in ESTIMATE_TYRE_NAMES order."""
     head, tail = _tyres_layout(frame_id)
-    return (cdr.stamp_bytes(stamp_ns) + head
-            + _TYRES.pack(t.slip_angle_front, t.slip_angle_rear, t.Ffy, t.Fry, t.Frx,
-                          est.slip_ratio_rear, est.slip_ratio_rear_wheel) + tail)
+    return cdr.stamp_bytes(stamp_ns) + head + _TYRES.pack(*values) + tail
+
+
+def estimate_tyre_values(est: Estimate) -> tuple[float, ...]:
+    """An estimate's values in ESTIMATE_TYRE_NAMES order (what tyres_cdr writes)."""
+    t = est.tyres
+    return (t.slip_angle_front, t.slip_angle_rear, t.Ffy, t.Fry, t.Frx, est.slip_ratio_rear,
+            est.slip_ratio_rear_wheel)
 
 
 _TYRES = struct.Struct(f"<{len(ESTIMATE_TYRE_NAMES)}d")

@@ -339,3 +339,72 @@ def test_damaged_bytes_anywhere_end_the_read_cleanly(bag_folder, tmp_path):
         assert len(got) <= full
         damaged += reader.report.truncated
     assert damaged > 30  # most overwrites land in a chunk, and its CRC catches them
+
+
+def _with_corrupt_messages(sim_run, tmp_path) -> Path:
+    """The run as a bag with every 50th pose and IMU message cut short."""
+    path = tmp_path / "corrupt.mcap"
+    good = write_run(sim_run, tmp_path / "good.mcap", truth=True)
+    with BagWriter(path) as w:
+        for topic, msgtype in BagReader(good).topics().items():
+            w.add_topic(topic, msgtype)
+        for i, m in enumerate(BagReader(good).messages()):
+            cut = m.topic in ("/camera/pose", "/imu/data_raw") and i % 50 == 0
+            w.write(m.topic, m.data[:10] if cut else m.data, m.log_time_ns, m.publish_time_ns)
+    return path
+
+
+def test_a_worker_process_gives_the_same_bag_and_summary(sim_run, tmp_path, params):
+    # Both estimators, every sensor, corrupt messages and truth topics; more inputs than the
+    # batches the worker may hold in flight.
+    bag = _with_corrupt_messages(sim_run, tmp_path)
+    p = params.replace(**{"sensors.imu_enabled": True, "sensors.wheel_enabled": True})
+    runs = {jobs: replay(bag, p, out=tmp_path / f"out{jobs}.mcap", jobs=jobs,
+                         estimators=("ekf", "baseline"), keep_tracks=True) for jobs in (1, 2)}
+    one, two = runs[1], runs[2]
+    assert (tmp_path / "out1.mcap").read_bytes() == (tmp_path / "out2.mcap").read_bytes()
+    assert one.frames > 300 and one.corrupt > 10 and one.counters["ekf"].imu_fused > 500
+    for field in ("frames", "commands", "other", "corrupt", "counters"):
+        assert getattr(one, field) == getattr(two, field), field
+    for name in ("ekf", "baseline"):
+        for a, b in zip(one.tracks[name].arrays(), two.tracks[name].arrays(), strict=True):
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(one.truth.arrays()[1], two.truth.arrays()[1])
+    # every input message is copied, and each estimate is written
+    counts: dict[str, int] = {}
+    for m in BagReader(tmp_path / "out2.mcap").messages():
+        counts[m.topic] = counts.get(m.topic, 0) + 1
+    source = {}
+    for m in BagReader(bag).messages():
+        source[m.topic] = source.get(m.topic, 0) + 1
+    assert all(counts[t] == n for t, n in source.items())
+    assert counts["/state"] == counts["/baseline/state"] == one.frames
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_an_estimator_that_fails_stops_the_replay_and_the_inputs_are_kept(
+        sim_run, tmp_path, params, monkeypatch, jobs):
+    from orca_estimator.offline.estimation import WorkerError
+
+    calls = {"n": 0}
+    on_pose = CarEstimator.on_pose
+
+    def failing(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 300:
+            raise RuntimeError("estimator bug, on purpose")
+        return on_pose(self, *args, **kwargs)
+
+    monkeypatch.setattr(CarEstimator, "on_pose", failing)  # the worker forks with it
+    bag = write_run(sim_run, tmp_path / "in.mcap", truth=False)
+    out = tmp_path / "out.mcap"
+    expected = WorkerError if jobs == 2 else RuntimeError
+    with pytest.raises(expected, match="estimator bug, on purpose"):
+        replay(bag, params, out=out, jobs=jobs)
+    import multiprocessing
+    assert not multiprocessing.active_children()
+    topics = [m.topic for m in BagReader(out).messages()]  # closed, and readable
+    source = [m.topic for m in BagReader(bag).messages()]
+    assert topics.count("/camera/pose") == source.count("/camera/pose")
+    assert topics.count("/command") == source.count("/command")
+    assert 0 < topics.count("/state") < source.count("/camera/pose")

@@ -3,6 +3,7 @@
     orca_replay BAG [--pose-topic /camera/pose] [--command-topic /command]
                 [--params config/dnano.yaml] [--out out/replayed.mcap] [--csv out/est.csv]
                 [--estimator ekf|baseline|both] [--plots out/plots] [--track orca]
+                [--jobs 1|2]
 
 BAG is a bare .mcap or a rosbag2 bag folder. The params file is read as the node reads it:
 the filter's parameters and the node's pipeline settings (actuation_delay_s, history_s, ...)
@@ -47,6 +48,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="override the params file's actuation_delay_s [s]")
     ap.add_argument("--reorder", type=float, default=1.0,
                     help="feed inputs in stamp order within this window [s]; 0: as recorded")
+    ap.add_argument("--jobs", type=int, choices=(1, 2), default=None,
+                    help="2: the estimators in a second process, beside the bag's reading "
+                    "and writing; 1: one process (default: 2 for a bag of 5000 messages or "
+                    "more, where two cores are free); the estimates are the same")
     args = ap.parse_args(argv)
     path = args.params or default_params_path()
     try:
@@ -64,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         s = replay(args.bag, params, args.pose_topic, args.command_topic, args.out, names,
                    keep_tracks=True if (args.csv or args.plots) else None,
                    progress=not args.quiet, config=config, reorder_s=args.reorder,
+                   jobs=args.jobs,
                    **({"wheel_joint_names": tuple(joints)} if joints else {}))
     except BagError as exc:
         print(f"orca_replay: {exc}", file=sys.stderr)

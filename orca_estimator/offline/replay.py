@@ -9,6 +9,7 @@ writes), the accuracy against it is scored.
 
 from __future__ import annotations
 
+import collections
 import heapq
 import math
 import time
@@ -27,6 +28,21 @@ from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.appendix_a import AppendixAFilter
 from orca_estimator.filters.factory import make_ekf
 from orca_estimator.offline import scoring
+from orca_estimator.offline.estimation import (
+    COMMAND,
+    IMU,
+    MIN_WORKER_MESSAGES,
+    N_ROW,
+    OUT_P,
+    OUT_TYRES,
+    OUT_X,
+    POSE,
+    WHEEL,
+    BatchEstimator,
+    CarOutputs,
+    estimation,
+    worker_available,
+)
 from orca_estimator.pipeline import CarEstimator, Counters, PipelineConfig
 
 FILTERS = {"ekf": make_ekf, "baseline": AppendixAFilter}  # the thesis EKF (+ sensors, or IMM)
@@ -114,27 +130,55 @@ def check_topics(available: dict[str, str], pose_topic: str, command_topic: str)
                            f"{' or '.join(allowed)}")
 
 
-class _Output:
-    """Writes one estimator's estimates into the output bag."""
+class _Outputs:
+    """Writes the estimates into the output bag, each after the input copies the replay had read
+    when it fed the frame (as a replay one message at a time would), and keeps the tracks."""
 
-    __slots__ = ("bag", "child", "frame", "state_topic", "tyres_topic")
-
-    def __init__(self, bag: BagWriter | None, prefix: str, frame: str = "track",
+    def __init__(self, bag: BagWriter | None, prefix: str, names: Sequence[str],
+                 summary: ReplaySummary, keep_tracks: bool, frame: str = "track",
                  child: str = "base_link") -> None:
-        self.bag = bag
-        self.state_topic, self.tyres_topic = f"{prefix}state", f"{prefix}tyres"
+        self.bag, self.summary, self.keep_tracks = bag, summary, keep_tracks
         self.frame, self.child = frame, child
-        if bag is not None:
-            bag.add_topic(self.state_topic, "nav_msgs/msg/Odometry")
-            bag.add_topic(self.tyres_topic, "sensor_msgs/msg/JointState")
+        self.topics = {}
+        for name in names:
+            p = prefix if name == "ekf" else f"{prefix}{name}/"
+            self.topics[name] = (f"{p}state", f"{p}tyres")
+            if bag is not None:
+                bag.add_topic(f"{p}state", "nav_msgs/msg/Odometry")
+                bag.add_topic(f"{p}tyres", "sensor_msgs/msg/JointState")
 
-    def write(self, est, stamp_ns: int, log_ns: int) -> None:
-        if self.bag is None:
-            return
-        self.bag.write(self.state_topic, serialized.odometry_cdr(est, stamp_ns, self.frame,
-                                                                 self.child), log_ns, stamp_ns)
-        self.bag.write(self.tyres_topic, serialized.tyres_cdr(est, stamp_ns, self.child), log_ns,
-                       stamp_ns)
+    def write(self, batch: _Batch, outputs: dict[str, CarOutputs]) -> None:
+        bag, copies = self.bag, batch.copies
+        written = 0
+        cars = [(self.topics[name], out, self.summary.tracks[name])
+                for name, out in outputs.items()]
+        for j in np.flatnonzero(batch.kinds == POSE).tolist():
+            if bag is not None:
+                upto = batch.copies_before[j]
+                for m in copies[written:upto]:
+                    bag.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
+                written = max(written, upto)
+            for (state_topic, tyres_topic), out, track in cars:
+                if not out.estimated[j]:
+                    continue
+                v, ns = out.values[j], int(out.stamp_ns[j])
+                if bag is not None:
+                    log_ns = batch.log_ns[j]
+                    bag.write(state_topic, serialized.odometry_cdr_of(
+                        v[OUT_X], v[OUT_P].reshape(6, 6), ns, self.frame, self.child),
+                        log_ns, ns)
+                    bag.write(tyres_topic, serialized.tyres_cdr_of(
+                        v[OUT_TYRES].tolist(), ns, self.child), log_ns, ns)
+                if self.keep_tracks:
+                    track.t.append(float(batch.rows[j, 0]))
+                    track.x.append(v[OUT_X].copy())
+                    track.tyres.append(tuple(v[OUT_TYRES][:5].tolist()))
+        self.copy_rest(copies[written:])
+
+    def copy_rest(self, copies: Sequence[BagMessage]) -> None:
+        if self.bag is not None:
+            for m in copies:
+                self.bag.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
 
 
 def in_stamp_order(messages: Iterable[BagMessage], topics: set[str], window_ns: int,
@@ -160,75 +204,92 @@ def in_stamp_order(messages: Iterable[BagMessage], topics: set[str], window_ns: 
         yield heapq.heappop(heap)[2]
 
 
-class _Session:
-    """Feeds one bag's messages to the estimators, as the node's subscriptions would."""
+@dataclass
+class _Batch:
+    """Inputs decoded for the estimators, and the messages read meanwhile (to copy out)."""
 
-    def __init__(self, topics: Topics, cars: dict[str, CarEstimator],
-                 outputs: dict[str, _Output], keep_tracks: bool,
+    kinds: np.ndarray  # int8 [n]: POSE, COMMAND, IMU, WHEEL
+    rows: np.ndarray  # [n, N_ROW]
+    log_ns: list[int]  # each input's log time
+    copies_before: list[int]  # messages of `copies` read before each input was fed
+    copies: list[BagMessage]
+
+
+class _Decoder:
+    """Decodes the inputs, as the node's subscriptions would, into batches for the estimators;
+    counts them, and keeps the truth topics."""
+
+    def __init__(self, topics: Topics, summary: ReplaySummary, keep_tracks: bool,
                  wheel_joint_names: Sequence[str]) -> None:
-        self.topics, self.cars, self.outputs = topics, cars, outputs
-        self.keep_tracks = keep_tracks
-        self.wheel_joint_names = tuple(wheel_joint_names)
-        self.summary = ReplaySummary(tracks={name: EstimateTrack() for name in cars})
-        self._dispatch = {topics.pose: self._pose, topics.command: self._command}
+        self.summary, self.wheel_joint_names = summary, tuple(wheel_joint_names)
+        self._decode = {topics.pose: self._pose, topics.command: self._command}
         if topics.imu:
-            self._dispatch[topics.imu] = self._imu
+            self._decode[topics.imu] = self._imu
         if topics.wheel:
-            self._dispatch[topics.wheel] = self._wheel
+            self._decode[topics.wheel] = self._wheel
         if keep_tracks:
-            self._dispatch[topics.truth_state] = self._truth_state
-            self._dispatch[topics.truth_tyres] = self._truth_tyres
+            self._decode[topics.truth_state] = self._truth_state
+            self._decode[topics.truth_tyres] = self._truth_tyres
+        self.clear()
 
-    def feed(self, msg: BagMessage) -> None:
-        handler = self._dispatch.get(msg.topic)
-        if handler is None:
+    def clear(self) -> None:
+        self.kinds: list[int] = []
+        self.rows: list[tuple[float, ...]] = []
+        self.log_ns: list[int] = []
+        self.copies_before: list[int] = []
+
+    def feed(self, msg: BagMessage, copied: int) -> None:
+        decode = self._decode.get(msg.topic)
+        if decode is None:
             self.summary.other += 1
             return
         try:
-            handler(msg)
+            kind, row = decode(msg)
         except cdr.CdrError:
             self.summary.corrupt += 1
+            return
+        if kind is not None:
+            self.kinds.append(kind)
+            self.rows.append(row)
+            self.log_ns.append(msg.log_time_ns)
+            self.copies_before.append(copied)
 
-    def _pose(self, msg: BagMessage) -> None:
+    def batch(self, copies: list[BagMessage]) -> _Batch:
+        b = _Batch(np.array(self.kinds, np.int8), np.array(self.rows, float).reshape(-1, N_ROW),
+                   self.log_ns, self.copies_before, copies)
+        self.clear()
+        return b
+
+    def _pose(self, msg: BagMessage):
         t, z = serialized.pose(msg.data)
         self.summary.frames += 1
-        stamp_ns = int(round(t * 1e9))
-        for name, car in self.cars.items():
-            res = car.on_pose(t, z, now=msg.log_time_ns * 1e-9)
-            if res.estimate is None:
-                continue
-            out_ns = stamp_ns if res.stamp == t else int(round(res.stamp * 1e9))
-            self.outputs[name].write(res.estimate, out_ns, msg.log_time_ns)
-            if self.keep_tracks:
-                track, tf = self.summary.tracks[name], res.estimate.tyres
-                track.t.append(t)
-                track.x.append(res.estimate.x)
-                track.tyres.append((tf.slip_angle_front, tf.slip_angle_rear, tf.Ffy, tf.Fry,
-                                    tf.Frx))
+        zx, zy, zpsi = z.tolist()
+        return POSE, (t, zx, zy, zpsi, msg.log_time_ns * 1e-9)
 
-    def _command(self, msg: BagMessage) -> None:
+    def _command(self, msg: BagMessage):
         t, duty, steering = serialized.command(msg.data, msg.log_time_ns * 1e-9)
         self.summary.commands += 1
-        for car in self.cars.values():
-            car.on_command(t, duty, steering)
+        return COMMAND, (t, duty, steering, 0.0, 0.0)
 
-    def _imu(self, msg: BagMessage) -> None:
-        sample = serialized.imu(msg.data)
-        for car in self.cars.values():
-            car.on_imu(*sample)
+    def _imu(self, msg: BagMessage):
+        return IMU, (*serialized.imu(msg.data), 0.0)
 
-    def _wheel(self, msg: BagMessage) -> None:
+    def _wheel(self, msg: BagMessage):
         t, omega = serialized.wheel(msg.data, self.wheel_joint_names)
-        for car in self.cars.values():
-            car.on_wheel(t, omega)
+        return WHEEL, (t, omega, 0.0, 0.0, 0.0)
 
-    def _truth_state(self, msg: BagMessage) -> None:
+    def _truth_state(self, msg: BagMessage):
         t, x = serialized.state(msg.data)
         self.summary.truth.t.append(t)
         self.summary.truth.x.append(x)
+        return None, None
 
-    def _truth_tyres(self, msg: BagMessage) -> None:
+    def _truth_tyres(self, msg: BagMessage):
         self.summary.truth_tyres.append(serialized.tyres(msg.data))
+        return None, None
+
+
+BATCH = 256  # inputs a batch
 
 
 def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
@@ -236,11 +297,15 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
            estimators: tuple[str, ...] = ("ekf",), keep_tracks: bool | None = None,
            progress: bool = False, config: PipelineConfig | None = None,
            reorder_s: float = 1.0,
-           wheel_joint_names: Sequence[str] = REAR_WHEEL_JOINTS) -> ReplaySummary:
+           wheel_joint_names: Sequence[str] = REAR_WHEEL_JOINTS,
+           jobs: int | None = None) -> ReplaySummary:
     """Estimate a bag offline. reorder_s > 0: the inputs (poses, commands, IMU, wheel speeds)
     are fed in header-stamp order within that window of the log time, not in the order the
     recorder received them: a recorder that fell behind on one topic (seen on the rig: camera
-    frames logged 0.7 s late) would otherwise make the replay drop what the live node fused."""
+    frames logged 0.7 s late) would otherwise make the replay drop what the live node fused.
+    jobs 2: the estimators run in a worker process beside the reading, decoding and writing;
+    1: all in this process; None: 2 where the bag is large enough and two cores are free to
+    this process (offline.estimation). The estimates are the same either way."""
     reader = BagReader(bag_path)
     available = reader.topics()
     check_topics(available, pose_topic, command_topic)
@@ -252,31 +317,56 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
         keep_tracks = topics.truth_state in available
     config = config or PipelineConfig()
     cars = {name: CarEstimator(params, config, FILTERS[name]) for name in estimators}
+    if jobs is None:
+        count = reader.message_count()
+        jobs = 2 if worker_available() and (count is None or count >= MIN_WORKER_MESSAGES) else 1
+    summary = ReplaySummary(tracks={name: EstimateTrack() for name in cars})
+    decoder = _Decoder(topics, summary, keep_tracks, wheel_joint_names)
     writer = BagWriter(out) if out is not None else None
     if writer is not None:
         qos = reader.qos_profiles()
         for topic, msgtype in available.items():
             writer.add_topic(topic, msgtype, qos_yaml=qos.get(topic))
-    outputs = {name: _Output(writer, prefix if name == "ekf" else f"{prefix}{name}/")
-               for name in estimators}
-    session = _Session(topics, cars, outputs, keep_tracks, wheel_joint_names)
+    outputs = _Outputs(writer, prefix, estimators, summary, keep_tracks)
     t_wall = time.perf_counter()
-    span = _Span()
-    messages = _copied(reader.messages(), writer, span)
+    engine = estimation(BatchEstimator(cars), jobs)  # a worker forks before tqdm's thread
+    span, read = _Span(), _Read(writer is not None)
+    messages = read.messages(reader.messages(), span)
     if progress:
         messages = tqdm(messages, total=reader.message_count(), unit="msg", mininterval=0.25)
+    in_flight: collections.deque[_Batch] = collections.deque()
+
+    def submit() -> None:
+        batch = decoder.batch(read.take())
+        in_flight.append(batch)  # first: should the estimators fail, its inputs are copied
+        engine.submit(batch.kinds, batch.rows)
+
+    def write_oldest() -> None:
+        out = engine.take()
+        outputs.write(in_flight.popleft(), out)
+
     try:
         for msg in in_stamp_order(messages, topics.inputs, int(reorder_s * 1e9)):
-            session.feed(msg)
+            decoder.feed(msg, read.count)
+            if len(decoder.kinds) >= BATCH:
+                submit()
+                while engine.full:
+                    write_oldest()
+        submit()
+        while in_flight:
+            write_oldest()
+        summary.counters = engine.finish()
     finally:
+        engine.close()
         if writer is not None:
+            for batch in in_flight:  # a failure: the inputs are still copied out
+                outputs.copy_rest(batch.copies)
+            outputs.copy_rest(read.take())
             writer.close()
-    s = session.summary
-    s.wall_s = time.perf_counter() - t_wall
-    s.bag_duration_s = span.duration_s
-    s.counters = {name: car.counters for name, car in cars.items()}
-    s.truncation = reader.report.warning()
-    return s
+    summary.wall_s = time.perf_counter() - t_wall
+    summary.bag_duration_s = span.duration_s
+    summary.truncation = reader.report.warning()
+    return summary
 
 
 @dataclass
@@ -289,16 +379,29 @@ class _Span:
         return 0.0 if self.first_ns is None else (self.last_ns - self.first_ns) * 1e-9
 
 
-def _copied(messages: Iterable[BagMessage], writer: BagWriter | None,
-            span: _Span) -> Iterator[BagMessage]:
-    """The messages as read, each copied into the output bag and counted into the span."""
-    for msg in messages:
-        if span.first_ns is None:
-            span.first_ns = msg.log_time_ns
-        span.last_ns = msg.log_time_ns
-        if writer is not None:
-            writer.write(msg.topic, msg.data, msg.log_time_ns, msg.publish_time_ns)
-        yield msg
+class _Read:
+    """The messages as read, counted into the span, and kept (with an output bag) to be copied
+    out after the estimates of the inputs fed before them."""
+
+    def __init__(self, keep: bool) -> None:
+        self.keep = keep
+        self.count = 0  # messages in `kept`
+        self.kept: list[BagMessage] = []
+
+    def messages(self, messages: Iterable[BagMessage], span: _Span) -> Iterator[BagMessage]:
+        for msg in messages:
+            if span.first_ns is None:
+                span.first_ns = msg.log_time_ns
+            span.last_ns = msg.log_time_ns
+            if self.keep:
+                self.kept.append(msg)
+                self.count += 1
+            yield msg
+
+    def take(self) -> list[BagMessage]:
+        """The messages kept since the last take."""
+        kept, self.kept, self.count = self.kept, [], 0
+        return kept
 
 
 def recorded_track(bag: str | Path, state_topic: str, tyres_topic: str) -> EstimateTrack:
