@@ -1,13 +1,14 @@
 """Offline replay speed, end to end: read the bag, decode, estimate, encode, write the output
 bag. Goal: 20 000 camera frames per second or more.
 
-    python bench/bench_replay.py [--minutes 10] [--repeats 3] [--plain]
+    python bench/bench_replay.py [--minutes 10] [--repeats 3] [--jobs 2 1] [--plain]
 
 The input is a simulated run written as a bag (poses and commands at 100 Hz, no truth topics);
 each repeat replays it with the thesis EKF into a new MCAP with the inputs and the estimates.
 The same run with its IMU (200 Hz) and wheel speeds (100 Hz), fused, is the second bag.
---plain also replays each with the compiled kernels switched off (the plain-Python filters),
-interleaved with the compiled runs.
+Each replay runs with each of --jobs in turn (2: the estimator in a worker process, the
+default for bags this size; 1: one process). --plain also replays each with the compiled
+kernels switched off (the plain-Python filters), interleaved with the compiled runs.
 
 --breakdown also times the camera-only replay's parts on their own, in process, the best of
 three each [us per camera frame]: reading the bag in stamp order, decoding the inputs, the
@@ -34,11 +35,15 @@ from orca_estimator.pipeline import CarEstimator
 from orca_estimator.sim.scenarios import make_scenario
 from orca_estimator.sim.sim_bag import write_run
 
+JOBS = {1: "one process", 2: "two processes"}
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the bag")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--jobs", type=int, nargs="+", default=[2, 1], choices=(1, 2),
+                    help="replay with each: 2 processes, 1")
     ap.add_argument("--plain", action="store_true", help="also without the compiled kernels")
     ap.add_argument("--breakdown", action="store_true", help="also time the replay's parts")
     args = ap.parse_args()
@@ -60,11 +65,13 @@ def main() -> None:
             for kind, (bag, _, p) in bags.items():
                 for mode, out in (("with output bag", Path(tmp) / f"out{i}.mcap"),
                                   ("estimate only", None)):
-                    for plain in (False, True) if args.plain else (False,):
-                        with kernels_off() if plain else contextlib.nullcontext():
-                            s = replay(bag, p, out=out)
-                        label = f"{kind}, {mode}" + (", plain Python" if plain else "")
-                        rows.append((label, s.frames, s.wall_s, s.frames_per_s))
+                    for jobs in args.jobs:
+                        for plain in (False, True) if args.plain else (False,):
+                            with kernels_off() if plain else contextlib.nullcontext():
+                                s = replay(bag, p, out=out, jobs=jobs)
+                            label = (f"{kind}, {mode}, {JOBS[jobs]}"
+                                     + (", plain Python" if plain else ""))
+                            rows.append((label, s.frames, s.wall_s, s.frames_per_s))
     print("| input, mode | frames | wall [s] | frames/s |")
     print("|---|---:|---:|---:|")
     for mode in dict.fromkeys(r[0] for r in rows):

@@ -33,12 +33,22 @@ def _string(b: bytes, pos: int) -> tuple[str, int]:
     return b[pos:pos + n - 1].decode("utf-8", "replace"), pos + n
 
 
-def _header(b: bytes) -> tuple[int, int, str, int]:
+def _skip_string(b: bytes, pos: int) -> int:
+    """_string's checks and end, without decoding it (a frame_id nobody reads)."""
+    pos = _align(pos, 4)
+    (n,) = _U32.unpack_from(b, pos)
+    pos += 4
+    if n == 0 or pos + n > len(b):
+        raise CdrError("string out of bounds")
+    return pos + n
+
+
+def _stamp_skip_frame(b: bytes) -> tuple[int, int]:
+    """(stamp ns, the position after frame_id) of a message that starts with a Header."""
     if len(b) < 16 or b[:2] != b"\x00\x01":
         raise CdrError("not little-endian CDR")
     sec, nsec = _STAMP.unpack_from(b, 4)
-    frame, pos = _string(b, 12)
-    return sec, nsec, frame, pos
+    return sec * 1_000_000_000 + nsec, _skip_string(b, 12)
 
 
 def stamp_bytes(stamp_ns: int) -> bytes:
@@ -59,22 +69,23 @@ def decode_pose_stamped(b: bytes) -> tuple[int, tuple[float, ...]]:
     """geometry_msgs/PoseStamped (or the start of PoseWithCovarianceStamped) ->
     (stamp ns, (px, py, pz, qx, qy, qz, qw))."""
     try:
-        sec, nsec, _, pos = _header(b)
-        pos = _align(pos, 8)
-        return sec * 1_000_000_000 + nsec, struct.unpack_from("<7d", b, pos)
+        stamp, pos = _stamp_skip_frame(b)
+        return stamp, _POSE.unpack_from(b, _align(pos, 8))
     except struct.error as exc:
         raise CdrError(str(exc)) from None
+
+
+_POSE = struct.Struct("<7d")
 
 
 def decode_odometry(b: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
     """nav_msgs/Odometry -> (stamp ns, pose (px, py, pz, qx, qy, qz, qw),
     twist (vx, vy, vz, wx, wy, wz))."""
     try:
-        sec, nsec, _, pos = _header(b)
-        _, pos = _string(b, pos)
-        pos = _align(pos, 8)
+        stamp, pos = _stamp_skip_frame(b)
+        pos = _align(_skip_string(b, pos), 8)
         v = struct.unpack_from("<85d", b, pos)
-        return sec * 1_000_000_000 + nsec, v[:7], v[43:49]
+        return stamp, v[:7], v[43:49]
     except struct.error as exc:
         raise CdrError(str(exc)) from None
 
@@ -91,22 +102,34 @@ def _f64_seq(b: bytes, pos: int) -> tuple[tuple[float, ...], int]:
     return struct.unpack_from(f"<{n}d", b, pos), pos + 8 * n
 
 
+# The frame_id and names of the last JointState decoded, as bytes (from offset 12), and the
+# names: a stream of commands or wheel speeds repeats them, so their strings are decoded once.
+_last_names: tuple[bytes, tuple[str, ...]] = (b"", ())
+
+
 def _joint_state(b: bytes, velocity: bool) -> tuple[int, list[str], tuple[float, ...]]:
+    global _last_names
     try:
-        sec, nsec, _, pos = _header(b)
-        pos = _align(pos, 4)
-        (n,) = _U32.unpack_from(b, pos)
-        pos += 4
-        if n > 1024:
-            raise CdrError("implausible name count")
-        names = []
-        for _ in range(n):
-            name, pos = _string(b, pos)
-            names.append(name)
+        stamp, pos = _stamp_skip_frame(b)
+        known, names_known = _last_names
+        end = 12 + len(known)
+        if known and b[12:end] == known:
+            pos, names = end, list(names_known)
+        else:
+            pos = _align(pos, 4)
+            (n,) = _U32.unpack_from(b, pos)
+            pos += 4
+            if n > 1024:
+                raise CdrError("implausible name count")
+            names = []
+            for _ in range(n):
+                name, pos = _string(b, pos)
+                names.append(name)
+            _last_names = (b[12:pos], tuple(names))
         values, pos = _f64_seq(b, pos)
         if velocity:
             values, pos = _f64_seq(b, pos)
-        return sec * 1_000_000_000 + nsec, names, values
+        return stamp, names, values
     except struct.error as exc:
         raise CdrError(str(exc)) from None
 
@@ -124,12 +147,14 @@ def decode_joint_state_velocity(b: bytes) -> tuple[int, list[str], tuple[float, 
 def decode_imu(b: bytes) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
     """sensor_msgs/Imu -> (stamp ns, angular velocity (x, y, z), linear acceleration (x, y, z))."""
     try:
-        sec, nsec, _, pos = _header(b)
-        pos = _align(pos, 8)
-        v = struct.unpack_from("<28d", b, pos)  # orientation 4, cov 9, gyro 3, cov 9, accel 3
-        return sec * 1_000_000_000 + nsec, v[13:16], v[25:28]
+        stamp, pos = _stamp_skip_frame(b)
+        v = _IMU.unpack_from(b, _align(pos, 8))  # orientation 4, cov 9, gyro 3, cov 9, accel 3
+        return stamp, v[13:16], v[25:28]
     except struct.error as exc:
         raise CdrError(str(exc)) from None
+
+
+_IMU = struct.Struct("<28d")
 
 
 def decode_float64_multi_array(b: bytes) -> tuple[float, ...]:

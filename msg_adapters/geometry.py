@@ -52,6 +52,19 @@ def odometry_values(x: np.ndarray, yaw: float, P: np.ndarray) -> np.ndarray:
     return v
 
 
+def odometry_values_rows(x: np.ndarray, yaw: list[float], P: np.ndarray) -> np.ndarray:
+    """odometry_values for n states at once: x [n, 6], their wrapped yaws, P [n, 36] (each
+    row-major); the same numbers, [n, 85]."""
+    v = np.tile(_ODOM_BASE, (len(x), 1))
+    v[:, 0], v[:, 1] = x[:, 0], x[:, 2]
+    v[:, 5] = [math.sin(0.5 * a) for a in yaw]  # math's, as odometry_values: numpy's may
+    v[:, 6] = [math.cos(0.5 * a) for a in yaw]  # differ in the last bit
+    v[:, _ODOM_POSE_COV] = P[:, _POSE_P]
+    v[:, 43], v[:, 44], v[:, 48] = x[:, 1], x[:, 3], x[:, 5]
+    v[:, _ODOM_TWIST_COV] = P[:, _TWIST_P]
+    return v
+
+
 def ros_covariances(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The filter's 6x6 P over [Px, vx, Py, vy, psi, psi_dot] as ROS's pose and twist
     covariances (36 values each, row-major x, y, z, rot x, rot y, rot z)."""

@@ -12,7 +12,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from msg_adapters import ESTIMATE_TYRE_NAMES, SLIP_FIELDS, TYRE_NAMES, cdr
-from msg_adapters.geometry import odometry_values, xyzw_from_yaw, yaw_from_xyzw
+from msg_adapters.geometry import (
+    odometry_values,
+    odometry_values_rows,
+    xyzw_from_yaw,
+    yaw_from_xyzw,
+)
 from msg_adapters.joints import command_values, wheel_speed
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate
@@ -92,6 +97,24 @@ def odometry_cdr_of(x: np.ndarray, P: np.ndarray, stamp_ns: int, frame_id: str,
     """odometry_cdr for a state x ([Px, vx, Py, vy, psi, psi_dot]) and its 6x6 covariance P."""
     return (cdr.stamp_bytes(stamp_ns) + _odometry_frames(frame_id, child_frame_id)
             + odometry_values(x, wrap(float(x[4])), P).tobytes())
+
+
+def odometry_cdr_rows(x: np.ndarray, P: np.ndarray, stamps_ns: Sequence[int], frame_id: str,
+                      child_frame_id: str) -> list[bytes]:
+    """odometry_cdr_of for n states x [n, 6] with covariances P [n, 36] (row-major): the same
+    bytes, the numbers of all n laid out at once."""
+    values = odometry_values_rows(x, [wrap(a) for a in x[:, 4].tolist()], P).tobytes()
+    frames, size = _odometry_frames(frame_id, child_frame_id), 85 * 8
+    return [cdr.stamp_bytes(ns) + frames + values[i * size:(i + 1) * size]
+            for i, ns in enumerate(stamps_ns)]
+
+
+def tyres_cdr_rows(values: np.ndarray, stamps_ns: Sequence[int], frame_id: str) -> list[bytes]:
+    """tyres_cdr_of for n rows of values [n, 7] (ESTIMATE_TYRE_NAMES order)."""
+    head, tail = _tyres_layout(frame_id)
+    raw, size = np.ascontiguousarray(values, "<f8").tobytes(), 8 * len(ESTIMATE_TYRE_NAMES)
+    return [cdr.stamp_bytes(ns) + head + raw[i * size:(i + 1) * size] + tail
+            for i, ns in enumerate(stamps_ns)]
 
 
 def tyres_cdr(est: Estimate, stamp_ns: int, frame_id: str) -> bytes:

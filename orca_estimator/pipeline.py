@@ -434,7 +434,7 @@ class CarEstimator:
         if kind not in self.ekf.sensors or not self.ekf.initialized:
             self.counters.sensor_ignored += 1
             return None
-        if not (math.isfinite(t) and all(math.isfinite(v) for v in z)):
+        if not (math.isfinite(t) and all(map(math.isfinite, z))):
             return UpdateStatus.REJECTED_NONFINITE
         for e in reversed(self._history):  # the same sample twice (a duplicated message)
             if e.t < t:
@@ -483,7 +483,7 @@ class CarEstimator:
     def _advance(self, t0: float, t1: float, kind: str, z: tuple) -> Update:
         """Predict from t0 to t1 through the commands, then fuse z (eqs. 2.1-2.7)."""
         ekf = self.ekf
-        segments = self.input_segments(t0, t1) if t1 > t0 else []
+        segments = self.commands.segments(t0, t1) if t1 > t0 else []
         T = self.config.command_time_uncertainty_s
         changes = self.commands.changes(t0 - T, t1 + T) if T > 0.0 and segments else ()
         pending = segments  # the pieces left for the filter's own predict

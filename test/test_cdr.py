@@ -245,3 +245,43 @@ def test_every_decoder_takes_damaged_bytes_as_cdr_error_or_a_message():
             except cdr.CdrError:
                 outcomes["CdrError"] += 1
     assert outcomes["decoded"] > 0 and outcomes["CdrError"] > 0
+
+
+def test_joint_states_decode_right_whichever_names_came_before():
+    # the decoder keeps the last names it decoded: each message must still give its own
+    cmd = cdr.encode_joint_state(1, "", ("throttle", "steering"), (0.1, 0.2))
+    wheels = cdr.encode_joint_state(2, "", ("rear_left_wheel_joint", "rear_right_wheel_joint"),
+                                    (1.0, 2.0))
+    framed = cdr.encode_joint_state(3, "base", ("throttle", "steering"), (0.3, 0.4))
+    short = cdr.encode_joint_state(4, "", ("throttle",), (0.5,))
+    expected = {cmd: (1, ["throttle", "steering"], (0.1, 0.2)),
+                wheels: (2, ["rear_left_wheel_joint", "rear_right_wheel_joint"], (1.0, 2.0)),
+                framed: (3, ["throttle", "steering"], (0.3, 0.4)),
+                short: (4, ["throttle"], (0.5,))}
+    for raw in (cmd, cmd, wheels, cmd, framed, framed, short, cmd, short):
+        assert cdr.decode_joint_state(raw) == expected[raw]
+    cdr.decode_joint_state(cmd)
+    with pytest.raises(cdr.CdrError):  # the same names, its positions cut short
+        cdr.decode_joint_state(cmd[:len(cmd) - 16])
+    names = cdr.decode_joint_state(cmd)[1]
+    names.append("changed by the caller")
+    assert cdr.decode_joint_state(cmd)[1] == ["throttle", "steering"]
+
+
+def test_outputs_encoded_together_are_the_bytes_of_each_alone(rng):
+    # the replay encodes a batch of estimates at once: the same bytes as one at a time
+    from msg_adapters import serialized
+
+    n = 40
+    x = rng.normal(size=(n, 6))
+    x[:, 4] *= 20.0  # continuous yaw, several turns either way
+    P = rng.normal(size=(n, 36))
+    tyres = rng.normal(size=(n, 7))
+    stamps = [int(v) for v in rng.integers(0, 2**62, size=n)]
+    states = serialized.odometry_cdr_rows(x, P, stamps, "track", "base_link")
+    tyre_msgs = serialized.tyres_cdr_rows(tyres, stamps, "base_link")
+    for i in range(n):
+        assert states[i] == serialized.odometry_cdr_of(x[i], P[i].reshape(6, 6), stamps[i],
+                                                       "track", "base_link")
+        assert tyre_msgs[i] == serialized.tyres_cdr_of(tyres[i].tolist(), stamps[i],
+                                                       "base_link")

@@ -118,6 +118,9 @@ class FusionEKF(ThesisEKF):
         self.x = np.zeros(self.nx)
         self.P = np.eye(self.nx)
         self._identity = np.eye(self.nx)
+        # the compiled sensor updates' H and innovation, written afresh by each
+        self._imu_rows = np.empty((3, self.nx)), np.empty(3)
+        self._wheel_row = np.empty((1, self.nx)), np.empty(1)
         self.wheel_kappa: float | None = None  # slip ratio from the wheel speeds, smoothed
         self._kappa_gain = s.slip_ratio_smoothing
 
@@ -199,6 +202,8 @@ class FusionEKF(ThesisEKF):
     def advance_pose(self, segments, z: np.ndarray) -> Update:
         """predict_segments(segments), then update_pose(z): with the kernels, a pose at the CoG
         after one piece of input, or none, in one call (compiled.augmented_pose_fuse)."""
+        if self.nx == NX:  # no states beyond the six: the thesis EKF's
+            return super().advance_pose(segments, z)
         piece = (self._one_piece(segments, (0.0, 0.0)) if not self.wobble and self.marker.at_cog
                  else None)
         zx, zy, zpsi = float(z[0]), float(z[1]), float(z[2])
@@ -236,7 +241,7 @@ class FusionEKF(ThesisEKF):
         F, Q = self._step_of(h, n)
         m = self.model
         x, P, x1, P1 = self._kernel_outputs()
-        H, e = np.empty((3, self.nx)), np.empty(3)
+        H, e = self._imu_rows  # the kernel's scratch: nothing keeps them
         nis, rows = compiled.augmented_imu_fuse(
             m.constants_record, m.kinematic, self.x, self.P, u0, u1, h, n, F, Q,
             self.trapezoid, gyro, accel_x, accel_y, self._accel_var_max, self._R_imu, x, P, x1,
@@ -255,7 +260,7 @@ class FusionEKF(ThesisEKF):
         F, Q = self._step_of(h, n)
         m = self.model
         x, P, x1, P1 = self._kernel_outputs()
-        H, e = np.empty((1, self.nx)), np.empty(1)
+        H, e = self._wheel_row
         nis = compiled.augmented_wheel_fuse(
             m.constants_record, m.kinematic, self.x, self.P, u0, u1, h, n, F, Q,
             self.trapezoid, omega, self._radius, self._c_kappa, self._R_wheel, x, P, x1, P1, H,

@@ -73,6 +73,7 @@ class ThesisEKF(CameraFilter):
         self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive, steps=True)
         self.marker = params.marker
         self._F = np.eye(NX)  # the state-transition Jacobian, refilled by each predict
+        self._one_row = np.empty((1, 3))  # (D, delta, dt) of one piece of input, for the kernels
         self.x = np.zeros(NX)
         self.P = np.eye(NX)
         self._initialized = False
@@ -160,12 +161,23 @@ class ThesisEKF(CameraFilter):
         x, P, x1, P1 = self._kernel_outputs()
         eps = np.empty(3)
         nis = compiled.predict_pose_fuse(
-            m.constants_record, m.kinematic, self.x, self.P, _segment_rows(segments),
+            m.constants_record, m.kinematic, self.x, self.P, self._segment_rows(segments),
             self.ts_s, self.substeps, self.Q, self.trapezoid, zx, zy, zpsi, self._R_diag,
             x, P, x1, P1, eps)
         self.x, self.P, nis, status = camera_gated(x, P, eps, self.R, self.camera_gate, nis,
                                                    x1, P1)
         return Update(status, nis, eps)
+
+    def _segment_rows(self, segments: Sequence[tuple[Sequence[float], float]]) -> np.ndarray:
+        """_segment_rows, with one piece (a frame's usual input) written into a row kept for
+        it: the kernels only read it."""
+        if len(segments) != 1:
+            return _segment_rows(segments)
+        (u, dt), = segments
+        row = self._one_row
+        r = row[0]
+        r[0], r[1], r[2] = u[0], u[1], dt
+        return row
 
     def _kernel_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Arrays for a predict-and-update kernel to write into: predicted x and P, updated x

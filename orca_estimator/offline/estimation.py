@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from msg_adapters.serialized import estimate_tyre_values
+from orca_estimator.core.estimate import Estimate
 from orca_estimator.pipeline import CarEstimator, Counters
 
 POSE, COMMAND, IMU, WHEEL = 0, 1, 2, 3
@@ -28,7 +29,7 @@ POSE, COMMAND, IMU, WHEEL = 0, 1, 2, 3
 N_ROW = 5
 OUT_X, OUT_P, OUT_TYRES = slice(0, 6), slice(6, 42), slice(42, 49)  # ESTIMATE_TYRE_NAMES order
 N_OUT = 49
-DEPTH = 4  # batches in flight to the worker: enough to keep both processes busy
+DEPTH = 3  # batches in flight to the worker: enough to keep both processes busy
 
 
 @dataclass
@@ -47,24 +48,14 @@ class BatchEstimator:
         self.cars = cars
 
     def run(self, kinds: np.ndarray, rows: np.ndarray) -> dict[str, CarOutputs]:
-        n = len(kinds)
-        outs = {name: CarOutputs(np.zeros(n, bool), np.zeros(n, np.int64),
-                                 np.empty((n, N_OUT))) for name in self.cars}
-        cars = [(car, outs[name]) for name, car in self.cars.items()]
+        cars = [(car, []) for car in self.cars.values()]  # each car's (row, estimate, stamp)
         for i, (kind, row) in enumerate(zip(kinds.tolist(), rows.tolist())):
             if kind == POSE:
                 t = row[0]
-                for car, out in cars:
+                for car, done in cars:
                     res = car.on_pose(t, (row[1], row[2], row[3]), now=row[4])
-                    est = res.estimate
-                    if est is None:
-                        continue
-                    out.estimated[i] = True
-                    out.stamp_ns[i] = int(round(res.stamp * 1e9))
-                    v = out.values[i]
-                    v[OUT_X] = est.x
-                    v[OUT_P] = est.P.ravel()
-                    v[OUT_TYRES] = estimate_tyre_values(est)
+                    if res.estimate is not None:
+                        done.append((i, res.estimate, res.stamp))
             elif kind == COMMAND:
                 for car, _ in cars:
                     car.on_command(row[0], row[1], row[2])
@@ -74,10 +65,24 @@ class BatchEstimator:
             else:
                 for car, _ in cars:
                     car.on_wheel(row[0], row[1])
-        return outs
+        return {name: _outputs(len(kinds), done) for name, (_, done) in zip(self.cars, cars)}
 
     def counters(self) -> dict[str, Counters]:
         return {name: car.counters for name, car in self.cars.items()}
+
+
+def _outputs(n: int, done: list[tuple[int, Estimate, float]]) -> CarOutputs:
+    """A batch of n inputs' outputs from the (row, estimate, stamp) of its estimates."""
+    out = CarOutputs(np.zeros(n, bool), np.zeros(n, np.int64), np.empty((n, N_OUT)))
+    if done:
+        rows = [d[0] for d in done]
+        out.estimated[rows] = True
+        out.stamp_ns[rows] = [int(round(d[2] * 1e9)) for d in done]
+        values = out.values
+        values[rows, OUT_X] = [d[1].x for d in done]
+        values[rows, OUT_P] = [d[1].P.ravel() for d in done]
+        values[rows, OUT_TYRES] = [estimate_tyre_values(d[1]) for d in done]
+    return out
 
 
 class InlineEstimation:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import collections
 import heapq
+import itertools
 import math
 import time
 from collections.abc import Iterable, Iterator, Sequence
@@ -148,31 +149,35 @@ class _Outputs:
                 bag.add_topic(f"{p}tyres", "sensor_msgs/msg/JointState")
 
     def write(self, batch: _Batch, outputs: dict[str, CarOutputs]) -> None:
-        bag, copies = self.bag, batch.copies
-        written = 0
-        cars = [(self.topics[name], out, self.summary.tracks[name])
-                for name, out in outputs.items()]
-        for j in np.flatnonzero(batch.kinds == POSE).tolist():
-            if bag is not None:
-                upto = batch.copies_before[j]
-                for m in copies[written:upto]:
-                    bag.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
-                written = max(written, upto)
-            for (state_topic, tyres_topic), out, track in cars:
-                if not out.estimated[j]:
-                    continue
-                v, ns = out.values[j], int(out.stamp_ns[j])
-                if bag is not None:
-                    log_ns = batch.log_ns[j]
-                    bag.write(state_topic, serialized.odometry_cdr_of(
-                        v[OUT_X], v[OUT_P].reshape(6, 6), ns, self.frame, self.child),
-                        log_ns, ns)
-                    bag.write(tyres_topic, serialized.tyres_cdr_of(
-                        v[OUT_TYRES].tolist(), ns, self.child), log_ns, ns)
-                if self.keep_tracks:
-                    track.t.append(float(batch.rows[j, 0]))
-                    track.x.append(v[OUT_X].copy())
-                    track.tyres.append(tuple(v[OUT_TYRES][:5].tolist()))
+        bag, writes = self.bag, []  # (row, car, state, tyres, log time, stamp)
+        for c, (name, out) in enumerate(outputs.items()):
+            rows = np.flatnonzero(out.estimated)
+            values, stamps = out.values[rows], out.stamp_ns[rows].tolist()
+            if self.keep_tracks:
+                track = self.summary.tracks[name]
+                track.t.extend(batch.rows[rows, 0].tolist())
+                track.x.extend(values[:, OUT_X].copy())
+                track.tyres.extend(map(tuple, values[:, OUT_TYRES][:, :5].tolist()))
+            if bag is None:
+                continue
+            states = serialized.odometry_cdr_rows(values[:, OUT_X], values[:, OUT_P], stamps,
+                                                  self.frame, self.child)
+            tyres = serialized.tyres_cdr_rows(values[:, OUT_TYRES], stamps, self.child)
+            writes.extend(zip(rows.tolist(), itertools.repeat(c), states, tyres,
+                              (batch.log_ns[j] for j in rows.tolist()), stamps))
+        if bag is None:
+            return
+        writes.sort(key=lambda w: (w[0], w[1]))  # by input, then car: one input's at a time
+        topics = list(self.topics.values())
+        copies, written = batch.copies, 0
+        for j, c, state, tyres, log_ns, ns in writes:
+            upto = batch.copies_before[j]
+            for m in copies[written:upto]:
+                bag.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
+            written = max(written, upto)
+            state_topic, tyres_topic = topics[c]
+            bag.write(state_topic, state, log_ns, ns)
+            bag.write(tyres_topic, tyres, log_ns, ns)
         self.copy_rest(copies[written:])
 
     def copy_rest(self, copies: Sequence[BagMessage]) -> None:
@@ -289,7 +294,7 @@ class _Decoder:
         return None, None
 
 
-BATCH = 256  # inputs a batch
+BATCH = 128  # inputs a batch
 
 
 def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
