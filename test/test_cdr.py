@@ -277,7 +277,7 @@ def test_outputs_encoded_together_are_the_bytes_of_each_alone(rng):
     x[:, 4] *= 20.0  # continuous yaw, several turns either way
     P = rng.normal(size=(n, 36))
     tyres = rng.normal(size=(n, 7))
-    stamps = [int(v) for v in rng.integers(0, 2**62, size=n)]
+    stamps = [int(v) for v in rng.integers(0, 2 * 10**18, size=n)]
     states = serialized.odometry_cdr_rows(x, P, stamps, "track", "base_link")
     tyre_msgs = serialized.tyres_cdr_rows(tyres, stamps, "base_link")
     for i in range(n):
