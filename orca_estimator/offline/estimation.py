@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import threading
 import traceback
 from collections import deque
@@ -171,7 +172,9 @@ class WorkerEstimation:
 
 
 def _serve(conn, batch: BatchEstimator) -> None:
-    """The worker: each batch in, its outputs back; None in, the counters back, and exit."""
+    """The worker: each batch in, its outputs back; None in, the counters back, and exit.
+    Ctrl-C is the parent's to handle: it stops the worker."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         while (msg := conn.recv()) is not None:
             conn.send((True, batch.run(*msg)))
