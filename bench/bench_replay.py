@@ -7,8 +7,9 @@ The input is a simulated run written as a bag (poses and commands at 100 Hz, no 
 each repeat replays it with the thesis EKF into a new MCAP with the inputs and the estimates.
 The same run with its IMU (200 Hz) and wheel speeds (100 Hz), fused, is the second bag.
 Each replay runs with each of --jobs in turn (2: the estimator in a worker process, the
-default for bags this size; 1: one process). --plain also replays each with the compiled
-kernels switched off (the plain-Python filters), interleaved with the compiled runs.
+default for bags this size; 1: one process), with the CPU time each process spent a frame.
+--plain also replays each with the compiled kernels switched off (the plain-Python filters),
+interleaved with the compiled runs.
 
 --breakdown also times the camera-only replay's parts on their own, in process, the best of
 three each [us per camera frame]: reading the bag in stamp order, decoding the inputs, the
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -61,25 +63,30 @@ def main() -> None:
               + f" (made in {time.time() - t0:.0f} s)")
         parts = breakdown(bags["camera only"][0], params, Path(tmp)) if args.breakdown else None
         rows = []
+        CarEstimator(fused)  # the kernels loaded before the CPU times start
         for i in range(args.repeats):
             for kind, (bag, _, p) in bags.items():
                 for mode, out in (("with output bag", Path(tmp) / f"out{i}.mcap"),
                                   ("estimate only", None)):
                     for jobs in args.jobs:
                         for plain in (False, True) if args.plain else (False,):
+                            cpu = _cpu_s()
                             with kernels_off() if plain else contextlib.nullcontext():
                                 s = replay(bag, p, out=out, jobs=jobs)
+                            own, worker = (b - a for a, b in zip(cpu, _cpu_s(), strict=True))
                             label = (f"{kind}, {mode}, {JOBS[jobs]}"
                                      + (", plain Python" if plain else ""))
-                            rows.append((label, s.frames, s.wall_s, s.frames_per_s))
-    print("| input, mode | frames | wall [s] | frames/s |")
-    print("|---|---:|---:|---:|")
+                            rows.append((label, s.frames, s.wall_s, s.frames_per_s,
+                                         own / s.frames * 1e6, worker / s.frames * 1e6))
+    print("| input, mode | frames | wall [s] | frames/s | this process's CPU [us/frame] | "
+          "the worker's CPU [us/frame] |")
+    print("|---|---:|---:|---:|---:|---:|")
     for mode in dict.fromkeys(r[0] for r in rows):
         sel = [r for r in rows if r[0] == mode]
-        for _, frames, wall, fps in sel:
-            print(f"| {mode} | {frames} | {wall:.2f} | {fps:.0f} |")
+        for _, frames, wall, fps, own, worker in sel:
+            print(f"| {mode} | {frames} | {wall:.2f} | {fps:.0f} | {own:.1f} | {worker:.1f} |")
         med = float(np.median([r[3] for r in sel]))
-        print(f"| {mode}, median of {len(sel)} | | | **{med:.0f}** |")
+        print(f"| {mode}, median of {len(sel)} | | | **{med:.0f}** | | |")
     if parts:
         frames = run.cam_valid.sum()
         print("\ncamera only, its parts alone (best of 3) [us per camera frame]:")
@@ -87,6 +94,12 @@ def main() -> None:
         print("|---|---:|")
         for name, seconds in parts.items():
             print(f"| {name} | {seconds / frames * 1e6:.1f} |")
+
+
+def _cpu_s() -> tuple[float, float]:
+    """CPU seconds so far of this process, and of its ended children (the replay's worker)."""
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time(), child.ru_utime + child.ru_stime
 
 
 def breakdown(bag: Path, params, tmp: Path) -> dict[str, float]:
