@@ -15,6 +15,7 @@ interleaved with the compiled runs.
 three each [us per camera frame]: reading the bag in stamp order, decoding the inputs, the
 estimator (CarEstimator on the decoded inputs), and encoding and writing the outputs with the
 input copies. Their sum is below the end-to-end figure by what the replay's own loop costs.
+And CarEstimator's calls on the fused bag's inputs, each kind's mean [us].
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ def main() -> None:
               + ", ".join(f"{k} {b.stat().st_size / 1e6:.1f} MB" for k, (b, _, _) in bags.items())
               + f" (made in {time.time() - t0:.0f} s)")
         parts = breakdown(bags["camera only"][0], params, Path(tmp)) if args.breakdown else None
+        calls = per_call(bags["IMU + wheel fused"][0], fused) if args.breakdown else None
         rows = []
         CarEstimator(fused)  # the kernels loaded before the CPU times start
         for i in range(args.repeats):
@@ -94,6 +96,11 @@ def main() -> None:
         print("|---|---:|")
         for name, seconds in parts.items():
             print(f"| {name} | {seconds / frames * 1e6:.1f} |")
+        print("\nIMU + wheel fused, CarEstimator's calls alone (the best of 3 runs' means) [us]:")
+        print("| call | us |")
+        print("|---|---:|")
+        for name, us in calls.items():
+            print(f"| {name} | {us:.1f} |")
 
 
 def _cpu_s() -> tuple[float, float]:
@@ -152,6 +159,33 @@ def breakdown(bag: Path, params, tmp: Path) -> dict[str, float]:
     return {"read, in stamp order": t_read, "decode": t_decode,
             "estimate (CarEstimator)": t_estimate, "encode and write, with the input copies":
             t_write}
+
+
+def per_call(bag: Path, params) -> dict[str, float]:
+    """CarEstimator's calls on the fused bag's decoded inputs, each timed (the mean of each
+    kind over the run, the best of 3 runs) [us]."""
+    joints = ("rear_left_wheel_joint", "rear_right_wheel_joint")
+    decode = {"/camera/pose": ("frame", lambda m: serialized.pose(m.data)),
+              "/command": ("command", lambda m: serialized.command(m.data, 0.0)),
+              "/imu/data_raw": ("IMU sample", lambda m: serialized.imu(m.data)),
+              "/wheel_speeds": ("wheel speed", lambda m: serialized.wheel(m.data, joints))}
+    inputs = [(decode[m.topic][0], decode[m.topic][1](m))
+              for m in in_stamp_order(BagReader(bag).messages(), set(decode), 1_000_000_000)]
+    best: dict[str, float] = {}
+    for _ in range(3):
+        car = CarEstimator(params)
+        call = {"frame": lambda v, c=car: c.on_pose(v[0], v[1]),
+                "command": lambda v, c=car: c.on_command(*v),
+                "IMU sample": lambda v, c=car: c.on_imu(*v),
+                "wheel speed": lambda v, c=car: c.on_wheel(*v)}
+        spent: dict[str, list[float]] = {k: [] for k in call}
+        for kind, v in inputs:
+            t0 = time.perf_counter()
+            call[kind](v)
+            spent[kind].append(time.perf_counter() - t0)
+        for kind, times in spent.items():
+            best[kind] = min(best.get(kind, np.inf), float(np.mean(times)) * 1e6)
+    return best
 
 
 if __name__ == "__main__":
