@@ -31,6 +31,7 @@ N_ROW = 5
 OUT_X, OUT_P, OUT_TYRES = slice(0, 6), slice(6, 42), slice(42, 49)  # ESTIMATE_TYRE_NAMES order
 N_OUT = 49
 DEPTH = 3  # batches in flight to the worker: enough to keep both processes busy
+MIN_WORKER_MESSAGES = 5000  # below this, forking costs more than the second core gives
 
 
 @dataclass
@@ -95,11 +96,8 @@ class InlineEstimation:
 
     @property
     def full(self) -> bool:
+        """A batch's outputs wait: take() them before the next submit()."""
         return bool(self._done)
-
-    @property
-    def pending(self) -> int:
-        return len(self._done)
 
     def submit(self, kinds: np.ndarray, rows: np.ndarray) -> None:
         self._done.append(self.batch.run(kinds, rows))
@@ -134,6 +132,7 @@ class WorkerEstimation:
 
     @property
     def full(self) -> bool:
+        """DEPTH batches in flight: take() the oldest before the next submit()."""
         return self.pending >= DEPTH
 
     def submit(self, kinds: np.ndarray, rows: np.ndarray) -> None:
@@ -183,9 +182,6 @@ def _serve(conn, batch: BatchEstimator) -> None:
         conn.send((False, traceback.format_exc()))
     finally:
         conn.close()
-
-
-MIN_WORKER_MESSAGES = 5000  # below this, forking costs more than the second core gives
 
 
 def worker_available() -> bool:
