@@ -102,19 +102,21 @@ def _f64_seq(b: bytes, pos: int) -> tuple[tuple[float, ...], int]:
     return struct.unpack_from(f"<{n}d", b, pos), pos + 8 * n
 
 
-# The frame_id and names of the last JointState decoded, as bytes (from offset 12), and the
-# names: a stream of commands or wheel speeds repeats them, so their strings are decoded once.
-_last_names: tuple[bytes, tuple[str, ...]] = (b"", ())
+# The frame_id and names of the last few JointState layouts decoded, as bytes (from offset
+# 12), and the names: the streams of commands and wheel speeds repeat theirs, so their strings
+# are decoded once per stream.
+_known_names: list[tuple[bytes, tuple[str, ...]]] = []
+KNOWN_NAMES_MAX = 4
 
 
 def _joint_state(b: bytes, velocity: bool) -> tuple[int, list[str], tuple[float, ...]]:
-    global _last_names
     try:
         stamp, pos = _stamp_skip_frame(b)
-        known, names_known = _last_names
-        end = 12 + len(known)
-        if known and b[12:end] == known:
-            pos, names = end, list(names_known)
+        for known, names_known in _known_names:
+            end = 12 + len(known)
+            if b[12:end] == known:
+                pos, names = end, list(names_known)
+                break
         else:
             pos = _align(pos, 4)
             (n,) = _U32.unpack_from(b, pos)
@@ -125,7 +127,8 @@ def _joint_state(b: bytes, velocity: bool) -> tuple[int, list[str], tuple[float,
             for _ in range(n):
                 name, pos = _string(b, pos)
                 names.append(name)
-            _last_names = (b[12:pos], tuple(names))
+            _known_names.insert(0, (b[12:pos], tuple(names)))
+            del _known_names[KNOWN_NAMES_MAX:]
         values, pos = _f64_seq(b, pos)
         if velocity:
             values, pos = _f64_seq(b, pos)

@@ -254,11 +254,15 @@ def test_joint_states_decode_right_whichever_names_came_before():
                                     (1.0, 2.0))
     framed = cdr.encode_joint_state(3, "base", ("throttle", "steering"), (0.3, 0.4))
     short = cdr.encode_joint_state(4, "", ("throttle",), (0.5,))
+    other = cdr.encode_joint_state(5, "", ("a", "b", "c"), (0.6, 0.7, 0.8))
     expected = {cmd: (1, ["throttle", "steering"], (0.1, 0.2)),
                 wheels: (2, ["rear_left_wheel_joint", "rear_right_wheel_joint"], (1.0, 2.0)),
                 framed: (3, ["throttle", "steering"], (0.3, 0.4)),
-                short: (4, ["throttle"], (0.5,))}
-    for raw in (cmd, cmd, wheels, cmd, framed, framed, short, cmd, short):
+                short: (4, ["throttle"], (0.5,)),
+                other: (5, ["a", "b", "c"], (0.6, 0.7, 0.8))}
+    # more layouts than it keeps, in turn and mixed
+    for raw in (cmd, cmd, wheels, cmd, framed, framed, short, cmd, short, other, wheels, cmd,
+                other, framed, short, wheels):
         assert cdr.decode_joint_state(raw) == expected[raw]
     cdr.decode_joint_state(cmd)
     with pytest.raises(cdr.CdrError):  # the same names, its positions cut short
