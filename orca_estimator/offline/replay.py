@@ -5,6 +5,9 @@ The output bag holds every input message and the estimator's `state` (nav_msgs/O
 `tyres` (sensor_msgs/JointState) beside the pose topic (baseline: `baseline/state`,
 `baseline/tyres`). Where the bag has a truth (`truth/state`, `truth/tyres`, as the simulator
 writes), the accuracy against it is scored.
+
+The inputs go to the estimators in batches, for a large bag in a worker process beside this
+one (offline/estimation.py); the output bag is the same either way.
 """
 
 from __future__ import annotations
@@ -140,7 +143,7 @@ class _Outputs:
                  child: str = "base_link") -> None:
         self.bag, self.summary, self.keep_tracks = bag, summary, keep_tracks
         self.frame, self.child = frame, child
-        self.topics = {}
+        self.topics: dict[str, tuple[str, str]] = {}  # estimator -> its state, tyres topics
         for name in names:
             p = prefix if name == "ekf" else f"{prefix}{name}/"
             self.topics[name] = (f"{p}state", f"{p}tyres")
