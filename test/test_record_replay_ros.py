@@ -136,8 +136,9 @@ def test_live_replay_gives_the_offline_estimates(env, tmp_path, params, sensors)
     node_proc = Process(["estimator_node", "--ros-args", "--params-file",
                          str(ROOT / "config/dnano.yaml"), "-p", "use_sim_time:=true",
                          "-p", "qos_reliability:=reliable",
-                         # every frame, as the offline replay: nothing shed on a busy machine
-                         "-p", "max_input_lag_s:=0.0", "-p", "input_queue_depth:=100",
+                         # every frame, as the offline replay: nothing shed on a busy
+                         # machine, and queues that hold the whole bag should the node stall
+                         "-p", "max_input_lag_s:=0.0", "-p", "input_queue_depth:=1000",
                          *(a for k, v in on.items() for a in ("-p", f"{k}:={str(v).lower()}"))],
                         e, tmp_path / "node.log")
     probe = rclpy.create_node("live_probe")

@@ -2,11 +2,12 @@
 so that nodes with use_sim_time follow the bag's time.
 
     orca_play BAG [--rate 1.0] [--start-offset 0.0] [--loop] [--topics T ...] [--no-clock]
-                  [--ros-args ...]
+                  [--wait-subscribers S] [--ack-timeout 5.0] [--ros-args ...]
 
 Messages go out raw (the recorded CDR bytes) in recorded order, each at
 start + (log_time - first log_time - offset) / rate. /clock (rosgraph_msgs/Clock) carries the
-recorded log time of the message about to be published, and ticks at 100 Hz in between.
+recorded log time of the message about to be published, and ticks at 100 Hz in between. At
+the end it waits (up to --ack-timeout) until the subscribers have acknowledged every message.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import sys
 import time
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
@@ -44,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     ap.add_argument("--wait-subscribers", type=float, default=0.0,
                     help="wait up to this many seconds for a subscriber on every topic")
+    ap.add_argument("--ack-timeout", type=float, default=5.0,
+                    help="at the end, wait up to this long for the subscribers to acknowledge "
+                    "every message [s]")
     args = ap.parse_args(own)
     if args.rate <= 0:
         ap.error("--rate must be positive")
@@ -117,10 +122,22 @@ def main(argv: list[str] | None = None) -> int:
                 break
     finally:
         print(f"orca_play: published {published} messages", flush=True)
-        time.sleep(0.2)  # let reliable writers deliver the tail before the node goes
+        if not stop:
+            _wait_acked(node, pubs.values(), args.ack_timeout)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _wait_acked(node, pubs, timeout_s: float) -> None:
+    """Let the reliable writers deliver what they hold before the process goes: a subscriber
+    that fell behind (a starved machine) would otherwise lose the messages not yet taken."""
+    end = time.monotonic() + timeout_s
+    late = [p.topic_name for p in pubs
+            if not p.wait_for_all_acked(Duration(seconds=max(0.0, end - time.monotonic())))]
+    if late:
+        node.get_logger().warning(f"not acknowledged within {timeout_s:g} s by every "
+                                  f"subscriber: {', '.join(late)}")
 
 
 if __name__ == "__main__":
