@@ -142,8 +142,8 @@ class ThesisEKF(CameraFilter):
             m = self.model
             x, P = np.empty(NX), np.empty((NX, NX))
             compiled.predict_segments(m.constants_record, m.kinematic, self.x, self.P,
-                                      _segment_rows(segments), self.ts_s, self.substeps, self.Q,
-                                      self.trapezoid, x, P)
+                                      self._kernel_segments(segments), self.ts_s, self.substeps,
+                                      self.Q, self.trapezoid, x, P)
             self.x, self.P = x, P
             return
         for u, dt in segments:
@@ -161,14 +161,14 @@ class ThesisEKF(CameraFilter):
         x, P, x1, P1 = self._kernel_outputs()
         eps = np.empty(3)
         nis = compiled.predict_pose_fuse(
-            m.constants_record, m.kinematic, self.x, self.P, self._segment_rows(segments),
+            m.constants_record, m.kinematic, self.x, self.P, self._kernel_segments(segments),
             self.ts_s, self.substeps, self.Q, self.trapezoid, zx, zy, zpsi, self._R_diag,
             x, P, x1, P1, eps)
         self.x, self.P, nis, status = camera_gated(x, P, eps, self.R, self.camera_gate, nis,
                                                    x1, P1)
         return Update(status, nis, eps)
 
-    def _segment_rows(self, segments: Sequence[tuple[Sequence[float], float]]) -> np.ndarray:
+    def _kernel_segments(self, segments: Sequence[tuple[Sequence[float], float]]) -> np.ndarray:
         """_segment_rows, with one piece (a frame's usual input) written into a row kept for
         it: the kernels only read it."""
         if len(segments) != 1:

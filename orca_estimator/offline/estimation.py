@@ -196,6 +196,13 @@ def worker_available() -> bool:
             and threading.active_count() == 1)
 
 
+def default_jobs(message_count: int | None) -> int:
+    """2 where the worker is worth its start (a bag of MIN_WORKER_MESSAGES or more, or of
+    unknown size) and can run (worker_available); else 1."""
+    big = message_count is None or message_count >= MIN_WORKER_MESSAGES
+    return 2 if big and worker_available() else 1
+
+
 def estimation(batch: BatchEstimator, jobs: int) -> InlineEstimation | WorkerEstimation:
     """jobs 1: in this process; 2: in a worker process."""
     return WorkerEstimation(batch) if jobs >= 2 else InlineEstimation(batch)

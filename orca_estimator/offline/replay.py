@@ -35,7 +35,6 @@ from orca_estimator.offline import scoring
 from orca_estimator.offline.estimation import (
     COMMAND,
     IMU,
-    MIN_WORKER_MESSAGES,
     N_ROW,
     OUT_P,
     OUT_TYRES,
@@ -44,8 +43,8 @@ from orca_estimator.offline.estimation import (
     WHEEL,
     BatchEstimator,
     CarOutputs,
+    default_jobs,
     estimation,
-    worker_available,
 )
 from orca_estimator.pipeline import CarEstimator, Counters, PipelineConfig
 
@@ -325,9 +324,8 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
         keep_tracks = topics.truth_state in available
     config = config or PipelineConfig()
     cars = {name: CarEstimator(params, config, FILTERS[name]) for name in estimators}
-    if jobs is None:
-        count = reader.message_count()
-        jobs = 2 if worker_available() and (count is None or count >= MIN_WORKER_MESSAGES) else 1
+    count = reader.message_count()
+    jobs = default_jobs(count) if jobs is None else jobs
     summary = ReplaySummary(tracks={name: EstimateTrack() for name in cars})
     decoder = _Decoder(topics, summary, keep_tracks, wheel_joint_names)
     writer = BagWriter(out) if out is not None else None
@@ -341,7 +339,7 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
     span, read = _Span(), _Read(writer is not None)
     messages = read.messages(reader.messages(), span)
     if progress:
-        messages = tqdm(messages, total=reader.message_count(), unit="msg", mininterval=0.25)
+        messages = tqdm(messages, total=count, unit="msg", mininterval=0.25)
     in_flight: collections.deque[_Batch] = collections.deque()
 
     def submit() -> None:
