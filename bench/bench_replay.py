@@ -11,6 +11,9 @@ default for bags this size; 1: one process), with the CPU time each process spen
 --plain also replays each with the compiled kernels switched off (the plain-Python filters),
 interleaved with the compiled runs.
 
+It first prints how much slower pure Python runs beside a busy process on this machine
+(eval.cpu.sibling_slowdown): the replay's two processes can give at most 2 / that of one.
+
 --breakdown also times the camera-only replay's parts on their own, in process, the best of
 three each [us per camera frame]: reading the bag in stamp order, decoding the inputs, the
 estimator (CarEstimator on the decoded inputs), and encoding and writing the outputs with the
@@ -33,6 +36,7 @@ from bench_ekf_step import kernels_off
 from msg_adapters import serialized
 from orca_estimator.bag import BagReader, BagWriter
 from orca_estimator.core.params import default_params_path, load_params
+from orca_estimator.eval.cpu import sibling_slowdown
 from orca_estimator.offline.replay import in_stamp_order, replay
 from orca_estimator.pipeline import CarEstimator
 from orca_estimator.sim.scenarios import make_scenario
@@ -52,6 +56,9 @@ def main() -> None:
     args = ap.parse_args()
     params = load_params(default_params_path())
     fused = params.replace(**{"sensors.imu_enabled": True, "sensors.wheel_enabled": True})
+    slowdown = sibling_slowdown()
+    print(f"this machine: pure Python takes {slowdown:.2f}x the CPU time beside a busy process "
+          f"(two processes: at most {2 / slowdown:.2f}x one)")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.time()
         run = make_scenario("nominal", 0, duration_s=args.minutes * 60).run(0)

@@ -499,7 +499,7 @@ class CarEstimator:
             pending = []
         if kind == CAMERA:
             return ekf.advance_pose(pending, np.asarray(z))
-        u_now = np.asarray(segments[-1][0] if segments else self.command_at(t1)[0], float)
+        u_now = segments[-1][0] if segments else self.command_at(t1)[0]
         return ekf.advance_sensor(pending, kind, z, u_now)
 
     def _record(self, t: float, kind: str, z: tuple) -> None:

@@ -94,6 +94,7 @@ class FusionEKF(ThesisEKF):
         # (F, Q) by step length: a camera frame between two IMU samples makes steps of a few
         # lengths that alternate, so one cached step would be rebuilt at nearly every predict
         self._steps: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._pieces: dict[float, tuple] = {}  # _one_piece's (h, n, F, Q) by a piece's length
         self._gyro_scale = s.gyro_scale  # the gyro reads scale x (psi_dot + bias)
         self._R_imu = np.diag([s.gyro_noise_rad_s**2, s.accel_noise_mps2**2,
                                s.accel_noise_mps2**2])
@@ -179,25 +180,27 @@ class FusionEKF(ThesisEKF):
             P += Q
         self.x, self.P = x, P
 
-    def _one_piece(self, segments, u: np.ndarray) -> tuple[float, float, float, int] | None:
-        """(D, delta, h, n) for the fused kernels: n steps of h with the input's one piece, or
-        none (a measurement at the time of the one before; u then). None where they do not
-        take it: not compiled, no states beyond the six, or several pieces."""
+    def _one_piece(self, segments, u) -> tuple[float, float, float, int, np.ndarray,
+                                               np.ndarray] | None:
+        """(D, delta, h, n, F, Q) for the fused kernels: n steps of h with the input's one
+        piece, and their (F, Q); or no step (a measurement at the time of the one before; u
+        then). None where they do not take it: not compiled, no states beyond the six, or
+        several pieces."""
         if not (jit.COMPILED and self.nx > NX and len(segments) <= 1):
             return None
         if not segments:
-            return float(u[0]), float(u[1]), 0.0, 0
+            return float(u[0]), float(u[1]), 0.0, 0, self._identity, self._identity
         (v, dt), = segments
-        if not dt > 0.0:
-            return None
-        n = substep_count(dt, self.ts_s, self.substeps)
-        return float(v[0]), float(v[1]), dt / n, n
-
-    def _step_of(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """(F, Q) for n steps of h; none: any (the kernels take no step)."""
-        if n == 0:
-            return self._identity, self._identity
-        return self._augmented_step(h)
+        step = self._pieces.get(dt)  # a stream's pieces take a few lengths: looked up once
+        if step is None:
+            if not dt > 0.0:
+                return None
+            n = substep_count(dt, self.ts_s, self.substeps)
+            step = (dt / n, n, *self._augmented_step(dt / n))
+            if len(self._pieces) >= STEP_CACHE:
+                self._pieces.clear()
+            self._pieces[dt] = step
+        return (float(v[0]), float(v[1]), *step)
 
     def advance_pose(self, segments, z: np.ndarray) -> Update:
         """predict_segments(segments), then update_pose(z): with the kernels, a pose at the CoG
@@ -210,8 +213,7 @@ class FusionEKF(ThesisEKF):
         if piece is None or not (math.isfinite(zx) and math.isfinite(zy)
                                  and math.isfinite(zpsi)):
             return super().advance_pose(segments, z)
-        u0, u1, h, n = piece
-        F, Q = self._step_of(h, n)
+        u0, u1, h, n, F, Q = piece
         m = self.model
         x, P, x1, P1 = self._kernel_outputs()
         eps = np.empty(3)
@@ -234,11 +236,10 @@ class FusionEKF(ThesisEKF):
         if kind == WHEEL:
             return self._advance_wheel(piece, segments, float(z[0]), u)
         gyro, accel_x, accel_y = z[0] / self._gyro_scale, float(z[1]), float(z[2])
-        u0, u1, h, n = piece
+        u0, u1, h, n, F, Q = piece
         if not (math.isfinite(gyro) and math.isfinite(accel_x) and math.isfinite(accel_y)
                 and (u0, u1) == (float(u[0]), float(u[1]))):
             return super().advance_sensor(segments, kind, z, u)
-        F, Q = self._step_of(h, n)
         m = self.model
         x, P, x1, P1 = self._kernel_outputs()
         H, e = self._imu_rows  # the kernel's scratch: nothing keeps them
@@ -251,13 +252,11 @@ class FusionEKF(ThesisEKF):
                                                   self.sensor_gate, nis, x1, P1)
         return Update(status, nis)
 
-    def _advance_wheel(self, piece: tuple[float, float, float, int], segments, omega: float,
-                       u: np.ndarray) -> Update:
+    def _advance_wheel(self, piece: tuple, segments, omega: float, u: np.ndarray) -> Update:
         """advance_sensor for a wheel speed, by compiled.augmented_wheel_fuse."""
-        u0, u1, h, n = piece
+        u0, u1, h, n, F, Q = piece
         if not math.isfinite(omega) or u0 != float(u[0]):
             return super().advance_sensor(segments, WHEEL, (omega,), u)
-        F, Q = self._step_of(h, n)
         m = self.model
         x, P, x1, P1 = self._kernel_outputs()
         H, e = self._wheel_row

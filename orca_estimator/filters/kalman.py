@@ -14,6 +14,7 @@ cofactors: in floats, np.linalg.inv costs more than the rest of the update at th
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -346,10 +347,11 @@ class Filter(Protocol):
     def update_pose(self, z: np.ndarray) -> Update:
         """Fuse a camera pose z = [Px, Py, psi]."""
 
-    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
-        """Fuse one sample of an on-car sensor (a kind in `sensors`), with the input acting."""
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: Sequence[float]) -> Update:
+        """Fuse one sample of an on-car sensor (a kind in `sensors`), with the input acting
+        (D, delta: a tuple or an array)."""
 
-    def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: np.ndarray,
+    def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: Sequence[float],
                        ) -> Update:
         """predict_segments(segments), then update_sensor(kind, z, u): a sample's filter
         work."""
