@@ -57,15 +57,18 @@ DAX, DAY, BGZ, BAX, BAY = range(6, 11)
 # and update took 9 us with @).
 @njit(cache=True)
 def mat_mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """A @ B (B.T for A @ B.T: a view, the same loops)."""
+    """A @ B, with A's zeros skipped: the filters' F and I - K H are mostly zeros. Each
+    C[i, c] is still the sum over j in order, so where B is finite the result is the full
+    loops' to the bit (a zero product added to a partial sum leaves it as it was)."""
     n, k = A.shape
     m = B.shape[1]
     C = np.zeros((n, m))
     for i in range(n):
         for j in range(k):
             a = A[i, j]
-            for col in range(m):
-                C[i, col] += a * B[j, col]
+            if a != 0.0:
+                for col in range(m):
+                    C[i, col] += a * B[j, col]
     return C
 
 
@@ -83,9 +86,25 @@ def mat_vec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def mat_mul_t(A: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """A @ F.T, with F's zeros skipped (and no transposed view to read down its columns):
+    C[i, c] sums A[i, j] F[c, j] over j in order, the full loops' result to the bit where A is
+    finite."""
+    n, m = A.shape[0], F.shape[0]
+    C = np.zeros((n, m))
+    for c in range(m):
+        for j in range(F.shape[1]):
+            f = F[c, j]
+            if f != 0.0:
+                for i in range(n):
+                    C[i, c] += A[i, j] * f
+    return C
+
+
+@njit(cache=True)
 def sandwich(F: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """F @ P @ F.T."""
-    return mat_mul(mat_mul(F, P), F.T)
+    """F @ P @ F.T, with F's zeros skipped in both products (the same to the bit)."""
+    return mat_mul_t(mat_mul(F, P), F)
 
 
 @njit(cache=True)
@@ -256,12 +275,12 @@ def camera_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R_diag: np.ndarra
     PHt[:, 0], PHt[:, 1], PHt[:, 2] = P[:, PX], P[:, PY], P[:, PSI]
     K = mat_mul(PHt, Sinv)
     x1 = x + mat_vec(K, e)
-    AP = P - mat_mul(K, PHt.T)
+    AP = P - mat_mul_t(K, PHt)
     M = K * R_diag
     M[:, 0] -= AP[:, PX]
     M[:, 1] -= AP[:, PY]
     M[:, 2] -= AP[:, PSI]
-    AP += mat_mul(M, K.T)
+    AP += mat_mul_t(M, K)
     AP = 0.5 * (AP + AP.T)
     return x1, AP
 
@@ -362,7 +381,7 @@ def dense_nis(P: np.ndarray, H: np.ndarray, e: np.ndarray, R: np.ndarray):
     """kalman_update with a dense H, up to the gate: P H^T, S = H P H^T + R (symmetrised),
     S^-1 (by cofactors for three rows, as kalman.inv_sym3_and_nis) and e^T S^-1 e. S singular
     or not positive definite (three rows): nis NaN."""
-    PHt = mat_mul(P, H.T)
+    PHt = mat_mul_t(P, H)
     S = mat_mul(H, PHt) + R
     S = 0.5 * (S + S.T)
     m = len(e)
@@ -387,7 +406,7 @@ def dense_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, e: np.ndarray, R: 
     K = mat_mul(PHt, Sinv)
     x1 = x + mat_vec(K, e)
     A = np.eye(len(x)) - mat_mul(K, H)
-    P1 = sandwich(A, P) + mat_mul(mat_mul(K, R), K.T)
+    P1 = sandwich(A, P) + mat_mul_t(mat_mul(K, R), K)
     return x1, 0.5 * (P1 + P1.T)
 
 
