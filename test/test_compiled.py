@@ -458,3 +458,30 @@ def test_the_health_check_and_the_finite_sum_are_numpys(monkeypatch):
         if np.isfinite(r):
             assert s == pytest.approx(r, rel=1e-9, abs=1e-9 * np.abs(P).sum())
     assert seen == {True, False}
+
+
+def _full_loops(A, B):
+    """A @ B by every term in order, zeros included: what the kernels' products must equal."""
+    C = np.zeros((A.shape[0], B.shape[1]))
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            for c in range(B.shape[1]):
+                C[i, c] += A[i, j] * B[j, c]
+    return C
+
+
+def test_the_products_that_skip_zeros_are_the_full_loops_to_the_bit():
+    from orca_estimator.filters import compiled
+
+    rng = np.random.default_rng(7)
+    for n in (6, 11, 12):
+        F = np.eye(n) + rng.normal(0, 0.05, (n, n)) * (rng.random((n, n)) < 0.3)
+        A = rng.normal(size=(n, n))
+        P = A @ A.T
+        H = np.zeros((3, n))
+        H[0, 5], H[1, [1, 3, 5]], H[2, [1, 3, 7 % n]] = 1.0, rng.normal(size=3), rng.normal(size=3)
+        F[2, 2] = -0.0  # a signed zero is a zero too
+        assert np.array_equal(compiled.mat_mul(F, P), _full_loops(F, P))
+        assert np.array_equal(compiled.mat_mul_t(P, H), _full_loops(P, H.T))
+        assert np.array_equal(compiled.sandwich(F, P), _full_loops(_full_loops(F, P), F.T))
+        np.testing.assert_allclose(compiled.sandwich(F, P), F @ P @ F.T, rtol=1e-12, atol=1e-12)
