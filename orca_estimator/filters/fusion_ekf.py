@@ -30,6 +30,7 @@ time on runs with a known simulated bias. The IMU is taken at the CoG, axes alon
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -224,7 +225,7 @@ class FusionEKF(ThesisEKF):
                                                    x1, P1)
         return Update(status, nis, eps)
 
-    def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: np.ndarray,
+    def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: Sequence[float],
                        ) -> Update:
         """predict_segments(segments), then update_sensor(kind, z, u): with the kernels, an IMU
         sample or a wheel speed after one piece of input (whose input is u), or none, in one
@@ -252,7 +253,8 @@ class FusionEKF(ThesisEKF):
                                                   self.sensor_gate, nis, x1, P1)
         return Update(status, nis)
 
-    def _advance_wheel(self, piece: tuple, segments, omega: float, u: np.ndarray) -> Update:
+    def _advance_wheel(self, piece: tuple, segments, omega: float, u: Sequence[float],
+                       ) -> Update:
         """advance_sensor for a wheel speed, by compiled.augmented_wheel_fuse."""
         u0, u1, h, n, F, Q = piece
         if not math.isfinite(omega) or u0 != float(u[0]):
@@ -319,14 +321,15 @@ class FusionEKF(ThesisEKF):
         return e, H
 
     # -- measurement updates -------------------------------------------------------------------
-    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: Sequence[float]) -> Update:
         if kind == IMU and self.imu_enabled:
             return self.update_imu(z[0], z[1], z[2], u)
         if kind == WHEEL and self.wheel_enabled:
             return self.update_wheel(z[0], u)
         raise ValueError(f"{self.name} does not fuse {kind} (sensors: {sorted(self.sensors)})")
 
-    def update_imu(self, gyro_z: float, accel_x: float, accel_y: float, u: np.ndarray) -> Update:
+    def update_imu(self, gyro_z: float, accel_x: float, accel_y: float, u: Sequence[float],
+                   ) -> Update:
         """One IMU sample: z = [psi_dot + b_gz, a_x + d_ax + b_ax, a_y + d_ay + b_ay]."""
         gyro = gyro_z / self._gyro_scale
         if not (math.isfinite(gyro) and math.isfinite(accel_x) and math.isfinite(accel_y)):
@@ -367,7 +370,7 @@ class FusionEKF(ThesisEKF):
         pred = (x[PSI_DOT] + x[BGZ], ax + x[DAX] + x[BAX], ay + x[DAY] + x[BAY])
         return H, z - pred, self._R_imu
 
-    def update_wheel(self, omega: float, u: np.ndarray) -> Update:
+    def update_wheel(self, omega: float, u: Sequence[float]) -> Update:
         """Rear wheel speed [rad/s]: z = vx (1 + Frx / C_kappa) / R."""
         if not math.isfinite(omega):
             return NONFINITE
@@ -385,7 +388,8 @@ class FusionEKF(ThesisEKF):
             self.wheel_kappa = kappa if k0 is None else k0 + self._kappa_gain * (kappa - k0)
         return update
 
-    def wheel_measurement(self, omega: float, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def wheel_measurement(self, omega: float, u: Sequence[float],
+                          ) -> tuple[np.ndarray, np.ndarray]:
         """(H, innovation) of a rear wheel speed at the current state."""
         m = self.model
         vx = float(self.x[VX])

@@ -23,6 +23,7 @@ update the mode probabilities; IMU and wheel samples update each mode's state.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -120,7 +121,7 @@ class IMMFilter(CameraFilter):
             m.add_input_noise(u, u_alt, dt)
         self._combine()
 
-    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: Sequence[float]) -> Update:
         """Each mode fuses the sample with its own model; the mode probabilities are the
         camera's to decide (its innovations are the ones both modes predict alike)."""
         updates = [m.update_sensor(kind, z, u) for m in self.modes]

@@ -386,7 +386,7 @@ class CameraFilter:
     def initialized(self) -> bool:
         return self._initialized
 
-    def update_sensor(self, kind: str, z: tuple[float, ...], u: np.ndarray) -> Update:
+    def update_sensor(self, kind: str, z: tuple[float, ...], u: Sequence[float]) -> Update:
         raise ValueError(f"{self.name} fuses no {kind} measurements")
 
     def predict_segments(self, segments) -> None:
@@ -399,7 +399,7 @@ class CameraFilter:
         self.predict_segments(segments)
         return self.update_pose(z)
 
-    def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: np.ndarray,
+    def advance_sensor(self, segments, kind: str, z: tuple[float, ...], u: Sequence[float],
                        ) -> Update:
         """predict_segments(segments), then update_sensor(kind, z, u)."""
         self.predict_segments(segments)
