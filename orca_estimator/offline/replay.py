@@ -174,8 +174,7 @@ class _Outputs:
         copies, written = batch.copies, 0
         for j, c, state, tyres, log_ns, ns in writes:
             upto = batch.copies_before[j]
-            for m in copies[written:upto]:
-                bag.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
+            self.copy_rest(copies[written:upto])
             written = max(written, upto)
             state_topic, tyres_topic = topics[c]
             bag.write(state_topic, state, log_ns, ns)
@@ -183,6 +182,7 @@ class _Outputs:
         self.copy_rest(copies[written:])
 
     def copy_rest(self, copies: Sequence[BagMessage]) -> None:
+        """Copy input messages into the output bag, as they were read."""
         if self.bag is not None:
             for m in copies:
                 self.bag.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
