@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -379,6 +380,37 @@ def test_a_worker_process_gives_the_same_bag_and_summary(sim_run, tmp_path, para
         source[m.topic] = source.get(m.topic, 0) + 1
     assert all(counts[t] == n for t, n in source.items())
     assert counts["/state"] == counts["/baseline/state"] == one.frames
+
+
+def test_a_batch_sent_after_the_worker_failed_raises_its_error(params, monkeypatch):
+    """The worker fails on a batch and exits while the replay sends it the next ones: the
+    replay raises the worker's traceback, not the broken pipe."""
+    import multiprocessing
+
+    from orca_estimator.offline.estimation import (
+        N_ROW,
+        POSE,
+        BatchEstimator,
+        WorkerError,
+        WorkerEstimation,
+    )
+
+    def failing(self, *args, **kwargs):
+        raise RuntimeError("estimator bug, on purpose")
+
+    monkeypatch.setattr(CarEstimator, "on_pose", failing)
+    engine = WorkerEstimation(BatchEstimator({"ekf": CarEstimator(params)}))
+    kinds, rows = np.array([POSE], np.int8), np.zeros((1, N_ROW))
+    try:
+        engine.submit(kinds, rows)
+        deadline = time.monotonic() + 10.0
+        while multiprocessing.active_children() and time.monotonic() < deadline:
+            time.sleep(0.01)  # the worker failed on it and exited
+        assert not multiprocessing.active_children()
+        with pytest.raises(WorkerError, match="estimator bug, on purpose"):
+            engine.submit(kinds, rows)
+    finally:
+        engine.close()
 
 
 @pytest.mark.parametrize("jobs", [1, 2])

@@ -136,7 +136,7 @@ class WorkerEstimation:
         return self.pending >= DEPTH
 
     def submit(self, kinds: np.ndarray, rows: np.ndarray) -> None:
-        self._conn.send((kinds, rows))
+        self._send((kinds, rows))
         self.pending += 1
 
     def take(self) -> dict[str, CarOutputs]:
@@ -146,7 +146,7 @@ class WorkerEstimation:
     def finish(self) -> dict[str, Counters]:
         while self.pending:
             self.take()
-        self._conn.send(None)
+        self._send(None)
         counters = self._reply()
         self._proc.join(timeout=10.0)
         return counters
@@ -157,6 +157,13 @@ class WorkerEstimation:
             self._proc.terminate()
             self._proc.join(timeout=10.0)
         self._conn.close()
+
+    def _send(self, msg) -> None:
+        try:
+            self._conn.send(msg)
+        except OSError:  # the worker has gone (a broken pipe): raise what it said, or its exit
+            while True:
+                self._reply()
 
     def _reply(self):
         try:
