@@ -635,5 +635,8 @@ def _other_input(changes: list[tuple[float, Input, Input]], a: float, b: float, 
 
 
 def _finite(e: Estimate) -> bool:
-    """Every number finite (a sum is: NaN and Inf propagate through it)."""
+    """Every number of x, P and the tyre forces finite (a sum is: NaN and Inf propagate through
+    it), unless the filter checked it already."""
+    if e.finite is not None:
+        return e.finite
     return math.isfinite(finite_sum(e.x, e.P) + sum(e.tyres))

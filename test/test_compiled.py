@@ -285,6 +285,33 @@ def test_the_tyre_forces_are_the_models(car, monkeypatch):
                                    rtol=1e-13, atol=1e-15)
 
 
+def test_the_checked_tyre_forces_are_the_forces_and_find_every_non_finite_number(car,
+                                                                                 monkeypatch):
+    """checked_tyre_forces, the estimate's forces and its finiteness in one call: the forces
+    are tyre_forces' to the bit, and a NaN or Inf anywhere in x or P is found (the pipeline
+    then takes the estimate for a divergence); without the kernels, None (not checked)."""
+    from orca_estimator.filters.thesis_ekf import checked_tyre_forces, tyre_forces
+
+    model = SingleTrackModel(car)
+    rng = np.random.default_rng(8)
+    for x in states(rng, 100):
+        u = np.array([rng.uniform(-0.1, 1.0), rng.uniform(-0.35, 0.35)])
+        A = rng.normal(size=(6, 6))
+        P = A @ A.T * 1e-3
+        forces, finite = checked_tyre_forces(model, x, P, u)
+        assert forces == tyre_forces(model, x, u) and finite is True
+        for bad in (np.nan, np.inf, -np.inf):
+            xb, Pb = x.copy(), P.copy()
+            if rng.random() < 0.5:
+                xb[rng.integers(0, 6)] = bad
+            else:
+                Pb[rng.integers(0, 6), rng.integers(0, 6)] = bad
+            assert checked_tyre_forces(model, xb, Pb, u)[1] is False
+    with monkeypatch.context() as m:
+        m.setattr(jit, "COMPILED", False)
+        assert checked_tyre_forces(model, x, P, u)[1] is None
+
+
 @pytest.mark.parametrize("rows", [1, 3])
 def test_the_dense_update_is_kalman_updates(monkeypatch, rows):
     """A dense H: the IMU (three rows, or the gyro alone), the wheel, a marker off the CoG."""

@@ -126,6 +126,27 @@ def test_divergence_resets_with_a_log_line(params, run):
     assert all(np.all(np.isfinite(r.estimate.x)) for r in res)
 
 
+def test_an_estimate_its_filter_found_not_finite_resets_and_is_not_published(params, run,
+                                                                               monkeypatch):
+    """The filter checks its estimate's numbers as it makes it (Estimate.finite, in the tyre
+    forces' compiled call): one it found not finite is a divergence, never an output."""
+    car = CarEstimator(params)
+    _feed(car, run, 0, 100)
+    make = type(car.ekf).estimate
+    calls = {"n": 0}
+
+    def once_not_finite(self, u, update):
+        est = make(self, u, update)
+        calls["n"] += 1
+        return est._replace(finite=False) if calls["n"] == 1 else est
+
+    monkeypatch.setattr(type(car.ekf), "estimate", once_not_finite)
+    res = _feed(car, run, 100, 110)
+    assert res[0].event is Event.REINITIALISED and "not finite" in res[0].log
+    assert car.counters.divergences == 1
+    assert [r.event for r in res[1:]] == [Event.ESTIMATED] * 9
+
+
 def test_persistently_high_nis_resets(params, run):
     car = CarEstimator(params, PipelineConfig(nis_reset_threshold=5.0, nis_window=20))
     # A filter far too sure of itself: tiny process and measurement noise.

@@ -41,6 +41,9 @@ class Estimate(NamedTuple):
     slip_ratio_rear_wheel: float = 0.0
     imu_bias: tuple[float, float, float] | None = None  # gyro z, accel x, y (with the IMU on)
     model_probability: float = 1.0  # the dynamic model's IMM mode probability (filters/imm.py)
+    # x, P and the tyre forces all finite, where the filter checked it as it made this one (in
+    # the same compiled call as the forces); None: not checked, the pipeline checks
+    finite: bool | None = None
 
     @property
     def yaw(self) -> float:

@@ -525,6 +525,18 @@ def finite_sum(x: np.ndarray, P: np.ndarray) -> float:
     return s + t
 
 
+@njit(cache=True)
+def checked_tyre_forces(ca: np.ndarray, x: np.ndarray, P: np.ndarray, duty: float,
+                        delta: float):
+    """tyre_forces at x's vx, vy and yaw rate, and with them finite_sum(x, P) plus the forces'
+    sum: NaN or Inf where any number of the estimate is (the pipeline's check, in the same
+    call)."""
+    c = ca[0]
+    f = wheel_forces(c, x[VX], x[VY], x[PSI_DOT], duty, delta + c.delta0)
+    total = finite_sum(x, P) + f[0] + f[1] + f[2] + f[3] + f[4] + f[5]
+    return f[0], f[1], f[2], f[3], f[4], f[5], total
+
+
 _warm = False
 
 
@@ -554,6 +566,7 @@ def _compile_all() -> None:
     xo, Po, eo = np.empty(6), np.empty((6, 6)), np.empty(3)
     x8, P8 = np.zeros(8), np.eye(8)
     tyre_forces(c, 1.0, 0.0, 0.0, 0.1, 0.0)
+    checked_tyre_forces(c, x, P, 0.1, 0.0)
     for kinematic in (False, True):
         predict(c, kinematic, x, P, 0.1, 0.0, 0.01, 1, 1, Q, False, xo, Po)
         predict_segments(c, kinematic, x, P, np.zeros((2, 3)), 0.01, 1, Q, False, xo, Po)

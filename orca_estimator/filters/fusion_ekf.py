@@ -53,7 +53,7 @@ from orca_estimator.filters.kalman import (
     substep_count,
 )
 from orca_estimator.filters.marker_wobble import MEASURED, N_WOBBLE, MarkerWobble
-from orca_estimator.filters.thesis_ekf import ThesisEKF, tyre_forces
+from orca_estimator.filters.thesis_ekf import ThesisEKF, checked_tyre_forces
 
 if jit.NUMBA:
     from orca_estimator.filters import compiled
@@ -420,8 +420,8 @@ class FusionEKF(ThesisEKF):
 
     # -- outputs -------------------------------------------------------------------------------
     def estimate(self, u: np.ndarray, update: Update) -> Estimate:
-        x6 = self.x[:NX].copy()
-        tyres = tyre_forces(self.model, x6, u)
+        x6, P6 = self.x[:NX].copy(), self.P[:NX, :NX].copy()
+        tyres, finite = checked_tyre_forces(self.model, x6, P6, u)
         # thesis footnote 3's ratio (vx / R) / omega is 1 / (1 + kappa)
         kappa = tyres.Frx / self._c_kappa
         bias = None
@@ -429,7 +429,7 @@ class FusionEKF(ThesisEKF):
             bias = (float(self.x[BGZ]), float(self.x[BAX]), float(self.x[BAY]))
         return Estimate(
             x=x6,
-            P=self.P[:NX, :NX].copy(),
+            P=P6,
             tyres=tyres,
             status=update.status,
             nis=update.nis,
@@ -437,6 +437,7 @@ class FusionEKF(ThesisEKF):
             slip_ratio_rear=kappa,
             slip_ratio_rear_wheel=kappa if self.wheel_kappa is None else self.wheel_kappa,
             imu_bias=bias,
+            finite=finite,
         )
 
     def disturbance(self) -> Disturbance:

@@ -43,7 +43,7 @@ from orca_estimator.filters.kalman import (
     positive_definite,
     shift_pose,
 )
-from orca_estimator.filters.thesis_ekf import tyre_forces
+from orca_estimator.filters.thesis_ekf import checked_tyre_forces
 
 DYNAMIC, KINEMATIC = 0, 1
 MIN_PROBABILITY = 1e-4  # a mode never dies: it must be able to take over again
@@ -211,11 +211,12 @@ class IMMFilter(CameraFilter):
         x6 = self.x[:NX].copy()
         bias = (float(self.x[BGZ]), float(self.x[BAX]), float(self.x[BAY])) \
             if self.imu_enabled else None
-        return Estimate(x=x6, P=self.P[:NX, :NX].copy(), tyres=tyre_forces(self.model, x6, u),
-                        status=update.status, nis=update.nis, innovation=update.innovation,
-                        slip_ratio_rear=dyn.slip_ratio_rear,
+        P6 = self.P[:NX, :NX].copy()
+        tyres, finite = checked_tyre_forces(self.model, x6, P6, u)
+        return Estimate(x=x6, P=P6, tyres=tyres, status=update.status, nis=update.nis,
+                        innovation=update.innovation, slip_ratio_rear=dyn.slip_ratio_rear,
                         slip_ratio_rear_wheel=dyn.slip_ratio_rear_wheel, imu_bias=bias,
-                        model_probability=self.dynamic_probability)
+                        model_probability=self.dynamic_probability, finite=finite)
 
     def get_state(self) -> FilterState:
         modes = tuple(m.get_state() for m in self.modes)

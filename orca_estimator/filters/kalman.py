@@ -285,21 +285,21 @@ def _refused(x, P, e, R, H, nis: float, gate: Gate, S: np.ndarray | None = None)
     return x, P, nis, UpdateStatus.GATED
 
 
-def _kernels_take(x: np.ndarray, P: np.ndarray) -> bool:
+def kernels_take(x: np.ndarray, P: np.ndarray) -> bool:
     """Whether the compiled kernels run for a state and covariance: float vector and matrix."""
     return jit.COMPILED and x.ndim == 1 and P.ndim == 2 and x.dtype == P.dtype == np.float64
 
 
 def finite_sum(x: np.ndarray, P: np.ndarray) -> float:
     """sum(x) + sum(P): NaN or Inf where any entry is."""
-    if _kernels_take(x, P):
+    if kernels_take(x, P):
         return compiled.finite_sum(x, P)
     return float(x.sum()) + float(P.sum())
 
 
 def positive_definite(x: np.ndarray, P: np.ndarray) -> bool:
     """Finite state, and a covariance that is finite, symmetric and positive definite."""
-    if _kernels_take(x, P):
+    if kernels_take(x, P):
         return compiled.positive_definite(x, P)  # numpy's cholesky sets up an errstate
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
         return False

@@ -32,6 +32,7 @@ from orca_estimator.filters.kalman import (
     Update,
     camera_gated,
     kalman_update,
+    kernels_take,
     positive_definite,
     substep_count,
 )
@@ -51,6 +52,17 @@ def tyre_forces(model: SingleTrackModel, x: np.ndarray, u: np.ndarray) -> TyreFo
                                                 float(x[VY]), float(x[PSI_DOT]), float(u[0]),
                                                 float(u[1])))
     return model.tyre_forces(x, u)
+
+
+def checked_tyre_forces(model: SingleTrackModel, x: np.ndarray, P: np.ndarray, u: np.ndarray,
+                        ) -> tuple[TyreForces, bool | None]:
+    """tyre_forces, and whether x, P and the forces are all finite (Estimate.finite), in one
+    compiled call; without the kernels, None: the pipeline checks the estimate itself."""
+    if kernels_take(x, P):
+        *f, total = compiled.checked_tyre_forces(model.constants_record, x, P, float(u[0]),
+                                                  float(u[1]))
+        return TyreForces(*f), math.isfinite(total)
+    return model.tyre_forces(x, u), None
 
 
 class ThesisEKF(CameraFilter):
@@ -224,14 +236,10 @@ class ThesisEKF(CameraFilter):
         return Update(status, nis, eps)
 
     def estimate(self, u: np.ndarray, update: Update) -> Estimate:
-        return Estimate(
-            x=self.x.copy(),
-            P=self.P.copy(),
-            tyres=tyre_forces(self.model, self.x, u),
-            status=update.status,
-            nis=update.nis,
-            innovation=update.innovation,
-        )
+        x, P = self.x.copy(), self.P.copy()
+        tyres, finite = checked_tyre_forces(self.model, x, P, u)
+        return Estimate(x=x, P=P, tyres=tyres, status=update.status, nis=update.nis,
+                        innovation=update.innovation, finite=finite)
 
     # -- state ---------------------------------------------------------------------------------
     def get_state(self) -> FilterState:
