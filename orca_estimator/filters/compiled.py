@@ -531,8 +531,7 @@ def checked_tyre_forces(ca: np.ndarray, x: np.ndarray, P: np.ndarray, duty: floa
     """tyre_forces at x's vx, vy and yaw rate, and with them finite_sum(x, P) plus the forces'
     sum: NaN or Inf where any number of the estimate is (the pipeline's check, in the same
     call)."""
-    c = ca[0]
-    f = wheel_forces(c, x[VX], x[VY], x[PSI_DOT], duty, delta + c.delta0)
+    f = tyre_forces(ca, x[VX], x[VY], x[PSI_DOT], duty, delta)
     total = finite_sum(x, P) + f[0] + f[1] + f[2] + f[3] + f[4] + f[5]
     return f[0], f[1], f[2], f[3], f[4], f[5], total
 
