@@ -141,4 +141,5 @@
       wheel_slip_stiffness_n: 150.0   # ~10x the weight: a rubber tyre's longitudinal stiffness
       wheel_noise_rad_s: 2.0        # 0.065 m/s: the encoder against the camera, 0.03 to 0.16 RMS
       slip_ratio_smoothing: 0.3
+      wheel_max_slip_ratio: 0.3     # beyond: wheelspin, a locked wheel or a dead encoder: refused
       gate_chi2: 0.0

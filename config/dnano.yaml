@@ -116,4 +116,5 @@
       wheel_slip_stiffness_n: 1.0
       wheel_noise_rad_s: 10.0
       slip_ratio_smoothing: 0.3
+      wheel_max_slip_ratio: 0.3     # beyond: wheelspin, a locked wheel or a dead encoder: refused
       gate_chi2: 0.0

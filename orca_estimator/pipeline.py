@@ -37,16 +37,19 @@ from orca_estimator.core.params import (
     validate_fields,
 )
 from orca_estimator.core.stability import integration
+from orca_estimator.filters.camera import two_point_rates
 from orca_estimator.filters.factory import make_ekf
 from orca_estimator.filters.horizon import Horizon, HorizonBias, predict_horizon
 from orca_estimator.filters.kalman import (
     CAMERA,
     IMU,
     INITIALISED,
+    STEP_FIRST_NIS,
     WHEEL,
     Disturbance,
     Filter,
     FilterState,
+    Rates,
     Update,
     finite_sum,
 )
@@ -55,6 +58,8 @@ if jit.NUMBA:
     from orca_estimator.filters import compiled
 
 PUBLISH_TIMES = ("measurement", "now")
+_FUSED = (UpdateStatus.ACCEPTED, UpdateStatus.FORCED)
+TWO_POINT_MAX_FRAMES = 3.5  # a restart's partner frame at most this many Ts before it
 
 
 @dataclass(frozen=True)
@@ -206,6 +211,7 @@ class CarEstimator:
         self._nis: collections.deque[float] = collections.deque(maxlen=self.config.nis_window)
         self._nis_sum, self._nis_count = 0.0, 0  # _nis's sum, and appends since it was summed
         self._reset_pending = False
+        self._last_frame: _Frame | None = None  # the newest in-order frame: a restart's partner
         self.last_estimate: Estimate | None = None
         self.last_stamp = math.nan
         self.last_nis = math.nan
@@ -263,6 +269,8 @@ class CarEstimator:
             est, event = self._restart(frame, u), Event.REINITIALISED
         else:
             self.healthy = True
+        if not frame.late:
+            self._last_frame = frame
         est, stamp = self._output(est, frame.t, now)
         if self.horizon_bias is not None:
             self._observe_horizon(event, frame, est, stamp)
@@ -331,10 +339,26 @@ class CarEstimator:
         return est
 
     def _initialise(self, frame: _Frame, u: Input) -> Estimate:
-        self.ekf.initialize(np.array(frame.z))
+        self.ekf.initialize(np.array(frame.z), self._restart_rates(frame))
         self._t_head = frame.t
         self._record(frame.t, CAMERA, frame.z)
         return self.ekf.estimate(np.array(u), INITIALISED)
+
+    def _restart_rates(self, frame: _Frame) -> Rates | None:
+        """A restart's velocity prior: the chord from the frame before, where that came within
+        TWO_POINT_MAX_FRAMES frames (a restart mid-run finds the car moving, and a prior at rest
+        would publish a car at 3 m/s as stopped) and the chord is physically possible. None (at
+        rest) at the first frame, after a camera timeout or a jump back in time."""
+        prev, f = self._last_frame, self.params.filter
+        if prev is None:
+            return None
+        dt = frame.t - prev.t
+        if not 0.0 < dt <= TWO_POINT_MAX_FRAMES * f.ts_s:
+            return None
+        vx, vy, r = two_point_rates(np.array(prev.z), np.array(frame.z), dt, self.params.marker)
+        if max(abs(vx), abs(vy)) > f.max_speed_mps or abs(r) > f.max_yaw_rate_rad_s:
+            return None
+        return vx, vy, r
 
     def _count(self, frame: _Frame, est: Estimate) -> Event:
         c, tm = self.counters, frame.t
@@ -342,7 +366,7 @@ class CarEstimator:
         if est.status is UpdateStatus.INITIALISED:
             event = Event.REINITIALISED if frame.reinit else Event.INITIALISED
             self._t_accepted = tm
-        elif est.status is UpdateStatus.ACCEPTED:
+        elif est.status in _FUSED:
             c.accepted += 1
             self._t_accepted = max(tm, self._t_accepted or tm)
         elif est.status is UpdateStatus.GATED:
@@ -355,7 +379,7 @@ class CarEstimator:
                          f"{e[2]:.4f} rad and stayed: position moved to it, velocities kept")
         if math.isfinite(est.nis):
             self.last_nis = est.nis
-            if est.status is UpdateStatus.ACCEPTED:  # gated outliers are not the filter's fault
+            if est.status in _FUSED:  # gated outliers are not the filter's fault
                 self._add_nis(est.nis)
         return event
 
@@ -365,6 +389,9 @@ class CarEstimator:
         if est.status is UpdateStatus.DIVERGED or not _finite(est):
             return True, "covariance not positive definite or state not finite: filter reset"
         f = self.params.filter
+        if est.status is UpdateStatus.FORCED and est.nis >= STEP_FIRST_NIS * f.gate_chi2:
+            return True, (f"camera refused {f.gate_max_consecutive} frames in a row and this one "
+                          f"has NIS {est.nis:.0f}: the filter is off, not the camera: filter reset")
         vx, vy, r = float(est.x[1]), float(est.x[3]), float(est.x[5])
         if max(abs(vx), abs(vy)) > f.max_speed_mps or abs(r) > f.max_yaw_rate_rad_s:
             return True, (f"state out of physical bounds (vx {vx:.2f}, vy {vy:.2f} m/s, yaw rate "
@@ -410,7 +437,7 @@ class CarEstimator:
         c = self.counters
         c.imu_samples += 1
         status = self._sensor(t, IMU, (gyro_z, accel_x, accel_y))
-        if status is UpdateStatus.ACCEPTED:
+        if status in _FUSED:
             c.imu_fused += 1
         elif status is not None:
             c.imu_rejected += 1
@@ -421,7 +448,7 @@ class CarEstimator:
         c = self.counters
         c.wheel_samples += 1
         status = self._sensor(t, WHEEL, (omega,))
-        if status is UpdateStatus.ACCEPTED:
+        if status in _FUSED:
             c.wheel_fused += 1
             self._t_wheel = max(self._t_wheel, t)
         elif status is not None:

@@ -226,11 +226,12 @@ def test_a_step_is_taken_once_per_run_of_refused_frames_and_the_forced_update_st
         for e in es:
             e = np.asarray(e, float)
             ok = g.admits(float(e @ np.linalg.solve(S, e)))
-            out.append("A" if ok else "S" if g.is_step(e, S) else "G")
+            forced = ok and g.admitted() is UpdateStatus.FORCED
+            out.append("F" if forced else "A" if ok else "S" if g.is_step(e, S) else "G")
         return "".join(out)
 
     creeping = [[0.02 + 1e-4 * k, 0.0, 0.0] for k in range(8)]  # 400 sigma^2, creeping
-    assert feed(Gate(40.0, 5, steps=True), [[1e-3, 0, 0]] + creeping) == "AGSGGGAGG"
+    assert feed(Gate(40.0, 5, steps=True), [[1e-3, 0, 0]] + creeping) == "AGSGGGFGG"
     # the same without a clean frame before it (a filter just forced in): never a step
     assert "S" not in feed(Gate(40.0, 5, steps=True), creeping)
     # a drift across the gate (NIS 45, 60, 80, ...): never a step
@@ -249,5 +250,5 @@ def test_a_jump_of_metres_is_no_step(params, model, rng):
     Z = Z.copy()
     Z[300:, 0] += 2.0
     statuses = [e.status for e in run_filter(ThesisEKF(params), Z, U)]
-    assert statuses[300:305] == [UpdateStatus.GATED] * 5  # then the forced update, and the
-    # pipeline's divergence check restarts it (test_pipeline)
+    assert statuses[300:306] == [UpdateStatus.GATED] * 5 + [UpdateStatus.FORCED]  # which
+    # the pipeline turns into a restart, this far beyond the gate (test_pipeline)

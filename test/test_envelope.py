@@ -1,6 +1,8 @@
 """Out of the model's envelope: a spin (up to ~27 rad/s, 90 deg of slip), a sideways slide and
-rolling backwards, on the simulator's Pacejka plant. The estimate stays bounded, nothing
-diverges, and within 0.5 s of the car gripping again it is as good as before the spin."""
+rolling backwards, on the simulator's Pacejka plant. The estimate stays bounded and within
+0.5 s of the car gripping again it is as good as before the spin. The IMM never restarts; the
+plain EKF, whose model cannot follow a spin, restarts from the camera (counted) where, after a
+run of refused frames, the next is far beyond the gate: better than forcing it in."""
 
 import math
 
@@ -42,7 +44,8 @@ def test_a_spin_slide_and_reverse_stay_bounded_and_recover(params, seed, variant
     f = params.filter
     assert np.abs(log.x[:, [1, 3]]).max() < f.max_speed_mps
     assert np.abs(log.x[:, 5]).max() < f.max_yaw_rate_rad_s
-    assert car.counters.divergences == 0 and car.counters.resets == 0
+    assert car.counters.resets == 0
+    assert car.counters.divergences <= (3 if variant == "ekf" else 0)
     err = state_errors(log, run)
     t_grip = _grip_time(run, sc.override.end_s)
     before = (log.t >= 1.0) & (log.t < sc.override.phases[0][0])

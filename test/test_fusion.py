@@ -1,6 +1,7 @@
 """Sensor fusion without ROS: the IMU and wheel-speed updates against the simulator's truth (Pacejka
 plant, not the filter's model), time order and late data, latency and the horizon."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -88,6 +89,30 @@ def test_wheel_speed_corrects_a_wrong_motor_model_in_a_dropout(params, dropout_r
         inside = (log.t > start + 0.1) & (log.t < start + dur)
         err[name] = _rmse(state_errors(log, run)[inside, 1])
     assert err["wheel"] < 0.7 * err["cam"]
+
+
+def test_an_encoder_that_reads_zero_or_spins_is_refused_not_fused(params, drift_run):
+    """Real logs of a real car have both: an encoder reading 0 while the car does 3 m/s, and
+    slip ratios of 3 in a drift. Such a wheel speed measures the wheel, not the ground: refused
+    and counted (wheel_rejected), so vx stays as good as with no encoder at all; the clean
+    samples are still fused."""
+    bad = dataclasses.replace(drift_run, wheel_omega=drift_run.wheel_omega.copy())
+    dead = (bad.wheel_t > 2.0) & (bad.wheel_t < 3.5)
+    spin = (bad.wheel_t > 4.5) & (bad.wheel_t < 6.0)
+    bad.wheel_omega[dead] = 0.0
+    bad.wheel_omega[spin] *= 3.0
+    moving = bad.x[bad.truth_index(bad.wheel_t), 1] > 0.5
+    assert (dead & moving).sum() > 50 and (spin & moving).sum() > 50
+    err, cars = {}, {}
+    for name, over, run in (("imu", IMU, drift_run), ("bad wheel", IMU_WHEEL, bad)):
+        cars[name] = car = CarEstimator(params.replace(**over))
+        log = run_pipeline(car, run)
+        window = (log.t > 2.0) & (log.t < 6.5)
+        err[name] = _rmse(state_errors(log, run)[window, 1])
+    assert err["bad wheel"] < 1.2 * err["imu"], err
+    c = cars["bad wheel"].counters
+    assert c.wheel_rejected >= 0.9 * ((dead | spin) & moving).sum()
+    assert c.wheel_fused >= 0.9 * (~(dead | spin)).sum()
 
 
 def test_the_encoder_measures_the_slip_ratio_the_model_gets_wrong(params, drift_run):

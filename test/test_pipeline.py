@@ -148,7 +148,9 @@ def test_an_estimate_its_filter_found_not_finite_resets_and_is_not_published(par
 
 
 def test_persistently_high_nis_resets(params, run):
-    car = CarEstimator(params, PipelineConfig(nis_reset_threshold=5.0, nis_window=20))
+    # without the gate, whose run of refused frames would restart the filter first
+    car = CarEstimator(params.replace(**{"filter.gate_chi2": 0.0}),
+                       PipelineConfig(nis_reset_threshold=5.0, nis_window=20))
     # A filter far too sure of itself: tiny process and measurement noise.
     car.ekf.R = car.ekf.R * 1e-4
     car.ekf.Q = car.ekf.Q * 1e-6
@@ -306,3 +308,65 @@ def test_a_step_of_the_tracker_is_followed_and_a_jump_of_metres_restarts(params,
         assert np.max(np.abs(vy - truth[:, 3])) < 0.05
     else:
         assert car.counters.pose_steps == 0 and restarts and 200 < restarts[0] < 260
+
+
+def test_a_restart_mid_run_starts_from_the_chord_of_two_frames_not_at_rest(params, run):
+    """A reset while the car moves: the restart's velocities come from the frame before (the
+    car is at about 1 m/s here; at rest would be 1 m/s off). After a camera timeout there is no
+    recent frame, and the filter starts at rest."""
+    car = CarEstimator(params)
+    _feed(car, run, 0, 300)
+    car.request_reset()
+    res = car.on_pose(run.cam_t[300], run.cam_z[300])
+    assert res.event is Event.REINITIALISED
+    truth = run.x[run.truth_index(run.cam_t[300:301])][0]
+    assert truth[1] > 0.5
+    assert abs(res.estimate.x[1] - truth[1]) < 0.05 and abs(res.estimate.x[3] - truth[3]) < 0.05
+    chord_std = math.sqrt(2.0 * params.noise.r_yaw_rad2) / params.filter.ts_s  # yaw noise
+    assert abs(res.estimate.x[5] - truth[5]) < 4.0 * chord_std
+    res = car.on_pose(run.cam_t[400], run.cam_z[400])  # 1 s later: a camera timeout
+    assert res.event is Event.REINITIALISED
+    assert res.estimate.x[1] == res.estimate.x[3] == res.estimate.x[5] == 0.0
+
+
+def test_a_filter_far_off_restarts_from_the_camera_instead_of_a_forced_update(params, run):
+    """A filter knocked far off (its yaw 0.48 rad and its yaw rate 4 rad/s wrong, as wrong
+    yaws that a motion-capture system sent after a dropout left one in a real log) refuses
+    the true frames that follow. Forcing one in after gate_max_consecutive would turn the
+    yaw's offset into a yaw rate far off; the filter restarts from the camera instead, and
+    from then on it follows the car."""
+    car = CarEstimator(params)
+    _feed(car, run, 0, 250)
+    state = car.ekf.get_state()
+    x = state.x.copy()
+    x[4] += 0.48
+    x[5] += 4.0
+    car.ekf.set_state(state._replace(x=x))
+    res = _feed(car, run, 250, 400)
+    restarts = [i for i, r in enumerate(res) if r.event is Event.REINITIALISED]
+    assert restarts == [params.filter.gate_max_consecutive]  # where the forced update was
+    assert "in a row" in res[restarts[0]].log
+    assert car.counters.divergences == 1
+    x = np.array([r.estimate.x for r in res[restarts[0]:]])
+    truth = run.x[run.truth_index(run.cam_t[250 + restarts[0]:400])]
+    assert np.abs(x[:, 1] - truth[:, 1]).max() < 0.1
+    assert np.sqrt(np.mean((x[:, 5] - truth[:, 5]) ** 2)) < 0.5
+
+
+def test_a_filter_that_drifted_across_the_gate_is_forced_back_without_a_restart(params, run):
+    """A filter just beyond the gate (its yaw rate 6 rad/s wrong: its yaw drifts out over a
+    few frames) takes the forced update after gate_max_consecutive refused frames, as a filter
+    that is off by little should, and recovers from it without a restart."""
+    car = CarEstimator(params)
+    _feed(car, run, 0, 250)
+    state = car.ekf.get_state()
+    x = state.x.copy()
+    x[5] += 6.0
+    car.ekf.set_state(state._replace(x=x))
+    res = _feed(car, run, 250, 400)
+    forced = [i for i, r in enumerate(res) if r.estimate.status.value == "forced"]
+    assert forced == [params.filter.gate_max_consecutive]
+    assert car.counters.divergences == 0
+    x = np.array([r.estimate.x for r in res[20:]])
+    truth = run.x[run.truth_index(run.cam_t[270:400])]
+    assert np.sqrt(np.mean((x[:, 5] - truth[:, 5]) ** 2)) < 0.5

@@ -18,6 +18,8 @@ class UpdateStatus(enum.Enum):
     GATED = "gated"  # Mahalanobis gate refused it (outlier)
     STEPPED = "stepped"  # the camera's level jumped (the tracker re-fitted the marker): the
     # position moved to it, the velocities kept (kalman.Gate.is_step)
+    FORCED = "forced"  # fused after gate_max_consecutive refused in a row (kalman.Gate): the
+    # filter, not the sensor, is off; the pipeline restarts where it is far beyond the gate
     INITIALISED = "initialised"  # first frame: state set from the measurement
     REJECTED_DUPLICATE = "rejected_duplicate"  # a sample with a stamp already fused
     REJECTED_TOO_OLD = "rejected_too_old"  # older than the state history: not inserted

@@ -266,6 +266,11 @@ class SensorParams:
     slip_ratio_smoothing: float = spec(
         0.3, 0.01, 1.0, "gain of the exponential smoothing of the wheel's slip ratio per sample"
     )
+    wheel_max_slip_ratio: float = spec(
+        0.3, 0.0, 100.0, "a wheel speed further than this slip ratio (of max(|vx|, "
+        "low_speed_vx_min_mps), plus 3 noise stds) from the model's is wheelspin, a locked "
+        "wheel or a dead encoder: refused, counted, not fused; 0 disables"
+    )
     gate_chi2: float = spec(0.0, 0.0, 1e9, "per-sample gate on the IMU and wheel NIS; 0 disables")
 
 

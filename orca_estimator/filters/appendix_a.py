@@ -27,6 +27,7 @@ from orca_estimator.filters.kalman import (
     NONFINITE,
     CameraFilter,
     FilterState,
+    Rates,
     Update,
     positive_definite,
 )
@@ -54,10 +55,12 @@ class AppendixAFilter(CameraFilter):
     def reset(self) -> None:
         self._initialized = False
 
-    def initialize(self, z: np.ndarray) -> None:
+    def initialize(self, z: np.ndarray, rates: Rates | None = None) -> None:
         f = self._f
         z = cog_pose(z, self.params.marker)  # the marker's pose moved to the CoG
-        self.kf.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0], dtype=float)
+        vx, vy, r = rates or (0.0, 0.0, 0.0)
+        c, s = math.cos(z[2]), math.sin(z[2])  # its velocities are the track frame's
+        self.kf.x = np.array([z[0], c * vx - s * vy, z[1], s * vx + c * vy, z[2], r], dtype=float)
         self.kf.P = np.diag([self.kf.R[0, 0], f.init_std_vx_mps**2, self.kf.R[1, 1],
                              f.init_std_vx_mps**2, self.kf.R[2, 2], f.init_std_yaw_rate_rad_s**2])
         self._initialized = True

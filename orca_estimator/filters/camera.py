@@ -51,3 +51,16 @@ def camera_r(params: EstimatorParams, wobble_states: bool) -> np.ndarray:
     if not wobble_states:
         r += (m.wobble_std_m**2, m.wobble_std_m**2, m.wobble_std_rad**2)
     return np.diag(r)
+
+
+def two_point_rates(z0: np.ndarray, z1: np.ndarray, dt: float, marker: MarkerParams,
+                    ) -> tuple[float, float, float]:
+    """The CoG's car-frame vx, vy [m/s] and yaw rate [rad/s] from two marker poses dt apart:
+    the chord rotated into the car frame at its mean yaw, as causal differencing does. A
+    restart's velocity prior (two-point initialisation): the car is rarely at rest then."""
+    a, b = cog_pose(z0, marker), cog_pose(z1, marker)
+    dpsi = wrap(float(b[2] - a[2]))
+    psi = float(a[2]) + 0.5 * dpsi
+    c, s = math.cos(psi), math.sin(psi)
+    gx, gy = (b[0] - a[0]) / dt, (b[1] - a[1]) / dt
+    return float(c * gx + s * gy), float(-s * gx + c * gy), dpsi / dt

@@ -46,6 +46,7 @@ from orca_estimator.filters.kalman import (
     Disturbance,
     FilterState,
     Gate,
+    Rates,
     Update,
     camera_gated,
     dense_gated,
@@ -111,6 +112,8 @@ class FusionEKF(ThesisEKF):
         self._accel_var_max = s.accel_max_velocity_std_mps**2
         self._radius = s.wheel_radius_m
         self._c_kappa = s.wheel_slip_stiffness_n
+        self._max_slip = s.wheel_max_slip_ratio
+        self._wheel_std_mps = s.wheel_noise_rad_s * s.wheel_radius_m
         self._q6 = np.diag(self.Q).copy()
         if self.imu_enabled:
             self._q6[[VX, VY, PSI]] = (s.imu_q_vx_m2_s2, s.imu_q_vy_m2_s2, s.imu_q_yaw_rad2)
@@ -126,8 +129,8 @@ class FusionEKF(ThesisEKF):
         self.wheel_kappa: float | None = None  # slip ratio from the wheel speeds, smoothed
         self._kappa_gain = s.slip_ratio_smoothing
 
-    def initialize(self, z: np.ndarray) -> None:
-        super().initialize(z)
+    def initialize(self, z: np.ndarray, rates: Rates | None = None) -> None:
+        super().initialize(z, rates)
         self.wheel_kappa = None
         if self.nx == NX:
             return
@@ -266,9 +269,21 @@ class FusionEKF(ThesisEKF):
             m.constants_record, m.kinematic, self.x, self.P, u0, u1, h, n, F, Q,
             self.trapezoid, omega, self._radius, self._c_kappa, self._R_wheel, x, P, x1, P1, H,
             e)
+        if self._wheel_spins(float(e[0]), float(x[VX])):
+            self.x, self.P = x, P  # predicted, not fused
+            self._measure_slip(omega)
+            return Update(UpdateStatus.GATED, float(nis))
         self.x, self.P, nis, status = dense_gated(x, P, e, self._R_wheel, H, self.sensor_gate,
                                                   nis, x1, P1)
         return self._wheel_slip(Update(status, nis), omega)
+
+    def _wheel_spins(self, e: float, vx: float) -> bool:
+        """Whether a wheel speed's innovation e [rad/s] says the wheel is not rolling on the
+        ground: spinning, locked or its encoder dead (on real logs, slip ratios of 3 in a drift
+        and encoders reading 0 at 3 m/s). The encoder then measures the wheel, not vx, and no
+        noise value makes that a measurement of the car; the camera keeps the filter right."""
+        limit = self._max_slip * max(abs(vx), self.model.vx_min) + 3.0 * self._wheel_std_mps
+        return self._max_slip > 0.0 and abs(e) * self._radius > limit
 
     def _augmented_step(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """(F, Q) over a step of h with every state; F's first NX square is the caller's to
@@ -375,18 +390,27 @@ class FusionEKF(ThesisEKF):
         if not math.isfinite(omega):
             return NONFINITE
         H, e = self.wheel_measurement(omega, u)
+        if self._wheel_spins(float(e[0]), float(self.x[VX])):
+            S = H.dot(self.P).dot(H.T) + self._R_wheel
+            self._measure_slip(omega)
+            return Update(UpdateStatus.GATED, float(e[0] ** 2 / S[0, 0]))
         return self._wheel_slip(self._fuse(H, e, self._R_wheel), omega)
 
     def _wheel_slip(self, update: Update, omega: float) -> Update:
         """After a wheel speed's update: an accepted one refreshes the smoothed slip ratio."""
-        if update.status is UpdateStatus.ACCEPTED:
-            # one encoder sample resolves kappa to about +-0.1 (2 pi / 32 counts in 10 ms):
-            # smoothed over a few samples, it is a measurement of the slip; thesis footnote 3
-            vx = float(self.x[VX])
-            kappa = (omega * self._radius - vx) / max(abs(vx), self.model.vx_min)
-            k0 = self.wheel_kappa
-            self.wheel_kappa = kappa if k0 is None else k0 + self._kappa_gain * (kappa - k0)
+        if update.status is UpdateStatus.ACCEPTED or update.status is UpdateStatus.FORCED:
+            self._measure_slip(omega)
         return update
+
+    def _measure_slip(self, omega: float) -> None:
+        """The smoothed slip ratio, from a wheel speed fused or refused as spinning (which
+        measures the slip, not vx). One encoder sample resolves kappa to about +-0.1 (2 pi /
+        32 counts in 10 ms): smoothed over a few samples, it is a measurement of the slip;
+        thesis footnote 3."""
+        vx = float(self.x[VX])
+        kappa = (omega * self._radius - vx) / max(abs(vx), self.model.vx_min)
+        k0 = self.wheel_kappa
+        self.wheel_kappa = kappa if k0 is None else k0 + self._kappa_gain * (kappa - k0)
 
     def wheel_measurement(self, omega: float, u: Sequence[float],
                           ) -> tuple[np.ndarray, np.ndarray]:

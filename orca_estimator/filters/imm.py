@@ -38,6 +38,7 @@ from orca_estimator.filters.kalman import (
     Disturbance,
     FilterState,
     Gate,
+    Rates,
     Update,
     kalman_update,
     positive_definite,
@@ -103,9 +104,9 @@ class IMMFilter(CameraFilter):
         for m in self.modes:
             m.reset()
 
-    def initialize(self, z: np.ndarray) -> None:
+    def initialize(self, z: np.ndarray, rates: Rates | None = None) -> None:
         for m in self.modes:
-            m.initialize(z)
+            m.initialize(z, rates)
         self.mu = self.mu0.copy()
         self._combine()
         self._initialized = True
@@ -173,6 +174,8 @@ class IMMFilter(CameraFilter):
         self._combine()
         self._mix()
         # the NIS reported (and averaged for divergence checks) is the blend's own
+        if self.camera_gate.forced:  # the pipeline judges it by the NIS the gate saw
+            return Update(UpdateStatus.FORCED, nis[best], fused[best][0])
         e, H = self.modes[DYNAMIC].camera_measurement(self.x, zz)
         S = H.dot(self.P).dot(H.T) + self.R
         return Update(UpdateStatus.ACCEPTED, float(e.dot(np.linalg.solve(S, e))), e)

@@ -65,6 +65,9 @@ INITIALISED = Update(UpdateStatus.INITIALISED)
 NONFINITE = Update(UpdateStatus.REJECTED_NONFINITE)
 
 
+Rates = tuple[float, float, float]  # car-frame vx [m/s], vy [m/s], yaw rate [rad/s]
+
+
 class FilterState(NamedTuple):
     """Everything a filter needs to continue from a point in time (the pipeline's history; one
     per measurement, so a NamedTuple: immutable, and quick to build)."""
@@ -78,7 +81,8 @@ class FilterState(NamedTuple):
 class Gate:
     """Mahalanobis gate on the NIS (chi2 <= 0: off). An outlier is refused; a run of more than
     `max_consecutive` means the filter, not the sensor, is off (after a long dropout, say): then
-    the next measurement is fused anyway.
+    the next measurement is fused anyway, as FORCED (admitted()), which the pipeline turns into
+    a restart where it is far beyond the gate.
 
     steps (the camera's gate): a motion-capture system that re-fits its marker model moves the
     pose by a centimetre between two frames and keeps it there. Fusing that as motion turns it
@@ -91,27 +95,34 @@ class Gate:
     the forced update; and only up to STEP_MAX_M and STEP_MAX_RAD, beyond which the tracker has
     taken another object or the car was carried, and the filter rather restarts."""
 
-    __slots__ = ("admitted_nis", "chi2", "first_nis", "in_a_row", "last_e", "max_consecutive",
-                 "nis_before", "stepped", "steps")
+    __slots__ = ("admitted_nis", "chi2", "first_nis", "forced", "in_a_row", "last_e",
+                 "max_consecutive", "nis_before", "stepped", "steps")
 
     def __init__(self, chi2: float, max_consecutive: int, steps: bool = False) -> None:
         self.chi2, self.max_consecutive, self.in_a_row = chi2, max_consecutive, 0
         self.steps = steps
         self.last_e: np.ndarray | None = None  # the refused innovation before this one
         self.stepped = False
+        self.forced = False  # the last admitted was forced in (after a full run of refusals)
         self.admitted_nis = math.inf  # of the last frame admitted
         self.first_nis = self.nis_before = math.inf  # of the run's first, and of the one before
 
     def admits(self, nis: float) -> bool:
+        forced = False
         if self.chi2 > 0.0 and nis > self.chi2:
             self.in_a_row += 1
             if self.in_a_row == 1:
                 self.first_nis, self.nis_before = nis, self.admitted_nis
             if self.in_a_row <= self.max_consecutive:
                 return False
+            forced = True
         self.clear()
-        self.admitted_nis = nis
+        self.admitted_nis, self.forced = nis, forced
         return True
+
+    def admitted(self) -> UpdateStatus:
+        """The status of the measurement admits() just let in: ACCEPTED, or FORCED."""
+        return UpdateStatus.FORCED if self.forced else UpdateStatus.ACCEPTED
 
     def is_step(self, e: np.ndarray, S: np.ndarray) -> bool:
         """After admits() refused innovation e (covariance S): whether it is a step of the
@@ -222,10 +233,10 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
         AP += M.dot(K.T)
         AP += AP.T.copy()  # remove rounding asymmetry
         AP *= 0.5
-        return x, AP, nis, UpdateStatus.ACCEPTED
+        return x, AP, nis, _admitted(gate)
     A = np.eye(len(x)) - K.dot(H)
     P = A.dot(P).dot(A.T) + K.dot(R).dot(K.T)
-    return x, 0.5 * (P + P.T), nis, UpdateStatus.ACCEPTED
+    return x, 0.5 * (P + P.T), nis, _admitted(gate)
 
 
 def _camera_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
@@ -246,7 +257,7 @@ def camera_gated(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray, gat
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
         return _refused(x, P, e, R, CAMERA_ROWS, nis, gate)
-    return x1, P1, nis, UpdateStatus.ACCEPTED
+    return x1, P1, nis, _admitted(gate)
 
 
 def _dense_update_compiled(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
@@ -271,7 +282,11 @@ def dense_gated(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray, H: n
         return x, P, nis, UpdateStatus.DIVERGED
     if gate is not None and not gate.admits(nis):
         return _refused(x, P, e, R, H, nis, gate)
-    return x1, P1, nis, UpdateStatus.ACCEPTED
+    return x1, P1, nis, _admitted(gate)
+
+
+def _admitted(gate: Gate | None) -> UpdateStatus:
+    return UpdateStatus.ACCEPTED if gate is None else gate.admitted()
 
 
 def _refused(x, P, e, R, H, nis: float, gate: Gate, S: np.ndarray | None = None):
@@ -327,8 +342,9 @@ class Filter(Protocol):
     def reset(self) -> None:
         """Forget the state: the next camera pose initialises."""
 
-    def initialize(self, z: np.ndarray) -> None:
-        """Start at the camera pose z = [Px, Py, psi]."""
+    def initialize(self, z: np.ndarray, rates: Rates | None = None) -> None:
+        """Start at the camera pose z = [Px, Py, psi], at rest or at the car-frame rates (a
+        restart's two-point prior, camera.two_point_rates), with the broad prior either way."""
 
     def predict(self, u: np.ndarray, dt: float) -> None:
         """Time update over dt [s] with the input u = [D, delta] held."""

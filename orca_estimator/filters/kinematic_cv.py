@@ -20,6 +20,7 @@ from orca_estimator.filters.kalman import (
     NONFINITE,
     CameraFilter,
     FilterState,
+    Rates,
     Update,
     kalman_update,
     positive_definite,
@@ -47,9 +48,10 @@ class KinematicCVEKF(CameraFilter):
     def reset(self) -> None:
         self._initialized = False
 
-    def initialize(self, z: np.ndarray) -> None:
+    def initialize(self, z: np.ndarray, rates: Rates | None = None) -> None:
         z = cog_pose(z, self.params.marker)  # the marker's pose moved to the CoG
-        self.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0])
+        vx, vy, r = rates or (0.0, 0.0, 0.0)
+        self.x = np.array([z[0], vx, z[1], vy, z[2], r])
         self.P = np.diag([self.R[0, 0], 1.0, self.R[1, 1], 1.0, self.R[2, 2], 1.0])
         self._initialized = True
 

@@ -29,6 +29,7 @@ from orca_estimator.filters.kalman import (
     CameraFilter,
     FilterState,
     Gate,
+    Rates,
     Update,
     camera_gated,
     kalman_update,
@@ -106,11 +107,13 @@ class ThesisEKF(CameraFilter):
         self._initialized = False
         self.camera_gate.clear()
 
-    def initialize(self, z: np.ndarray) -> None:
-        """Start at the measured pose, at rest, with a broad velocity prior (cf. Appendix B)."""
+    def initialize(self, z: np.ndarray, rates: Rates | None = None) -> None:
+        """Start at the measured pose, at rest (or at `rates`), with a broad velocity prior
+        (cf. Appendix B)."""
         f = self.params.filter
         z = cog_pose(z, self.marker)
-        self.x = np.array([z[0], 0.0, z[1], 0.0, z[2], 0.0], dtype=float)
+        vx, vy, r = rates or (0.0, 0.0, 0.0)
+        self.x = np.array([z[0], vx, z[1], vy, z[2], r], dtype=float)
         self.P = np.diag(
             [
                 self.R[0, 0],
