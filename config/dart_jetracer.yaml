@@ -28,6 +28,8 @@
     horizon_steps: 10             # horizon/path and horizon/slip_angles: 10 x Ts = 100 ms
     horizon_bias_tau_s: 1.0       # the horizon's own one-step error, averaged (chosen on the
                                   # tuning run: docs/real_data.md)
+    horizon_blend_tau_s: 2.0      # its poses blended with constant turn rate by their errors
+                                  # over 2 s (chosen on the tuning run: docs/real_data.md)
     wheel_joint_names: [rear_left_wheel_joint, rear_right_wheel_joint]
     vehicle:
       mass_kg: 1.58

@@ -39,7 +39,7 @@ from orca_estimator.core.params import (
 from orca_estimator.core.stability import integration
 from orca_estimator.filters.camera import two_point_rates
 from orca_estimator.filters.factory import make_ekf
-from orca_estimator.filters.horizon import Horizon, HorizonBias, predict_horizon
+from orca_estimator.filters.horizon import Horizon, HorizonBias, HorizonBlend, predict_horizon
 from orca_estimator.filters.kalman import (
     CAMERA,
     IMU,
@@ -99,6 +99,9 @@ class PipelineConfig:
     horizon_bias_tau_s: float = spec(
         0.0, 0.0, 60.0, "the horizon adds its own one-step error, averaged over this long "
         "(filters.horizon.HorizonBias); 0: off [s]")
+    horizon_blend_tau_s: float = spec(
+        0.0, 0.0, 600.0, "the horizon's poses blend the model's with constant turn rate by "
+        "their errors over this long (filters.horizon.HorizonBlend); 0: the model's [s]")
 
     def __post_init__(self) -> None:
         try:
@@ -218,6 +221,7 @@ class CarEstimator:
         self.command_stale = False
         self.healthy = True
         self.horizon_bias = HorizonBias.configured(self.config.horizon_bias_tau_s)
+        self.horizon_blend = HorizonBlend.configured(self.config.horizon_blend_tau_s)
 
     # -- inputs --------------------------------------------------------------------------------
     def on_command(self, t: float, duty: float, steering: float) -> bool:
@@ -272,7 +276,7 @@ class CarEstimator:
         if not frame.late:
             self._last_frame = frame
         est, stamp = self._output(est, frame.t, now)
-        if self.horizon_bias is not None:
+        if self.horizon_bias is not None or self.horizon_blend is not None:
             self._observe_horizon(event, frame, est, stamp)
         return PoseResult(event, est, u, stale, log or frame.log, level, stamp, frame.late)
 
@@ -585,14 +589,16 @@ class CarEstimator:
         (neutral if it is stale). With an actuation delay, the commands already sent act at
         their times first; with an actuator lag, the lag runs on through them. With
         horizon_bias_tau_s, the horizon's averaged one-step error is added to the
-        disturbance it carries. None before the first estimate."""
+        disturbance it carries; with horizon_blend_tau_s, its poses are blended with constant
+        turn rate's. None before the first estimate."""
         est = self.last_estimate
         if est is None or not self.ekf.initialized:
             return None
         d = self.ekf.disturbance()
         if self.horizon_bias is not None:
             d = self.horizon_bias.applied(d)
-        return self._predict_horizon(est.x, self.last_stamp, steps, self.params.filter.ts_s, d)
+        h = self._predict_horizon(est.x, self.last_stamp, steps, self.params.filter.ts_s, d)
+        return h if self.horizon_blend is None else self.horizon_blend.blend(h, est.x)
 
     def _predict_horizon(self, x0: np.ndarray, t0: float, steps: int, ts: float,
                          d: Disturbance) -> Horizon:
@@ -604,16 +610,21 @@ class CarEstimator:
 
     def _observe_horizon(self, event: Event, frame: _Frame, est: Estimate, stamp: float,
                          ) -> None:
-        """HorizonBias's input: each in-order estimate (a late frame's is not the newest);
-        a restart starts its average again."""
-        bias = self.horizon_bias
+        """HorizonBias's and HorizonBlend's input: each in-order estimate (a late frame's is
+        not the newest); a restart starts their averages again."""
+        bias, blend = self.horizon_bias, self.horizon_blend
         if event is not Event.ESTIMATED:
-            bias.reset()
+            for h in (bias, blend):
+                if h is not None:
+                    h.reset()
             return
         if frame.late:
             return
-        bias.observe(stamp, est.x, self.ekf.disturbance(),
-                     lambda x0, t0, dt, d: self._predict_horizon(x0, t0, 1, dt, d).x[1])
+        if blend is not None:
+            blend.observe(stamp, est.x, self.params.filter.ts_s)
+        if bias is not None:
+            bias.observe(stamp, est.x, self.ekf.disturbance(),
+                         lambda x0, t0, dt, d: self._predict_horizon(x0, t0, 1, dt, d).x[1])
 
     # -- state ---------------------------------------------------------------------------------
     @property
@@ -644,6 +655,7 @@ class CarEstimator:
         self._history.clear()  # states of the old filter: late data before now is refused
         # another model: its horizon's error is averaged afresh
         self.horizon_bias = HorizonBias.configured(c.horizon_bias_tau_s)
+        self.horizon_blend = HorizonBlend.configured(c.horizon_blend_tau_s)
         if old.initialized and old.x.shape == self.ekf.get_state().x.shape:
             self.ekf.set_state(FilterState(old.x, old.P, True))
         else:  # a sensor switched on or off: the state changed shape

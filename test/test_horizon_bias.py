@@ -1,7 +1,8 @@
 """The horizon's own one-step error, averaged (filters/horizon.py HorizonBias,
 PipelineConfig.horizon_bias_tau_s): zero where the horizon predicts right, the plant's missing
 acceleration where it does not, and on the simulated car with a mis-identified model a better
-100 ms horizon against the truth."""
+100 ms horizon against the truth. And the horizon blended with constant turn rate by their
+recent errors (HorizonBlend, horizon_blend_tau_s)."""
 
 import dataclasses
 
@@ -10,7 +11,13 @@ import pytest
 
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.eval.evaluation import run_pipeline
-from orca_estimator.filters.horizon import HorizonBias, predict_horizon
+from orca_estimator.filters.horizon import (
+    Horizon,
+    HorizonBias,
+    HorizonBlend,
+    ctrv_poses,
+    predict_horizon,
+)
 from orca_estimator.filters.kalman import Disturbance
 from orca_estimator.pipeline import CarEstimator, PipelineConfig
 from orca_estimator.sim.scenarios import make_scenario
@@ -102,3 +109,64 @@ def test_on_the_simulated_car_the_horizon_gets_closer_to_the_truth(params):
     for p in (params, wrong):
         off, on = horizon_error(p, 0.0), horizon_error(p, 0.3)
         assert on < 0.96 * off, (on, off)
+
+
+def _straight_horizon(x0: np.ndarray, t0: float, along_error_m: float) -> Horizon:
+    """CTRV's path from x0 over 100 ms, its end along_error_m ahead along the heading."""
+    t = t0 + TS * np.arange(11)
+    poses = ctrv_poses(x0, t - t0)
+    x = np.tile(x0, (11, 1))
+    x[:, 0], x[:, 2], x[:, 4] = poses[:, 0], poses[:, 1], poses[:, 2]
+    frac = np.arange(11) / 10.0
+    x[:, 0] += along_error_m * frac * np.cos(x0[4])
+    x[:, 2] += along_error_m * frac * np.sin(x0[4])
+    return Horizon(t, x, np.zeros(11), np.zeros(11), (0.0, 0.0))
+
+
+def test_the_blend_weights_each_component_by_how_each_predictor_did():
+    """A car on a straight line at 2 m/s: constant turn rate predicts it exactly; the model
+    runs 1 cm ahead. Judged frame by frame, the along-track weight goes to CTRV (0), and the
+    blended horizon's end is CTRV's; across and in yaw the two agree, so nothing is learnt
+    there and the model's weight stays 1. A reset forgets."""
+    blend = HorizonBlend(1.0)
+    heading, v = 0.3, 2.0
+    assert blend.weights().tolist() == [1.0, 1.0, 1.0]
+    for k in range(300):
+        t = k * TS
+        x = np.array([v * t * np.cos(heading), v * np.cos(0.0), v * t * np.sin(heading), 0.0,
+                      heading, 0.0])
+        blend.observe(t, x, TS)
+        out = blend.blend(_straight_horizon(x, t, 0.01), x)
+    w = blend.weights()
+    assert w[0] < 1e-6 and w[1] == 1.0 and w[2] == 1.0
+    end_ctrv = ctrv_poses(x, np.array([0.1]))[0]
+    assert np.hypot(out.x[-1, 0] - end_ctrv[0], out.x[-1, 2] - end_ctrv[1]) < 1e-9
+    blend.reset()
+    assert blend.weights().tolist() == [1.0, 1.0, 1.0]
+
+
+@pytest.mark.parametrize("model", ["right", "wrong"])
+def test_on_the_simulated_car_the_blend_keeps_a_good_model_and_helps_a_wrong_one(params, model):
+    """The simulated car (Pacejka plant), estimated with its own parameters: the blend costs
+    the 100 ms horizon at most 3 %. With the inertia 1.5x and the rear cornering stiffness
+    0.7x, it makes it better than the model's alone."""
+    p = params if model == "right" else params.replace(**{
+        "vehicle.inertia_z_kg_m2": 1.5 * params.vehicle.inertia_z_kg_m2,
+        "tyres.cornering_stiffness_rear_n_per_rad":
+            0.7 * params.tyres.cornering_stiffness_rear_n_per_rad,
+        "noise.disturbance_yaw_accel_std_rad_s2": 5.0})
+    run = make_scenario("nominal", 3, duration_s=12.0).run(3)
+
+    def horizon_error(tau_s: float) -> float:
+        car = CarEstimator(p, dataclasses.replace(PipelineConfig(), horizon_blend_tau_s=tau_s))
+        log = run_pipeline(car, run, imu=False, wheel=False, horizon_steps=10)
+        keep = (log.t > 1.0) & (log.t + 10 * TS < run.t[-1])
+        truth = run.x[run.truth_index(log.t[keep] + 10 * TS)][:, [0, 2]]
+        err = np.hypot(*(log.extras["horizon_xy"][keep, -1] - truth).T)
+        return float(np.sqrt(np.mean(err**2)))
+
+    off, on = horizon_error(0.0), horizon_error(2.0)
+    if model == "right":
+        assert on < 1.03 * off, (on, off)
+    else:
+        assert on < 0.93 * off, (on, off)

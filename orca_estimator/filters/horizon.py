@@ -127,3 +127,101 @@ class HorizonBias:
 
 
 _RATES = np.array([VX, VY, PSI_DOT])
+
+
+def ctrv_poses(x0: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """[len(t), 3] poses (Px, Py, psi) of constant turn rate and velocity from the state x0,
+    t after it: the speed and the course rate held."""
+    px, vx, py, vy, psi, r = (float(v) for v in x0[:NX])
+    course, v = psi + math.atan2(vy, vx), math.hypot(vx, vy)
+    out = np.empty((len(t), 3))
+    if abs(r) > 1e-6:
+        a = course + r * t
+        out[:, 0] = px + v / r * (np.sin(a) - math.sin(course))
+        out[:, 1] = py - v / r * (np.cos(a) - math.cos(course))
+    else:
+        out[:, 0] = px + v * math.cos(course) * t
+        out[:, 1] = py + v * math.sin(course) * t
+    out[:, 2] = psi + r * t
+    return out
+
+
+class HorizonBlend:
+    """The horizon's poses as a forecast combination of the model's prediction and constant
+    turn rate and velocity (CTRV) from the same estimate, weighted by how each has done lately.
+
+    A model identified on one day predicts worse on another (another floor, another battery):
+    on the DART car's other days the model's 100 ms horizon was 1.1 to 1.2x CTRV's error, on
+    the day it was identified 0.4 to 0.8x. Which holds is not known in advance, but it is
+    measured as the car drives: each horizon requested is judged when the estimate at its end
+    time arrives, by its end's error and CTRV's, along and across the heading it started from
+    and in yaw. Per component, the model's weight is the least-squares one over the last tau_s,
+    w = E[(e_c - e_m) e_c] / E[(e_c - e_m)^2] clipped to [0, 1]; before any judgement, 1 (the
+    model). Velocities and slip angles stay the model's: the MPC's path is the poses."""
+
+    __slots__ = ("_pending", "_sums", "_t_sums", "tau_s")
+
+    def __init__(self, tau_s: float) -> None:
+        self.tau_s = tau_s
+        self._pending: list[tuple[float, np.ndarray, np.ndarray, float]] = []
+        self._sums = np.zeros((3, 2))  # per component: sum (e_c - e_m) e_c, sum (e_c - e_m)^2
+        self._t_sums = -math.inf
+
+    @classmethod
+    def configured(cls, tau_s: float) -> HorizonBlend | None:
+        return cls(tau_s) if tau_s > 0.0 else None
+
+    def reset(self) -> None:
+        self._pending.clear()
+        self._sums[:] = 0.0
+        self._t_sums = -math.inf
+
+    def weights(self) -> np.ndarray:
+        """The model's weight along, across and in yaw."""
+        num, den = self._sums[:, 0], self._sums[:, 1]
+        w = np.ones(3)
+        ok = den > 0.0
+        w[ok] = np.clip(num[ok] / den[ok], 0.0, 1.0)
+        return w
+
+    def blend(self, h: Horizon, x0: np.ndarray) -> Horizon:
+        """h with its poses blended, and its end (and CTRV's) kept to be judged."""
+        ctrv = ctrv_poses(x0, h.t - h.t[0])
+        if h.steps > 0:
+            self._pending.append((float(h.t[-1]), h.x[-1, [0, 2, 4]].copy(), ctrv[-1].copy(),
+                                  float(x0[4])))
+            if len(self._pending) > 4 * h.steps + 8:  # no estimate came to judge them
+                del self._pending[0]
+        wa, wc, wy = self.weights().tolist()
+        if wa == wc == wy == 1.0:
+            return h
+        c, s = math.cos(float(x0[4])), math.sin(float(x0[4]))
+        dx, dy = h.x[:, 0] - ctrv[:, 0], h.x[:, 2] - ctrv[:, 1]
+        along, across = wa * (c * dx + s * dy), wc * (-s * dx + c * dy)
+        x = h.x.copy()
+        x[:, 0] = ctrv[:, 0] + c * along - s * across
+        x[:, 2] = ctrv[:, 1] + s * along + c * across
+        x[:, 4] = ctrv[:, 2] + wy * (h.x[:, 4] - ctrv[:, 2])
+        return Horizon(h.t, x, h.slip_angle_front, h.slip_angle_rear, h.u)
+
+    def observe(self, t: float, x: np.ndarray, ts: float) -> None:
+        """The in-order estimate x at t: judges the horizons that end at t (within ts / 2);
+        those that ended before it (frames dropped) are let go."""
+        pend = self._pending
+        while pend and pend[0][0] < t - 0.5 * ts:
+            del pend[0]
+        while pend and pend[0][0] <= t + 0.5 * ts:
+            _, model_end, ctrv_end, psi0 = pend.pop(0)
+            truth = np.array((x[0], x[2], x[4]), float)
+            em, ec = model_end - truth, ctrv_end - truth
+            c, s = math.cos(psi0), math.sin(psi0)
+            em = np.array((c * em[0] + s * em[1], -s * em[0] + c * em[1], em[2]))
+            ec = np.array((c * ec[0] + s * ec[1], -s * ec[0] + c * ec[1], ec[2]))
+            if not (np.all(np.isfinite(em)) and np.all(np.isfinite(ec))):
+                continue
+            decay = math.exp(-max(0.0, t - self._t_sums) / self.tau_s)
+            d = ec - em
+            self._sums *= decay
+            self._sums[:, 0] += d * ec
+            self._sums[:, 1] += d * d
+            self._t_sums = t
