@@ -130,7 +130,7 @@ def test_the_blend_weights_each_component_by_how_each_predictor_did():
     there and the model's weight stays 1. A reset forgets."""
     blend = HorizonBlend(1.0)
     heading, v = 0.3, 2.0
-    assert blend.weights().tolist() == [1.0, 1.0, 1.0]
+    assert blend.weights() == (1.0, 1.0, 1.0)
     for k in range(300):
         t = k * TS
         x = np.array([v * t * np.cos(heading), v * np.cos(0.0), v * t * np.sin(heading), 0.0,
@@ -142,7 +142,7 @@ def test_the_blend_weights_each_component_by_how_each_predictor_did():
     end_ctrv = ctrv_poses(x, np.array([0.1]))[0]
     assert np.hypot(out.x[-1, 0] - end_ctrv[0], out.x[-1, 2] - end_ctrv[1]) < 1e-9
     blend.reset()
-    assert blend.weights().tolist() == [1.0, 1.0, 1.0]
+    assert blend.weights() == (1.0, 1.0, 1.0)
 
 
 @pytest.mark.parametrize("model", ["right", "wrong"])

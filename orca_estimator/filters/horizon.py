@@ -5,7 +5,7 @@ prediction"). No covariance: the MPC takes the mean path."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -129,21 +129,22 @@ class HorizonBias:
 _RATES = np.array([VX, VY, PSI_DOT])
 
 
-def ctrv_poses(x0: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """[len(t), 3] poses (Px, Py, psi) of constant turn rate and velocity from the state x0,
-    t after it: the speed and the course rate held."""
-    px, vx, py, vy, psi, r = (float(v) for v in x0[:NX])
+def ctrv_pose(x0: Sequence[float], dt: float) -> tuple[float, float, float]:
+    """The pose (Px, Py, psi) of constant turn rate and velocity from the state x0, dt after
+    it: the speed and the course rate held."""
+    px, vx, py, vy, psi, r = x0[:NX]
     course, v = psi + math.atan2(vy, vx), math.hypot(vx, vy)
-    out = np.empty((len(t), 3))
     if abs(r) > 1e-6:
-        a = course + r * t
-        out[:, 0] = px + v / r * (np.sin(a) - math.sin(course))
-        out[:, 1] = py - v / r * (np.cos(a) - math.cos(course))
-    else:
-        out[:, 0] = px + v * math.cos(course) * t
-        out[:, 1] = py + v * math.sin(course) * t
-    out[:, 2] = psi + r * t
-    return out
+        a = course + r * dt
+        return (px + v / r * (math.sin(a) - math.sin(course)),
+                py - v / r * (math.cos(a) - math.cos(course)), psi + r * dt)
+    return px + v * math.cos(course) * dt, py + v * math.sin(course) * dt, psi + r * dt
+
+
+def ctrv_poses(x0: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """[len(t), 3] poses of ctrv_pose at each of t."""
+    x = [float(v) for v in x0[:NX]]
+    return np.array([ctrv_pose(x, dt) for dt in np.asarray(t, float).tolist()]).reshape(-1, 3)
 
 
 class HorizonBlend:
@@ -157,14 +158,17 @@ class HorizonBlend:
     time arrives, by its end's error and CTRV's, along and across the heading it started from
     and in yaw. Per component, the model's weight is the least-squares one over the last tau_s,
     w = E[(e_c - e_m) e_c] / E[(e_c - e_m)^2] clipped to [0, 1]; before any judgement, 1 (the
-    model). Velocities and slip angles stay the model's: the MPC's path is the poses."""
+    model). Velocities and slip angles stay the model's: the MPC's path is the poses. Plain
+    floats throughout: it runs every frame, on 11 poses."""
 
     __slots__ = ("_pending", "_sums", "_t_sums", "tau_s")
 
     def __init__(self, tau_s: float) -> None:
         self.tau_s = tau_s
-        self._pending: list[tuple[float, np.ndarray, np.ndarray, float]] = []
-        self._sums = np.zeros((3, 2))  # per component: sum (e_c - e_m) e_c, sum (e_c - e_m)^2
+        # (end time, the model's end pose, CTRV's, the start's heading)
+        self._pending: list[tuple[float, tuple, tuple, float]] = []
+        # per component (along, across, yaw): sum (e_c - e_m) e_c, sum (e_c - e_m)^2
+        self._sums = [0.0] * 6
         self._t_sums = -math.inf
 
     @classmethod
@@ -173,36 +177,37 @@ class HorizonBlend:
 
     def reset(self) -> None:
         self._pending.clear()
-        self._sums[:] = 0.0
+        self._sums = [0.0] * 6
         self._t_sums = -math.inf
 
-    def weights(self) -> np.ndarray:
+    def weights(self) -> tuple[float, float, float]:
         """The model's weight along, across and in yaw."""
-        num, den = self._sums[:, 0], self._sums[:, 1]
-        w = np.ones(3)
-        ok = den > 0.0
-        w[ok] = np.clip(num[ok] / den[ok], 0.0, 1.0)
-        return w
+        s = self._sums
+        return tuple(min(1.0, max(0.0, s[i] / s[i + 1])) if s[i + 1] > 0.0 else 1.0
+                     for i in (0, 2, 4))
 
     def blend(self, h: Horizon, x0: np.ndarray) -> Horizon:
         """h with its poses blended, and its end (and CTRV's) kept to be judged."""
-        ctrv = ctrv_poses(x0, h.t - h.t[0])
+        x = x0[:NX].tolist()
+        t = h.t.tolist()
+        rows = h.x.tolist()
         if h.steps > 0:
-            self._pending.append((float(h.t[-1]), h.x[-1, [0, 2, 4]].copy(), ctrv[-1].copy(),
-                                  float(x0[4])))
+            end = rows[-1]
+            self._pending.append((t[-1], (end[0], end[2], end[4]), ctrv_pose(x, t[-1] - t[0]),
+                                  x[4]))
             if len(self._pending) > 4 * h.steps + 8:  # no estimate came to judge them
                 del self._pending[0]
-        wa, wc, wy = self.weights().tolist()
+        wa, wc, wy = self.weights()
         if wa == wc == wy == 1.0:
             return h
-        c, s = math.cos(float(x0[4])), math.sin(float(x0[4]))
-        dx, dy = h.x[:, 0] - ctrv[:, 0], h.x[:, 2] - ctrv[:, 1]
-        along, across = wa * (c * dx + s * dy), wc * (-s * dx + c * dy)
-        x = h.x.copy()
-        x[:, 0] = ctrv[:, 0] + c * along - s * across
-        x[:, 2] = ctrv[:, 1] + s * along + c * across
-        x[:, 4] = ctrv[:, 2] + wy * (h.x[:, 4] - ctrv[:, 2])
-        return Horizon(h.t, x, h.slip_angle_front, h.slip_angle_rear, h.u)
+        c, s = math.cos(x[4]), math.sin(x[4])
+        for row, tk in zip(rows, t):
+            cx, cy, cpsi = ctrv_pose(x, tk - t[0])
+            dx, dy = row[0] - cx, row[2] - cy
+            along, across = wa * (c * dx + s * dy), wc * (c * dy - s * dx)
+            row[0], row[2] = cx + c * along - s * across, cy + s * along + c * across
+            row[4] = cpsi + wy * (row[4] - cpsi)
+        return Horizon(h.t, np.array(rows), h.slip_angle_front, h.slip_angle_rear, h.u)
 
     def observe(self, t: float, x: np.ndarray, ts: float) -> None:
         """The in-order estimate x at t: judges the horizons that end at t (within ts / 2);
@@ -210,18 +215,20 @@ class HorizonBlend:
         pend = self._pending
         while pend and pend[0][0] < t - 0.5 * ts:
             del pend[0]
+        if not pend or pend[0][0] > t + 0.5 * ts:
+            return
+        px, py, psi = float(x[0]), float(x[2]), float(x[4])
         while pend and pend[0][0] <= t + 0.5 * ts:
-            _, model_end, ctrv_end, psi0 = pend.pop(0)
-            truth = np.array((x[0], x[2], x[4]), float)
-            em, ec = model_end - truth, ctrv_end - truth
+            _, (mx, my, mpsi), (cx, cy, cpsi), psi0 = pend.pop(0)
             c, s = math.cos(psi0), math.sin(psi0)
-            em = np.array((c * em[0] + s * em[1], -s * em[0] + c * em[1], em[2]))
-            ec = np.array((c * ec[0] + s * ec[1], -s * ec[0] + c * ec[1], ec[2]))
-            if not (np.all(np.isfinite(em)) and np.all(np.isfinite(ec))):
+            em = (c * (mx - px) + s * (my - py), c * (my - py) - s * (mx - px), mpsi - psi)
+            ec = (c * (cx - px) + s * (cy - py), c * (cy - py) - s * (cx - px), cpsi - psi)
+            if not all(math.isfinite(v) for v in em + ec):
                 continue
             decay = math.exp(-max(0.0, t - self._t_sums) / self.tau_s)
-            d = ec - em
-            self._sums *= decay
-            self._sums[:, 0] += d * ec
-            self._sums[:, 1] += d * d
+            sums = self._sums
+            for i in range(3):
+                d = ec[i] - em[i]
+                sums[2 * i] = decay * sums[2 * i] + d * ec[i]
+                sums[2 * i + 1] = decay * sums[2 * i + 1] + d * d
             self._t_sums = t
