@@ -86,28 +86,34 @@ def test_a_gap_is_not_averaged_and_reset_starts_again(params):
     assert not bias.value.any()
 
 
+def _misidentified(params):
+    """The inertia 1.5x and the rear cornering stiffness 0.7x, with a yaw disturbance state."""
+    return params.replace(**{
+        "vehicle.inertia_z_kg_m2": 1.5 * params.vehicle.inertia_z_kg_m2,
+        "tyres.cornering_stiffness_rear_n_per_rad":
+            0.7 * params.tyres.cornering_stiffness_rear_n_per_rad,
+        "noise.disturbance_yaw_accel_std_rad_s2": 5.0})
+
+
+def _sim_horizon_error(p, run, **config) -> float:
+    """RMS distance of the 100 ms horizon's end from the simulated car's true position [m]."""
+    car = CarEstimator(p, dataclasses.replace(PipelineConfig(), **config))
+    log = run_pipeline(car, run, imu=False, wheel=False, horizon_steps=10)
+    keep = (log.t > 1.0) & (log.t + 10 * TS < run.t[-1])
+    truth = run.x[run.truth_index(log.t[keep] + 10 * TS)][:, [0, 2]]
+    err = np.hypot(*(log.extras["horizon_xy"][keep, -1] - truth).T)
+    return float(np.sqrt(np.mean(err**2)))
+
+
 def test_on_the_simulated_car_the_horizon_gets_closer_to_the_truth(params):
     """The simulated car (Pacejka plant, not the filter's tyre law), estimated with its own
     parameters and with the inertia 1.5x and the rear cornering stiffness 0.7x (with a yaw
     disturbance state): the 100 ms horizon's end against the true position, with and without
     the bias."""
-    wrong = params.replace(**{
-        "vehicle.inertia_z_kg_m2": 1.5 * params.vehicle.inertia_z_kg_m2,
-        "tyres.cornering_stiffness_rear_n_per_rad":
-            0.7 * params.tyres.cornering_stiffness_rear_n_per_rad,
-        "noise.disturbance_yaw_accel_std_rad_s2": 5.0})
     run = make_scenario("limit", 3, duration_s=12.0).run(3)
-
-    def horizon_error(p, tau_s: float) -> float:
-        car = CarEstimator(p, dataclasses.replace(PipelineConfig(), horizon_bias_tau_s=tau_s))
-        log = run_pipeline(car, run, imu=False, wheel=False, horizon_steps=10)
-        keep = (log.t > 1.0) & (log.t + 10 * TS < run.t[-1])
-        truth = run.x[run.truth_index(log.t[keep] + 10 * TS)][:, [0, 2]]
-        err = np.hypot(*(log.extras["horizon_xy"][keep, -1] - truth).T)
-        return float(np.sqrt(np.mean(err**2)))
-
-    for p in (params, wrong):
-        off, on = horizon_error(p, 0.0), horizon_error(p, 0.3)
+    for p in (params, _misidentified(params)):
+        off = _sim_horizon_error(p, run, horizon_bias_tau_s=0.0)
+        on = _sim_horizon_error(p, run, horizon_bias_tau_s=0.3)
         assert on < 0.96 * off, (on, off)
 
 
@@ -150,22 +156,10 @@ def test_on_the_simulated_car_the_blend_keeps_a_good_model_and_helps_a_wrong_one
     """The simulated car (Pacejka plant), estimated with its own parameters: the blend costs
     the 100 ms horizon at most 3 %. With the inertia 1.5x and the rear cornering stiffness
     0.7x, it makes it better than the model's alone."""
-    p = params if model == "right" else params.replace(**{
-        "vehicle.inertia_z_kg_m2": 1.5 * params.vehicle.inertia_z_kg_m2,
-        "tyres.cornering_stiffness_rear_n_per_rad":
-            0.7 * params.tyres.cornering_stiffness_rear_n_per_rad,
-        "noise.disturbance_yaw_accel_std_rad_s2": 5.0})
+    p = params if model == "right" else _misidentified(params)
     run = make_scenario("nominal", 3, duration_s=12.0).run(3)
-
-    def horizon_error(tau_s: float) -> float:
-        car = CarEstimator(p, dataclasses.replace(PipelineConfig(), horizon_blend_tau_s=tau_s))
-        log = run_pipeline(car, run, imu=False, wheel=False, horizon_steps=10)
-        keep = (log.t > 1.0) & (log.t + 10 * TS < run.t[-1])
-        truth = run.x[run.truth_index(log.t[keep] + 10 * TS)][:, [0, 2]]
-        err = np.hypot(*(log.extras["horizon_xy"][keep, -1] - truth).T)
-        return float(np.sqrt(np.mean(err**2)))
-
-    off, on = horizon_error(0.0), horizon_error(2.0)
+    off = _sim_horizon_error(p, run, horizon_blend_tau_s=0.0)
+    on = _sim_horizon_error(p, run, horizon_blend_tau_s=2.0)
     if model == "right":
         assert on < 1.03 * off, (on, off)
     else:

@@ -32,6 +32,7 @@ from orca_estimator.core.params import EstimatorParams, MarkerParams
 from orca_estimator.filters.appendix_a import AppendixAFilter
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.factory import make_ekf
+from orca_estimator.filters.horizon import ctrv_pose
 from orca_estimator.offline.pose_smoothing import WINDOW_FRAMES, smooth
 from orca_estimator.offline.replay import in_stamp_order
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
@@ -207,15 +208,7 @@ def _horizon_errors(rec: Recording, starts, params: EstimatorParams):
                 or after[k] or not np.isfinite(ref[g, 0])):
             continue
         he.append(math.hypot(x_end[0] - ref[g, 0], x_end[2] - ref[g, 1]))
-        px, vx, py, vy, psi, r = x0
-        if abs(r) > 1e-6:  # CTRV: speed and course rate held
-            course = psi + math.atan2(vy, vx)
-            v = math.hypot(vx, vy)
-            ex = px + v / r * (math.sin(course + r * T) - math.sin(course))
-            ey = py - v / r * (math.cos(course + r * T) - math.cos(course))
-        else:
-            ex = px + T * (vx * math.cos(psi) - vy * math.sin(psi))
-            ey = py + T * (vx * math.sin(psi) + vy * math.cos(psi))
+        ex, ey, _ = ctrv_pose(x0, T)
         ce.append(math.hypot(ex - ref[g, 0], ey - ref[g, 1]))
     return np.array(he), np.array(ce)
 

@@ -191,18 +191,18 @@ class HorizonBlend:
         x = x0[:NX].tolist()
         t = h.t.tolist()
         rows = h.x.tolist()
+        wa, wc, wy = self.weights()
+        blended = not wa == wc == wy == 1.0
+        ctrv = [ctrv_pose(x, tk - t[0]) for tk in (t if blended else t[-1:])]
         if h.steps > 0:
             end = rows[-1]
-            self._pending.append((t[-1], (end[0], end[2], end[4]), ctrv_pose(x, t[-1] - t[0]),
-                                  x[4]))
+            self._pending.append((t[-1], (end[0], end[2], end[4]), ctrv[-1], x[4]))
             if len(self._pending) > 4 * h.steps + 8:  # no estimate came to judge them
                 del self._pending[0]
-        wa, wc, wy = self.weights()
-        if wa == wc == wy == 1.0:
+        if not blended:
             return h
         c, s = math.cos(x[4]), math.sin(x[4])
-        for row, tk in zip(rows, t):
-            cx, cy, cpsi = ctrv_pose(x, tk - t[0])
+        for row, (cx, cy, cpsi) in zip(rows, ctrv):
             dx, dy = row[0] - cx, row[2] - cy
             along, across = wa * (c * dx + s * dy), wc * (c * dy - s * dx)
             row[0], row[2] = cx + c * along - s * across, cy + s * along + c * across
