@@ -118,3 +118,62 @@ def test_the_dead_man_switch_cuts_the_throttle(tmp_path, rng, cmap):
         ",".join(r.split(",")[i] for i in keep if i < len(r.split(","))) for r in rows) + "\n")
     rep = import_csv(tmp_path / "bare.csv", cmap[0], tmp_path / "bare.mcap")
     assert any("no 'safety_value' column" in n for n in rep.notes)
+
+
+def test_a_late_frame_and_the_next_one_on_time_keep_both_slots():
+    """A frame that reached the log 7.5 ms late lands in the next frame's slot, and the next
+    one, on time, in the same. Dropping one of them and stamping the other a slot late (as
+    DART's July logs showed) halves the speed that frame implies; the filter took it. Both
+    are kept, each in its own slot."""
+    from orca_estimator.offline.csv_import import grid_stamps
+
+    rng = np.random.default_rng(3)
+    t = 100.0 + np.arange(200) * 0.01 + rng.normal(0.0, 3e-4, 200)
+    t[50] += 0.0075
+    t[120] += 0.0075
+    t[121] -= 0.001
+    slot, stamps, keep = grid_stamps(t, 0.01)
+    assert keep.all() and np.array_equal(slot, np.arange(200))
+    assert np.abs(stamps - (100.0 + slot * 0.01)).max() < 1e-3
+    # a burst after a stall, with no slot free near it: one frame is dropped, none reordered
+    t2 = 100.0 + np.arange(60) * 0.01
+    t2[30:33] = t2[32] + 0.0049
+    slot2, _, keep2 = grid_stamps(t2, 0.01)
+    assert np.all(np.diff(slot2) > 0) and keep2.sum() >= 58
+
+
+def test_commands_logged_with_the_poses_are_stamped_with_their_frames(tmp_path, rng):
+    """DART's 2025 layout: no car stream, the PC logged each command with the Vicon row, times
+    from the log's start. The map has no car.time; every row's command is kept, at the stamp
+    of its frame, and the throttle is cut where the dead-man switch is off."""
+    n = 300
+    t = np.arange(n) * 0.01 + rng.normal(0.0, 3e-4, n)
+    t[0] = 0.0
+    throttle = np.where(np.arange(n) < 150, 0.4, 0.2)
+    safety = (np.arange(n) < 250).astype(float)
+    steering = np.linspace(-0.5, 0.5, n)
+    path = tmp_path / "log.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["vicon time", "vicon x", "vicon y", "vicon yaw", "throttle", "steering",
+                    "safety_value"])
+        w.writerows(zip(t, 0.01 * np.arange(n), np.zeros(n), np.zeros(n), throttle, steering,
+                        safety))
+    cmap = ColumnMap.load(default_params_path().parent / "csv_dart_2025.yaml")
+    assert cmap.car_time is None
+    import_csv(path, cmap, tmp_path / "log.mcap")
+    cams, cmds = [], []
+    with open(tmp_path / "log.mcap", "rb") as f:
+        for _s, channel, _m, ros in make_reader(
+                f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            stamp = ros.header.stamp.sec * 10**9 + ros.header.stamp.nanosec
+            if channel.topic == "/camera/pose":
+                cams.append(stamp)
+            elif channel.topic == "/command":
+                cmds.append((stamp, ros.position[0], ros.position[1]))
+    assert [c[0] for c in cmds] == cams and len(cams) == n
+    duty = np.array([c[1] for c in cmds])
+    assert np.allclose(duty[:150], 0.4) and np.allclose(duty[150:250], 0.2)
+    assert np.all(duty[250:] == 0.0)
+    delta = np.array([c[2] for c in cmds])
+    assert np.all(np.diff(delta) > 0) and delta[0] < -0.1 < 0.1 < delta[-1]

@@ -16,6 +16,8 @@ Time:
 - Camera frames: the logged times are receive times that jitter around the frame period, so
   the stamps are rebuilt on the period's grid (a robust fit of index to receive time; a missing
   frame leaves its grid slot empty).
+- Commands logged with the poses (a map with no car.time: the PC wrote both): one per frame,
+  stamped with the frame's stamp.
 - The car's samples: a new sample wherever the car clock changes. Its offset to the camera
   clock is estimated from the data: the gyro against the yaw rate that the poses give, over a
   window of offsets around the arrival offset. The report gives the offset and how well the
@@ -165,13 +167,65 @@ def grid_stamps(t_recv: np.ndarray, period: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frame stamps on the period's grid: (each kept frame's slot, its stamp, which rows were
     kept). The stamps are a median line through receive time against slot, so jitter and a
-    late frame do not move it."""
-    slot = np.round((t_recv - t_recv[0]) / period).astype(np.int64)
-    # frames in the same slot (a burst after a stall): keep the first
-    keep = np.concatenate([[True], np.diff(slot) > 0])
+    late frame do not move it. A frame is given the nearest slot; where two fall in one slot
+    (a late frame, then the next one on time), the frames around them are given consecutive
+    slots by the least squares of their residuals (`_resolve_collisions`), so a late frame
+    takes the slot it was late for, and only a frame with no slot near it is dropped."""
+    v = (t_recv - t_recv[0]) / period
+    slot = np.round(v).astype(np.int64)
+    keep = np.ones(len(slot), bool)
+    if np.any(np.diff(slot) <= 0):
+        slot, keep = _resolve_collisions(v, slot)
     slot, t_recv = slot[keep], t_recv[keep]
     offset = float(np.median(t_recv - slot * period))
     return slot, offset + slot * period, keep
+
+
+COLLISION_WINDOW = 4  # frames either side of a collision that may move by a slot
+DROP_COST = 1.0  # a frame is dropped only where placing it costs more (in slots squared)
+
+
+def _resolve_collisions(v: np.ndarray, slot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(slots, kept rows) with the slots strictly increasing, for receive times v in periods
+    and their nearest slots: each window around a collision re-solved, its ends held."""
+    slot, keep = slot.copy(), np.ones(len(slot), bool)
+    bad = np.flatnonzero(np.diff(slot) <= 0)
+    w = COLLISION_WINDOW
+    windows: list[list[int]] = []
+    for i in bad:
+        a, b = max(0, i - w), min(len(v) - 1, i + 1 + w)
+        if windows and a <= windows[-1][1] + 1:
+            windows[-1][1] = b
+        else:
+            windows.append([a, b])
+    for a, b in windows:
+        lo = int(slot[a - 1]) if a > 0 else -(1 << 62)
+        hi = int(slot[b + 1]) if b + 1 < len(v) else 1 << 62
+        for k, s in enumerate(_assign(v[a:b + 1], lo, hi), start=a):
+            if s is None:
+                keep[k] = False
+            else:
+                slot[k] = s
+    return slot, keep
+
+
+def _assign(v: np.ndarray, lo: int, hi: int) -> list[int | None]:
+    """Strictly increasing slots in (lo, hi), each within one of its nearest, or None
+    (dropped, at DROP_COST), minimising the sum of squared residuals: dynamic programming over
+    the last slot used."""
+    states: dict[int, tuple[float, list[int | None]]] = {lo: (0.0, [])}
+    for vk in v:
+        near = int(round(float(vk)))
+        new: dict[int, tuple[float, list[int | None]]] = {}
+        for last, (cost, path) in states.items():
+            options = [(last, cost + DROP_COST, None)]
+            options += [(s, cost + (float(vk) - s) ** 2, s)
+                        for s in (near - 1, near, near + 1) if last < s < hi]
+            for s, c, chosen in options:
+                if s not in new or c < new[s][0]:
+                    new[s] = (c, [*path, chosen])
+        states = new
+    return min(states.values(), key=lambda state: state[0])[1]
 
 
 def _car_samples(cols: dict[str, np.ndarray], cmap: ColumnMap) -> np.ndarray:
@@ -240,6 +294,14 @@ def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
     topics = {f"{ns}/camera/pose": "geometry_msgs/msg/PoseStamped"}
     if cmap.car_time:
         _car_events(cols, cmap, t_recv, t_cam, yaw, shift, ns, events, topics, report)
+    elif cmap.duty and cmap.steering:  # the commands logged with the poses, on the PC's clock
+        stamps = np.round((t_cam + shift) * 1e9).astype(np.int64)
+        recv = np.maximum(stamps, np.round((t_recv[rows] + shift) * 1e9).astype(np.int64))
+        _command_events({c: v[rows] for c, v in cols.items()}, cmap, stamps, recv, ns, events,
+                        topics, report)
+        if cmap.gyro_z or cmap.accel_x or cmap.wheel_speed_mps:
+            report.notes.append("car: no car.time column: the IMU and encoder columns need "
+                                "the car's clock; only the commands were imported")
     events.sort(key=lambda e: (e[0], e[1]))
     with BagWriter(out) as bag:
         for topic, msgtype in topics.items():
@@ -247,6 +309,31 @@ def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
         for log_ns, _, topic, data, stamp in events:
             bag.write(topic, data, log_ns, stamp)
     return report
+
+
+def _command_events(cols: dict[str, np.ndarray], cmap: ColumnMap, stamps: np.ndarray,
+                    recv: np.ndarray, ns: str, events, topics, report: ImportReport) -> None:
+    """The command topic from the samples' duty, steering and switch columns, stamped
+    `stamps` and logged at `recv` [ns]."""
+    topics[f"{ns}/command"] = "sensor_msgs/msg/JointState"
+    duty = cols[cmap.duty] * cmap.duty_scale
+    if cmap.enable and cmap.enable not in cols:
+        report.notes.append(f"car: no {cmap.enable!r} column (the dead-man switch): the "
+                            "throttle is taken as logged")
+    elif cmap.enable:
+        # the throttle column logs what was asked; with the switch released the car's motor
+        # gets nothing (DART's own processing zeroes the throttle there too)
+        off = cols[cmap.enable] < cmap.enable_threshold
+        asked = int(np.count_nonzero(off & (duty != 0.0)))
+        duty = np.where(off, 0.0, duty)
+        if asked:
+            report.notes.append(f"car: the dead-man switch ({cmap.enable}) was off for "
+                                f"{asked} of {len(duty)} samples that asked for throttle: "
+                                "D = 0 there")
+    delta = cmap.steering_map.angle(cols[cmap.steering])
+    for s, r, d, a in zip(stamps, recv, duty, delta):
+        events.append((int(r), 1, f"{ns}/command", cdr.encode_joint_state(
+            int(s), "", (THROTTLE, STEERING), (float(d), float(a))), int(s)))
 
 
 def _car_events(cols, cmap: ColumnMap, t_recv, t_cam, yaw, shift, ns, events, topics,
@@ -268,25 +355,8 @@ def _car_events(cols, cmap: ColumnMap, t_recv, t_cam, yaw, shift, ns, events, to
     stamps = np.round((t_car + offset + shift) * 1e9).astype(np.int64)
     recv = np.maximum(stamps, np.round((t_recv[idx] + shift) * 1e9).astype(np.int64))
     if cmap.duty and cmap.steering:
-        topics[f"{ns}/command"] = "sensor_msgs/msg/JointState"
-        duty = cols[cmap.duty][idx] * cmap.duty_scale
-        if cmap.enable and cmap.enable not in cols:
-            report.notes.append(f"car: no {cmap.enable!r} column (the dead-man switch): the "
-                                "throttle is taken as logged")
-        elif cmap.enable:
-            # the throttle column logs what was asked; with the switch released the car's
-            # motor gets nothing (DART's own processing zeroes the throttle there too)
-            off = cols[cmap.enable][idx] < cmap.enable_threshold
-            asked = int(np.count_nonzero(off & (duty != 0.0)))
-            duty = np.where(off, 0.0, duty)
-            if asked:
-                report.notes.append(f"car: the dead-man switch ({cmap.enable}) was off for "
-                                    f"{asked} of {len(idx)} samples that asked for throttle: "
-                                    "D = 0 there")
-        delta = cmap.steering_map.angle(cols[cmap.steering][idx])
-        for s, r, d, a in zip(stamps, recv, duty, delta):
-            events.append((int(r), 1, f"{ns}/command", cdr.encode_joint_state(
-                int(s), "", (THROTTLE, STEERING), (float(d), float(a))), int(s)))
+        _command_events({c: v[idx] for c, v in cols.items()}, cmap, stamps, recv, ns, events,
+                        topics, report)
     if cmap.gyro_z and cmap.accel_x and cmap.accel_y:
         topics[f"{ns}/imu/data_raw"] = "sensor_msgs/msg/Imu"
         g = 0.0 if cmap.accel_includes_gravity else GRAVITY_MPS2
