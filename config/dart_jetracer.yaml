@@ -94,6 +94,11 @@
       r_px_m2: 1.0e-8
       r_py_m2: 1.0e-8
       r_yaw_rad2: 1.0e-6   # 1 mrad white; the 16 Hz ringing: marker.wobble_std_rad
+      # R is the floor: raised per axis where the camera is noisier than the above (another
+      # day, a place on the track fewer cameras see), from its frames' third differences
+      # averaged over 1 s (filters/adaptive_r.py; docs/real_data.md)
+      camera_noise_tau_s: 1.0
+      camera_noise_max_scale: 100.0
       baseline_sigma_accel_mps2: 3.0
       baseline_sigma_yaw_accel_rad_s2: 30.0
       # What the model gets wrong for longer than a frame (a yaw moment, a lateral force the

@@ -74,6 +74,10 @@
       r_px_m2: 2.05e-8
       r_py_m2: 5.3e-8
       r_yaw_rad2: 4.1e-5
+      # R is the floor: raised per axis where the camera is noisier than the above, from its
+      # frames' third differences averaged over 1 s (filters/adaptive_r.py)
+      camera_noise_tau_s: 1.0
+      camera_noise_max_scale: 100.0
       baseline_sigma_accel_mps2: 3.0
       baseline_sigma_yaw_accel_rad_s2: 30.0
     filter:

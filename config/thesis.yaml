@@ -47,6 +47,7 @@
       r_px_m2: 2.05e-8
       r_py_m2: 5.3e-8
       r_yaw_rad2: 4.1e-5
+      camera_noise_tau_s: 0.0   # R fixed, as the thesis has it
       baseline_sigma_accel_mps2: 3.0
       baseline_sigma_yaw_accel_rad_s2: 30.0
     filter:

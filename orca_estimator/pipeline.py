@@ -37,6 +37,7 @@ from orca_estimator.core.params import (
     validate_fields,
 )
 from orca_estimator.core.stability import integration
+from orca_estimator.filters.adaptive_r import CameraNoiseTimeline, CameraNoiseTracker
 from orca_estimator.filters.camera import two_point_rates
 from orca_estimator.filters.factory import make_ekf
 from orca_estimator.filters.horizon import Horizon, HorizonBias, HorizonBlend, predict_horizon
@@ -222,6 +223,7 @@ class CarEstimator:
         self.healthy = True
         self.horizon_bias = HorizonBias.configured(self.config.horizon_bias_tau_s)
         self.horizon_blend = HorizonBlend.configured(self.config.horizon_blend_tau_s)
+        self._track_camera_noise()
 
     # -- inputs --------------------------------------------------------------------------------
     def on_command(self, t: float, duty: float, steering: float) -> bool:
@@ -261,6 +263,10 @@ class CarEstimator:
             return frame
         if frame.reinit:
             self._reset_filter()
+            if self.camera_noise is not None:
+                self.camera_noise.clear()
+        if self.camera_noise is not None:
+            self.camera_noise.add(frame.t, frame.z)
         u, stale = self._input_for_frame(frame.t)
         est = self._fuse_frame(frame, u)
         event = self._count(frame, est)
@@ -529,6 +535,11 @@ class CarEstimator:
                 s += dt
             pending = []
         if kind == CAMERA:
+            if self.camera_noise is not None:  # R as the camera's noise up to t1 has it
+                scale = self.camera_noise.scale_at(t1)
+                if scale != self.camera_noise_scale:
+                    ekf.scale_camera_noise(scale)
+                    self.camera_noise_scale = scale
             return ekf.advance_pose(pending, np.asarray(z))
         u_now = segments[-1][0] if segments else self.command_at(t1)[0]
         return ekf.advance_sensor(pending, kind, z, u_now)
@@ -553,6 +564,14 @@ class CarEstimator:
         est = self.ekf.estimate(u, update)
         self.ekf.set_state(keep)
         return est
+
+    def _track_camera_noise(self) -> None:
+        """A tracker of the camera's noise where the params ask for one, and R as the file's
+        (filters/adaptive_r.py)."""
+        tracker = CameraNoiseTracker.configured(self.params.noise, self.params.filter.ts_s)
+        self.camera_noise = (CameraNoiseTimeline(tracker, self.config.history_s)
+                             if tracker is not None else None)
+        self.camera_noise_scale = (1.0, 1.0, 1.0)  # the scale the filter's R has now
 
     def _reset_filter(self) -> None:
         self.ekf.reset()
@@ -652,6 +671,7 @@ class CarEstimator:
         self.ekf = self.filter_factory(params)
         self.integration = integration(params)
         self._substeps = self.integration.substeps
+        self._track_camera_noise()  # a new filter has the file's R: its noise is tracked afresh
         self._history.clear()  # states of the old filter: late data before now is refused
         # another model: its horizon's error is averaged afresh
         self.horizon_bias = HorizonBias.configured(c.horizon_bias_tau_s)

@@ -38,8 +38,10 @@ def test_sensors_off_is_the_thesis_ekf(params, drift_run):
     b = run_estimator(FusionEKF(params), drift_run)
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.P, b.P)
-    # and through the pipeline (no dropouts in this run): the same numbers as the thesis EKF
-    c = run_pipeline(CarEstimator(params), drift_run)
+    # and through the pipeline (no dropouts in this run, R the file's): the same numbers as
+    # the thesis EKF
+    c = run_pipeline(CarEstimator(params.replace(**{"noise.camera_noise_tau_s": 0.0})),
+                     drift_run)
     np.testing.assert_allclose(c.x, a.x, rtol=0, atol=1e-12)
 
 

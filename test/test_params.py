@@ -24,7 +24,8 @@ def test_thesis_yaml_differs_from_the_defaults_only_in_its_noise_model():
     default = to_flat(EstimatorParams())
     differ = {k for k in default if thesis[k] != default[k]}
     assert differ == {"noise.q_px_m2", "noise.q_vx_m2_s2", "noise.q_py_m2", "noise.q_vy_m2_s2",
-                      "noise.q_yaw_rad2", "noise.q_yaw_rate_rad2_s2", "filter.gate_chi2"}
+                      "noise.q_yaw_rad2", "noise.q_yaw_rate_rad2_s2", "filter.gate_chi2",
+                      "noise.camera_noise_tau_s"}
     assert thesis["noise.q_yaw_rad2"] == pytest.approx(0.045e-3)  # eq. 3.11
 
 

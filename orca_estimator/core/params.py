@@ -152,6 +152,12 @@ class NoiseParams:
     r_px_m2: float = spec(2.05e-8, 1e-14, 1.0, "R camera x [m^2] (eq. 3.12)")
     r_py_m2: float = spec(5.3e-8, 1e-14, 1.0, "R camera y [m^2] (eq. 3.13)")
     r_yaw_rad2: float = spec(4.1e-5, 1e-14, 1.0, "R camera yaw [rad^2] (eq. 3.14, value chosen)")
+    camera_noise_tau_s: float = spec(
+        1.0, 0.0, 100.0, "R raised where the camera is noisier than r_*: its white noise per "
+        "axis from the third differences of its frames, averaged over this [s] "
+        "(filters/adaptive_r.py); 0: R fixed")
+    camera_noise_max_scale: float = spec(
+        100.0, 1.0, 1e6, "the most R is raised: this times r_* [-]")
     baseline_sigma_accel_mps2: float = spec(
         3.0, 1e-6, 1e3, "Appendix A filter: white-noise acceleration std, x and y [m/s^2]"
     )

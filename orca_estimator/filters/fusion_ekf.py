@@ -92,7 +92,7 @@ class FusionEKF(ThesisEKF):
         self._wobble_rows = [self.nx + i for i in MEASURED]
         self.nx += N_WOBBLE if self.wobble else 0
         if self.wobble:
-            self.R = camera_r(params, wobble_states=True)
+            self.R = self._R_file = camera_r(params, wobble_states=True)
         # (F, Q) by step length: a camera frame between two IMU samples makes steps of a few
         # lengths that alternate, so one cached step would be rebuilt at nearly every predict
         self._steps: dict[float, tuple[np.ndarray, np.ndarray]] = {}

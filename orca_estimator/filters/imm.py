@@ -135,6 +135,11 @@ class IMMFilter(CameraFilter):
         for m in self.modes:
             m.forget(kind)
 
+    def scale_camera_noise(self, scale: Sequence[float]) -> None:
+        for m in self.modes:
+            m.scale_camera_noise(scale)
+        self.R = self.modes[DYNAMIC].R
+
     def disturbance(self) -> Disturbance:
         return self.modes[DYNAMIC].disturbance_of(self.x)
 

@@ -389,6 +389,9 @@ class Filter(Protocol):
         """The model's current acceleration error (NO_DISTURBANCE where it has no such
         states)."""
 
+    def scale_camera_noise(self, scale: Sequence[float]) -> None:
+        """R = the params file's R times scale, per axis x, y, yaw (filters/adaptive_r.py)."""
+
 
 class CameraFilter:
     """What a filter that fuses the camera alone has in common: no sensors, no disturbance, the
@@ -429,6 +432,9 @@ class CameraFilter:
 
     def disturbance(self) -> Disturbance:
         return NO_DISTURBANCE
+
+    def scale_camera_noise(self, scale: Sequence[float]) -> None:
+        """R fixed: the baselines (Appendix A as the thesis has it, the kinematic CV EKF)."""
 
     def step(self, z: np.ndarray | None, u: np.ndarray, dt: float) -> Estimate:
         """Predict over dt with input u, then fuse z if given. z None means a dropped frame."""

@@ -79,7 +79,7 @@ class ThesisEKF(CameraFilter):
         self.Q = np.diag(
             [n.q_px_m2, n.q_vx_m2_s2, n.q_py_m2, n.q_vy_m2_s2, n.q_yaw_rad2, n.q_yaw_rate_rad2_s2]
         )
-        self.R = camera_r(params, wobble_states=False)
+        self.R = self._R_file = camera_r(params, wobble_states=False)
         self.ts_s = f.ts_s
         self.substeps = stable_substeps(params)  # filter.substeps, more if Euler needs them
         self.trapezoid = f.trapezoid_kinematics
@@ -100,6 +100,9 @@ class ThesisEKF(CameraFilter):
     def R(self, value: np.ndarray) -> None:
         self._R = value
         self._R_diag = np.diagonal(value).copy()  # what the compiled update takes
+
+    def scale_camera_noise(self, scale: Sequence[float]) -> None:
+        self.R = np.diag(np.diagonal(self._R_file) * np.asarray(scale, float))
 
     # -- lifecycle -----------------------------------------------------------------------------
 

@@ -284,6 +284,10 @@ class Car:
                           accel_bias_y_mps2=last.imu_bias[2])
         if last is not None and est.params.filter.imm_enabled:
             values["model_probability"] = last.model_probability  # the dynamic mode's share
+        if est.camera_noise is not None:  # how far R is raised above the file's, per axis
+            sx, sy, syaw = est.camera_noise_scale
+            values.update(camera_noise_scale_x=sx, camera_noise_scale_y=sy,
+                          camera_noise_scale_yaw=syaw)
         self.poses_in_period = self.commands_in_period = 0
         return diagnostics.status(f"orca_estimator: {self.label}", self.label, level, message,
                                   c, values)
