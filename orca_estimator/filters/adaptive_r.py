@@ -15,12 +15,13 @@ jerk of 100 rad/s^3, against sqrt(20) x 0.1 mm and 4.5 mrad of noise. The marker
 (filters/marker_wobble.py) adds a few per cent of its variance. Frames further apart than
 MAX_GAP_S are not used: there the motion no longer cancels, and R stays as it is.
     var = exponential average over tau of min(d3^2, CLIP x 20 var) / 20
-    scale = clip(var / R_file, 1, max_scale),   R = R_file x scale.
+    scale = clip(var / R_file, 1, max_scale) in steps of 25 %,   R = R_file x scale.
 The params file's R is the floor: the filter never trusts the camera more than the file says.
 Unlike an estimate from the filter's innovations (Mehra 1970), this one does not take the
 model's error for camera noise, so a model that fits badly does not make the filter lean on it
-more. The clip keeps single outliers and the tracker's steps from raising R much; noise that
-really grows raises it within a few tenths of a second.
+more. The steps keep R, and the filter's work on it, from changing at every frame for a
+change that would not matter. The clip keeps single outliers and the tracker's steps from
+raising R much; noise that really grows raises it within a few tenths of a second.
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ from orca_estimator.core.params import NoiseParams
 MAX_GAP_S = 0.02  # frames further apart: the third difference no longer cancels the motion
 CLIP = 9.0  # a single d3^2 counts for at most this times the current variance
 D3_VARIANCE = 20.0  # var(d3) / sigma^2 for white noise: 1 + 9 + 9 + 1
+STEP = 1.25  # the scale moves in steps of this ratio
+_LOG_STEP = math.log(STEP)
 
 
 class CameraNoiseTracker:
@@ -84,10 +87,14 @@ class CameraNoiseTracker:
         vpsi += a * (min(dpsi * dpsi / D3_VARIANCE, CLIP * vpsi) - vpsi)
         self.var = [vx, vy, vpsi]
         rx, ry, rpsi = self.r_file
-        top = self.max_scale
-        self.scale = (min(max(vx / rx, 1.0), top), min(max(vy / ry, 1.0), top),
-                      min(max(vpsi / rpsi, 1.0), top))
+        self.scale = (self._step(vx / rx), self._step(vy / ry), self._step(vpsi / rpsi))
         return self.scale
+
+    def _step(self, q: float) -> float:
+        """The ratio var / R_file as a scale: 1 at or below the file's, else in STEPs."""
+        if q <= 1.0:
+            return 1.0
+        return min(self.max_scale, STEP ** round(math.log(q) / _LOG_STEP))
 
 
 class CameraNoiseTimeline:
@@ -107,19 +114,28 @@ class CameraNoiseTimeline:
 
     def add(self, t: float, z: tuple[float, float, float]) -> None:
         """A camera frame the filter will fuse, in any order."""
-        if t > self._fed:
-            bisect.insort(self._pending, (t, z))
+        pending = self._pending
+        if not pending or t > pending[-1][0]:  # in order: the usual case
+            if t > self._fed:
+                pending.append((t, z))
+        elif t > self._fed:
+            bisect.insort(pending, (t, z))
 
     def scale_at(self, t: float) -> tuple[float, float, float]:
         """The scale for a frame at t: the tracker fed every frame before t - delay_s."""
         limit = t - self.delay_s
         pending, scales = self._pending, self._scales
-        while pending and pending[0][0] <= limit:
-            tf, z = pending.pop(0)
-            scales.append((tf, self.tracker.add(tf, z)))
+        if pending and pending[0][0] <= limit:
+            tracker = self.tracker
+            while pending and pending[0][0] <= limit:
+                tf, z = pending.pop(0)
+                scales.append((tf, tracker.add(tf, z)))
             self._fed = tf
-        while scales and scales[0][0] < self._fed - 2.0 * self.delay_s - MAX_GAP_S:
-            self._before = scales.popleft()[1]  # older than a re-run can still ask for
+            old = tf - 2.0 * self.delay_s - MAX_GAP_S  # older than a re-run can ask for
+            while scales[0][0] < old:
+                self._before = scales.popleft()[1]
+        if scales and scales[-1][0] <= limit:  # in order: the newest fed
+            return scales[-1][1]
         for tf, scale in reversed(scales):
             if tf <= limit:
                 return scale
