@@ -60,6 +60,21 @@ def test_an_outlier_or_a_gap_barely_moves_it(rng):
     assert np.all(_feed(CameraNoiseTracker(NOISE, 0.01), t[keep], z[keep]) == 1.0)
 
 
+def test_a_dropped_frame_is_not_taken_for_noise(rng):
+    """Across one missing frame the third difference would keep a frame's travel (10 mm at
+    1 m/s, 100x the noise): the frames must be evenly spaced, so it starts a new chain."""
+    t, z = _path(600)
+    z = z + rng.normal(0.0, 1.0, z.shape) * 2.0 * R_STD
+    keep = np.ones(len(t), bool)
+    keep[::25] = False  # a frame in 25 lost
+    found = []
+    for k in (np.ones(len(t), bool), keep):
+        tracker = CameraNoiseTracker(NOISE, 0.01)
+        _feed(tracker, t[k], z[k])
+        found.append(np.array(tracker.var))
+    assert found[1] == pytest.approx(found[0], rel=0.15)
+
+
 @pytest.fixture(scope="module")
 def noisy_runs():
     """A simulated run (Pacejka plant), and the same with the camera 4x noisier than R."""

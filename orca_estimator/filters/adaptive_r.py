@@ -12,8 +12,10 @@ How, per axis (x, y, yaw of the marker): the third difference of four consecutiv
 cancels the motion up to a constant acceleration and leaves 20 sigma^2 of white noise. What
 motion leaves is its jerk times T^3: at 100 Hz 0.01 mm for 10 m/s^3 and 0.1 mrad for a yaw
 jerk of 100 rad/s^3, against sqrt(20) x 0.1 mm and 4.5 mrad of noise. The marker's ringing
-(filters/marker_wobble.py) adds a few per cent of its variance. Frames further apart than
-MAX_GAP_S are not used: there the motion no longer cancels, and R stays as it is.
+(filters/marker_wobble.py) adds a few per cent of its variance. The four frames must be evenly
+spaced (a dropped frame starts a new chain: across it the velocity would not cancel) and at
+most MAX_GAP_S apart (a camera of 40 Hz or more): slower, the motion no longer cancels, and R
+stays as it is.
     var = exponential average over tau of min(d3^2, CLIP x 20 var) / 20
     scale = clip(var / R_file, 1, max_scale) in steps of 25 %,   R = R_file x scale.
 The params file's R is the floor: the filter never trusts the camera more than the file says.
@@ -32,7 +34,8 @@ import math
 
 from orca_estimator.core.params import NoiseParams
 
-MAX_GAP_S = 0.02  # frames further apart: the third difference no longer cancels the motion
+MAX_GAP_S = 0.025  # frames further apart: the third difference no longer cancels the motion
+EVEN = 0.25  # a gap this much (relative) off the one before: not evenly spaced, a new chain
 CLIP = 9.0  # a single d3^2 counts for at most this times the current variance
 D3_VARIANCE = 20.0  # var(d3) / sigma^2 for white noise: 1 + 9 + 9 + 1
 STEP = 1.25  # the scale moves in steps of this ratio
@@ -52,6 +55,7 @@ class CameraNoiseTracker:
         self.var = list(self.r_file)
         self.scale = (1.0, 1.0, 1.0)
         self._t = -math.inf  # the newest frame's stamp
+        self._gap = 0.0  # the gap before it
         self._chain = 0  # consecutive frames so far (up to 3 kept)
         self._z1 = self._z2 = self._z3 = (0.0, 0.0, 0.0)  # the three before it, newest first
 
@@ -67,9 +71,11 @@ class CameraNoiseTracker:
 
     def add(self, t: float, z: tuple[float, float, float]) -> tuple[float, float, float]:
         """A camera frame in order (stamp t [s], marker x, y, yaw): the scale now."""
-        if not 0.0 < t - self._t <= MAX_GAP_S:
+        gap = t - self._t
+        if not 0.0 < gap <= MAX_GAP_S or (self._chain >= 2
+                                          and abs(gap - self._gap) > EVEN * self._gap):
             self._chain = 0
-        self._t = t
+        self._t, self._gap = t, gap
         z1, z2, z3 = self._z1, self._z2, self._z3
         self._z1, self._z2, self._z3 = z, z1, z2
         if self._chain < 3:
