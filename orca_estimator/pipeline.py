@@ -366,9 +366,12 @@ class CarEstimator:
         if not 0.0 < dt <= TWO_POINT_MAX_FRAMES * f.ts_s:
             return None
         vx, vy, r = two_point_rates(np.array(prev.z), np.array(frame.z), dt, self.params.marker)
-        if max(abs(vx), abs(vy)) > f.max_speed_mps or abs(r) > f.max_yaw_rate_rad_s:
-            return None
-        return vx, vy, r
+        return None if self._out_of_bounds(vx, vy, r) else (vx, vy, r)
+
+    def _out_of_bounds(self, vx: float, vy: float, r: float) -> bool:
+        """Beyond the physical sanity bounds (filter.max_speed_mps, max_yaw_rate_rad_s)."""
+        f = self.params.filter
+        return max(abs(vx), abs(vy)) > f.max_speed_mps or abs(r) > f.max_yaw_rate_rad_s
 
     def _count(self, frame: _Frame, est: Estimate) -> Event:
         c, tm = self.counters, frame.t
@@ -403,7 +406,7 @@ class CarEstimator:
             return True, (f"camera refused {f.gate_max_consecutive} frames in a row and this one "
                           f"has NIS {est.nis:.0f}: the filter is off, not the camera: filter reset")
         vx, vy, r = float(est.x[1]), float(est.x[3]), float(est.x[5])
-        if max(abs(vx), abs(vy)) > f.max_speed_mps or abs(r) > f.max_yaw_rate_rad_s:
+        if self._out_of_bounds(vx, vy, r):
             return True, (f"state out of physical bounds (vx {vx:.2f}, vy {vy:.2f} m/s, yaw rate "
                           f"{r:.2f} rad/s): filter reset")
         if self.counters.frames % self.config.health_check_every == 0 and not self.ekf.healthy():

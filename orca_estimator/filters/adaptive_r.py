@@ -121,10 +121,11 @@ class CameraNoiseTimeline:
     def add(self, t: float, z: tuple[float, float, float]) -> None:
         """A camera frame the filter will fuse, in any order."""
         pending = self._pending
+        if t <= self._fed:  # before what the tracker has taken: too late to change it
+            return
         if not pending or t > pending[-1][0]:  # in order: the usual case
-            if t > self._fed:
-                pending.append((t, z))
-        elif t > self._fed:
+            pending.append((t, z))
+        else:
             bisect.insort(pending, (t, z))
 
     def scale_at(self, t: float) -> tuple[float, float, float]:
