@@ -27,6 +27,7 @@ import numpy as np
 from orca_estimator.core.params import load_params
 from orca_estimator.eval import real_data as rd
 from orca_estimator.offline.csv_import import ColumnMap, CsvImportError, import_csv
+from orca_estimator.offline.pose_smoothing import WINDOW_S
 from orca_estimator.pipeline import PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,7 +52,8 @@ def main() -> int:
     config = PipelineConfig.from_params_file(args.params)
     cmap = ColumnMap.load(args.columns)
     lines = [f"params {args.params.name}; tuning run {args.tuning} (not scored); "
-             f"reference: Savitzky-Golay, {rd.REFERENCE_WINDOW} frames, cubic", "",
+             f"reference: Savitzky-Golay, {rd.REFERENCE_WINDOW} frames at 100 Hz "
+             f"({1e3 * WINDOW_S:.0f} ms), cubic", "",
              "| run | estimator | vx [m/s] | vy [m/s] | yaw rate [rad/s] | rear slip [deg] | "
              "max speed err [m/s] | resets |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     horizon = ["", "| run | EKF 100 ms horizon [mm] | CTRV from the same estimate [mm] | "
@@ -96,8 +98,8 @@ def main() -> int:
                 lines.append(f"| {run_name} | {name} | {r['vx']:.4f} | {r['vy']:.4f} | "
                              f"{r['yaw_rate']:.4f} | {math.degrees(r['slip_rear']):.3f} | "
                              f"{r['max_speed_err']:.3f} | {resets} |")
-            h = float(np.sqrt(np.mean(ekf.horizon_err**2)))
-            c = float(np.sqrt(np.mean(ekf.ctrv_err**2)))
+            h, c = (float(np.sqrt(np.mean(e**2))) if len(e) else math.nan
+                    for e in (ekf.horizon_err, ekf.ctrv_err))
             horizon.append(f"| {run_name} | {1e3 * h:.2f} | {1e3 * c:.2f} | {h / c:.2f} |")
             goals.append(_goals_row(run_name, scores, h / c, ekf))
             print("\n".join(lines[-len(rows):]), flush=True)
@@ -120,7 +122,7 @@ def _goals_row(run: str, scores: dict[str, dict[str, float]], horizon_ratio: flo
     ratios = [e[q] / d[q] for q in ("slip_rear", "vy", "yaw_rate")]
     ratios += [e[q] / base[q] for q in ("slip_rear", "vy", "yaw_rate")]
     limits = (0.5, 0.5, 0.5, 0.8, 0.8, 1.0)
-    resets, _ = _restarts(ekf)
+    resets = _restarts(ekf)[0]
     met = [r <= lim for r, lim in zip(ratios, limits)]
     met += [horizon_ratio <= 0.7, resets == 0 and e["max_speed_err"] <= 1.0]
     cells = " | ".join(f"{r:.2f}" for r in ratios)
@@ -128,17 +130,21 @@ def _goals_row(run: str, scores: dict[str, dict[str, float]], horizon_ratio: flo
             f"{sum(met)} of {len(met)} |")
 
 
-def _restarts(run: rd.EstimatorRun) -> tuple[int, int]:
-    """(the restarts a tracking break does not explain, those it does: eval/real_data.py)."""
+def _restarts(run: rd.EstimatorRun) -> tuple[int, int, int]:
+    """(the restarts that neither a tracking break nor the camera's loss explains, those after
+    a tracking break, those after the camera was lost for longer than camera_timeout_s: by
+    design, as restarting is the answer to both; eval/real_data.py)."""
     n = run.resets + run.divergences
     k = min(run.resets_at_breaks, n)
-    return n - k, k
+    lost = min(run.resets_at_dropouts, n - k)
+    return n - k - lost, k, lost
 
 
 def _run(run: rd.EstimatorRun) -> tuple[np.ndarray, int | str]:
-    """The states, and the restarts, those after a tracking break apart."""
-    n, k = _restarts(run)
-    return run.states, f"{n} (+{k} at tracking breaks)" if k else n
+    """The states, and the restarts, those after a tracking break or a dropout apart."""
+    n, k, lost = _restarts(run)
+    apart = [f"+{k} at tracking breaks"] * bool(k) + [f"+{lost} after dropouts"] * bool(lost)
+    return run.states, f"{n} ({', '.join(apart)})" if apart else n
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ camera:
   x: vicon x
   y: vicon y
   yaw: vicon yaw
-  rate_hz: 100.0          # the MPCC logs; the others are resampled to 20 Hz: set 20.0 there
+  rate_hz: 100.0          # the MPCC logs; the others are resampled to 20 Hz: the importer
+                         # takes a log's own rate where it is more than 10 % off, and says so
   frame_id: track
 car:
   duty: throttle          # 0..1 -> D

@@ -61,6 +61,7 @@ if jit.NUMBA:
 PUBLISH_TIMES = ("measurement", "now")
 _FUSED = (UpdateStatus.ACCEPTED, UpdateStatus.FORCED)
 TWO_POINT_MAX_FRAMES = 3.5  # a restart's partner frame at most this many Ts before it
+MAX_HELD_FRAMES = 3  # a restart mid-run holds at most this many frames waiting for a partner
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,7 @@ class Event(enum.Enum):
     ESTIMATED = "estimated"
     INITIALISED = "initialised"
     REINITIALISED = "reinitialised"  # after a camera timeout, a time jump, a reset or divergence
+    HELD = "held"  # a restart mid-run with no recent frame waits for the next: nothing published
     REJECTED_NONFINITE = "rejected_nonfinite"
     REJECTED_OUT_OF_ORDER = "rejected_out_of_order"
     REJECTED_DUPLICATE = "rejected_duplicate"
@@ -155,6 +157,7 @@ class Counters:
     wheel_rejected: int = 0
     sensor_ignored: int = 0  # IMU/wheel before the first camera frame, or with the sensor off
     pose_steps: int = 0  # the camera's level jumped and stayed: the pose moved to it
+    restarts_held: int = 0  # frames a restart held, waiting for a second frame's chord
 
 
 @dataclass(slots=True)
@@ -216,6 +219,8 @@ class CarEstimator:
         self._nis_sum, self._nis_count = 0.0, 0  # _nis's sum, and appends since it was summed
         self._reset_pending = False
         self._last_frame: _Frame | None = None  # the newest in-order frame: a restart's partner
+        self._started = False  # a filter has run: a restart finds the car perhaps moving
+        self._held = 0  # frames the pending restart has held
         self.last_estimate: Estimate | None = None
         self.last_stamp = math.nan
         self.last_nis = math.nan
@@ -269,6 +274,8 @@ class CarEstimator:
             self.camera_noise.add(frame.t, frame.z)
         u, stale = self._input_for_frame(frame.t)
         est = self._fuse_frame(frame, u)
+        if est is None:
+            return self._hold(frame, u, stale, "warn")
         event = self._count(frame, est)
         diverged, log = self._diverged(est)
         level = "warn"
@@ -277,6 +284,9 @@ class CarEstimator:
             self.counters.divergences += 1
             self.healthy = False
             est, event = self._restart(frame, u), Event.REINITIALISED
+            if est is None:
+                frame.log = log
+                return self._hold(frame, u, stale, level)
         else:
             self.healthy = True
         if not frame.late:
@@ -297,6 +307,8 @@ class CarEstimator:
             return PoseResult(Event.REJECTED_NONFINITE)
         frame = _Frame(t - self.config.camera_latency_s, (zx, zy, zpsi))
         tm, head = frame.t, self._t_head
+        if head is None and self._held and self._last_frame is not None:
+            head = self._last_frame.t  # a held frame: the next is checked against it
         if head is not None:
             if tm == self._t_cam or (tm < head and any(
                     e.kind == CAMERA and e.t == tm for e in self._history)):
@@ -348,17 +360,38 @@ class CarEstimator:
         self._t_cam = tm if self._t_cam is None or tm > self._t_cam else self._t_cam
         return est
 
-    def _initialise(self, frame: _Frame, u: Input) -> Estimate:
-        self.ekf.initialize(np.array(frame.z), self._restart_rates(frame))
+    def _initialise(self, frame: _Frame, u: Input) -> Estimate | None:
+        """Start the filter at the frame; None where a restart mid-run holds it instead."""
+        rates = self._restart_rates(frame)
+        if rates is None and self._started and self._held < MAX_HELD_FRAMES:
+            return None
+        frame.reinit = frame.reinit or self._held > 0  # the restart the held frames waited for
+        self._started, self._held = True, 0
+        self.ekf.initialize(np.array(frame.z), rates)
         self._t_head = frame.t
         self._record(frame.t, CAMERA, frame.z)
         return self.ekf.estimate(np.array(u), INITIALISED)
 
+    def _hold(self, frame: _Frame, u: Input, stale: bool, level: str) -> PoseResult:
+        """A restart mid-run with no recent frame (after a camera timeout, a jump back in time,
+        or a divergence across a dropout): started at rest, a car at 3 m/s would be published
+        as stopped. The frame is held as the next one's partner, and nothing is published;
+        after MAX_HELD_FRAMES held frames without a usable chord the filter starts at rest."""
+        self._held += 1
+        self.counters.restarts_held += 1
+        self._last_frame = frame
+        self._t_accepted = frame.t  # the camera is alive: the next frame is no timeout
+        self._t_cam = frame.t
+        log = frame.log or "restart: waiting for a second frame"
+        return PoseResult(Event.HELD, None, u, stale, f"{log} (held for the next frame's chord)",
+                          level, frame.t, False)
+
     def _restart_rates(self, frame: _Frame) -> Rates | None:
         """A restart's velocity prior: the chord from the frame before, where that came within
         TWO_POINT_MAX_FRAMES frames (a restart mid-run finds the car moving, and a prior at rest
-        would publish a car at 3 m/s as stopped) and the chord is physically possible. None (at
-        rest) at the first frame, after a camera timeout or a jump back in time."""
+        would publish a car at 3 m/s as stopped) and the chord is physically possible. None at
+        the first frame (the filter starts at rest) and where no recent frame is at hand (after
+        a camera timeout or a jump back in time a restart then holds the frame: `_hold`)."""
         prev, f = self._last_frame, self.params.filter
         if prev is None:
             return None

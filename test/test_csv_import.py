@@ -142,12 +142,15 @@ def test_a_late_frame_and_the_next_one_on_time_keep_both_slots():
     assert np.all(np.diff(slot2) > 0) and keep2.sum() >= 58
 
 
-def test_commands_logged_with_the_poses_are_stamped_with_their_frames(tmp_path, rng):
+@pytest.mark.parametrize("rate_hz", [100.0, 20.0])
+def test_commands_logged_with_the_poses_are_stamped_with_their_frames(tmp_path, rng, rate_hz):
     """DART's 2025 layout: no car stream, the PC logged each command with the Vicon row, times
     from the log's start. The map has no car.time; every row's command is kept, at the stamp
-    of its frame, and the throttle is cut where the dead-man switch is off."""
+    of its frame, and the throttle is cut where the dead-man switch is off. Some of these logs
+    were resampled to 20 Hz under the same map (camera.rate_hz 100): they are stamped at their
+    own rate, and the importer says so."""
     n = 300
-    t = np.arange(n) * 0.01 + rng.normal(0.0, 3e-4, n)
+    t = np.arange(n) / rate_hz + rng.normal(0.0, 3e-4, n)
     t[0] = 0.0
     throttle = np.where(np.arange(n) < 150, 0.4, 0.2)
     safety = (np.arange(n) < 250).astype(float)
@@ -161,7 +164,9 @@ def test_commands_logged_with_the_poses_are_stamped_with_their_frames(tmp_path, 
                         safety))
     cmap = ColumnMap.load(default_params_path().parent / "csv_dart_2025.yaml")
     assert cmap.car_time is None
-    import_csv(path, cmap, tmp_path / "log.mcap")
+    rep = import_csv(path, cmap, tmp_path / "log.mcap")
+    assert rep.frames == n and rep.frames_missing == 0
+    assert any("20.0 Hz" in note for note in rep.notes) == (rate_hz == 20.0)
     cams, cmds = [], []
     with open(tmp_path / "log.mcap", "rb") as f:
         for _s, channel, _m, ros in make_reader(
@@ -172,8 +177,86 @@ def test_commands_logged_with_the_poses_are_stamped_with_their_frames(tmp_path, 
             elif channel.topic == "/command":
                 cmds.append((stamp, ros.position[0], ros.position[1]))
     assert [c[0] for c in cmds] == cams and len(cams) == n
+    assert np.allclose(np.diff(cams) * 1e-9, 1.0 / rate_hz, atol=1e-3 / rate_hz)
     duty = np.array([c[1] for c in cmds])
     assert np.allclose(duty[:150], 0.4) and np.allclose(duty[150:250], 0.2)
     assert np.all(duty[250:] == 0.0)
     delta = np.array([c[2] for c in cmds])
     assert np.all(np.diff(delta) > 0) and delta[0] < -0.1 < 0.1 < delta[-1]
+
+
+def _edit_camera_times(path, edit):
+    """Rewrite the log's `vicon time` column with edit(times) (NaN written as 'nan')."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    col = rows[0].index("vicon time")
+    body = [r for r in rows[1:] if len(r) == len(rows[0])]
+    times = edit(np.array([float(r[col]) for r in body]))
+    for r, tk in zip(body, times):
+        r[col] = repr(float(tk))
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows([rows[0], *body])
+
+
+def test_receive_times_a_little_out_of_order_keep_the_rows_order(tmp_path, rng, cmap):
+    """Frames that reached the log together can carry receive times that go back by a fraction
+    of a frame (DART's 4 September 12_11_23: 0.45 ms). The rows are in the tracker's order:
+    the log imports with every frame in its slot. A row without a camera time is left out and
+    said so; a clock that jumps back by seconds is a clear error that says where."""
+    path = tmp_path / "log.csv"
+    t, _ = _write_log(path, rng, seconds=6.0, corrupt_row=False)
+
+    def queued(times):
+        times = times.copy()
+        for k in (100, 250, 400):
+            times[k] = times[k + 1] + 0.0004  # late, and received after the next one
+        times[300] = math.nan
+        return times
+
+    _edit_camera_times(path, queued)
+    rep = import_csv(path, cmap[0], tmp_path / "log.mcap")
+    assert rep.frames == len(t) - 1 and rep.frames_missing == 1
+    assert any("without a finite camera time" in n for n in rep.notes)
+    stamps = []
+    with open(tmp_path / "log.mcap", "rb") as f:
+        for _s, channel, _m, ros in make_reader(
+                f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            if channel.topic == "/camera/pose":
+                stamps.append(ros.header.stamp.sec + ros.header.stamp.nanosec * 1e-9)
+    stamps.sort()  # the bag is in receive order: a queued frame comes after the next one
+    slots = np.round((np.array(stamps) - stamps[0]) / 0.01).astype(int)
+    assert np.array_equal(slots, np.delete(np.arange(len(t)), 300))
+
+    def jumped(times):
+        times = times.copy()
+        times[200:] -= 2.0
+        return times
+
+    _edit_camera_times(path, jumped)
+    with pytest.raises(CsvImportError, match=r"goes back by 1\.99\d s after row 200"):
+        import_csv(path, cmap[0], tmp_path / "jumped.mcap")
+
+
+def test_frames_queued_through_a_stall_are_placed_by_the_path_they_lie_on():
+    """After a stall the tracker's frames reach the log together, some lost (DART's 9
+    September 14_12_45: 18 frames within 0.3 ms after 0.3 s without one, some 2 and 3 frames
+    apart). Their receive times say only that they were taken before; the car's path says how
+    far apart. Every one gets its true slot; by receive times alone, the 303 ms would be
+    lost and the burst's frames stamped up to 0.2 s late."""
+    from orca_estimator.offline.csv_import import grid_stamps
+
+    rng = np.random.default_rng(5)
+    true = np.array([k for k in range(300) if k not in (105, 110, 111, 120, 127)])
+    tk = true * 0.01
+    speed = 1.5 + 0.5 * np.sin(tk)  # m/s, changing
+    yaw = 0.8 * tk
+    s_path = np.cumsum(np.r_[0.0, np.diff(tk) * speed[1:]])
+    xy = np.stack([np.cos(yaw) * s_path, np.sin(yaw) * s_path], axis=1) * 0.5 \
+        + rng.normal(0.0, 1e-4, (len(tk), 2))
+    t = 100.0 + tk + rng.normal(0.0, 3e-4, len(tk))
+    burst = (true >= 100) & (true < 130)
+    t[burst] = 100.0 + 1.30 + 1e-4 * np.arange(burst.sum())  # all arrive at slot 130's time
+    slot, _, keep = grid_stamps(t, 0.01, xy)
+    assert keep.all() and np.array_equal(slot - slot[0], true - true[0])
+    slot_t, _, keep_t = grid_stamps(t, 0.01)  # the receive times alone cannot
+    assert not np.array_equal(slot_t - slot_t[0], true[keep_t] - true[0])

@@ -58,16 +58,28 @@ def test_a_jump_back_in_time_resets(params, run):
     car = CarEstimator(params)
     _feed(car, run, 0, 300)
     res = _feed(car, run, 0, 50)  # the bag restarts at its beginning
-    assert res[0].event is Event.REINITIALISED and "time jumped back" in res[0].log
-    assert car.counters.time_jumps == 1
+    assert res[0].event is Event.HELD and "time jumped back" in res[0].log
+    assert res[0].estimate is None  # no recent frame: it waits for the next one's chord
+    assert res[1].event is Event.REINITIALISED
+    assert car.counters.time_jumps == 1 and car.counters.restarts_held == 1
     assert res[-1].event is Event.ESTIMATED
 
 
 def test_a_camera_timeout_reinitialises_when_frames_return(params, run):
     car = CarEstimator(params, PipelineConfig(camera_timeout_s=0.3))
     _feed(car, run, 0, 100)
-    r = _feed(car, run, 150, 151)[0]  # 0.5 s later
+    held, r = _feed(car, run, 150, 152)  # 0.5 s later
+    assert held.event is Event.HELD and held.estimate is None and "no camera frame" in held.log
     assert r.event is Event.REINITIALISED and car.counters.camera_timeouts == 1
+    # a held frame is what the next is checked against: its duplicate, one just before it,
+    # and one from a restarted source get what they get with a running filter
+    again = CarEstimator(params, PipelineConfig(camera_timeout_s=0.3))
+    _feed(again, run, 0, 100)
+    assert _feed(again, run, 150, 151)[0].event is Event.HELD
+    assert _feed(again, run, 150, 151)[0].event is Event.REJECTED_DUPLICATE
+    assert _feed(again, run, 149, 150)[0].event is Event.REJECTED_OUT_OF_ORDER
+    assert _feed(again, run, 0, 1)[0].event is Event.HELD and again.counters.time_jumps == 1
+    assert _feed(again, run, 1, 2)[0].event is Event.REINITIALISED
     short = CarEstimator(params, PipelineConfig(camera_timeout_s=0.3))
     _feed(short, run, 0, 100)
     r = _feed(short, run, 120, 121)[0]  # 0.2 s: predicted across
@@ -313,7 +325,8 @@ def test_a_step_of_the_tracker_is_followed_and_a_jump_of_metres_restarts(params,
 def test_a_restart_mid_run_starts_from_the_chord_of_two_frames_not_at_rest(params, run):
     """A reset while the car moves: the restart's velocities come from the frame before (the
     car is at about 1 m/s here; at rest would be 1 m/s off). After a camera timeout there is no
-    recent frame, and the filter starts at rest."""
+    recent frame: the first frame back is held, nothing is published, and the filter starts
+    from its chord with the next one."""
     car = CarEstimator(params)
     _feed(car, run, 0, 300)
     car.request_reset()
@@ -325,8 +338,27 @@ def test_a_restart_mid_run_starts_from_the_chord_of_two_frames_not_at_rest(param
     chord_std = math.sqrt(2.0 * params.noise.r_yaw_rad2) / params.filter.ts_s  # yaw noise
     assert abs(res.estimate.x[5] - truth[5]) < 4.0 * chord_std
     res = car.on_pose(run.cam_t[400], run.cam_z[400])  # 1 s later: a camera timeout
+    assert res.event is Event.HELD and res.estimate is None
+    assert car.on_lost_frame(run.cam_t[400]) is None  # nothing to predict from either
+    res = car.on_pose(run.cam_t[401], run.cam_z[401])
     assert res.event is Event.REINITIALISED
-    assert res.estimate.x[1] == res.estimate.x[3] == res.estimate.x[5] == 0.0
+    truth = run.x[run.truth_index(run.cam_t[401:402])][0]
+    assert truth[1] > 0.5 and abs(res.estimate.x[1] - truth[1]) < 0.05
+    assert car.counters.camera_timeouts == 1 and car.counters.restarts_held == 1
+
+
+def test_a_restart_that_finds_no_usable_chord_starts_at_rest_after_a_few_frames(params, run):
+    """Held frames that give no usable chord (here each arrives 50 ms after the last, beyond a
+    partner's reach) are held at most MAX_HELD_FRAMES times: then the filter starts at rest
+    rather than never."""
+    from orca_estimator.pipeline import MAX_HELD_FRAMES
+
+    car = CarEstimator(params)
+    _feed(car, run, 0, 300)
+    ks = [400 + 5 * i for i in range(MAX_HELD_FRAMES + 1)]
+    res = [car.on_pose(run.cam_t[k], run.cam_z[k]) for k in ks]
+    assert [r.event for r in res] == [Event.HELD] * MAX_HELD_FRAMES + [Event.REINITIALISED]
+    assert res[-1].estimate.x[1] == res[-1].estimate.x[3] == res[-1].estimate.x[5] == 0.0
 
 
 def test_a_filter_far_off_restarts_from_the_camera_instead_of_a_forced_update(params, run):

@@ -84,3 +84,50 @@ def test_tracking_faults_are_kept_out_of_the_reference(params, rng):
     run = rd.run_estimator(_with_messages(rec), params, PipelineConfig())
     assert run.resets_at_breaks >= 1
     assert any(0.0 <= t - rec.t[600] < rd.WARMUP_S for t in run.reinit_times)
+
+
+def test_a_dropout_is_not_bridged_by_a_straight_line(params, rng):
+    """The tracker loses the car on the circle for 0.3 s (DART's 9 September 15_29_52 has
+    dropouts of 0.05 to 1.7 s). Interpolated, the chord across it would cut the arc, and the
+    reference beside the dropout would be off by far more than its own error: each side is
+    smoothed on its own. The estimator's restart after a dropout longer than the camera's
+    timeout is counted apart, and it publishes nothing at rest: the first frame back is held,
+    the next starts from their chord."""
+    rec, truth = _circle(params, rng)
+    lost = np.arange(400, 430)
+    keep = np.setdiff1d(np.arange(len(rec.t)), lost)
+    rec = rd.Recording(rec.t[keep], rec.z[keep], rec.cog[keep])
+    truth = truth[keep]
+    ref = rd.reference(rec, params)
+    near = np.abs(keep - 415) < 15 + rd.REFERENCE_WINDOW
+    assert np.all(np.isfinite(ref[near]))
+    err = np.abs(ref[near] - truth[near])
+    assert err[:, 1].max() < 0.02 and err[:, 2].max() < 0.1, err.max(axis=0)
+    s = smooth(rec.t, rec.cog)
+    assert s.segment[415] == -1  # the dropout's slots are in no segment
+    run = rd.run_estimator(_with_messages(rec), params, PipelineConfig(camera_timeout_s=0.2))
+    assert run.resets_at_dropouts == 1 and np.isnan(run.states[400]).all()  # held: nothing out
+    assert abs(run.states[401, 0] - 2.0) < 0.2  # from the chord, not from rest
+
+
+def test_a_20_hz_log_is_smoothed_over_the_same_time_and_its_horizon_scored_in_time(params, rng):
+    """Some of the rig's logs were resampled to 20 Hz. Fifteen frames there would smooth over
+    0.75 s, 1.5 rad of this circle, which a cubic does not follow; the reference keeps to
+    about 0.15 s (5 frames, the fewest a cubic takes), and the 100 ms horizon ends 2 frames
+    on, not 10."""
+    from orca_estimator.offline.pose_smoothing import window_frames
+
+    assert (window_frames(0.01), window_frames(0.05), window_frames(1 / 120)) == (15, 5, 19)
+    rec, truth = _circle(params, rng, noise=(2e-5, 2e-4))
+    rec20 = rd.Recording(rec.t[::5], rec.z[::5], rec.cog[::5])
+    err = rd.rmse(rd.reference(rec20, params), truth[::5], rec20.t)
+    wide = smooth(rec20.t, rec20.cog, 15)
+    _, vy_wide, _ = wide.car_frame()
+    ok = np.isfinite(vy_wide) & (rec20.t - rec20.t[0] > 1.0)
+    vy_wide_err = float(np.sqrt(np.mean((vy_wide[ok] - 0.1) ** 2)))
+    assert err["vx"] < 0.001 and err["vy"] < 0.002 < vy_wide_err
+    # horizons that end where the car is 0.1 s on: the scoring must look 2 frames ahead
+    starts = [(k, np.array([rec20.cog[k + 2, 0], 0, rec20.cog[k + 2, 1]]),
+               (0, 2.0, 0, 0.1, rec20.cog[k, 2], 2.0)) for k in range(150, 180)]
+    he, _ = rd._horizon_errors(rec20, starts, params)
+    assert len(he) == 30 and he.max() < 0.003

@@ -37,7 +37,7 @@ from orca_estimator.offline.pose_smoothing import WINDOW_FRAMES, smooth
 from orca_estimator.offline.replay import in_stamp_order
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
 
-REFERENCE_WINDOW = WINDOW_FRAMES
+REFERENCE_WINDOW = WINDOW_FRAMES  # at 100 Hz; pose_smoothing.window_frames at other rates
 MOVING_MPS = 0.5  # slip angles are scored where the reference speed is above this
 WARMUP_S = 1.0
 HORIZON_STEPS = 10
@@ -89,14 +89,14 @@ def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
     """[K, 4] vx, vy, yaw rate, rear slip by the smoothing derivative (module docstring); NaN
     where it is not scored (within WARMUP_S after a tracking break, within half a window of a
     step of the level, or no segment)."""
-    s = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
+    s = smooth(rec.t, rec.cog)
     if s is None:  # too short a run to smooth: nothing to score against
         return np.full((len(rec.t), 4), np.nan)
     vx, vy, r = s.car_frame()
     lr, vx_min = params.vehicle.lr_m, params.filter.low_speed_vx_min_mps
     ref = np.stack([vx, vy, r, np.arctan2(lr * r - vy, np.maximum(np.abs(vx), vx_min))], axis=1)
     ref[_after_breaks(rec, s)] = np.nan
-    half = REFERENCE_WINDOW // 2  # beside a step of the level the smoothing has one side only
+    half = s.window // 2  # beside a step of the level the smoothing has one side only
     for slot in s.steps:
         ref[np.abs(s.grid - slot) <= half] = np.nan
     return ref
@@ -105,7 +105,7 @@ def reference(rec: Recording, params: EstimatorParams) -> np.ndarray:
 def tracking_breaks(rec: Recording, s=None) -> np.ndarray:
     """The times [s] at which the tracker broke (offline.pose_smoothing; s: its smoothing of
     rec, where the caller has it)."""
-    s = s if s is not None else smooth(rec.t, rec.cog, REFERENCE_WINDOW)
+    s = s if s is not None else smooth(rec.t, rec.cog)
     if s is None:
         return np.array([])
     return rec.t[0] + s.breaks * float(np.median(np.diff(rec.t)))
@@ -141,6 +141,7 @@ class EstimatorRun:
     ctrv_err: np.ndarray | None = None
     reinit_times: list[float] = field(default_factory=list)  # each restart's frame [s]
     resets_at_breaks: int = 0  # restarts within WARMUP_S after a tracking break (of the above)
+    resets_at_dropouts: int = 0  # restarts at the frames after a gap over camera_timeout_s
 
 
 def run_estimator(rec: Recording, params: EstimatorParams, config: PipelineConfig,
@@ -186,24 +187,39 @@ def run_estimator(rec: Recording, params: EstimatorParams, config: PipelineConfi
     breaks = tracking_breaks(rec)
     at_breaks = sum(any(0.0 <= t - tb < WARMUP_S for tb in breaks) for t in reinit_times)
     run = EstimatorRun(out, c.resets + c.time_jumps + c.camera_timeouts, c.divergences, c.gated,
-                       reinit_times=reinit_times, resets_at_breaks=at_breaks)
+                       reinit_times=reinit_times, resets_at_breaks=at_breaks,
+                       resets_at_dropouts=_at_dropouts(rec, reinit_times,
+                                                       config.camera_timeout_s))
     if horizon:
         run.horizon_err, run.ctrv_err = _horizon_errors(rec, starts, params)
     return run
 
 
+def _at_dropouts(rec: Recording, times: list[float], timeout: float) -> int:
+    """How many restarts (at `times`) came at the first or second frame after a gap in the
+    frames longer than `timeout`: the camera had lost the car, and restarting is the answer
+    (the first frame back is held: pipeline.CarEstimator._hold)."""
+    if len(rec.t) < 3:
+        return 0
+    k = np.searchsorted(rec.t, times)
+    gap = np.r_[0.0, np.diff(rec.t)] > timeout
+    return int(sum(gap[i] or (i >= 1 and gap[i - 1]) for i in k if i < len(rec.t)))
+
+
 def _horizon_errors(rec: Recording, starts, params: EstimatorParams):
     """Position error of the EKF's horizon end and of CTRV from the same state, against the
-    reference CoG position HORIZON_STEPS frames later."""
+    reference CoG position the horizon's length later (HORIZON_STEPS of Ts; none where that is
+    not a whole number of the frames' periods)."""
     T = HORIZON_STEPS * params.filter.ts_s
-    smoothed = smooth(rec.t, rec.cog, REFERENCE_WINDOW)
-    if smoothed is None:
+    smoothed = smooth(rec.t, rec.cog)
+    ahead = round(T / smoothed.dt) if smoothed is not None else 0
+    if smoothed is None or ahead < 1 or abs(ahead * smoothed.dt - T) > 0.1 * smoothed.dt:
         return np.array([]), np.array([])
     grid, ref = smoothed.grid, smoothed.pose
     he, ce = [], []
     seg, after = smoothed.segment, _after_breaks(rec, smoothed)
     for k, x_end, x0 in starts:
-        g = grid[k] + HORIZON_STEPS
+        g = grid[k] + ahead
         if (g >= len(ref) or rec.t[k] - rec.t[0] < WARMUP_S or seg[g] != seg[grid[k]]
                 or after[k] or not np.isfinite(ref[g, 0])):
             continue

@@ -163,29 +163,38 @@ def read_columns(path: str | Path, wanted: list[str], optional: tuple[str, ...] 
     return {w: arr[:, i] for i, w in enumerate(wanted)}
 
 
-def grid_stamps(t_recv: np.ndarray, period: float
+def grid_stamps(t_recv: np.ndarray, period: float, xy: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frame stamps on the period's grid: (each kept frame's slot, its stamp, which rows were
     kept). The stamps are a median line through receive time against slot, so jitter and a
-    late frame do not move it. A frame is given the nearest slot; where two fall in one slot
-    (a late frame, then the next one on time), the frames around them are given consecutive
-    slots by the least squares of their residuals (`_resolve_collisions`), so a late frame
-    takes the slot it was late for, and only a frame with no slot near it is dropped."""
+    late frame do not move it. A frame is given the nearest slot; where that breaks the rows'
+    order (a late frame, then the next one on time; frames that were queued and arrived
+    together), the frames around them are placed again (`_resolve_collisions`): never before
+    they arrived, as little late as may be, and, given the positions xy [K, 2], as far apart
+    in slots as the car's path between them says. Only a frame with no slot left is
+    dropped."""
     v = (t_recv - t_recv[0]) / period
     slot = np.round(v).astype(np.int64)
     keep = np.ones(len(slot), bool)
     if np.any(np.diff(slot) <= 0):
-        slot, keep = _resolve_collisions(v, slot)
+        slot, keep = _resolve_collisions(v, slot, xy)
     slot, t_recv = slot[keep], t_recv[keep]
     offset = float(np.median(t_recv - slot * period))
     return slot, offset + slot * period, keep
 
 
-COLLISION_WINDOW = 4  # frames either side of a collision that may move by a slot
-DROP_COST = 1.0  # a frame is dropped only where placing it costs more (in slots squared)
+COLLISION_WINDOW = 4  # frames either side of a collision that are placed again with it
+DROP_COST = 1.0  # without positions, a frame is dropped where placing it costs more
+EARLY_SLOTS = 0.6  # a frame is never stamped more than this after it was received
+LATE_WEIGHT = 1e-4  # each slot squared a frame is stamped before its receipt: a tie-breaker
+MOTION_WEIGHT = 1.0  # cost of each slot squared between the path's spacing and the slots'
+MOTION_CAP = 4.0  # a tracker glitch's path costs at most this
+MIN_STEP_M = 0.001  # the car moves less a frame: its path does not tell the slots apart
+MOTION_FRAMES = 20  # frames either side of a window whose spacing gives the step per slot
 
 
-def _resolve_collisions(v: np.ndarray, slot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _resolve_collisions(v: np.ndarray, slot: np.ndarray, xy: np.ndarray | None
+                        ) -> tuple[np.ndarray, np.ndarray]:
     """(slots, kept rows) with the slots strictly increasing, for receive times v in periods
     and their nearest slots: each window around a collision re-solved, its ends held."""
     slot, keep = slot.copy(), np.ones(len(slot), bool)
@@ -199,14 +208,72 @@ def _resolve_collisions(v: np.ndarray, slot: np.ndarray) -> tuple[np.ndarray, np
         else:
             windows.append([a, b])
     for a, b in windows:
-        lo = int(slot[a - 1]) if a > 0 else -(1 << 62)
-        hi = int(slot[b + 1]) if b + 1 < len(v) else 1 << 62
-        for k, s in enumerate(_assign(v[a:b + 1], lo, hi), start=a):
+        lo = int(slot[a - 1]) if a > 0 else int(np.floor(v[a])) - (b - a) - 1
+        hi = int(slot[b + 1]) if b + 1 < len(v) else int(np.ceil(v[b])) + 1
+        placed = _place(v, a, b, lo, hi, xy)
+        if placed is None:  # more frames than slots, or no positions: the receive times alone
+            placed = _assign(v[a:b + 1], lo, hi)
+        for k, s in enumerate(placed, start=a):
             if s is None:
                 keep[k] = False
             else:
                 slot[k] = s
     return slot, keep
+
+
+def _step_per_slot(xy: np.ndarray, v: np.ndarray, a: int, b: int) -> float:
+    """The car's travel per frame about the window [a, b]: the median step between
+    consecutive frames that arrived one period apart, within MOTION_FRAMES of it."""
+    lo, hi = max(0, a - MOTION_FRAMES), min(len(v), b + 1 + MOTION_FRAMES)
+    d = np.hypot(*np.diff(xy[lo:hi], axis=0).T)
+    one = (np.abs(np.diff(v[lo:hi]) - 1.0) < 0.3) & np.isfinite(d)
+    one[a - lo:b - lo + 1] = False  # not the window's own frames
+    return float(np.median(d[one])) if one.sum() >= 5 else 0.0
+
+
+def _place(v: np.ndarray, a: int, b: int, lo: int, hi: int, xy: np.ndarray | None
+           ) -> list[int | None] | None:
+    """Slots in (lo, hi), strictly increasing, for frames a..b, none later than EARLY_SLOTS
+    after its receipt, minimising LATE_WEIGHT x the squared lateness plus MOTION_WEIGHT x the
+    squared difference between each step's slots and its travel over the step per slot
+    (capped at MOTION_CAP); dynamic programming over the previous frame's slot. None where
+    the path says nothing (no positions, a car at rest) or the slots are too few."""
+    n = b - a + 1
+    if xy is None or hi - lo - 1 < n or not np.isfinite(xy[max(0, a - 1):b + 2]).all():
+        return None
+    step = _step_per_slot(xy, v, a, b)
+    if step < MIN_STEP_M:
+        return None
+    ks = range(a, b + 2 if b + 1 < len(v) else b + 1)  # the frame after the window closes it
+    travel = {k: float(np.hypot(*(xy[k] - xy[k - 1]))) / step for k in ks if k > 0}
+
+    def motion(k: int, gap: int) -> float:
+        if k not in travel:
+            return 0.0
+        return min(MOTION_WEIGHT * (travel[k] - gap) ** 2, MOTION_CAP)
+
+    states: dict[int, tuple[float, list[int]]] = {lo: (0.0, [])}
+    for k in range(a, b + 1):
+        top = min(hi - 1, int(np.floor(v[k] + EARLY_SLOTS)))
+        new: dict[int, tuple[float, list[int]]] = {}
+        for s in range(lo + 1, top + 1):
+            late = LATE_WEIGHT * max(0.0, float(v[k]) - s) ** 2
+            best = None
+            for last, (cost, path) in states.items():
+                if last < s:
+                    c = cost + late + (motion(k, s - last) if k > 0 else 0.0)
+                    if best is None or c < best[0]:
+                        best = (c, path)
+            if best is not None:
+                new[s] = (best[0], [*best[1], s])
+        if not new:
+            return None
+        states = new
+    if b + 1 < len(v):
+        final = {s: (c + motion(b + 1, hi - s), p) for s, (c, p) in states.items()}
+    else:
+        final = states
+    return list(min(final.values(), key=lambda st: st[0])[1])
 
 
 def _assign(v: np.ndarray, lo: int, hi: int) -> list[int | None]:
@@ -226,6 +293,47 @@ def _assign(v: np.ndarray, lo: int, hi: int) -> list[int | None]:
                     new[s] = (c, [*path, chosen])
         states = new
     return min(states.values(), key=lambda state: state[0])[1]
+
+
+RATE_TOLERANCE = 0.1  # a log whose frames come this much faster or slower than the map says
+
+
+def _frame_period(t_recv: np.ndarray, rate_hz: float) -> tuple[float, str | None]:
+    """The frames' period: the map's, unless the log's median interval is more than
+    RATE_TOLERANCE from it (a log resampled to 20 Hz under a 100 Hz map would leave four slots
+    in five empty); then the log's own, and a note that says so."""
+    d = np.diff(t_recv)
+    d = d[d > 0]
+    if len(d) < 10:
+        return 1.0 / rate_hz, None
+    median = float(np.median(d))
+    if abs(median * rate_hz - 1.0) <= RATE_TOLERANCE:
+        return 1.0 / rate_hz, None
+    return median, (f"camera: frames every {1e3 * median:.1f} ms ({1.0 / median:.1f} Hz), not "
+                    f"at the map's camera.rate_hz {rate_hz:g}: stamped at the log's own rate")
+
+
+MAX_BACK_PERIODS = 1.0  # receive times may go back by this much (frames queued together)
+
+
+def _finite_camera_times(path, cols: dict[str, np.ndarray], key: str, period: float
+                         ) -> tuple[dict[str, np.ndarray], int]:
+    """The rows with a finite camera time, and how many were left out. Receive times that go
+    back by less than MAX_BACK_PERIODS (frames that reached the log together, in the order the
+    tracker sent them) keep the rows' order: `grid_stamps` gives them consecutive slots. A
+    larger step back is a clock that jumped: refused, with where."""
+    ok = np.isfinite(cols[key])
+    if ok.sum() < 2:
+        raise CsvImportError(f"{path}: fewer than two rows with a finite camera time")
+    cols = {c: v[ok] for c, v in cols.items()} if not ok.all() else cols
+    back = np.diff(cols[key])
+    worst = int(np.argmin(back))
+    if back[worst] < -MAX_BACK_PERIODS * period:
+        raise CsvImportError(
+            f"{path}: the camera time goes back by {-back[worst]:.3f} s after row {worst + 1} "
+            f"of those with a time (more than {MAX_BACK_PERIODS:g} frame): a clock jump; "
+            "split the log there")
+    return cols, int((~ok).sum())
 
 
 def _car_samples(cols: dict[str, np.ndarray], cmap: ColumnMap) -> np.ndarray:
@@ -267,12 +375,12 @@ def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
                             cmap.wheel_speed_mps, cmap.duty, cmap.steering, cmap.enable) if c]
     cols = read_columns(csv_path, [cmap.camera_time, cmap.x, cmap.y, cmap.yaw, *car_cols],
                         optional=(cmap.enable,) if cmap.enable else ())
-    t_recv = cols[cmap.camera_time]
-    finite = np.isfinite(t_recv)
-    if finite.sum() < 2 or np.any(np.diff(t_recv[finite]) < 0):
-        raise CsvImportError(f"{csv_path}: camera times must be finite and not decrease")
     period = 1.0 / cmap.frame_rate_hz
-    slot, t_cam, keep = grid_stamps(t_recv, period)
+    cols, dropped = _finite_camera_times(csv_path, cols, cmap.camera_time, period)
+    t_recv = cols[cmap.camera_time]
+    period, rate_note = _frame_period(t_recv, cmap.frame_rate_hz)
+    xy_all = np.stack([cols[cmap.x], cols[cmap.y]], axis=1)
+    slot, t_cam, keep = grid_stamps(t_recv, period, xy_all)
     rows = np.flatnonzero(keep)
     notes: list[str] = []
     shift = 0.0
@@ -282,6 +390,10 @@ def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
     jitter = float(np.sqrt(np.mean((t_recv[rows] - t_cam) ** 2)))
     report = ImportReport(len(rows), int(slot[-1] + 1 - len(rows)), jitter, 0, math.nan,
                           math.nan, math.nan, notes)
+    if dropped:
+        notes.append(f"camera: {dropped} row(s) without a finite camera time: left out")
+    if rate_note:
+        notes.append(rate_note)
     ns = ns.rstrip("/")
     events: list[tuple[int, int, str, bytes, int]] = []
     for k in range(len(rows)):

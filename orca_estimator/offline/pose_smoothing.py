@@ -1,7 +1,8 @@
 """A smoothing (non-causal) derivative of the CoG poses: what real-data scoring and the sensor
 calibration measure against, since motion-capture runs have no other truth. Savitzky-Golay,
-cubic, over WINDOW_FRAMES of the uniform frame grid; missing frames are interpolated on the
-grid first, so the window always spans the same time.
+cubic, over WINDOW_S of the uniform frame grid (15 frames at 100 Hz; at least MIN_WINDOW
+frames, so a 20 Hz log is smoothed over 0.25 s, not 0.75); missing frames are interpolated on
+the grid first, so the window always spans the same time.
 
 The tracker's faults are not motion, so they are kept out of the smoothing:
 - a glitch (a frame far from the median of its neighbours, as when the yaw jumps 0.5 rad for one
@@ -9,6 +10,9 @@ The tracker's faults are not motion, so they are kept out of the smoothing:
 - a break (a step no car makes between two frames: the tracker lost the car, took another
   object, or the car was carried) ends one segment and starts another. Each segment is smoothed
   on its own; a segment shorter than the window has no smoothed values (NaN);
+- a dropout (the tracker lost the car for more than DROPOUT_SLOTS frames) splits the segments
+  too: a straight line across it would cut the car's arc (at 3 m/s and 2.5 rad/s, a 0.1 s
+  chord points 0.12 rad off the car's heading at either end, 0.37 m/s of vy);
 - a step of the level (the tracker re-fitted its marker: every pose a centimetre off from one
   frame on) splits the segments too. It shows as two second differences of the poses, one frame
   apart, as large as each other and opposite (a car's acceleration makes one, and smaller).
@@ -23,13 +27,16 @@ import numpy as np
 from scipy.ndimage import median_filter
 from scipy.signal import savgol_filter
 
-WINDOW_FRAMES = 15  # 0.15 s at 100 Hz
+WINDOW_S = 0.15
+WINDOW_FRAMES = 15  # WINDOW_S at 100 Hz
+MIN_WINDOW = 5  # a cubic needs more points than four
 POLY_ORDER = 3
 GLITCH_FRAMES = 5  # the median's width: a fault of up to 2 frames is a glitch
 GLITCH_M = 0.05  # a frame this far from the median of its neighbours is a glitch
 GLITCH_RAD = 0.2
 BREAK_SPEED_MPS = 30.0  # faster than this between two frames: a break, not motion
 BREAK_YAW_RATE_RAD_S = 100.0
+DROPOUT_SLOTS = 5  # frames further apart than this (4 or more missing) are not interpolated
 STEP_M = 0.005  # second differences beyond these (a car at 10 m/s^2 makes 1 mm, 50 rad/s^2 5 mrad)
 STEP_RAD = 0.03
 
@@ -43,6 +50,8 @@ class SmoothedPoses:
     glitches: np.ndarray  # the frames dropped as glitches
     breaks: np.ndarray  # the slots where a segment after a break starts
     steps: np.ndarray  # the slots where one after a step of the level starts
+    window: int = WINDOW_FRAMES  # the smoothing's width [frames]
+    dt: float = 0.01  # the grid's period [s]
 
     def car_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(vx, vy, yaw rate) at the frames: the smoothed velocity in the car frame."""
@@ -77,12 +86,20 @@ def level_steps(g: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.flatnonzero(ok & (pos | yaw)) + 2
 
 
-def smooth(t: np.ndarray, cog: np.ndarray, window: int = WINDOW_FRAMES) -> SmoothedPoses | None:
-    """Smooth the CoG poses [K, 3] (x, y, unwrapped yaw) at stamps t; None when there are fewer
-    grid slots than the window."""
+def window_frames(dt: float) -> int:
+    """The odd number of frames nearest WINDOW_S on a grid of period dt, at least MIN_WINDOW."""
+    n = int(round(WINDOW_S / dt))
+    return max(MIN_WINDOW, n + 1 - n % 2)
+
+
+def smooth(t: np.ndarray, cog: np.ndarray, window: int | None = None) -> SmoothedPoses | None:
+    """Smooth the CoG poses [K, 3] (x, y, unwrapped yaw) at stamps t over `window` frames
+    (window_frames of the grid by default); None when there are fewer grid slots than the
+    window."""
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     if len(t) < 2 or not dt > 0.0:
         return None
+    window = window or window_frames(dt)
     grid = np.round((t - t[0]) / dt).astype(int)
     n = int(grid[-1]) + 1
     if n < window:
@@ -94,12 +111,14 @@ def smooth(t: np.ndarray, cog: np.ndarray, window: int = WINDOW_FRAMES) -> Smoot
     jump = ((np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1])) > BREAK_SPEED_MPS * step_s)
             | (np.abs(np.diff(p[:, 2])) > BREAK_YAW_RATE_RAD_S * step_s))
     step = level_steps(g, p)
-    starts = np.unique(np.concatenate([[0], np.flatnonzero(jump) + 1, step, [len(kept)]]))
+    dropout = np.flatnonzero(np.diff(g) > DROPOUT_SLOTS) + 1
+    starts = np.unique(np.concatenate([[0], np.flatnonzero(jump) + 1, dropout, step,
+                                       [len(kept)]]))
     pose, rate = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
     segment = np.full(n, -1)
     for i, (a, b) in enumerate(itertools.pairwise(starts)):
         slots = np.arange(g[a], g[b - 1] + 1)
-        segment[slots] = i
+        segment[slots] = i  # a dropout's slots stay -1: in no segment
         if len(slots) < window:
             continue
         full = np.stack([np.interp(slots, g[a:b], p[a:b, j]) for j in range(3)], axis=1)
@@ -107,4 +126,4 @@ def smooth(t: np.ndarray, cog: np.ndarray, window: int = WINDOW_FRAMES) -> Smoot
         rate[slots] = savgol_filter(full, window, POLY_ORDER, deriv=1, delta=dt, axis=0)
     breaks = np.flatnonzero(jump) + 1
     return SmoothedPoses(grid, pose, rate, segment, np.flatnonzero(glitch), g[breaks],
-                         g[np.setdiff1d(step, breaks)])
+                         g[np.setdiff1d(step, breaks)], window, dt)
