@@ -134,7 +134,7 @@ def _restarts(run: rd.EstimatorRun) -> tuple[int, int, int]:
     """(the restarts that neither a tracking break nor the camera's loss explains, those after
     a tracking break, those after the camera was lost for longer than camera_timeout_s: by
     design, as restarting is the answer to both; eval/real_data.py)."""
-    n = run.resets + run.divergences
+    n = len(run.reinit_times)  # each restart once (a timeout while one waits is no other)
     k = min(run.resets_at_breaks, n)
     lost = min(run.resets_at_dropouts, n - k)
     return n - k - lost, k, lost
