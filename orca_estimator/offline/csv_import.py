@@ -169,9 +169,9 @@ def grid_stamps(t_recv: np.ndarray, period: float, xy: np.ndarray | None = None
     kept). The stamps are a median line through receive time against slot, so jitter and a
     late frame do not move it. A frame is given the nearest slot; where that breaks the rows'
     order (a late frame, then the next one on time; frames that were queued and arrived
-    together), the frames around them are placed again (`_resolve_collisions`): never before
-    they arrived, as little late as may be, and, given the positions xy [K, 2], as far apart
-    in slots as the car's path between them says. Only a frame with no slot left is
+    together), the frames around them are placed again (`_resolve_collisions`): never stamped
+    after they arrived, as little before as may be, and, given the positions xy [K, 2], as far
+    apart in slots as the car's path between them says. Only a frame with no slot left is
     dropped."""
     v = (t_recv - t_recv[0]) / period
     slot = np.round(v).astype(np.int64)
@@ -186,6 +186,7 @@ def grid_stamps(t_recv: np.ndarray, period: float, xy: np.ndarray | None = None
 COLLISION_WINDOW = 4  # frames either side of a collision that are placed again with it
 DROP_COST = 1.0  # without positions, a frame is dropped where placing it costs more
 EARLY_SLOTS = 0.6  # a frame is never stamped more than this after it was received
+MAX_LATE_SLOTS = 100  # nor more than this before (a frame queued for over 1 s at 100 Hz)
 LATE_WEIGHT = 1e-4  # each slot squared a frame is stamped before its receipt: a tie-breaker
 MOTION_WEIGHT = 1.0  # cost of each slot squared between the path's spacing and the slots'
 MOTION_CAP = 4.0  # a tracker glitch's path costs at most this
@@ -234,7 +235,7 @@ def _step_per_slot(xy: np.ndarray, v: np.ndarray, a: int, b: int) -> float:
 def _place(v: np.ndarray, a: int, b: int, lo: int, hi: int, xy: np.ndarray | None
            ) -> list[int | None] | None:
     """Slots in (lo, hi), strictly increasing, for frames a..b, none later than EARLY_SLOTS
-    after its receipt, minimising LATE_WEIGHT x the squared lateness plus MOTION_WEIGHT x the
+    after its receipt nor earlier than MAX_LATE_SLOTS before it, minimising LATE_WEIGHT x the squared lateness plus MOTION_WEIGHT x the
     squared difference between each step's slots and its travel over the step per slot
     (capped at MOTION_CAP); dynamic programming over the previous frame's slot. None where
     the path says nothing (no positions, a car at rest) or the slots are too few."""
@@ -255,8 +256,9 @@ def _place(v: np.ndarray, a: int, b: int, lo: int, hi: int, xy: np.ndarray | Non
     states: dict[int, tuple[float, list[int]]] = {lo: (0.0, [])}
     for k in range(a, b + 1):
         top = min(hi - 1, int(np.floor(v[k] + EARLY_SLOTS)))
+        bottom = max(lo + 1, int(np.ceil(v[k])) - MAX_LATE_SLOTS)
         new: dict[int, tuple[float, list[int]]] = {}
-        for s in range(lo + 1, top + 1):
+        for s in range(bottom, top + 1):
             late = LATE_WEIGHT * max(0.0, float(v[k]) - s) ** 2
             best = None
             for last, (cost, path) in states.items():
