@@ -235,10 +235,11 @@ def _step_per_slot(xy: np.ndarray, v: np.ndarray, a: int, b: int) -> float:
 def _place(v: np.ndarray, a: int, b: int, lo: int, hi: int, xy: np.ndarray | None
            ) -> list[int | None] | None:
     """Slots in (lo, hi), strictly increasing, for frames a..b, none later than EARLY_SLOTS
-    after its receipt nor earlier than MAX_LATE_SLOTS before it, minimising LATE_WEIGHT x the squared lateness plus MOTION_WEIGHT x the
-    squared difference between each step's slots and its travel over the step per slot
-    (capped at MOTION_CAP); dynamic programming over the previous frame's slot. None where
-    the path says nothing (no positions, a car at rest) or the slots are too few."""
+    after its receipt nor earlier than MAX_LATE_SLOTS before it, minimising LATE_WEIGHT x the
+    squared lateness plus MOTION_WEIGHT x the squared difference between each step's slots
+    and its travel over the step per slot (capped at MOTION_CAP); dynamic programming over
+    the previous frame's slot. None where the path says nothing (no positions, a car at rest)
+    or the slots are too few."""
     n = b - a + 1
     if xy is None or hi - lo - 1 < n or not np.isfinite(xy[max(0, a - 1):b + 2]).all():
         return None
