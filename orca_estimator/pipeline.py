@@ -381,7 +381,6 @@ class CarEstimator:
         self.counters.restarts_held += 1
         self._last_frame = frame
         self._t_accepted = frame.t  # the camera is alive: the next frame is no timeout
-        self._t_cam = frame.t
         log = frame.log or "restart: waiting for a second frame"
         return PoseResult(Event.HELD, None, u, stale, f"{log} (held for the next frame's chord)",
                           level, frame.t, False)

@@ -108,7 +108,7 @@ def tracking_breaks(rec: Recording, s=None) -> np.ndarray:
     s = s if s is not None else smooth(rec.t, rec.cog)
     if s is None:
         return np.array([])
-    return rec.t[0] + s.breaks * float(np.median(np.diff(rec.t)))
+    return rec.t[0] + s.breaks * s.dt
 
 
 def _after_breaks(rec: Recording, s) -> np.ndarray:

@@ -250,7 +250,7 @@ def _place(v: np.ndarray, a: int, b: int, lo: int, hi: int, xy: np.ndarray | Non
     travel = {k: float(np.hypot(*(xy[k] - xy[k - 1]))) / step for k in ks if k > 0}
 
     def motion(k: int, gap: int) -> float:
-        if k not in travel:
+        if k not in travel:  # the first frame of the log: no step before it
             return 0.0
         return min(MOTION_WEIGHT * (travel[k] - gap) ** 2, MOTION_CAP)
 
@@ -264,7 +264,7 @@ def _place(v: np.ndarray, a: int, b: int, lo: int, hi: int, xy: np.ndarray | Non
             best = None
             for last, (cost, path) in states.items():
                 if last < s:
-                    c = cost + late + (motion(k, s - last) if k > 0 else 0.0)
+                    c = cost + late + motion(k, s - last)
                     if best is None or c < best[0]:
                         best = (c, path)
             if best is not None:
