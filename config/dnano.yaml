@@ -93,7 +93,8 @@
       imm_enabled: false       # true: blend with a kinematic EKF where the model does not fit
       imm_switch_probability: 0.02
       imm_dynamic_prior: 0.5
-      imm_sigma_accel_mps2: 3.0
+      imm_sigma_accel_x_mps2: 3.0
+      imm_sigma_accel_y_mps2: 3.0
       imm_sigma_yaw_accel_rad_s2: 30.0
       max_speed_mps: 15.0      # sanity bounds: beyond them the filter has diverged and restarts
       max_yaw_rate_rad_s: 40.0

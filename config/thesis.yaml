@@ -62,5 +62,6 @@
       imm_enabled: false       # true: blend with a kinematic EKF where the model does not fit
       imm_switch_probability: 0.02
       imm_dynamic_prior: 0.5
-      imm_sigma_accel_mps2: 3.0
+      imm_sigma_accel_x_mps2: 3.0
+      imm_sigma_accel_y_mps2: 3.0
       imm_sigma_yaw_accel_rad_s2: 30.0

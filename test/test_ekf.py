@@ -188,7 +188,8 @@ def test_a_step_of_the_pose_moves_the_position_and_keeps_the_velocity(params, mo
     _t, X, U, Z = model_trajectory(model, 5.0, rng)
     p = params
     if kind == "imm":
-        p = params.replace(**{"filter.imm_enabled": True, "filter.imm_sigma_accel_mps2": 0.5,
+        p = params.replace(**{"filter.imm_enabled": True, "filter.imm_sigma_accel_x_mps2": 0.5,
+                              "filter.imm_sigma_accel_y_mps2": 0.5,
                               "filter.imm_sigma_yaw_accel_rad_s2": 2.0})
     if kind == "marker off the CoG":
         p = params.replace(**{"marker.x_m": 0.02, "marker.y_m": -0.01})

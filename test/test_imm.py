@@ -69,3 +69,17 @@ def test_an_uncertain_input_reaches_the_dynamic_mode_only(params):
     expected.modes, expected.mu = imm.modes, imm.mu
     expected._combine()
     np.testing.assert_array_equal(imm.P, expected.P)
+
+
+def test_the_kinematic_modes_lateral_noise_is_its_own(params):
+    """Car-frame vy barely changes while a car turns at a steady speed, vx changes with the
+    throttle: with the lateral white-noise acceleration a tenth of the longitudinal one, the
+    kinematic mode's vy is closer to the truth and its vx no worse."""
+    run = make_scenario("nominal", 4, duration_s=12.0).run(4)
+    s = {}
+    for ay in (3.0, 0.3):
+        p = params.replace(**{"filter.imm_sigma_accel_x_mps2": 3.0,
+                              "filter.imm_sigma_accel_y_mps2": ay})
+        s[ay] = score(run_estimator(KinematicMode(p), run), run)
+    assert s[0.3]["rmse_vy"] < 0.8 * s[3.0]["rmse_vy"], s
+    assert s[0.3]["rmse_vx"] < 1.05 * s[3.0]["rmse_vx"], s

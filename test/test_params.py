@@ -63,6 +63,7 @@ def test_every_field_has_a_doc_and_numbers_have_a_range():
         ("tyres.rear_force_degradation", 1, "bool"),
         ("tyres.lateral_force_law", "pacejka", "one of"),
         ("vehicle.wheels", 4, "unknown"),
+        ("filter.imm_sigma_accel_mps2", 0.5, "is now filter.imm_sigma_accel_x_mps2 and"),
     ],
 )
 def test_bad_values_are_refused_with_a_reason(tmp_path, key, value, match):

@@ -1,7 +1,7 @@
 """Choose a params file's noise on one real run (the tuning run), never on the scored ones.
 
     python tools/tune_real_noise.py [--params config/dart_jetracer.yaml]
-        [--run car_1_2024-09-16_10_02_28] [--seconds 150]
+        [--run car_1_2024-09-16_10_02_28] [--seconds 150] [--keys SECTION.NAME ...]
 
 A coordinate search, two sweeps, each key times 1/4 and 4: the objective is the mean of the
 EKF's RMSE over causal differencing's for vx, vy, yaw rate and rear slip (every state
@@ -25,7 +25,8 @@ from orca_estimator.pipeline import PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("noise.q_vy_m2_s2", "noise.q_yaw_rate_rad2_s2", "noise.r_yaw_rad2", "noise.q_vx_m2_s2",
-        "filter.imm_sigma_accel_mps2", "filter.imm_sigma_yaw_accel_rad_s2",
+        "filter.imm_sigma_accel_x_mps2", "filter.imm_sigma_accel_y_mps2",
+        "filter.imm_sigma_yaw_accel_rad_s2",
         "noise.disturbance_accel_x_std_mps2", "noise.disturbance_accel_y_std_mps2",
         "noise.disturbance_yaw_accel_std_rad_s2")  # the last three: only where the file sets them
 
@@ -37,6 +38,8 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared/data/dart")
     ap.add_argument("--run", default="car_1_2024-09-16_10_02_28")
     ap.add_argument("--seconds", type=float, default=150.0)
+    ap.add_argument("--keys", nargs="+", default=list(KEYS), metavar="SECTION.NAME",
+                    help="search only these (default: all of the list above)")
     args = ap.parse_args()
     params = load_params(args.params)
     config = PipelineConfig.from_params_file(args.params)
@@ -59,7 +62,7 @@ def main() -> None:
         return float(np.mean(ratios)), run.resets + run.divergences
 
     flat = to_flat(params)
-    cur = {k: float(flat[k]) for k in KEYS if float(flat[k]) > 0.0}
+    cur = {k: float(flat[k]) for k in args.keys if float(flat[k]) > 0.0}
     best, _ = score(cur)
     for _ in range(2):
         for k in list(cur):

@@ -211,8 +211,12 @@ class FilterParams:
         0.02, 1e-6, 0.5, "IMM: probability per frame that the other mode takes over [-]")
     imm_dynamic_prior: float = spec(
         0.5, 0.01, 0.99, "IMM: the dynamic mode's probability at start-up [-]")
-    imm_sigma_accel_mps2: float = spec(
-        3.0, 1e-6, 1e3, "IMM kinematic mode: white-noise acceleration std, x and y [m/s^2]")
+    imm_sigma_accel_x_mps2: float = spec(
+        3.0, 1e-6, 1e3, "IMM kinematic mode: white-noise longitudinal acceleration std (the "
+        "throttle's) [m/s^2]")
+    imm_sigma_accel_y_mps2: float = spec(
+        3.0, 1e-6, 1e3, "IMM kinematic mode: white-noise std of d(vy)/dt in the car frame, "
+        "which turning at a steady speed leaves at zero [m/s^2]")
     imm_sigma_yaw_accel_rad_s2: float = spec(
         30.0, 1e-6, 1e4, "IMM kinematic mode: white-noise yaw acceleration std [rad/s^2]")
     gate_max_consecutive: int = field(
@@ -358,12 +362,18 @@ def to_flat(p: EstimatorParams) -> dict[str, Any]:
     }
 
 
+# Keys that were renamed: loading an old file names the new keys.
+RENAMED = {"filter.imm_sigma_accel_mps2":
+           "filter.imm_sigma_accel_x_mps2 and filter.imm_sigma_accel_y_mps2"}
+
+
 def from_flat(flat: dict[str, Any]) -> EstimatorParams:
     """Build and validate from 'section.name' keys; unknown keys are an error."""
     specs = field_specs()
     unknown = sorted(set(flat) - set(specs))
     if unknown:
-        raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}")
+        hints = [f" ({k} is now {RENAMED[k]})" for k in unknown if k in RENAMED]
+        raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}{''.join(hints)}")
     sections: dict[str, dict[str, Any]] = {}
     for key, value in flat.items():
         sec, name = key.split(".", 1)

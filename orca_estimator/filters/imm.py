@@ -53,11 +53,13 @@ _LOG_NORM = 1.5 * math.log(2.0 * math.pi)  # of a 3-d Gaussian
 
 def _kinematic_q(params: EstimatorParams) -> np.ndarray:
     """Q per Ts step: white-noise accelerations (filter.imm_sigma_*) and the dynamic filter's
-    position and yaw entries."""
+    position and yaw entries. Apart for vx and vy: in the car frame the throttle changes vx by
+    metres per second squared, while a car turning at a steady speed keeps vy (its lateral
+    acceleration is vx r, which the rotating frame carries)."""
     n, f = params.noise, params.filter
     ts = f.ts_s
-    return np.array([n.q_px_m2, f.imm_sigma_accel_mps2**2 * ts, n.q_py_m2,
-                     f.imm_sigma_accel_mps2**2 * ts, n.q_yaw_rad2,
+    return np.array([n.q_px_m2, f.imm_sigma_accel_x_mps2**2 * ts, n.q_py_m2,
+                     f.imm_sigma_accel_y_mps2**2 * ts, n.q_yaw_rad2,
                      f.imm_sigma_yaw_accel_rad_s2**2 * ts])
 
 
