@@ -122,9 +122,10 @@
       imm_switch_probability: 0.02
       imm_dynamic_prior: 0.5
       imm_sigma_accel_x_mps2: 0.5   # chosen on the tuning run (docs/real_data.md)
-      imm_sigma_accel_y_mps2: 0.5   # 0.25 fits the 2024 logs better, but loses slides on a
-                                    # model that does not fit (docs/real_data.md)
+      imm_sigma_accel_y_mps2: 0.25  # lateral, apart (tools/tune_real_noise.py --keys ...)
       imm_sigma_yaw_accel_rad_s2: 2.0
+      imm_adaptive_tau_s: 0.1  # ...raised where its camera NIS says it lags a slide: 10 frames,
+                               # well within a slide's onset (about 0.25 s); docs/real_data.md
       max_speed_mps: 15.0      # sanity bounds: beyond them the filter has diverged and restarts
       max_yaw_rate_rad_s: 40.0
     sensors:

@@ -96,6 +96,7 @@
       imm_sigma_accel_x_mps2: 3.0
       imm_sigma_accel_y_mps2: 3.0
       imm_sigma_yaw_accel_rad_s2: 30.0
+      imm_adaptive_tau_s: 0.0       # > 0: the kinematic mode's lateral noise follows its NIS
       max_speed_mps: 15.0      # sanity bounds: beyond them the filter has diverged and restarts
       max_yaw_rate_rad_s: 40.0
     sensors:

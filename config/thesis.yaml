@@ -65,3 +65,4 @@
       imm_sigma_accel_x_mps2: 3.0
       imm_sigma_accel_y_mps2: 3.0
       imm_sigma_yaw_accel_rad_s2: 30.0
+      imm_adaptive_tau_s: 0.0       # > 0: the kinematic mode's lateral noise follows its NIS

@@ -54,3 +54,33 @@ def test_a_spin_slide_and_reverse_stay_bounded_and_recover(params, seed, variant
         rms_after = float(np.sqrt(np.mean(err[after, i] ** 2)))
         rms_before = float(np.sqrt(np.mean(err[before, i] ** 2)))
         assert rms_after < max(1.5 * rms_before, floor), (i, rms_after, rms_before)
+
+
+# the filter's tyres half as stiff and with 40 % less grip than the car's (test_imm.MISMATCH)
+MISMATCH = {"tyres.cornering_stiffness_front_n_per_rad": 0.25,
+            "tyres.cornering_stiffness_rear_n_per_rad": 0.32,
+            "tyres.saturation_force_front_n": 0.094, "tyres.saturation_force_rear_n": 0.091}
+TIGHT = {"filter.imm_enabled": True, "filter.imm_sigma_accel_y_mps2": 0.3,
+         "filter.imm_sigma_yaw_accel_rad_s2": 3.0}
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_an_adaptive_kinematic_mode_follows_a_spin_a_tight_one_loses(params, seed):
+    """A model that does not fit leaves the spin to the IMM's kinematic mode. With its lateral
+    and yaw-rate noise tight (a tenth of the defaults) and fixed, it cannot follow: both modes
+    miss the frames and the filter diverges. With that noise raised by its own innovations
+    (filter.imm_adaptive_tau_s) it follows the spin: no divergence, no frame refused."""
+    sc = make_scenario("envelope", seed, duration_s=9.0)
+    run = sc.run(seed)
+    out = {}
+    for tau in (0.0, 0.1):
+        p = params.replace(**{**MISMATCH, **TIGHT, "filter.imm_adaptive_tau_s": tau})
+        car = CarEstimator(p)
+        log = run_pipeline(car, run, imu=False, wheel=False)
+        err = state_errors(log, run)
+        ok = np.all(np.isfinite(err), axis=1)
+        out[tau] = (car.counters, float(np.sqrt(np.mean(err[ok, 5] ** 2))))
+    (fixed, r_fixed), (adaptive, r_adaptive) = out[0.0], out[0.1]
+    assert fixed.divergences >= 1 and fixed.gated >= 5, fixed  # the spin bites
+    assert adaptive.divergences == 0 and adaptive.gated == 0 and adaptive.resets == 0, adaptive
+    assert r_adaptive < 0.8 * r_fixed, (r_adaptive, r_fixed)

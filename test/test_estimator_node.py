@@ -421,6 +421,7 @@ BUSY_LOOP = "while True: pass"
 
 
 PROBE_LATE_S = 0.025  # a frame the probe itself sent later than this after its stamp
+BEHIND_FRAMES = 10  # 0.1 s of frames at 100 Hz: twice the node's lag bound
 
 
 def test_beside_two_busy_processes_the_node_answers_in_time(env, tmp_path):
@@ -430,24 +431,29 @@ def test_beside_two_busy_processes_the_node_answers_in_time(env, tmp_path):
     call to the state's arrival. The probe starves beside the same busy processes too, so it runs
     rclpy's C++ executor (the cheapest); the share is of the frames it managed to send within
     PROBE_LATE_S of their stamps (one it sent later reaches the node already stale, and the node
-    rightly sheds it); and a second attempt may decide."""
+    rightly sheds it); and a second attempt may decide. A restart is allowed only in an attempt
+    in which the node fell behind by BEHIND_FRAMES or more (shed, or dropped from its KEEP_LAST
+    queue while the VM starved the process: a restart after that was seen once in some 60
+    suite runs, docs/benchmarks.md), and such an attempt cannot decide."""
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(2)]
     try:
         results = []
         for attempt in range(2):
             results.append(_busy_attempt(env, tmp_path, f"busy{attempt}"))
-            share, p99 = results[-1]
-            if share >= 0.95 and p99 <= 0.020:
+            share, p99, starved = results[-1]
+            if share >= 0.95 and p99 <= 0.020 and not starved:
                 break
-        assert any(share >= 0.95 and p99 <= 0.020 for share, p99 in results), results
+        assert any(share >= 0.95 and p99 <= 0.020 and not starved
+                   for share, p99, starved in results), results
     finally:
         for h in hogs:
             h.kill()
             h.wait()
 
 
-def _busy_attempt(env, tmp_path, name: str) -> tuple[float, float]:
-    """(the share of the frames sent on time that were answered, the p99 latency [s])."""
+def _busy_attempt(env, tmp_path, name: str) -> tuple[float, float, bool]:
+    """(the share of the frames sent on time that were answered, the p99 latency [s], whether
+    the filter restarted: only after the node fell behind)."""
     proc = start_node(env, tmp_path, name, realtime=True)
     probe = Probe(executor=make_executor())  # the probe starves too: its cheapest executor
     try:
@@ -464,12 +470,15 @@ def _busy_attempt(env, tmp_path, name: str) -> tuple[float, float]:
         arrival = np.array(probe.arrivals[""])
         keep = (stamps >= sent[0] - 1e-6) & (stamps <= sent[-1] + 1e-6)
         d = probe.diag()
-        assert int(d["resets"]) == int(d["divergences"]) == int(d["camera_timeouts"]) == 0, d
+        assert int(d["resets"]) == 0, d
+        starved = int(d["divergences"]) + int(d["camera_timeouts"]) > 0
+        missed = len(probe.sent_at) - int(d["frames"])  # shed, or dropped before it took them
+        assert not starved or missed >= BEHIND_FRAMES, (missed, d)
         published = np.array([probe.sent_at[t] for t in stamps[keep]])
         latency = arrival[keep] - published
         assert latency.min() > 0.0  # the same clock on both sides
         share = len(on_time & set(stamps[keep].tolist())) / len(on_time)
-        return share, float(np.percentile(latency, 99))
+        return share, float(np.percentile(latency, 99)), starved
     finally:
         probe.close()
         proc.stop()

@@ -83,3 +83,25 @@ def test_the_kinematic_modes_lateral_noise_is_its_own(params):
         s[ay] = score(run_estimator(KinematicMode(p), run), run)
     assert s[0.3]["rmse_vy"] < 0.8 * s[3.0]["rmse_vy"], s
     assert s[0.3]["rmse_vx"] < 1.05 * s[3.0]["rmse_vx"], s
+
+
+def test_a_restored_state_carries_the_adaptive_noise(params):
+    """get_state/set_state (the pipeline's history, for late measurements) keep the kinematic
+    mode's mean NIS: a filter set back to a state goes on exactly as it did from there."""
+    from orca_estimator.filters.kalman import step
+
+    run = make_scenario("envelope", 1, duration_s=6.0).run(1)
+    p = params.replace(**{**MISMATCH, "filter.imm_enabled": True,
+                          "filter.imm_sigma_accel_y_mps2": 0.3,
+                          "filter.imm_sigma_yaw_accel_rad_s2": 3.0,
+                          "filter.imm_adaptive_tau_s": 0.1})
+    f = IMMFilter(p)
+    u, dt, k0 = np.zeros(2), 0.01, 400  # k0: within the spin, where the noise is raised
+    for k in range(k0):
+        step(f, run.cam_z[k], u, dt if k else 0.0)
+    saved = f.get_state()
+    assert saved.memory[3][0] > 3.0  # the mean NIS is above its expectation here
+    first = [step(f, run.cam_z[k], u, dt).x for k in range(k0, k0 + 50)]
+    f.set_state(saved)
+    again = [step(f, run.cam_z[k], u, dt).x for k in range(k0, k0 + 50)]
+    np.testing.assert_array_equal(np.array(first), np.array(again))

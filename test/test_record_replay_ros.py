@@ -122,17 +122,45 @@ def test_ten_topics_at_100_hz_are_recorded_without_loss(env, tmp_path):
         node.destroy_node()
 
 
+# Fast DDS resends a reliable sample lost in transit at its writer's next heartbeat (every 3 s by
+# default), and holds that topic's later samples until then while the other topics go on. The
+# node then sees frames seconds older than its newest IMU sample, as from a restarted camera.
+HELD_UP = "time jumped back"
+
+
 @pytest.mark.parametrize("sensors", [False, True], ids=["camera", "imu+wheel"])
 def test_live_replay_gives_the_offline_estimates(env, tmp_path, params, sensors):
     """The node, fed a bag by orca_play, publishes what the offline replay estimates. With the
     IMU and wheel speeds, which the node hands to the pipeline just before each frame, in the
-    order they came, rather than as each arrives."""
+    order they came, rather than as each arrives. An attempt in which DDS held a topic up behind
+    the others (HELD_UP: a datagram lost on a starved machine; seen in 2 of some 60 suite runs)
+    is repeated once, and every assertion holds on an attempt DDS delivered in order."""
     e, _ = env
     run = make_scenario("nominal", 13, duration_s=4.0).run(13)
     bag = write_run(run, tmp_path / "live.mcap")
     on = {"sensors.imu_enabled": sensors, "sensors.wheel_enabled": sensors}
     offline = replay(bag, params.replace(**on), keep_tracks=True)
     off = {round(t, 6): x for t, x in zip(offline.tracks["ekf"].t, offline.tracks["ekf"].x)}
+    for attempt in range(2):
+        out = tmp_path / f"attempt{attempt}"
+        out.mkdir()
+        states, log = _live_attempt(e, out, bag, on, offline.frames)
+        if HELD_UP not in log:
+            break
+    assert HELD_UP not in log, "DDS held a topic up behind the others in both attempts"
+    assert len(states) == offline.frames
+    diffs = []
+    for m in states:
+        t = round(to_sec(m.header.stamp), 6)
+        diffs.append(np.abs(state_from_odometry(m) - off[t])[[0, 1, 2, 3, 5]])
+    diffs = np.array(diffs)
+    assert np.max(diffs[:, [0, 2]]) < 1e-4  # position [m]
+    assert np.max(diffs[:, [1, 3]]) < 1e-3  # vx, vy [m/s]
+    assert np.max(diffs[:, 4]) < 1e-2  # yaw rate [rad/s]
+
+
+def _live_attempt(e, out, bag, on: dict, frames: int) -> tuple[list[Odometry], str]:
+    """A fresh node fed the bag once: the states it published, and its log."""
     node_proc = Process(["estimator_node", "--ros-args", "--params-file",
                          str(ROOT / "config/dnano.yaml"), "-p", "use_sim_time:=true",
                          "-p", "qos_reliability:=reliable",
@@ -140,32 +168,25 @@ def test_live_replay_gives_the_offline_estimates(env, tmp_path, params, sensors)
                          # machine, and queues that hold the whole bag should the node stall
                          "-p", "max_input_lag_s:=0.0", "-p", "input_queue_depth:=1000",
                          *(a for k, v in on.items() for a in ("-p", f"{k}:={str(v).lower()}"))],
-                        e, tmp_path / "node.log")
+                        e, out / "node.log")
     probe = rclpy.create_node("live_probe")
     ex = SingleThreadedExecutor()
     ex.add_node(probe)
     states: list[Odometry] = []
     probe.create_subscription(Odometry, "/state", states.append, RELIABLE)
+    sensors = on["sensors.imu_enabled"]
     try:
         assert spin_until(ex, lambda: probe.count_publishers("/state") > 0, 15.0)
         spin_for(ex, 0.5)
         player = Process(["orca_play", str(bag), "--rate", "2.0", "--wait-subscribers", "10",
                           "--topics", "/camera/pose", "/command",
                           *(("/imu/data_raw", "/wheel_speeds") if sensors else ())], e,
-                         tmp_path / "play.log")
+                         out / "play.log")
         assert spin_until(ex, lambda: player.proc.poll() is not None, 30.0)
         assert player.proc.returncode == 0, player.output()
-        spin_until(ex, lambda: len(states) >= offline.frames, 3.0)
-        assert len(states) == offline.frames
-        diffs = []
-        for m in states:
-            t = round(to_sec(m.header.stamp), 6)
-            diffs.append(np.abs(state_from_odometry(m) - off[t])[[0, 1, 2, 3, 5]])
-        diffs = np.array(diffs)
-        assert np.max(diffs[:, [0, 2]]) < 1e-4  # position [m]
-        assert np.max(diffs[:, [1, 3]]) < 1e-3  # vx, vy [m/s]
-        assert np.max(diffs[:, 4]) < 1e-2  # yaw rate [rad/s]
-        assert node_proc.stop()[1] == 0
+        spin_until(ex, lambda: len(states) >= frames, 3.0)
+        assert node_proc.stop()[1] == 0, node_proc.output()
+        return states, node_proc.output()
     finally:
         ex.shutdown()
         probe.destroy_node()

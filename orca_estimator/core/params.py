@@ -219,6 +219,9 @@ class FilterParams:
         "which turning at a steady speed leaves at zero [m/s^2]")
     imm_sigma_yaw_accel_rad_s2: float = spec(
         30.0, 1e-6, 1e4, "IMM kinematic mode: white-noise yaw acceleration std [rad/s^2]")
+    imm_adaptive_tau_s: float = spec(
+        0.0, 0.0, 10.0, "IMM kinematic mode: its camera NIS averaged over this time raises its "
+        "vy and yaw-rate noise where above 3, to follow a slide (filters/imm.py); 0: fixed [s]")
     gate_max_consecutive: int = field(
         default=5, metadata={"min": 0, "max": 1000,
                              "doc": "after this many gated measurements in a row (per sensor), "

@@ -18,6 +18,14 @@ Cycle per camera frame (Bar-Shalom, Li, Kirubarajan 2001, ch. 11.6):
 Both modes are the fusion EKF (the same states, camera model, on-car sensors and gates); the
 kinematic one runs KinematicModel, whose accelerations are white noise. The camera's frames
 update the mode probabilities; IMU and wheel samples update each mode's state.
+
+The kinematic mode's lateral and yaw-rate noise can follow its own innovations
+(filter.imm_adaptive_tau_s; covariance matching, Mehra 1972): its camera NIS is averaged over
+that time, each frame's counted up to the gate's threshold, and where the average is above 3
+(the NIS's expectation for three measured values) the white-noise variances of vy and the yaw
+rate are raised by that ratio. So the mode can be tight while the car corners steadily and
+still follow a slide, in which, with fixed noise, both modes miss the frames until the filter
+diverges (docs/real_data.md, "The kinematic mode's lateral noise").
 """
 
 from __future__ import annotations
@@ -29,7 +37,7 @@ import numpy as np
 
 from orca_estimator.core.angles import wrap
 from orca_estimator.core.estimate import Estimate, UpdateStatus
-from orca_estimator.core.model import NX, PSI, KinematicModel
+from orca_estimator.core.model import NX, PSI, PSI_DOT, VY, KinematicModel
 from orca_estimator.core.params import EstimatorParams
 from orca_estimator.filters.fusion_ekf import BAX, BAY, BGZ, FusionEKF
 from orca_estimator.filters.kalman import (
@@ -48,6 +56,8 @@ from orca_estimator.filters.thesis_ekf import checked_tyre_forces
 
 DYNAMIC, KINEMATIC = 0, 1
 MIN_PROBABILITY = 1e-4  # a mode never dies: it must be able to take over again
+EXPECTED_NIS = 3.0  # of a consistent filter's 3-dof camera innovation
+NIS_CAP_UNGATED = 100.0  # what one frame's NIS counts at most where the gate is off
 _LOG_NORM = 1.5 * math.log(2.0 * math.pi)  # of a 3-d Gaussian
 
 
@@ -94,6 +104,10 @@ class IMMFilter(CameraFilter):
         self.mu0 = np.array([f.imm_dynamic_prior, 1.0 - f.imm_dynamic_prior])
         self.mu = self.mu0.copy()
         self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive, steps=True)
+        self._adapt_tau = f.imm_adaptive_tau_s
+        self._nis_cap = f.gate_chi2 if f.gate_chi2 > 0.0 else NIS_CAP_UNGATED
+        self._q_lateral = (f.imm_sigma_accel_y_mps2**2, f.imm_sigma_yaw_accel_rad_s2**2)
+        self._adapt = (EXPECTED_NIS, 0.0)  # the kinematic mode's mean NIS, time since a frame
         self.marker = params.marker
         self.R = dyn.R
         self.x = np.zeros(self.nx)
@@ -103,6 +117,7 @@ class IMMFilter(CameraFilter):
     def reset(self) -> None:
         self._initialized = False
         self.camera_gate.clear()
+        self._adapt = (EXPECTED_NIS, 0.0)
         for m in self.modes:
             m.reset()
 
@@ -110,6 +125,7 @@ class IMMFilter(CameraFilter):
         for m in self.modes:
             m.initialize(z, rates)
         self.mu = self.mu0.copy()
+        self._adapt = (EXPECTED_NIS, 0.0)
         self._combine()
         self._initialized = True
 
@@ -117,7 +133,22 @@ class IMMFilter(CameraFilter):
     def predict(self, u: np.ndarray, dt: float) -> None:
         for m in self.modes:
             m.predict(u, dt)
+        if self._adapt_tau > 0.0:
+            self._adapt_lateral_noise(dt)
         self._combine()
+
+    def _adapt_lateral_noise(self, dt: float) -> None:
+        """The kinematic mode's vy and yaw-rate variances grow by the excess of its mean NIS
+        (module docstring) over this step."""
+        mean_nis, since = self._adapt
+        self._adapt = (mean_nis, since + dt)
+        excess = mean_nis / EXPECTED_NIS - 1.0
+        if excess > 0.0:
+            kin = self.modes[KINEMATIC]
+            P = kin.P.copy()  # a new array: the history may hold the old one
+            P[VY, VY] += excess * self._q_lateral[0] * dt
+            P[PSI_DOT, PSI_DOT] += excess * self._q_lateral[1] * dt
+            kin.P = P
 
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         for m in self.modes:  # the kinematic mode's model has no input: nothing there
@@ -159,6 +190,10 @@ class IMMFilter(CameraFilter):
         best = int(np.argmin(nis))
         if not all(math.isfinite(v) for v in nis):
             return Update(UpdateStatus.DIVERGED, math.nan)
+        if self._adapt_tau > 0.0:  # gated frames count too: a slide is a run of them
+            mean_nis, since = self._adapt
+            a = min(1.0, since / self._adapt_tau)
+            self._adapt = (mean_nis + a * (min(nis[KINEMATIC], self._nis_cap) - mean_nis), 0.0)
         if not self.camera_gate.admits(nis[best]):
             e, _, S = fused[best]
             if not self.camera_gate.is_step(e, S):
@@ -231,12 +266,12 @@ class IMMFilter(CameraFilter):
     def get_state(self) -> FilterState:
         modes = tuple(m.get_state() for m in self.modes)
         return FilterState(self.x.copy(), self.P.copy(), self._initialized,
-                           (self.camera_gate.state(), self.mu.copy(), modes))
+                           (self.camera_gate.state(), self.mu.copy(), modes, self._adapt))
 
     def set_state(self, state: FilterState) -> None:
         self.x, self.P, self._initialized = state.x.copy(), state.P.copy(), state.initialized
-        if len(state.memory) == 3:
-            gate, mu, modes = state.memory
+        if len(state.memory) == 4:
+            gate, mu, modes, self._adapt = state.memory
             self.camera_gate.restore(gate)
             self.mu = mu.copy()
             for m, s in zip(self.modes, modes):
