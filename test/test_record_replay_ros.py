@@ -133,7 +133,7 @@ def test_live_replay_gives_the_offline_estimates(env, tmp_path, params, sensors)
     """The node, fed a bag by orca_play, publishes what the offline replay estimates. With the
     IMU and wheel speeds, which the node hands to the pipeline just before each frame, in the
     order they came, rather than as each arrives. An attempt in which DDS held a topic up behind
-    the others (HELD_UP: a datagram lost on a starved machine; seen in 2 of some 60 suite runs)
+    the others (HELD_UP: a datagram lost on a starved machine; seen once in some 60 suite runs)
     is repeated once, and every assertion holds on an attempt DDS delivered in order."""
     e, _ = env
     run = make_scenario("nominal", 13, duration_s=4.0).run(13)
