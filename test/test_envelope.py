@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import MISMATCH
 
 from orca_estimator.eval.evaluation import run_pipeline, state_errors
 from orca_estimator.pipeline import CarEstimator
@@ -56,10 +57,6 @@ def test_a_spin_slide_and_reverse_stay_bounded_and_recover(params, seed, variant
         assert rms_after < max(1.5 * rms_before, floor), (i, rms_after, rms_before)
 
 
-# the filter's tyres half as stiff and with 40 % less grip than the car's (test_imm.MISMATCH)
-MISMATCH = {"tyres.cornering_stiffness_front_n_per_rad": 0.25,
-            "tyres.cornering_stiffness_rear_n_per_rad": 0.32,
-            "tyres.saturation_force_front_n": 0.094, "tyres.saturation_force_rear_n": 0.091}
 TIGHT = {"filter.imm_enabled": True, "filter.imm_sigma_accel_y_mps2": 0.3,
          "filter.imm_sigma_yaw_accel_rad_s2": 3.0}
 

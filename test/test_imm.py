@@ -3,17 +3,13 @@ kinematic filter's where it does not, and a bounded estimate throughout."""
 
 import numpy as np
 import pytest
+from helpers import MISMATCH
 
 from orca_estimator.eval.evaluation import run_estimator, score
 from orca_estimator.filters.imm import IMMFilter, KinematicMode
 from orca_estimator.filters.kalman import Filter
 from orca_estimator.filters.thesis_ekf import ThesisEKF
 from orca_estimator.sim.scenarios import make_scenario
-
-# the filter's tyres half as stiff and with 40 % less grip than the car's: a car not identified
-MISMATCH = {"tyres.cornering_stiffness_front_n_per_rad": 0.25,
-            "tyres.cornering_stiffness_rear_n_per_rad": 0.32,
-            "tyres.saturation_force_front_n": 0.094, "tyres.saturation_force_rear_n": 0.091}
 
 
 @pytest.fixture(scope="module")

@@ -143,12 +143,10 @@ class IMMFilter(CameraFilter):
         mean_nis, since = self._adapt
         self._adapt = (mean_nis, since + dt)
         excess = mean_nis / EXPECTED_NIS - 1.0
-        if excess > 0.0:
-            kin = self.modes[KINEMATIC]
-            P = kin.P.copy()  # a new array: the history may hold the old one
+        if excess > 0.0:  # in place: get_state copies P, so the history holds its own
+            P = self.modes[KINEMATIC].P
             P[VY, VY] += excess * self._q_lateral[0] * dt
             P[PSI_DOT, PSI_DOT] += excess * self._q_lateral[1] * dt
-            kin.P = P
 
     def add_input_noise(self, u: np.ndarray, u_alt: np.ndarray, dt: float) -> None:
         for m in self.modes:  # the kinematic mode's model has no input: nothing there
