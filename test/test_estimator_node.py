@@ -434,7 +434,8 @@ def test_beside_two_busy_processes_the_node_answers_in_time(env, tmp_path):
     rightly sheds it); and a second attempt may decide. A restart is allowed only in an attempt
     in which the node fell behind by BEHIND_FRAMES or more (shed, or dropped from its KEEP_LAST
     queue while the VM starved the process: a restart after that was seen once in some 60
-    suite runs, docs/benchmarks.md), and such an attempt cannot decide."""
+    suite runs, with a third busy loop beside them; docs/benchmarks.md), and such an attempt
+    cannot decide."""
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(2)]
     try:
         results = []
