@@ -85,7 +85,8 @@ class PipelineConfig:
         "min": 1, "max": 100000, "doc": "frames between positive-definiteness checks of P"})
     history_s: float = spec(
         0.1, 0.0, 5.0, "late measurements up to this much older than the newest are inserted "
-        "and the filter re-runs; older: rejected, counted [s]")
+        "and the filter re-runs; older: rejected, counted. IMU/wheel samples more than this "
+        "ahead of the newest frame wait for the frames [s]")
     camera_latency_s: float = spec(
         0.0, 0.0, 1.0, "a pose measured the car this long before its stamp [s]")
     publish_time: str = field(default="measurement", metadata={
@@ -148,6 +149,8 @@ class Counters:
     commands_clamped: int = 0
     commands_rejected: int = 0
     command_timeouts: int = 0  # frames estimated with the neutral command
+    commands_late: int = 0  # acted before the newest measurement: the history re-runs with them
+    command_reruns: int = 0  # history re-runs for late commands (one for any number at a time)
     late_inserted: int = 0  # measurements (any sensor) older than the newest, inserted
     imu_samples: int = 0
     imu_fused: int = 0
@@ -156,6 +159,8 @@ class Counters:
     wheel_fused: int = 0
     wheel_rejected: int = 0
     sensor_ignored: int = 0  # IMU/wheel before the first camera frame, or with the sensor off
+    sensor_waited: int = 0  # IMU/wheel samples held until the camera's frames caught up
+    sensor_dropped: int = 0  # held samples no frame caught up with (camera_timeout_s, restart)
     pose_steps: int = 0  # the camera's level jumped and stayed: the pose moved to it
     restarts_held: int = 0  # frames a restart held, waiting for a second frame's chord
 
@@ -212,6 +217,9 @@ class CarEstimator:
         self._t_shed = -math.inf  # newest frame the node shed as too late (the camera is alive)
         self._t_wheel = -math.inf
         self._history: list[_Applied] = []
+        self._waiting: list[tuple[float, str, tuple]] = []  # sensor samples ahead of the camera
+        self._dropped_unlogged = 0  # dropped waiting samples the next frame's log line reports
+        self._rerun_from = math.inf  # a late command acts from here: re-run before the next
         c = self.config
         self.commands = CommandBuffer(self.params.limits, c.actuation_delay_s,
                                       c.command_timeout_s)
@@ -238,6 +246,13 @@ class CarEstimator:
         accepted, clamped = self.commands.add(t, duty, steering)
         c.commands_rejected += not accepted
         c.commands_clamped += clamped
+        if accepted and self._t_head is not None:
+            acts = t + self.config.actuation_delay_s
+            if acts < self._t_head:  # the filter has predicted past it with the one before
+                c.commands_late += 1
+                h = self._history
+                if h and acts >= h[0].t:  # older: a clock apart, not a late message
+                    self._rerun_from = min(self._rerun_from, acts)
         return accepted
 
     def command_at(self, t: float) -> tuple[Input, bool]:
@@ -272,6 +287,8 @@ class CarEstimator:
                 self.camera_noise.clear()
         if self.camera_noise is not None:
             self.camera_noise.add(frame.t, frame.z)
+        if self._waiting and self.ekf.initialized and not frame.reinit:
+            self._release(frame.t, inclusive=False)  # the samples before it, in time order
         u, stale = self._input_for_frame(frame.t)
         est = self._fuse_frame(frame, u)
         if est is None:
@@ -291,10 +308,13 @@ class CarEstimator:
             self.healthy = True
         if not frame.late:
             self._last_frame = frame
+        if self._waiting:
+            self._catch_up(frame.t, event)
         est, stamp = self._output(est, frame.t, now)
         if self.horizon_bias is not None or self.horizon_blend is not None:
             self._observe_horizon(event, frame, est, stamp)
-        return PoseResult(event, est, u, stale, log or frame.log, level, stamp, frame.late)
+        return PoseResult(event, est, u, stale, self._drop_note(log or frame.log), level, stamp,
+                          frame.late)
 
     def _classify(self, t: float, z: np.ndarray) -> _Frame | PoseResult:
         """Refuse what cannot be fused (counted); decide whether the frame re-initialises
@@ -381,7 +401,7 @@ class CarEstimator:
         self.counters.restarts_held += 1
         self._last_frame = frame
         self._t_accepted = frame.t  # the camera is alive: the next frame is no timeout
-        log = frame.log or "restart: waiting for a second frame"
+        log = self._drop_note(frame.log or "restart: waiting for a second frame")
         return PoseResult(Event.HELD, None, u, stale, f"{log} (held for the next frame's chord)",
                           level, frame.t, False)
 
@@ -477,50 +497,127 @@ class CarEstimator:
         self.last_estimate, self.last_stamp = est, stamp
         return est, stamp
 
-    def on_imu(self, t: float, gyro_z: float, accel_x: float, accel_y: float) -> UpdateStatus:
+    def on_imu(self, t: float, gyro_z: float, accel_x: float, accel_y: float,
+               ) -> UpdateStatus | None:
         """An IMU sample stamped t (gyro z [rad/s], specific force x, y [m/s^2], car frame)."""
-        c = self.counters
-        c.imu_samples += 1
-        status = self._sensor(t, IMU, (gyro_z, accel_x, accel_y))
-        if status in _FUSED:
-            c.imu_fused += 1
-        elif status is not None:
-            c.imu_rejected += 1
-        return status
+        self.counters.imu_samples += 1
+        return self._sensor(t, IMU, (gyro_z, accel_x, accel_y))
 
-    def on_wheel(self, t: float, omega: float) -> UpdateStatus:
+    def on_wheel(self, t: float, omega: float) -> UpdateStatus | None:
         """A rear wheel speed [rad/s] stamped t."""
-        c = self.counters
-        c.wheel_samples += 1
-        status = self._sensor(t, WHEEL, (omega,))
-        if status in _FUSED:
-            c.wheel_fused += 1
-            self._t_wheel = max(self._t_wheel, t)
-        elif status is not None:
-            c.wheel_rejected += 1
-        return status
+        self.counters.wheel_samples += 1
+        return self._sensor(t, WHEEL, (omega,))
 
     def _sensor(self, t: float, kind: str, z: tuple) -> UpdateStatus | None:
-        """None: ignored (sensor off, or no camera frame yet); else the update's status, with
-        REJECTED_TOO_OLD for a sample older than the history."""
+        """None: ignored (sensor off, or no camera frame yet); WAITING: held for the camera;
+        else the update's status, with REJECTED_TOO_OLD for a sample older than the history."""
         if kind not in self.ekf.sensors or not self.ekf.initialized:
             self.counters.sensor_ignored += 1
             return None
         if not (math.isfinite(t) and all(map(math.isfinite, z))):
-            return UpdateStatus.REJECTED_NONFINITE
-        for e in reversed(self._history):  # the same sample twice (a duplicated message)
+            status = UpdateStatus.REJECTED_NONFINITE
+        elif self._is_duplicate(t, kind):
+            status = UpdateStatus.REJECTED_DUPLICATE
+        elif self._t_cam is not None and t > self._t_cam + self.config.history_s:
+            return self._wait(t, kind, z)
+        else:
+            return self._fuse_sensor(t, kind, z)
+        self._tally(t, kind, status)
+        return status
+
+    def _is_duplicate(self, t: float, kind: str) -> bool:
+        """The same sample twice (a duplicated message): fused already, or waiting."""
+        for e in reversed(self._history):
             if e.t < t:
                 break
             if e.t == t and e.kind == kind:
-                return UpdateStatus.REJECTED_DUPLICATE
+                return True
+        w = self._waiting
+        if not w:
+            return False
+        i = bisect.bisect_left(w, (t,))
+        return any(s[1] == kind for s in w[i:i + 4] if s[0] == t)
+
+    def _fuse_sensor(self, t: float, kind: str, z: tuple) -> UpdateStatus:
         if t < self._t_head:
             if not self._insertable(t):
+                self._tally(t, kind, UpdateStatus.REJECTED_TOO_OLD)
                 return UpdateStatus.REJECTED_TOO_OLD
             self.counters.late_inserted += 1
         status = self._apply(t, kind, z).status
         if status is UpdateStatus.DIVERGED:
             self.request_reset()
+        self._tally(t, kind, status)
         return status
+
+    def _tally(self, t: float, kind: str, status: UpdateStatus) -> None:
+        c = self.counters
+        fused = status in _FUSED
+        if kind == IMU:
+            c.imu_fused += fused
+            c.imu_rejected += not fused
+        else:
+            c.wheel_fused += fused
+            c.wheel_rejected += not fused
+            if fused:
+                self._t_wheel = max(self._t_wheel, t)
+
+    # -- sensors ahead of the camera -----------------------------------------------------------
+    # Fused on arrival, a sample more than history_s ahead of the newest frame would leave the
+    # frames behind it too old to insert: a camera stream that runs behind the IMU (a slow
+    # camera PC, DDS holding a topic back to resend one lost sample) would have every frame
+    # refused while the IMU dead-reckoned alone, or read as a jump back in time. Such samples
+    # wait, in time order, and go in as the frames catch up. They wait at most
+    # camera_timeout_s: a camera silent for longer is restarted from on its return anyway.
+
+    def _wait(self, t: float, kind: str, z: tuple) -> UpdateStatus:
+        w = self._waiting
+        bisect.insort(w, (t, kind, z))
+        self.counters.sensor_waited += 1
+        oldest = t - self.config.camera_timeout_s
+        if w[0][0] < oldest:
+            n = bisect.bisect_left(w, (oldest,))
+            del w[:n]
+            self.counters.sensor_dropped += n
+            self._dropped_unlogged += n
+        return UpdateStatus.WAITING
+
+    def _drop_note(self, log: str | None) -> str | None:
+        """The frame's log line, with the samples dropped since the last line said."""
+        n, self._dropped_unlogged = self._dropped_unlogged, 0
+        if not n:
+            return log
+        note = (f"{n} IMU/wheel samples waited for the camera longer than camera_timeout_s "
+                f"({self.config.camera_timeout_s:g} s): dropped")
+        return note if log is None else f"{log}; {note}"
+
+    def _release(self, upto: float, inclusive: bool = True) -> None:
+        """Fuse the waiting samples stamped up to `upto` (before it, where not inclusive)."""
+        w = self._waiting
+        n = bisect.bisect_right(w, (upto, "~")) if inclusive else bisect.bisect_left(w, (upto,))
+        if n:
+            ready, self._waiting = w[:n], w[n:]
+            for t, kind, z in ready:
+                self._fuse_sensor(t, kind, z)
+
+    def _catch_up(self, tm: float, event: Event) -> None:
+        """After the frame at tm: a restart drops what waited from before it (and anything
+        from another clock), then the samples within history_s of the camera go in."""
+        if event is Event.REINITIALISED or event is Event.INITIALISED:
+            w = self._waiting
+            keep = [s for s in w if tm < s[0] <= tm + self.config.camera_timeout_s]
+            self.counters.sensor_dropped += len(w) - len(keep)
+            self._dropped_unlogged += len(w) - len(keep)
+            self._waiting = keep
+        if self.ekf.initialized and self._t_cam is not None:
+            self._release(self._t_cam + self.config.history_s)
+
+    @property
+    def camera_behind_s(self) -> float:
+        """How far the newest waiting sample is ahead of the newest frame (0: none waits)."""
+        if not self._waiting or self._t_cam is None:
+            return 0.0
+        return self._waiting[-1][0] - self._t_cam
 
     # -- time order ----------------------------------------------------------------------------
     def _insertable(self, t: float) -> bool:
@@ -533,6 +630,8 @@ class CarEstimator:
     def _apply(self, t: float, kind: str, z: tuple) -> Update:
         """Fuse a measurement at t: in order, predict to t and update; late, go back to the
         state before t, fuse it there and re-run every later measurement."""
+        if self._rerun_from < self._t_head:
+            self._rerun_commands()
         if t >= self._t_head:
             out = self._advance(self._t_head, t, kind, z)
             self._t_head = t
@@ -545,12 +644,33 @@ class CarEstimator:
         self.ekf.set_state(anchor.state)
         out = self._advance(anchor.t, t, kind, z)
         self._record(t, kind, z)
-        t_prev = t
-        for e in redo:
+        self._redo(t, redo)
+        return out
+
+    def _redo(self, t_prev: float, entries: list[_Applied]) -> None:
+        for e in entries:
             self._advance(t_prev, e.t, e.kind, e.z)
             self._record(e.t, e.kind, e.z)
             t_prev = e.t
-        return out
+
+    def _rerun_commands(self) -> None:
+        """Commands that came after the filter had predicted past their time (an MPC on a
+        loaded PC): the history re-runs from the state before the earliest of them, once for
+        any number of them (lazily, before the next measurement). Only commands within the
+        history are re-run from: the work is then as long as the command was late, and a
+        command clock that runs more than history_s behind costs none."""
+        t0, self._rerun_from = self._rerun_from, math.inf
+        h = self._history
+        if len(h) < 2:
+            return
+        i = max(bisect.bisect_right([e.t for e in h], t0) - 1, 0)
+        anchor, redo = h[i], h[i + 1:]
+        if not redo:
+            return
+        del h[i + 1:]
+        self.counters.command_reruns += 1
+        self.ekf.set_state(anchor.state)
+        self._redo(anchor.t, redo)
 
     def _advance(self, t0: float, t1: float, kind: str, z: tuple) -> Update:
         """Predict from t0 to t1 through the commands, then fuse z (eqs. 2.1-2.7)."""
@@ -615,6 +735,7 @@ class CarEstimator:
         self._history.clear()
         self._t_head = self._t_cam = None
         self._t_wheel = self._t_shed = -math.inf
+        self._rerun_from = math.inf
 
     # -- outputs for the MPC -------------------------------------------------------------------
     def predict_to(self, t: float, status: UpdateStatus) -> Estimate:
@@ -630,9 +751,11 @@ class CarEstimator:
     def on_lost_frame(self, t: float) -> tuple[Estimate, float] | None:
         """A frame that never came (or was refused): the newest state predicted to its time (or
         to the newest measurement's, if that is later) becomes the output. None before the
-        first estimate."""
+        first estimate. Samples waiting for the camera up to t go in first: no frame will."""
         if self.last_estimate is None or not self.ekf.initialized:
             return None
+        if self._waiting:
+            self._release(t)
         stamp = max(t, self._t_head)
         est = self.predict_to(stamp, UpdateStatus.PREDICTED)
         self.last_estimate, self.last_stamp = est, stamp

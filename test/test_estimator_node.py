@@ -498,6 +498,9 @@ def test_bad_parameters_file_stops_with_a_clear_error(env, tmp_path):
     assert "vehicle.mass_kg" in proc.output()
 
 
+IMU_AHEAD_S = 0.15
+
+
 def test_node_fuses_imu_and_wheel_and_publishes_the_horizon(env, tmp_path):
     from nav_msgs.msg import Path
     from sensor_msgs.msg import Imu
@@ -506,7 +509,9 @@ def test_node_fuses_imu_and_wheel_and_publishes_the_horizon(env, tmp_path):
     from msg_adapters.horizon import SLIP_FIELDS, slip_angles_from_msg
 
     # every message counts here: reliable inputs with deep queues, and the run paced at the
-    # camera's rate, so that a loaded machine delays messages rather than drops them
+    # camera's rate, so that a loaded machine delays messages rather than drops them. The
+    # camera's stream runs IMU_AHEAD_S behind the IMU's (more than history_s): the IMU's
+    # samples wait for the frames, which are fused, not refused as too old
     proc = start_node(env, tmp_path, "imu", "-p", "sensors.imu_enabled:=true",
                       "-p", "sensors.wheel_enabled:=true", "-p", "qos_reliability:=reliable",
                       "-p", "input_queue_depth:=600")
@@ -523,8 +528,8 @@ def test_node_fuses_imu_and_wheel_and_publishes_the_horizon(env, tmp_path):
         run = make_scenario("drift", 1, duration_s=5.0).run(1)
         i = w = 0
         t_start = time.time()
-        for k in range(len(run.cam_t)):
-            while i < len(run.imu_t) and run.imu_t[i] <= run.cam_t[k]:
+        for k in range(len(run.cam_t) - 30):
+            while i < len(run.imu_t) and run.imu_t[i] <= run.cam_t[k] + IMU_AHEAD_S:
                 m = Imu()
                 m.header.stamp = from_sec(run.imu_t[i])
                 m.header.frame_id = "imu_link"
@@ -543,13 +548,15 @@ def test_node_fuses_imu_and_wheel_and_publishes_the_horizon(env, tmp_path):
             cmd = (run.cmd_t[k - 1], *run.cmd_u[k - 1]) if k > 0 else None
             probe.send("", run.cam_t[k], run.cam_z[k], cmd)
             spin_until(probe.ex, lambda k=k: time.time() >= t_start + 0.01 * (k + 1), 1.0)
-        assert spin_until(probe.ex, lambda: len(probe.states[""]) >= 490 and len(paths) >= 490,
+        assert spin_until(probe.ex, lambda: len(probe.states[""]) >= 460 and len(paths) >= 460,
                           20.0), (len(probe.states[""]), len(paths), proc.output()[-2000:])
         _, x, truth = _matched_errors(probe.states[""][100:], run)
         assert np.sqrt(np.mean((x[:, 5] - truth[:, 5]) ** 2)) < 0.1  # camera alone: about 0.2
         d = probe.diag()
-        assert int(d["imu_fused"]) >= 0.95 * len(run.imu_t)
-        assert int(d["wheel_fused"]) >= 0.95 * len(run.wheel_t)
+        assert int(d["imu_fused"]) >= 0.9 * len(run.imu_t)  # the last frame's 0.15 s wait
+        assert int(d["rejected_out_of_order"]) == 0 and int(d["sensor_waited"]) > 500
+        assert float(d["camera_behind_s"]) > 0.1 and "behind the IMU" in d["message"]
+        assert int(d["wheel_fused"]) >= 0.9 * len(run.wheel_t)
         assert abs(float(d["gyro_bias_z_rad_s"]) - run.imu_bias[-1, 0]) < 0.01
         names = probe.tyres[""][-1].name
         assert names[-2:] == ["slip_ratio_rear", "slip_ratio_rear_wheel"]

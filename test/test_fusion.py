@@ -3,6 +3,7 @@ plant, not the filter's model), time order and late data, latency and the horizo
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -290,3 +291,131 @@ def test_a_500_hz_imu_and_a_50_hz_wheel_are_fused_at_their_own_rates(params):
     assert c.wheel_fused >= len(run.wheel_t) - 2
     m = score(log, run)
     assert m["rmse_yaw_rate"] < 0.08 and m["rmse_slip_rear_deg"] < 0.6 and m["diverged"] == 0
+
+
+@pytest.mark.parametrize("lag_s", [0.15, 0.4])
+def test_a_camera_stream_behind_the_imu_is_fused_in_order(params, drift_run, lag_s):
+    """Frames that reach the node lag_s after the IMU's samples of the same time (a slow camera
+    PC, a loaded machine): more than history_s behind, they were too old to insert once the IMU
+    had moved the filter on, so every frame was refused and the IMU dead-reckoned alone, with
+    no warning. The IMU's samples now wait for the frames."""
+    p = params.replace(**IMU)
+    ref = CarEstimator(p)
+    ref_log = run_pipeline(ref, drift_run)
+    behind = dataclasses.replace(drift_run, cam_arrival=drift_run.cam_arrival + lag_s)
+    car = CarEstimator(p)
+    log = run_pipeline(car, behind)
+    c = car.counters
+    assert lag_s > car.config.history_s
+    assert c.accepted == ref.counters.accepted and c.rejected_out_of_order == 0
+    before_first = c.sensor_ignored - ref.counters.sensor_ignored  # came before the 1st frame
+    assert 0 < before_first <= 200 * lag_s + 1
+    assert c.imu_fused + before_first == ref.counters.imu_fused and c.sensor_waited > 0
+    assert c.time_jumps == c.divergences == c.camera_timeouts == 0
+    # the same measurements in nearly the same order: a sample and a frame with one stamp may
+    # go in either way round (so may they with today's insertion of a frame 50 ms late)
+    np.testing.assert_allclose(car.ekf.x[:6], ref.ekf.x[:6], rtol=0, atol=5e-3)
+    a, b = score(ref_log, drift_run), score(log, behind)
+    assert b["rmse_slip_rear_deg"] < 1.05 * a["rmse_slip_rear_deg"]
+    assert b["rmse_yaw_rate"] < 1.05 * a["rmse_yaw_rate"]
+
+
+def test_frames_held_back_for_seconds_then_delivered_are_no_time_jump(params, drift_run):
+    """DDS resends a lost reliable sample at the writer's next heartbeat and holds the topic's
+    later samples back until then: seen on this VM, the camera's frames came 3.4 s behind the
+    IMU, all at once. The camera's own stamps still increase, so this is no restarted source:
+    the frames are fused in order; the IMU samples that waited past camera_timeout_s are
+    dropped (counted), not dead-reckoned ahead of the frames."""
+    p = params.replace(**IMU)
+    arrival = drift_run.cam_arrival.copy()
+    held = (drift_run.cam_t > 3.0) & (drift_run.cam_t < 6.4)
+    arrival[held] = 6.4  # delivered together, in order
+    run = dataclasses.replace(drift_run, cam_arrival=arrival)
+    car = CarEstimator(p)
+    log = run_pipeline(car, run, wheel=False)
+    c = car.counters
+    assert c.time_jumps == c.divergences == c.camera_timeouts == c.rejected_out_of_order == 0
+    assert c.accepted >= np.count_nonzero(drift_run.cam_valid) - 2
+    assert c.sensor_dropped > 0.8 * 200 * (3.4 - car.config.camera_timeout_s)  # 200 Hz IMU
+    assert c.imu_fused + c.imu_rejected + c.sensor_dropped + c.sensor_ignored == c.imu_samples
+    m = score(log, run)
+    assert m["diverged"] == 0 and m["rmse_slip_rear_deg"] < 1.0
+
+
+def test_imu_samples_wait_for_a_silent_camera_no_longer_than_its_timeout(params):
+    """The camera stops; the IMU goes on. What waits is bounded by camera_timeout_s, and the
+    frame that returns restarts the filter (a camera timeout), with nothing from before it."""
+    run = make_scenario("nominal", 4, duration_s=3.0).run(4)
+    car = CarEstimator(params.replace(**IMU), PipelineConfig(camera_timeout_s=0.3))
+    for k in range(100):
+        car.on_command(run.cmd_t[k], *run.cmd_u[k])
+        car.on_pose(run.cam_t[k], run.cam_z[k])
+        for j in np.flatnonzero((run.imu_t >= run.cam_t[k]) & (run.imu_t < run.cam_t[k] + 0.01)):
+            car.on_imu(run.imu_t[j], *run.imu[j])
+    t_cam = car.newest_time
+    x = car.ekf.x.copy()
+    for j in np.flatnonzero((run.imu_t > run.cam_t[99] + 0.01) & (run.imu_t < 2.0)):
+        assert car.on_imu(run.imu_t[j], *run.imu[j]) in (UpdateStatus.WAITING,
+                                                          UpdateStatus.ACCEPTED)
+        assert len(car._waiting) <= 200 * 0.3 + 1  # what waits spans camera_timeout_s at most
+    assert car.camera_behind_s > 0.8  # how far the IMU is ahead: diagnostics show it
+    assert car.newest_time <= t_cam + car.config.history_s + 1e-9  # no dead-reckoning on
+    assert not np.array_equal(car.ekf.x, x)  # what was within history_s went in
+    assert car.counters.sensor_dropped > 100
+    k = int(np.searchsorted(run.cam_t, 2.0))
+    r = car.on_pose(run.cam_t[k], run.cam_z[k])
+    assert car.counters.camera_timeouts == 1 and r.event.value in ("held", "reinitialised")
+    # the drops are logged with the frames, each once: the restart drops what waited before it
+    logs = [r.log] + [car.on_pose(run.cam_t[i], run.cam_z[i]).log or "" for i in (k + 1, k + 2)]
+    said = [int(m) for line in logs for m in re.findall(r"(\d+) IMU/wheel samples waited", line)]
+    assert sum(said) == car.counters.sensor_dropped and "waited" not in logs[-1]
+    assert car.camera_behind_s < 0.05
+
+
+@pytest.mark.parametrize("late_s", [0.03, 0.08])
+def test_a_late_command_re_runs_the_history_once(params, late_s):
+    """An MPC on a loaded PC sends its command after the camera's next frames: the filter had
+    predicted through them with the command before. The history re-runs from where the late
+    command acts, once for all that came since the last measurement; once the commands are
+    in, the state is the one on-time commands give."""
+    run = make_scenario("drift", 1, duration_s=4.0).run(1)
+    on_time, late = CarEstimator(params), CarEstimator(params)
+    events = sorted([(a, 0, k) for k, a in enumerate(run.cam_arrival)]
+                    + [(t + late_s, 1, k) for k, t in enumerate(run.cmd_t)])
+    for k in range(len(run.cam_t)):
+        on_time.on_command(run.cmd_t[k], *run.cmd_u[k])
+        on_time.on_pose(run.cam_t[k], run.cam_z[k])
+    for _, kind, k in events:
+        if kind:
+            late.on_command(run.cmd_t[k], *run.cmd_u[k])
+        else:
+            late.on_pose(run.cam_t[k], run.cam_z[k])
+    t_next = run.cam_t[-1] + 0.01  # one more frame: the last commands' re-run comes first
+    for car in (on_time, late):
+        car.on_pose(t_next, run.cam_z[-1])
+    n_late = len(run.cmd_t) - 1  # all but the first, which acts at the first frame's time
+    assert late.counters.commands_late == n_late and on_time.counters.commands_late == 0
+    assert 0.5 * n_late <= late.counters.command_reruns <= len(run.cam_t)  # one a frame at most
+    np.testing.assert_allclose(late.ekf.x, on_time.ekf.x, rtol=0, atol=1e-9)
+    # and without the history to re-run: counted, and the state is the late one
+    none = CarEstimator(params, PipelineConfig(history_s=0.0))
+    for _, kind, k in events:
+        if kind:
+            none.on_command(run.cmd_t[k], *run.cmd_u[k])
+        else:
+            none.on_pose(run.cam_t[k], run.cam_z[k])
+    none.on_pose(t_next, run.cam_z[-1])
+    assert none.counters.commands_late == n_late
+    assert np.max(np.abs(none.ekf.x - on_time.ekf.x)) > 1e-4
+
+
+def test_a_command_clock_far_behind_costs_no_re_runs(params):
+    """Commands stamped 0.5 s behind the camera's clock are a clock offset, not late messages:
+    counted as late, but beyond the history, so nothing is re-run for them."""
+    run = make_scenario("nominal", 4, duration_s=2.0).run(4)
+    car = CarEstimator(params, PipelineConfig(command_timeout_s=1.0))
+    for k in range(len(run.cam_t)):
+        car.on_command(run.cmd_t[k] - 0.5, *run.cmd_u[k])
+        car.on_pose(run.cam_t[k], run.cam_z[k])
+    c = car.counters
+    assert c.commands_late == len(run.cmd_t) - 1 and c.command_reruns == 0

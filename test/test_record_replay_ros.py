@@ -124,8 +124,9 @@ def test_ten_topics_at_100_hz_are_recorded_without_loss(env, tmp_path):
 
 # Fast DDS resends a reliable sample lost in transit at its writer's next heartbeat (every 3 s by
 # default), and holds that topic's later samples until then while the other topics go on. The
-# node then sees frames seconds older than its newest IMU sample, as from a restarted camera.
-HELD_UP = "time jumped back"
+# node then sees frames seconds behind its newest IMU sample: the IMU's samples wait for them,
+# for camera_timeout_s at most, and those that waited longer are dropped (the log says so).
+HELD_UP = ("time jumped back", "waited for the camera")
 
 
 @pytest.mark.parametrize("sensors", [False, True], ids=["camera", "imu+wheel"])
@@ -145,9 +146,9 @@ def test_live_replay_gives_the_offline_estimates(env, tmp_path, params, sensors)
         out = tmp_path / f"attempt{attempt}"
         out.mkdir()
         states, log = _live_attempt(e, out, bag, on, offline.frames)
-        if HELD_UP not in log:
+        if not any(h in log for h in HELD_UP):
             break
-    assert HELD_UP not in log, "DDS held a topic up behind the others in both attempts"
+    assert not any(h in log for h in HELD_UP), "DDS held a topic up behind the others twice"
     assert len(states) == offline.frames
     diffs = []
     for m in states:

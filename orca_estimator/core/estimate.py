@@ -24,6 +24,7 @@ class UpdateStatus(enum.Enum):
     REJECTED_DUPLICATE = "rejected_duplicate"  # a sample with a stamp already fused
     REJECTED_TOO_OLD = "rejected_too_old"  # older than the state history: not inserted
     DIVERGED = "diverged"  # covariance no longer positive definite: the caller must reset
+    WAITING = "waiting"  # an IMU/wheel sample ahead of the camera: held until a frame comes
 
 
 class Estimate(NamedTuple):

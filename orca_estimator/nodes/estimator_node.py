@@ -255,6 +255,9 @@ class Car:
             level, message = "WARN", f"behind: shed {shed} stale input messages"
         elif wall_age > cfg.camera_timeout_s:
             level, message = "WARN", f"no camera frame for {wall_age:.1f} s"
+        elif est.camera_behind_s > cfg.history_s:
+            level, message = "WARN", (f"camera {est.camera_behind_s:.2f} s behind the IMU: "
+                                      "its samples wait for the frames")
         elif est.command_stale:
             level, message = "WARN", "no fresh command: estimating with neutral input"
         else:
@@ -270,6 +273,7 @@ class Car:
             "command_stale": est.command_stale,
             "filter_healthy": est.healthy,
             "camera_age_s": wall_age,
+            "camera_behind_s": est.camera_behind_s,  # newest waiting sample - newest frame
             "shed_frames": self.pose_gate.stats.shed,
             "shed_imu": self.imu_gate.stats.shed,
             "shed_wheel": self.wheel_gate.stats.shed,
