@@ -54,6 +54,7 @@ from orca_estimator.filters.kalman import (
     Update,
     finite_sum,
 )
+from orca_estimator.waiting import WaitingSamples
 
 if jit.NUMBA:
     from orca_estimator.filters import compiled
@@ -217,7 +218,7 @@ class CarEstimator:
         self._t_shed = -math.inf  # newest frame the node shed as too late (the camera is alive)
         self._t_wheel = -math.inf
         self._history: list[_Applied] = []
-        self._waiting: list[tuple[float, str, tuple]] = []  # sensor samples ahead of the camera
+        self._waiting = WaitingSamples()  # IMU/wheel samples ahead of the camera's frames
         self._dropped_unlogged = 0  # dropped waiting samples the next frame's log line reports
         self._rerun_from = math.inf  # a late command acts from here: re-run before the next
         c = self.config
@@ -532,11 +533,7 @@ class CarEstimator:
                 break
             if e.t == t and e.kind == kind:
                 return True
-        w = self._waiting
-        if not w:
-            return False
-        i = bisect.bisect_left(w, (t,))
-        return any(s[1] == kind for s in w[i:i + 4] if s[0] == t)
+        return self._waiting.has(t, kind)
 
     def _fuse_sensor(self, t: float, kind: str, z: tuple) -> UpdateStatus:
         if t < self._t_head:
@@ -562,25 +559,19 @@ class CarEstimator:
             if fused:
                 self._t_wheel = max(self._t_wheel, t)
 
-    # -- sensors ahead of the camera -----------------------------------------------------------
-    # Fused on arrival, a sample more than history_s ahead of the newest frame would leave the
-    # frames behind it too old to insert: a camera stream that runs behind the IMU (a slow
-    # camera PC, DDS holding a topic back to resend one lost sample) would have every frame
-    # refused while the IMU dead-reckoned alone, or read as a jump back in time. Such samples
-    # wait, in time order, and go in as the frames catch up. They wait at most
+    # -- sensors ahead of the camera (waiting.py) --------------------------------------------
+    # Such samples wait, in time order, and go in as the frames catch up. They wait at most
     # camera_timeout_s: a camera silent for longer is restarted from on its return anyway.
 
     def _wait(self, t: float, kind: str, z: tuple) -> UpdateStatus:
-        w = self._waiting
-        bisect.insort(w, (t, kind, z))
+        n = self._waiting.add(t, kind, z, self.config.camera_timeout_s)
         self.counters.sensor_waited += 1
-        oldest = t - self.config.camera_timeout_s
-        if w[0][0] < oldest:
-            n = bisect.bisect_left(w, (oldest,))
-            del w[:n]
-            self.counters.sensor_dropped += n
-            self._dropped_unlogged += n
+        self._dropped(n)
         return UpdateStatus.WAITING
+
+    def _dropped(self, n: int) -> None:
+        self.counters.sensor_dropped += n
+        self._dropped_unlogged += n
 
     def _drop_note(self, log: str | None) -> str | None:
         """The frame's log line, with the samples dropped since the last line said."""
@@ -593,31 +584,22 @@ class CarEstimator:
 
     def _release(self, upto: float, inclusive: bool = True) -> None:
         """Fuse the waiting samples stamped up to `upto` (before it, where not inclusive)."""
-        w = self._waiting
-        n = bisect.bisect_right(w, (upto, "~")) if inclusive else bisect.bisect_left(w, (upto,))
-        if n:
-            ready, self._waiting = w[:n], w[n:]
-            for t, kind, z in ready:
-                self._fuse_sensor(t, kind, z)
+        for t, kind, z in self._waiting.take(upto, inclusive):
+            self._fuse_sensor(t, kind, z)
 
     def _catch_up(self, tm: float, event: Event) -> None:
         """After the frame at tm: a restart drops what waited from before it (and anything
         from another clock), then the samples within history_s of the camera go in."""
         if event is Event.REINITIALISED or event is Event.INITIALISED:
-            w = self._waiting
-            keep = [s for s in w if tm < s[0] <= tm + self.config.camera_timeout_s]
-            self.counters.sensor_dropped += len(w) - len(keep)
-            self._dropped_unlogged += len(w) - len(keep)
-            self._waiting = keep
+            self._dropped(self._waiting.keep_within(tm, tm + self.config.camera_timeout_s))
         if self.ekf.initialized and self._t_cam is not None:
             self._release(self._t_cam + self.config.history_s)
 
     @property
     def camera_behind_s(self) -> float:
         """How far the newest waiting sample is ahead of the newest frame (0: none waits)."""
-        if not self._waiting or self._t_cam is None:
-            return 0.0
-        return self._waiting[-1][0] - self._t_cam
+        newest = self._waiting.newest()
+        return 0.0 if newest is None or self._t_cam is None else newest - self._t_cam
 
     # -- time order ----------------------------------------------------------------------------
     def _insertable(self, t: float) -> bool:
