@@ -57,7 +57,8 @@ def main() -> int:
              "| run | estimator | vx [m/s] | vy [m/s] | yaw rate [rad/s] | rear slip [deg] | "
              "max speed err [m/s] | resets |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     horizon = ["", "| run | EKF 100 ms horizon [mm] | CTRV from the same estimate [mm] | "
-               "ratio |", "|---|---:|---:|---:|"]
+               "ratio | the start's own share [mm] | its ratio to CTRV |",
+               "|---|---:|---:|---:|---:|---:|"]
     goals = ["", "| run | slip / diff | vy / diff | yaw rate / diff | slip / App. A | "
              "vy / App. A | yaw rate / App. A | horizon / CTRV | resets | worst speed err [m/s] "
              "| goals met |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -98,9 +99,10 @@ def main() -> int:
                 lines.append(f"| {run_name} | {name} | {r['vx']:.4f} | {r['vy']:.4f} | "
                              f"{r['yaw_rate']:.4f} | {math.degrees(r['slip_rear']):.3f} | "
                              f"{r['max_speed_err']:.3f} | {resets} |")
-            h, c = (float(np.sqrt(np.mean(e**2))) if len(e) else math.nan
-                    for e in (ekf.horizon_err, ekf.ctrv_err))
-            horizon.append(f"| {run_name} | {1e3 * h:.2f} | {1e3 * c:.2f} | {h / c:.2f} |")
+            h, c, f = (float(np.sqrt(np.mean(e**2))) if len(e) else math.nan
+                       for e in (ekf.horizon_err, ekf.ctrv_err, ekf.horizon_start_err))
+            horizon.append(f"| {run_name} | {1e3 * h:.2f} | {1e3 * c:.2f} | {h / c:.2f} | "
+                           f"{1e3 * f:.2f} | {f / c:.2f} |")
             goals.append(_goals_row(run_name, scores, h / c, ekf))
             print("\n".join(lines[-len(rows):]), flush=True)
     out = "\n".join(lines + horizon + goals)

@@ -63,6 +63,7 @@ PUBLISH_TIMES = ("measurement", "now")
 _FUSED = (UpdateStatus.ACCEPTED, UpdateStatus.FORCED)
 TWO_POINT_MAX_FRAMES = 3.5  # a restart's partner frame at most this many Ts before it
 MAX_HELD_FRAMES = 3  # a restart mid-run holds at most this many frames waiting for a partner
+DROP_NOTE_EVERY_S = 1.0  # dropped waiting samples: a log line at most this often [s]
 
 
 @dataclass(frozen=True)
@@ -220,6 +221,7 @@ class CarEstimator:
         self._history: list[_Applied] = []
         self._waiting = WaitingSamples()  # IMU/wheel samples ahead of the camera's frames
         self._dropped_unlogged = 0  # dropped waiting samples the next frame's log line reports
+        self._t_drop_note = -math.inf  # the frame time of the last such line
         self._rerun_from = math.inf  # a late command acts from here: re-run before the next
         c = self.config
         self.commands = CommandBuffer(self.params.limits, c.actuation_delay_s,
@@ -314,7 +316,8 @@ class CarEstimator:
         est, stamp = self._output(est, frame.t, now)
         if self.horizon_bias is not None or self.horizon_blend is not None:
             self._observe_horizon(event, frame, est, stamp)
-        return PoseResult(event, est, u, stale, self._drop_note(log or frame.log), level, stamp,
+        return PoseResult(event, est, u, stale, self._drop_note(log or frame.log, frame.t), level,
+                          stamp,
                           frame.late)
 
     def _classify(self, t: float, z: np.ndarray) -> _Frame | PoseResult:
@@ -402,7 +405,7 @@ class CarEstimator:
         self.counters.restarts_held += 1
         self._last_frame = frame
         self._t_accepted = frame.t  # the camera is alive: the next frame is no timeout
-        log = self._drop_note(frame.log or "restart: waiting for a second frame")
+        log = self._drop_note(frame.log or "restart: waiting for a second frame", frame.t)
         return PoseResult(Event.HELD, None, u, stale, f"{log} (held for the next frame's chord)",
                           level, frame.t, False)
 
@@ -573,11 +576,13 @@ class CarEstimator:
         self.counters.sensor_dropped += n
         self._dropped_unlogged += n
 
-    def _drop_note(self, log: str | None) -> str | None:
-        """The frame's log line, with the samples dropped since the last line said."""
-        n, self._dropped_unlogged = self._dropped_unlogged, 0
-        if not n:
+    def _drop_note(self, log: str | None, t: float) -> str | None:
+        """The frame's log line, with the samples dropped since the last note; a note at most
+        every DROP_NOTE_EVERY_S (an IMU clock far ahead drops samples at every frame)."""
+        n = self._dropped_unlogged
+        if not n or t - self._t_drop_note < DROP_NOTE_EVERY_S:
             return log
+        self._dropped_unlogged, self._t_drop_note = 0, t
         note = (f"{n} IMU/wheel samples waited for the camera longer than camera_timeout_s "
                 f"({self.config.camera_timeout_s:g} s): dropped")
         return note if log is None else f"{log}; {note}"

@@ -365,10 +365,15 @@ def test_imu_samples_wait_for_a_silent_camera_no_longer_than_its_timeout(params)
     k = int(np.searchsorted(run.cam_t, 2.0))
     r = car.on_pose(run.cam_t[k], run.cam_z[k])
     assert car.counters.camera_timeouts == 1 and r.event.value in ("held", "reinitialised")
-    # the drops are logged with the frames, each once: the restart drops what waited before it
-    logs = [r.log] + [car.on_pose(run.cam_t[i], run.cam_z[i]).log or "" for i in (k + 1, k + 2)]
-    said = [int(m) for line in logs for m in re.findall(r"(\d+) IMU/wheel samples waited", line)]
-    assert sum(said) == car.counters.sensor_dropped and "waited" not in logs[-1]
+    # the drops are logged with the frame, and then at most once a second: the restart drops
+    # what waited before it too, which the next line (1 s on) reports
+    said = [int(m) for m in re.findall(r"(\d+) IMU/wheel samples waited", r.log)]
+    dropped = car.counters.sensor_dropped
+    assert said and said[0] == dropped
+    quiet = [car.on_pose(run.cam_t[i], run.cam_z[i]).log or "" for i in range(k + 1, k + 50)]
+    assert not any("waited" in line for line in quiet) and car.counters.sensor_dropped > dropped
+    later = car.on_pose(run.cam_t[k + 100], run.cam_z[k + 100]).log or ""
+    assert f"{car.counters.sensor_dropped - dropped} IMU/wheel samples waited" in later
     assert car.camera_behind_s < 0.05
 
 

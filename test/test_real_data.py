@@ -129,5 +129,5 @@ def test_a_20_hz_log_is_smoothed_over_the_same_time_and_its_horizon_scored_in_ti
     # horizons that end where the car is 0.1 s on: the scoring must look 2 frames ahead
     starts = [(k, np.array([rec20.cog[k + 2, 0], 0, rec20.cog[k + 2, 1]]),
                (0, 2.0, 0, 0.1, rec20.cog[k, 2], 2.0)) for k in range(150, 180)]
-    he, _ = rd._horizon_errors(rec20, starts, params)
+    he, _, _ = rd._horizon_errors(rec20, starts, params)
     assert len(he) == 30 and he.max() < 0.003

@@ -139,6 +139,7 @@ class EstimatorRun:
     gated: int
     horizon_err: np.ndarray | None = None  # [M] position error at the horizon's end [m]
     ctrv_err: np.ndarray | None = None
+    horizon_start_err: np.ndarray | None = None  # [M] the start's own share (_horizon_errors)
     reinit_times: list[float] = field(default_factory=list)  # each restart's frame [s]
     resets_at_breaks: int = 0  # restarts within WARMUP_S after a tracking break (of the above)
     resets_at_dropouts: int = 0  # restarts at the frames after a gap over camera_timeout_s
@@ -191,7 +192,8 @@ def run_estimator(rec: Recording, params: EstimatorParams, config: PipelineConfi
                        resets_at_dropouts=_at_dropouts(rec, reinit_times,
                                                        config.camera_timeout_s))
     if horizon:
-        run.horizon_err, run.ctrv_err = _horizon_errors(rec, starts, params)
+        run.horizon_err, run.ctrv_err, run.horizon_start_err = _horizon_errors(
+            rec, starts, params)
     return run
 
 
@@ -209,24 +211,31 @@ def _at_dropouts(rec: Recording, times: list[float], timeout: float) -> int:
 def _horizon_errors(rec: Recording, starts, params: EstimatorParams):
     """Position error of the EKF's horizon end and of CTRV from the same state, against the
     reference CoG position the horizon's length later (HORIZON_STEPS of Ts; none where that is
-    not a whole number of the frames' periods)."""
+    not a whole number of the frames' periods). And the start's own share, which no forecast
+    from that state avoids: the error of the car's true motion (the reference's) driven from
+    the estimated position and velocity, |start position error + T x start velocity error|."""
     T = HORIZON_STEPS * params.filter.ts_s
     smoothed = smooth(rec.t, rec.cog)
     ahead = round(T / smoothed.dt) if smoothed is not None else 0
     if smoothed is None or ahead < 1 or abs(ahead * smoothed.dt - T) > 0.1 * smoothed.dt:
-        return np.array([]), np.array([])
-    grid, ref = smoothed.grid, smoothed.pose
-    he, ce = [], []
+        return np.array([]), np.array([]), np.array([])
+    grid, ref, rate = smoothed.grid, smoothed.pose, smoothed.rate
+    he, ce, fe = [], [], []
     seg, after = smoothed.segment, _after_breaks(rec, smoothed)
     for k, x_end, x0 in starts:
-        g = grid[k] + ahead
-        if (g >= len(ref) or rec.t[k] - rec.t[0] < WARMUP_S or seg[g] != seg[grid[k]]
-                or after[k] or not np.isfinite(ref[g, 0])):
+        g0 = grid[k]
+        g = g0 + ahead
+        if (g >= len(ref) or rec.t[k] - rec.t[0] < WARMUP_S or seg[g] != seg[g0]
+                or after[k] or not np.isfinite(ref[g, 0]) or not np.isfinite(rate[g0, 0])):
             continue
         he.append(math.hypot(x_end[0] - ref[g, 0], x_end[2] - ref[g, 1]))
         ex, ey, _ = ctrv_pose(x0, T)
         ce.append(math.hypot(ex - ref[g, 0], ey - ref[g, 1]))
-    return np.array(he), np.array(ce)
+        c, s = math.cos(x0[4]), math.sin(x0[4])
+        vx, vy = x0[1] * c - x0[3] * s, x0[1] * s + x0[3] * c  # the estimate's, world frame
+        fe.append(math.hypot(x0[0] - ref[g0, 0] + T * (vx - rate[g0, 0]),
+                             x0[2] - ref[g0, 1] + T * (vy - rate[g0, 1])))
+    return np.array(he), np.array(ce), np.array(fe)
 
 
 def rmse(est: np.ndarray, ref: np.ndarray, t: np.ndarray) -> dict[str, float]:
