@@ -316,9 +316,8 @@ class CarEstimator:
         est, stamp = self._output(est, frame.t, now)
         if self.horizon_bias is not None or self.horizon_blend is not None:
             self._observe_horizon(event, frame, est, stamp)
-        return PoseResult(event, est, u, stale, self._drop_note(log or frame.log, frame.t), level,
-                          stamp,
-                          frame.late)
+        log = self._drop_note(log or frame.log, frame.t)
+        return PoseResult(event, est, u, stale, log, level, stamp, frame.late)
 
     def _classify(self, t: float, z: np.ndarray) -> _Frame | PoseResult:
         """Refuse what cannot be fused (counted); decide whether the frame re-initialises
