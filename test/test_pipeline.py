@@ -402,3 +402,18 @@ def test_a_filter_that_drifted_across_the_gate_is_forced_back_without_a_restart(
     x = np.array([r.estimate.x for r in res[20:]])
     truth = run.x[run.truth_index(run.cam_t[270:400])]
     assert np.sqrt(np.mean((x[:, 5] - truth[:, 5]) ** 2)) < 0.5
+
+
+def test_waiting_samples_keep_time_order_a_window_and_duplicates():
+    from orca_estimator.waiting import WaitingSamples
+
+    w = WaitingSamples()
+    # out of order; an IMU and a wheel sample share 0.20
+    for t, kind in ((0.30, "imu"), (0.10, "imu"), (0.20, "imu"), (0.20, "wheel")):
+        assert w.add(t, kind, (t,), 1.0) == 0
+    assert w.has(0.20, "imu") and w.has(0.20, "wheel") and not w.has(0.25, "imu")
+    assert [s[0] for s in w.take(0.20, inclusive=False)] == [0.10]  # before 0.20 only
+    assert [s[0] for s in w.take(0.20)] == [0.20, 0.20] and w.newest() == 0.30
+    assert w.add(1.35, "imu", (1.35,), 1.0) == 1  # 0.30 is more than 1 s older: dropped
+    assert w.keep_within(1.0, 2.0) == 0 and len(w) == 1
+    assert w.keep_within(1.35, 2.0) == 1 and not w and w.newest() is None
