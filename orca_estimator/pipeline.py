@@ -623,15 +623,21 @@ class CarEstimator:
             self._t_head = t
             self._record(t, kind, z)
             return out
-        h = self._history
-        i = bisect.bisect_right([e.t for e in h], t) - 1
-        anchor, redo = h[i], h[i + 1:]
-        del h[i + 1:]
-        self.ekf.set_state(anchor.state)
-        out = self._advance(anchor.t, t, kind, z)
+        t_anchor, redo = self._rewind(t)
+        out = self._advance(t_anchor, t, kind, z)
         self._record(t, kind, z)
         self._redo(t, redo)
         return out
+
+    def _rewind(self, t: float) -> tuple[float, list[_Applied]]:
+        """Restore the newest kept state at or before t (the oldest, if none is); the entries
+        after it come off the history, returned for _redo. Returns the state's time too."""
+        h = self._history
+        i = max(bisect.bisect_right([e.t for e in h], t) - 1, 0)
+        anchor, redo = h[i], h[i + 1:]
+        del h[i + 1:]
+        self.ekf.set_state(anchor.state)
+        return anchor.t, redo
 
     def _redo(self, t_prev: float, entries: list[_Applied]) -> None:
         for e in entries:
@@ -647,16 +653,10 @@ class CarEstimator:
         command clock that runs more than history_s behind costs none."""
         t0, self._rerun_from = self._rerun_from, math.inf
         h = self._history
-        if len(h) < 2:
+        if len(h) < 2 or h[-1].t <= t0:  # nothing fused after it
             return
-        i = max(bisect.bisect_right([e.t for e in h], t0) - 1, 0)
-        anchor, redo = h[i], h[i + 1:]
-        if not redo:
-            return
-        del h[i + 1:]
         self.counters.command_reruns += 1
-        self.ekf.set_state(anchor.state)
-        self._redo(anchor.t, redo)
+        self._redo(*self._rewind(t0))
 
     def _advance(self, t0: float, t1: float, kind: str, z: tuple) -> Update:
         """Predict from t0 to t1 through the commands, then fuse z (eqs. 2.1-2.7)."""

@@ -41,10 +41,12 @@ class WaitingSamples:
     def has(self, t: float, kind: str) -> bool:
         """A sample of this kind with this stamp waits already (a duplicated message)."""
         w = self._w
-        if not w:
-            return False
         i = bisect.bisect_left(w, (t,))
-        return any(s[1] == kind for s in w[i:i + 4] if s[0] == t)
+        while i < len(w) and w[i][0] == t:
+            if w[i][1] == kind:
+                return True
+            i += 1
+        return False
 
     def take(self, upto: float, inclusive: bool = True) -> list[Sample]:
         """Remove and return, oldest first, the samples stamped up to `upto` (before it, where
