@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from orca_estimator.eval.cpu import cpu_seconds
+from orca_estimator.sim.firmware_sim import parser as firmware_parser
 
 # The estimator takes its input from the bridge's command_sent (each command as it went out to
 # the car, stamped with its send time), not from the controller: the car gets a command at the
@@ -37,6 +38,9 @@ BRIDGE_RATE_HZ = 100.0
 ACTUATION_DELAY_S = 0.002  # pty and firmware, after the send
 # the MPC's command waits for the bridge's next send tick (half its period on average) first
 MPC_ACTUATION_DELAY_S = 0.5 / BRIDGE_RATE_HZ + ACTUATION_DELAY_S
+# command_sent stops only when the bridge does (a stalled host); the car then holds the last
+# command until its own failsafe, so the estimator's command timeout is the firmware's
+FIRMWARE_FAILSAFE_S = firmware_parser().get_default("failsafe_timeout")
 LAP_LINE = r"(?:controller|mpc_node): lap (\d+) ([\d.]+) s"
 SENSORS = {"camera": {}, "imu": {"sensors.imu_enabled": True},
            "imu+wheel": {"sensors.imu_enabled": True, "sensors.wheel_enabled": True}}
@@ -166,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     procs["estimator_node"] = start("estimator_node", [
         "estimator_node", "--ros-args", "--params-file", params, "-r", "command:=command_sent",
         "-p", f"actuation_delay_s:={ACTUATION_DELAY_S}",
+        "-p", f"command_timeout_s:={FIRMWARE_FAILSAFE_S}",
         *[a for k, v in SENSORS[args.sensors].items() for a in ("-p", f"{k}:={str(v).lower()}")]])
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -291,7 +296,8 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall,
     params = load_params(default_params_path()).replace(**SENSORS[args.sensors])
     s = replay(bag, params, command_topic="/command_sent",
                estimators=("ekf", "baseline"), keep_tracks=True,
-               config=PipelineConfig(actuation_delay_s=ACTUATION_DELAY_S)
+               config=PipelineConfig(actuation_delay_s=ACTUATION_DELAY_S,
+                                     command_timeout_s=FIRMWARE_FAILSAFE_S)
                ) if counts.get("/camera/pose") else None
     if s:  # the live node's own estimates, as recorded, beside the offline replays
         s.tracks = {"live EKF": recorded_track(bag, "/state", "/tyres"), **s.tracks}
@@ -311,6 +317,8 @@ def analyse(args, out: Path, bag: Path, procs, rc, laps, failed, health, wall,
         "commands_from_controller": int(ctl[0][1]) if ctl else None,
         "controller_progress_m": float(progress[-1][0]) if progress else None,
         "estimator_frames": int(health.get("car", {}).get("frames", 0)),
+        "estimator_counts": {k: int(health.get("car", {}).get(k, 0)) for k in (
+            "gated", "resets", "divergences", "time_jumps", "command_timeouts")},
         "bridge_commands_in": int(health.get("bridge", {}).get("commands_in", 0)),
         "niceness": niceness,
         "cpu_percent": {**cpu, "total": round(sum(cpu.values()), 1)},

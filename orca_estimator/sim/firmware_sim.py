@@ -42,6 +42,7 @@ from orca_estimator.sim.plant import OrcaPlant, specific_force
 
 GRAVITY = 9.81
 WHEEL_RADIUS_M = 0.0105
+CATCH_UP_S = 0.01  # a loop gap longer than this is a stall of the host, not the loop's pace
 
 
 @dataclass
@@ -203,20 +204,15 @@ class Firmware:
                 self.last_seq = None
                 self.record("reset")
             stalled = f.stall_at >= 0 and f.stall_at <= rel < f.stall_at + f.stall_for
-            if not stalled:
-                for msg in self.decoder.feed(self.port.read()):
-                    self.handle(msg, now)
-            # failsafe: no new sequence number within the timeout
-            if not self.failsafe and now - self.t_new_seq > a.failsafe_timeout:
-                self.failsafe = True
-                self.u = (0.0, 0.0)
-                self.record("failsafe", active=True)
-            while t_plant < now:
-                self.x = self.plant.step(self.x, self.u, dt_plant)
-                t_plant += dt_plant
-                if self.capture_period_s > 0 and t_plant >= next_capture - 1e-9:
-                    self.captures.put((t_plant, self.x, self.u))
-                    next_capture += self.capture_period_s
+            received = [] if stalled else self.decoder.feed(self.port.read())
+            if now - t_plant > CATCH_UP_S:
+                # This thread was not run (the host stalled, as a real MCU never does): the car
+                # lived the gap with the command it held, and the failsafe's neutral after its
+                # timeout, before anything that arrives now.
+                t_plant, next_capture = self.advance(t_plant, now, dt_plant, next_capture)
+            for msg in received:
+                self.handle(msg, now)
+            t_plant, next_capture = self.advance(t_plant, now, dt_plant, next_capture)
             self.state = (t_plant, self.x, self.u)  # one assignment: readers see a whole sample
             for kind in ("imu", "wheel", "status"):
                 if now >= due[kind]:
@@ -240,6 +236,23 @@ class Firmware:
                 time.sleep(wait)
         if self.log:
             self.log.flush()
+
+    def advance(self, t_plant: float, now: float, dt: float,
+                next_capture: float) -> tuple[float, float]:
+        """Steps the plant from t_plant up to now, the failsafe tripping at its plant time:
+        no new sequence number within the timeout gives neutral. Returns the new t_plant and
+        next_capture."""
+        while t_plant < now:
+            if not self.failsafe and t_plant - self.t_new_seq > self.args.failsafe_timeout:
+                self.failsafe = True
+                self.u = (0.0, 0.0)
+                self.record("failsafe", active=True, t_plant=t_plant)
+            self.x = self.plant.step(self.x, self.u, dt)
+            t_plant += dt
+            if self.capture_period_s > 0 and t_plant >= next_capture - 1e-9:
+                self.captures.put((t_plant, self.x, self.u))
+                next_capture += self.capture_period_s
+        return t_plant, next_capture
 
     def send(self, kind: str, now: float) -> None:
         a = self.args
