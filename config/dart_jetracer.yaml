@@ -118,6 +118,7 @@
       init_std_yaw_rate_rad_s: 2.0
       gate_chi2: 40.0          # NIS of clean frames stays below 26 in every scenario
       gate_max_consecutive: 5
+      gate_fault_max_consecutive: 20  # the tracker's yaw flipped: frames waited out
       imm_enabled: true        # the model is a prior until identified: blend with a kinematic EKF
       imm_switch_probability: 0.02
       imm_dynamic_prior: 0.5

@@ -164,6 +164,7 @@ class Counters:
     sensor_waited: int = 0  # IMU/wheel samples held until the camera's frames caught up
     sensor_dropped: int = 0  # held samples no frame caught up with (camera_timeout_s, restart)
     pose_steps: int = 0  # the camera's level jumped and stayed: the pose moved to it
+    tracker_faults: int = 0  # runs of frames whose yaw flipped, waited out (kalman.Gate)
     restarts_held: int = 0  # frames a restart held, waiting for a second frame's chord
 
 
@@ -439,6 +440,12 @@ class CarEstimator:
             self._t_accepted = max(tm, self._t_accepted or tm)
         elif est.status is UpdateStatus.GATED:
             c.gated += 1
+        elif est.status is UpdateStatus.FAULT:
+            c.gated += 1
+            c.tracker_faults += 1
+            frame.log = (f"camera yaw {est.innovation[2]:+.2f} rad off two frames running, its "
+                         "position not: the tracker's fault, waited out up to "
+                         f"{self.params.filter.gate_fault_max_consecutive} frames")
         elif est.status is UpdateStatus.STEPPED:
             c.pose_steps += 1
             self._t_accepted = max(tm, self._t_accepted or tm)

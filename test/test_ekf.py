@@ -245,6 +245,38 @@ def test_a_step_is_taken_once_per_run_of_refused_frames_and_the_forced_update_st
     assert "S" not in feed(Gate(40.0, 5), [[1e-3, 0, 0]] + creeping)
 
 
+def test_a_flipped_yaw_is_waited_out_as_the_trackers_fault():
+    """Frames whose yaw sits 0.5 rad off, where the frame before them fitted (the tracker's
+    fit flipped, and no car turns so in a frame): no step, and refused up to
+    fault_max_consecutive frames, where a filter that is off by as much would be forced after
+    max_consecutive. The second frame says so (FAULT), once a run."""
+    from orca_estimator.filters.kalman import Gate
+
+    S = np.eye(3) * 1e-6
+    codes = {UpdateStatus.FAULT: "X", UpdateStatus.GATED: "G"}
+
+    def feed(g, es):
+        out = []
+        for e in es:
+            e = np.asarray(e, float)
+            if g.admits(float(e @ np.linalg.solve(S, e))):
+                out.append("F" if g.admitted() is UpdateStatus.FORCED else "A")
+            else:
+                out.append("S" if g.is_step(e, S) else codes[g.refused()])
+        return "".join(out)
+
+    flip = [[1e-3, 0, 0]] + [[0.01, 0.0, 0.5]] * 21
+    assert feed(Gate(40.0, 5, steps=True, fault_max_consecutive=20), flip) == \
+        "AGX" + "G" * 18 + "F"
+    assert feed(Gate(40.0, 5, steps=True), flip)[:7] == "AGGGGGF"  # off: as before
+    # with the position metres off too: another object, restarted from as before
+    far = [[1e-3, 0, 0]] + [[2.0, 0.0, 0.5]] * 6
+    assert feed(Gate(40.0, 5, steps=True, fault_max_consecutive=20), far) == "AGGGGGF"
+    # a fault ends with the run: the true frame in the middle of one, then a new run
+    mid = [[1e-3, 0, 0]] + [[0.01, 0.0, 0.5]] * 2 + [[1e-3, 0, 0]] + [[0.01, 0.0, 0.5]] * 7
+    assert feed(Gate(40.0, 5, steps=True, fault_max_consecutive=20), mid) == "AGXAGXGGGGG"
+
+
 def test_a_jump_of_metres_is_no_step(params, model, rng):
     """The tracker took another object 2 m away: no step, the filter is left to restart."""
     _t, _X, U, Z = model_trajectory(model, 5.0, rng)

@@ -322,6 +322,38 @@ def test_a_step_of_the_tracker_is_followed_and_a_jump_of_metres_restarts(params,
         assert car.counters.pose_steps == 0 and restarts and 200 < restarts[0] < 260
 
 
+@pytest.mark.parametrize("wait_frames", [20, 0])
+def test_a_flipped_yaw_is_waited_out_not_restarted_from(params, run, wait_frames):
+    """The tracker's fit flips the yaw by 0.5 rad and the position by 1 cm for 12 frames, back
+    for one in the middle (DART's 4 April 2025 15_23_12). Waited out (the default), the filter
+    predicts through it, logs and counts it, and takes the frames back with no restart; with
+    no wait (gate_fault_max_consecutive 0) it restarts from the flipped frames after 5, and
+    again when they flip back, as it did on that log."""
+    import copy
+
+    flipped = copy.copy(run)
+    flipped.cam_z = run.cam_z.copy()
+    k = np.r_[200:203, 204:213]
+    flipped.cam_z[k, 2] += 0.5
+    flipped.cam_z[k, 1] += 0.01
+    car = CarEstimator(params.replace(**{"filter.gate_fault_max_consecutive": wait_frames}))
+    res = _feed(car, flipped, 0, 300)
+    assert all(r.estimate is not None and np.all(np.isfinite(r.estimate.x)) for r in res)
+    restarts = [i for i, r in enumerate(res) if r.event is Event.REINITIALISED]
+    x = np.array([r.estimate.x for r in res[195:260]])
+    truth = run.x[run.truth_index(run.cam_t[195:260])]
+    err = np.abs(x - truth).max(axis=0)
+    if wait_frames:
+        assert not restarts and car.counters.divergences == 0
+        assert car.counters.tracker_faults == 2  # one a run: the true frame splits it
+        assert any(r.log and "the tracker's fault" in r.log for r in res[200:206])
+        assert err[1] < 0.05 and err[3] < 0.05 and err[5] < 0.3, err  # vx, vy, yaw rate
+        assert all(r.estimate.status.value == "accepted" for r in res[213:300])
+    else:
+        assert len(restarts) == 2 and car.counters.tracker_faults == 0
+        assert err[3] > 0.1  # vy: from the flipped frames' chord
+
+
 def test_a_restart_mid_run_starts_from_the_chord_of_two_frames_not_at_rest(params, run):
     """A reset while the car moves: the restart's velocities come from the frame before (the
     car is at about 1 m/s here; at rest would be 1 m/s off). After a camera timeout there is no

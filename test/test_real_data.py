@@ -131,3 +131,27 @@ def test_a_20_hz_log_is_smoothed_over_the_same_time_and_its_horizon_scored_in_ti
                (0, 2.0, 0, 0.1, rec20.cog[k, 2], 2.0)) for k in range(150, 180)]
     he, _, _ = rd._horizon_errors(rec20, starts, params)
     assert len(he) == 30 and he.max() < 0.003
+
+
+def test_a_yaw_flipped_for_a_while_is_kept_out_of_the_reference(params, rng):
+    """The tracker's fit flips the yaw by 0.5 rad for 12 frames, back for one in the middle
+    (DART's 4 April 2025 15_23_12): those frames' yaw is not the car's, so the velocities in
+    their frame are none of its either. Smoothed as they are, the reference's vy there is the
+    speed times sin(0.5), about 1 m/s off; they are dropped as a dropout is, each side
+    smoothed on its own, and the reference stays true beside them."""
+    rec, truth = _circle(params, rng)
+    flipped = np.r_[400:403, 404:413]
+    rec.z[flipped, 2] += 0.5
+    rec.cog[flipped, 2] += 0.5
+    s = smooth(rec.t, rec.cog)
+    # and the true frame among them, far from its neighbours' median: a glitch
+    assert set(flipped) <= set(s.glitches) <= set(flipped) | {403}
+    ref = rd.reference(rec, params)
+    scored = np.isfinite(ref[:, 1])
+    assert scored[380:400].all() and scored[413:440].all()
+    err = np.abs(ref[scored] - truth[scored])
+    assert err[:, 1].max() < 0.02 and err[:, 2].max() < 0.1, err.max(axis=0)
+    # a turn of the car, however sharp, flips nothing
+    rec2, _ = _circle(params, rng)
+    rec2.cog[500:, 2] += np.linspace(0.0, 1.0, len(rec2.t) - 500)
+    assert not len(smooth(rec2.t, rec2.cog).glitches)

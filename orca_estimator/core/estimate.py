@@ -18,6 +18,8 @@ class UpdateStatus(enum.Enum):
     GATED = "gated"  # Mahalanobis gate refused it (outlier)
     STEPPED = "stepped"  # the camera's level jumped (the tracker re-fitted the marker): the
     # position moved to it, the velocities kept (kalman.Gate.is_step)
+    FAULT = "fault"  # refused, the second of a run in which the tracker's yaw flipped and its
+    # position did not (kalman.Gate): the run is waited out, gate_fault_max_consecutive frames
     FORCED = "forced"  # fused after gate_max_consecutive refused in a row (kalman.Gate): the
     # filter, not the sensor, is off; the pipeline restarts where it is far beyond the gate
     INITIALISED = "initialised"  # first frame: state set from the measurement

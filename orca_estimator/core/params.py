@@ -227,6 +227,12 @@ class FilterParams:
                              "doc": "after this many gated measurements in a row (per sensor), "
                                     "fuse the next"},
     )
+    gate_fault_max_consecutive: int = field(
+        default=20, metadata={"min": 0, "max": 1000,
+                              "doc": "camera frames refused in a row where the tracker's yaw "
+                                     "flipped and its position did not (kalman.Gate), before "
+                                     "the next is fused; at most gate_max_consecutive: none"},
+    )
 
 
 @dataclass(frozen=True)

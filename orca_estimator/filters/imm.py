@@ -103,7 +103,8 @@ class IMMFilter(CameraFilter):
         self.PI = np.array([[1.0 - p, p], [p, 1.0 - p]])  # pi_ij: from mode i to mode j
         self.mu0 = np.array([f.imm_dynamic_prior, 1.0 - f.imm_dynamic_prior])
         self.mu = self.mu0.copy()
-        self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive, steps=True)
+        self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive, steps=True,
+                                fault_max_consecutive=f.gate_fault_max_consecutive)
         self._adapt_tau = f.imm_adaptive_tau_s
         self._nis_cap = f.gate_chi2 if f.gate_chi2 > 0.0 else NIS_CAP_UNGATED
         self._q_lateral = (f.imm_sigma_accel_y_mps2**2, f.imm_sigma_yaw_accel_rad_s2**2)
@@ -195,7 +196,7 @@ class IMMFilter(CameraFilter):
         if not self.camera_gate.admits(nis[best]):
             e, _, S = fused[best]
             if not self.camera_gate.is_step(e, S):
-                return Update(UpdateStatus.GATED, nis[best], e)
+                return Update(self.camera_gate.refused(), nis[best], e)
             for m, (e_m, H_m, _) in zip(self.modes, fused):  # each mode to the new level
                 m.x = shift_pose(m.x, e_m, H_m)
             self._combine()

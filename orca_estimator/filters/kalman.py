@@ -93,16 +93,25 @@ class Gate:
     forced update), the caller moves the pose to the measurement and keeps the velocities
     (is_step). Once per run, which keeps counting, so a filter that is really off still reaches
     the forced update; and only up to STEP_MAX_M and STEP_MAX_RAD, beyond which the tracker has
-    taken another object or the car was carried, and the filter rather restarts."""
+    taken another object or the car was carried, and the filter rather restarts.
 
-    __slots__ = ("admitted_nis", "chi2", "first_nis", "forced", "in_a_row", "last_e",
-                 "max_consecutive", "nis_before", "stepped", "steps")
+    A run that would be a step but for its yaw, beyond STEP_MAX_RAD with the position within
+    STEP_MAX_M, is a fault of the tracker's fit (its yaw flipped, for a while: no car turns
+    0.2 rad in a frame and keeps its path): it is refused up to fault_max_consecutive frames
+    (fault), waited out on the model rather than restarted from after max_consecutive."""
 
-    def __init__(self, chi2: float, max_consecutive: int, steps: bool = False) -> None:
+    __slots__ = ("admitted_nis", "chi2", "fault", "fault_max_consecutive", "first_nis",
+                 "forced", "in_a_row", "last_e", "max_consecutive", "nis_before", "stepped",
+                 "steps")
+
+    def __init__(self, chi2: float, max_consecutive: int, steps: bool = False,
+                 fault_max_consecutive: int = 0) -> None:
         self.chi2, self.max_consecutive, self.in_a_row = chi2, max_consecutive, 0
         self.steps = steps
+        self.fault_max_consecutive = fault_max_consecutive
         self.last_e: np.ndarray | None = None  # the refused innovation before this one
         self.stepped = False
+        self.fault = False  # this run is the tracker's fault: refused up to fault_max_consecutive
         self.forced = False  # the last admitted was forced in (after a full run of refusals)
         self.admitted_nis = math.inf  # of the last frame admitted
         self.first_nis = self.nis_before = math.inf  # of the run's first, and of the one before
@@ -113,7 +122,8 @@ class Gate:
             self.in_a_row += 1
             if self.in_a_row == 1:
                 self.first_nis, self.nis_before = nis, self.admitted_nis
-            if self.in_a_row <= self.max_consecutive:
+            if self.in_a_row <= (self.fault_max_consecutive if self.fault
+                                 else self.max_consecutive):
                 return False
             forced = True
         self.clear()
@@ -124,6 +134,11 @@ class Gate:
         """The status of the measurement admits() just let in: ACCEPTED, or FORCED."""
         return UpdateStatus.FORCED if self.forced else UpdateStatus.ACCEPTED
 
+    def refused(self) -> UpdateStatus:
+        """The status of a measurement refused and not a step: FAULT on the frame that shows
+        the tracker's fault (the run's second), else GATED."""
+        return UpdateStatus.FAULT if self.fault and self.in_a_row == 2 else UpdateStatus.GATED
+
     def is_step(self, e: np.ndarray, S: np.ndarray) -> bool:
         """After admits() refused innovation e (covariance S): whether it is a step of the
         measurement's level (the class docstring)."""
@@ -132,7 +147,7 @@ class Gate:
         prev, self.last_e = self.last_e, np.array(e, float)
         if prev is None or self.stepped or self.in_a_row != 2 or prev.shape != self.last_e.shape:
             return False
-        if math.hypot(e[0], e[1]) > STEP_MAX_M or abs(e[2]) > STEP_MAX_RAD:
+        if math.hypot(e[0], e[1]) > STEP_MAX_M:
             return False  # metres: another object, or the car carried; the filter restarts
         if not (self.first_nis >= STEP_FIRST_NIS * self.chi2
                 and self.nis_before <= STEP_BEFORE * self.chi2):
@@ -144,21 +159,24 @@ class Gate:
             return False
         if not nis_d <= STEP_AGREEMENT * self.chi2:
             return False
+        if abs(e[2]) > STEP_MAX_RAD:
+            self.fault = self.fault_max_consecutive > self.max_consecutive
+            return False
         self.stepped, self.last_e = True, None
         return True
 
     def clear(self, in_a_row: int = 0) -> None:
-        self.in_a_row, self.last_e, self.stepped = in_a_row, None, False
+        self.in_a_row, self.last_e, self.stepped, self.fault = in_a_row, None, False, False
 
     def state(self) -> tuple:
         return (self.in_a_row, None if self.last_e is None else self.last_e.copy(), self.stepped,
-                self.admitted_nis, self.first_nis, self.nis_before)
+                self.admitted_nis, self.first_nis, self.nis_before, self.fault)
 
     def restore(self, state) -> None:
         """From state() (or a bare count, as older states hold)."""
         if isinstance(state, tuple):
             (self.in_a_row, last_e, self.stepped, self.admitted_nis, self.first_nis,
-             self.nis_before) = state
+             self.nis_before, self.fault) = state
             self.last_e = None if last_e is None else last_e.copy()
         else:
             self.clear(int(state))
@@ -297,7 +315,7 @@ def _refused(x, P, e, R, H, nis: float, gate: Gate, S: np.ndarray | None = None)
             S = P[H, H] + R if isinstance(H, slice) else H.dot(P).dot(H.T) + R
         if gate.is_step(e, S):
             return shift_pose(x, e, H), P, nis, UpdateStatus.STEPPED
-    return x, P, nis, UpdateStatus.GATED
+    return x, P, nis, gate.refused()
 
 
 def kernels_take(x: np.ndarray, P: np.ndarray) -> bool:

@@ -83,7 +83,8 @@ class ThesisEKF(CameraFilter):
         self.ts_s = f.ts_s
         self.substeps = stable_substeps(params)  # filter.substeps, more if Euler needs them
         self.trapezoid = f.trapezoid_kinematics
-        self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive, steps=True)
+        self.camera_gate = Gate(f.gate_chi2, f.gate_max_consecutive, steps=True,
+                                fault_max_consecutive=f.gate_fault_max_consecutive)
         self.marker = params.marker
         self._F = np.eye(NX)  # the state-transition Jacobian, refilled by each predict
         self._one_row = np.empty((1, 3))  # (D, delta, dt) of one piece of input, for the kernels
