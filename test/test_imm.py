@@ -101,3 +101,28 @@ def test_a_restored_state_carries_the_adaptive_noise(params):
     f.set_state(saved)
     again = [step(f, run.cam_z[k], u, dt).x for k in range(k0, k0 + 50)]
     np.testing.assert_array_equal(np.array(first), np.array(again))
+
+
+def test_a_frame_continues_the_track_only_as_a_car_can_move(params):
+    """_continues: a frame on from the two admitted before it, evenly spaced, with a second
+    difference a car can make, continues the camera's track; a 1 cm jump (a step of the
+    level), a 0.1 rad jump of the yaw, a frame after a gap, or with the bound at 0 does not."""
+    p = params.replace(**{"filter.imm_enabled": True})
+    f = IMMFilter(p)
+    f.initialize(np.array([0.0, 0.0, 0.0]))
+    dt = 0.01
+    for k in (1, 2):  # a car at 2 m/s turning at 1 rad/s
+        f.predict(np.zeros(2), dt)
+        f.update_pose(np.array([0.02 * k, 0.0, 0.01 * k]))
+    f.predict(np.zeros(2), dt)
+    track = f._track
+    on = np.array([0.06, 0.0, 0.03])
+    assert len(track[0]) == 2 and f._continues(on)
+    assert f._continues(on + [0.0, 0.003, 0.01])  # 30 m/s^2 and 100 rad/s^2 more
+    assert not f._continues(on + [0.0, 0.01, 0.0])
+    assert not f._continues(on + [0.0, 0.0, 0.1])
+    f.predict(np.zeros(2), dt)  # a frame missed: the next is 2 frames on
+    assert not f._continues(on + [0.02, 0.0, 0.01])
+    off = IMMFilter(p.replace(**{"filter.gate_continue_accel_mps2": 0.0}))
+    off._track = track
+    assert not off._continues(on)

@@ -26,6 +26,14 @@ that time, each frame's counted up to the gate's threshold, and where the averag
 rate are raised by that ratio. So the mode can be tight while the car corners steadily and
 still follow a slide, in which, with fixed noise, both modes miss the frames until the filter
 diverges (docs/real_data.md, "The kinematic mode's lateral noise").
+
+A frame beyond the gate is admitted all the same where it moves on from the two frames admitted
+just before it as a car can: their second difference within filter.gate_continue_accel_mps2
+and gate_continue_yaw_accel_rad_s2 (plus three sigma of the camera's noise). Then it is the
+car that moved and both modes that missed it, in a slide the tight mode could not follow
+(docs/real_data.md, "Frames that continue the camera's track"); an outlier, a step of the
+level or a flipped yaw jumps from the frames before it, and is refused as ever. Only the first
+frame of a run: once one is refused, the gate's run decides.
 """
 
 from __future__ import annotations
@@ -59,6 +67,7 @@ MIN_PROBABILITY = 1e-4  # a mode never dies: it must be able to take over again
 EXPECTED_NIS = 3.0  # of a consistent filter's 3-dof camera innovation
 NIS_CAP_UNGATED = 100.0  # what one frame's NIS counts at most where the gate is off
 _LOG_NORM = 1.5 * math.log(2.0 * math.pi)  # of a 3-d Gaussian
+CONTINUE_MAX_GAP_S = 0.1  # frames further apart than this do not make a track
 
 
 def _kinematic_q(params: EstimatorParams) -> np.ndarray:
@@ -109,6 +118,8 @@ class IMMFilter(CameraFilter):
         self._nis_cap = f.gate_chi2 if f.gate_chi2 > 0.0 else NIS_CAP_UNGATED
         self._q_lateral = (f.imm_sigma_accel_y_mps2**2, f.imm_sigma_yaw_accel_rad_s2**2)
         self._adapt = (EXPECTED_NIS, 0.0)  # the kinematic mode's mean NIS, time since a frame
+        self._track = ((), 0.0)  # the last two admitted frames (z, time from the one before), since
+        self._continue = (f.gate_continue_accel_mps2, f.gate_continue_yaw_accel_rad_s2)
         self.marker = params.marker
         self.R = dyn.R
         self.x = np.zeros(self.nx)
@@ -119,6 +130,7 @@ class IMMFilter(CameraFilter):
         self._initialized = False
         self.camera_gate.clear()
         self._adapt = (EXPECTED_NIS, 0.0)
+        self._track = ((), 0.0)
         for m in self.modes:
             m.reset()
 
@@ -127,6 +139,7 @@ class IMMFilter(CameraFilter):
             m.initialize(z, rates)
         self.mu = self.mu0.copy()
         self._adapt = (EXPECTED_NIS, 0.0)
+        self._track = (((np.asarray(z, float), 0.0),), 0.0)
         self._combine()
         self._initialized = True
 
@@ -134,6 +147,8 @@ class IMMFilter(CameraFilter):
     def predict(self, u: np.ndarray, dt: float) -> None:
         for m in self.modes:
             m.predict(u, dt)
+        frames, since = self._track
+        self._track = (frames, since + dt)
         if self._adapt_tau > 0.0:
             self._adapt_lateral_noise(dt)
         self._combine()
@@ -193,7 +208,7 @@ class IMMFilter(CameraFilter):
             mean_nis, since = self._adapt
             a = min(1.0, since / self._adapt_tau)
             self._adapt = (mean_nis + a * (min(nis[KINEMATIC], self._nis_cap) - mean_nis), 0.0)
-        if not self.camera_gate.admits(nis[best]):
+        if not self.camera_gate.admits(nis[best], self._continues(zz)):
             e, _, S = fused[best]
             if not self.camera_gate.is_step(e, S):
                 return Update(self.camera_gate.refused(), nis[best], e)
@@ -201,6 +216,8 @@ class IMMFilter(CameraFilter):
                 m.x = shift_pose(m.x, e_m, H_m)
             self._combine()
             return Update(UpdateStatus.STEPPED, nis[best], e)
+        frames, since = self._track
+        self._track = (((zz, since), *frames[:1]), 0.0)
         log_l = np.empty(2)
         for j, (m, (e, H, S)) in enumerate(zip(self.modes, fused)):
             m.x, m.P, _, status = kalman_update(m.x, m.P, e, self.R, H)
@@ -220,6 +237,25 @@ class IMMFilter(CameraFilter):
         e, H = self.modes[DYNAMIC].camera_measurement(self.x, zz)
         S = H.dot(self.P).dot(H.T) + self.R
         return Update(UpdateStatus.ACCEPTED, float(e.dot(np.linalg.solve(S, e))), e)
+
+    def _continues(self, z: np.ndarray) -> bool:
+        """Whether z continues the last two admitted frames as a car can move (the module
+        docstring): the three evenly spaced, their second difference within
+        gate_continue_accel_mps2 and gate_continue_yaw_accel_rad_s2, plus the camera's noise."""
+        frames, since = self._track
+        accel, yaw_accel = self._continue
+        if len(frames) < 2 or not (accel > 0.0 and yaw_accel > 0.0):
+            return False
+        (z1, dt1), (z2, _) = frames
+        if not (0.0 < since <= CONTINUE_MAX_GAP_S and 0.0 < dt1
+                and 0.67 * dt1 <= since <= 1.5 * dt1):
+            return False
+        d2 = (z - z1) / since - (z1 - z2) / dt1
+        d2[2] = wrap(z[2] - z1[2]) / since - wrap(z1[2] - z2[2]) / dt1
+        h = 0.5 * (since + dt1)
+        noise = 3.0 * np.sqrt(np.diag(self.R)) * math.sqrt(6.0) / (since * h)
+        return bool(math.hypot(d2[0], d2[1]) / h <= accel + noise[0]
+                    and abs(d2[2]) / h <= yaw_accel + noise[2])
 
     def _mix(self) -> None:
         """Each mode starts the next cycle from its mixed prior (x0_j, P0_j)."""
@@ -265,12 +301,13 @@ class IMMFilter(CameraFilter):
     def get_state(self) -> FilterState:
         modes = tuple(m.get_state() for m in self.modes)
         return FilterState(self.x.copy(), self.P.copy(), self._initialized,
-                           (self.camera_gate.state(), self.mu.copy(), modes, self._adapt))
+                           (self.camera_gate.state(), self.mu.copy(), modes, self._adapt,
+                            self._track))
 
     def set_state(self, state: FilterState) -> None:
         self.x, self.P, self._initialized = state.x.copy(), state.P.copy(), state.initialized
-        if len(state.memory) == 4:
-            gate, mu, modes, self._adapt = state.memory
+        if len(state.memory) == 5:
+            gate, mu, modes, self._adapt, self._track = state.memory
             self.camera_gate.restore(gate)
             self.mu = mu.copy()
             for m, s in zip(self.modes, modes):

@@ -116,9 +116,9 @@ class Gate:
         self.admitted_nis = math.inf  # of the last frame admitted
         self.first_nis = self.nis_before = math.inf  # of the run's first, and of the one before
 
-    def admits(self, nis: float) -> bool:
+    def admits(self, nis: float, continues: bool = False) -> bool:
         forced = False
-        if self.chi2 > 0.0 and nis > self.chi2:
+        if self.chi2 > 0.0 and nis > self.chi2 and not (continues and self.in_a_row == 0):
             self.in_a_row += 1
             if self.in_a_row == 1:
                 self.first_nis, self.nis_before = nis, self.admitted_nis

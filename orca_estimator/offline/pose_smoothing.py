@@ -16,9 +16,10 @@ The tracker's faults are not motion, so they are kept out of the smoothing:
 - a step of the level (the tracker re-fitted its marker: every pose a centimetre off from one
   frame on) splits the segments too. It shows as two second differences of the poses, one frame
   apart, as large as each other and opposite (a car's acceleration makes one, and smaller);
-- a flip of the yaw (a jump beyond GLITCH_RAD, and a jump back as large some frames later:
-  the tracker's fit, not a re-fit) drops the frames between, as glitches or, over more than
-  DROPOUT_SLOTS, as a dropout: their yaw is not the car's, nor any velocity in its frame.
+- a flip of the yaw (a jump beyond GLITCH_RAD, and a jump back as large some frames later,
+  the position within a re-fit's centimetres: the tracker's fit, not a re-fit) drops the
+  frames between, as glitches or, over more than DROPOUT_SLOTS, as a dropout: their yaw is
+  not the car's, nor any velocity in its frame.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ GLITCH_FRAMES = 5  # the median's width: a fault of up to 2 frames is a glitch
 GLITCH_M = 0.05  # a frame this far from the median of its neighbours is a glitch
 GLITCH_RAD = 0.2
 FLIP_MAX_FRAMES = 100  # a yaw flipped for longer (1 s at 100 Hz) is not taken for one
+FLIP_MAX_M = 0.1  # a flip moves the position by a re-fit's centimetres at most (kalman.STEP_MAX_M)
 BREAK_SPEED_MPS = 30.0  # faster than this between two frames: a break, not motion
 BREAK_YAW_RATE_RAD_S = 100.0
 DROPOUT_SLOTS = 5  # frames further apart than this (4 or more missing) are not interpolated
@@ -90,21 +92,28 @@ def level_steps(g: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.flatnonzero(ok & (pos | yaw)) + 2
 
 
-def yaw_flips(grid: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+def yaw_flips(grid: np.ndarray, cog: np.ndarray) -> np.ndarray:
     """Whether each frame's yaw is flipped: between a jump of the yaw beyond GLITCH_RAD (its
     step from the frame before, against the median step of its neighbours) and the next jump,
-    where that one is opposite and as large, within FLIP_MAX_FRAMES."""
-    flipped = np.zeros(len(yaw), bool)
-    if len(yaw) < GLITCH_FRAMES + 1:
+    where that one is opposite and as large, within FLIP_MAX_FRAMES, and the position jumps
+    by FLIP_MAX_M at most at both (more is a break: the tracker took another object)."""
+    flipped = np.zeros(len(cog), bool)
+    if len(cog) < GLITCH_FRAMES + 1:
         return flipped
-    d = np.diff(yaw) / np.maximum(np.diff(grid), 1)  # per slot
-    jump = d - median_filter(d, size=GLITCH_FRAMES, mode="nearest")
-    at = np.flatnonzero(np.abs(jump) > GLITCH_RAD) + 1  # the first frame after each jump
-    for a, b in itertools.pairwise(at):
-        ja, jb = jump[a - 1], jump[b - 1]
-        if (grid[b] - grid[a] <= FLIP_MAX_FRAMES
+    d = np.diff(cog, axis=0) / np.maximum(np.diff(grid), 1)[:, None]  # per slot
+    jump = d - median_filter(d, size=(GLITCH_FRAMES, 1), mode="nearest")
+    moved = np.hypot(jump[:, 0], jump[:, 1])
+    at = np.flatnonzero(np.abs(jump[:, 2]) > GLITCH_RAD) + 1  # the first frame after each jump
+    i = 0
+    while i + 1 < len(at):
+        a, b = at[i], at[i + 1]
+        ja, jb = jump[a - 1, 2], jump[b - 1, 2]
+        if (grid[b] - grid[a] <= FLIP_MAX_FRAMES and max(moved[a - 1], moved[b - 1]) <= FLIP_MAX_M
                 and abs(ja + jb) < 0.5 * min(abs(ja), abs(jb))):
             flipped[a:b] = True
+            i += 2  # the jump back ends this flip and starts none
+        else:
+            i += 1
     return flipped
 
 
@@ -126,7 +135,7 @@ def smooth(t: np.ndarray, cog: np.ndarray, window: int | None = None) -> Smoothe
     n = int(grid[-1]) + 1
     if n < window:
         return None
-    glitch = glitch_frames(cog) | yaw_flips(grid, cog[:, 2])
+    glitch = glitch_frames(cog) | yaw_flips(grid, cog)
     kept = np.flatnonzero(~glitch)
     g, p = grid[kept], cog[kept]
     step_s = np.maximum(np.diff(g), 1) * dt
