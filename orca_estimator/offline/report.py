@@ -66,7 +66,7 @@ def summary_lines(bag: str, s: ReplaySummary) -> list[str]:
     for name, c in s.counters.items():
         lines.append(
             f"  {name}: accepted {c.accepted}, gated {c.gated}, pose steps {c.pose_steps}, "
-            f"rejected non-finite "
+            f"tracker faults {c.tracker_faults}, rejected non-finite "
             f"{c.rejected_nonfinite}, out of order {c.rejected_out_of_order}, duplicate "
             f"{c.rejected_duplicate}, camera timeouts {c.camera_timeouts}, resets "
             f"{c.resets + c.time_jumps + c.divergences}, commands clamped "
