@@ -91,8 +91,8 @@
       gate_chi2: 40.0          # NIS of clean frames stays below 26 in every scenario
       gate_max_consecutive: 5
       gate_fault_max_consecutive: 20  # the tracker's yaw flipped: frames waited out
-      gate_continue_accel_mps2: 50.0  # IMM: a frame moving on from the last two within these: motion
-      gate_continue_yaw_accel_rad_s2: 300.0
+      gate_continue_accel_mps2: 20.0  # IMM: a frame moving on from the last two within these: motion
+      gate_continue_yaw_accel_rad_s2: 200.0
       imm_enabled: false       # true: blend with a kinematic EKF where the model does not fit
       imm_switch_probability: 0.02
       imm_dynamic_prior: 0.5

@@ -228,11 +228,11 @@ class FilterParams:
                                     "fuse the next"},
     )
     gate_continue_accel_mps2: float = spec(
-        50.0, 0.0, 1e4, "IMM: a camera frame beyond the gate that moves on from the two frames "
+        20.0, 0.0, 1e4, "IMM: a camera frame beyond the gate that moves on from the two frames "
         "admitted before it within this acceleration (and the next bound, and the camera's "
         "noise) is the car's motion, not an outlier: admitted (filters/imm.py); 0: off [m/s^2]")
     gate_continue_yaw_accel_rad_s2: float = spec(
-        300.0, 0.0, 1e5, "IMM: the same bound on the yaw's second difference [rad/s^2]")
+        200.0, 0.0, 1e5, "IMM: the same bound on the yaw's second difference [rad/s^2]")
     gate_fault_max_consecutive: int = field(
         default=20, metadata={"min": 0, "max": 1000,
                               "doc": "camera frames refused in a row where the tracker's yaw "
