@@ -118,7 +118,7 @@ def test_a_frame_continues_the_track_only_as_a_car_can_move(params):
     track = f._track
     on = np.array([0.06, 0.0, 0.03])
     assert len(track[0]) == 2 and f._continues(on)
-    assert f._continues(on + [0.0, 0.003, 0.01])  # 30 m/s^2 and 100 rad/s^2 more
+    assert f._continues(on + [0.0, 0.001, 0.005])  # 10 m/s^2 and 50 rad/s^2 more
     assert not f._continues(on + [0.0, 0.01, 0.0])
     assert not f._continues(on + [0.0, 0.0, 0.1])
     f.predict(np.zeros(2), dt)  # a frame missed: the next is 2 frames on
