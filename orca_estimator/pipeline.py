@@ -438,14 +438,13 @@ class CarEstimator:
         elif est.status in _FUSED:
             c.accepted += 1
             self._t_accepted = max(tm, self._t_accepted or tm)
-        elif est.status is UpdateStatus.GATED:
+        elif est.status is UpdateStatus.GATED or est.status is UpdateStatus.FAULT:
             c.gated += 1
-        elif est.status is UpdateStatus.FAULT:
-            c.gated += 1
-            c.tracker_faults += 1
-            frame.log = (f"camera yaw {est.innovation[2]:+.2f} rad off two frames running, its "
-                         "position not: the tracker's fault, waited out up to "
-                         f"{self.params.filter.gate_fault_max_consecutive} frames")
+            if est.status is UpdateStatus.FAULT:
+                c.tracker_faults += 1
+                frame.log = (f"camera yaw {est.innovation[2]:+.2f} rad off two frames running, "
+                             "its position not: the tracker's fault, waited out up to "
+                             f"{self.params.filter.gate_fault_max_consecutive} frames")
         elif est.status is UpdateStatus.STEPPED:
             c.pose_steps += 1
             self._t_accepted = max(tm, self._t_accepted or tm)

@@ -208,7 +208,9 @@ class IMMFilter(CameraFilter):
             mean_nis, since = self._adapt
             a = min(1.0, since / self._adapt_tau)
             self._adapt = (mean_nis + a * (min(nis[KINEMATIC], self._nis_cap) - mean_nis), 0.0)
-        if not self.camera_gate.admits(nis[best], self._continues(zz)):
+        gate = self.camera_gate  # the track is looked at only for a frame beyond the gate
+        continues = 0.0 < gate.chi2 < nis[best] and self._continues(zz)
+        if not gate.admits(nis[best], continues):
             e, _, S = fused[best]
             if not self.camera_gate.is_step(e, S):
                 return Update(self.camera_gate.refused(), nis[best], e)
