@@ -155,4 +155,4 @@
       wheel_noise_rad_s: 2.0        # 0.065 m/s: the encoder against the camera, 0.03 to 0.16 RMS
       slip_ratio_smoothing: 0.3
       wheel_max_slip_ratio: 0.3     # beyond: wheelspin, a locked wheel or a dead encoder: refused
-      gate_chi2: 0.0
+      gate_chi2: 1000.0        # a spike of the IMU or encoder: refused (clean samples: below 260)

@@ -126,4 +126,4 @@
       wheel_noise_rad_s: 10.0
       slip_ratio_smoothing: 0.3
       wheel_max_slip_ratio: 0.3     # beyond: wheelspin, a locked wheel or a dead encoder: refused
-      gate_chi2: 0.0
+      gate_chi2: 1000.0        # a spike of the IMU or encoder: refused (clean samples: below 260)

@@ -64,6 +64,9 @@ _FUSED = (UpdateStatus.ACCEPTED, UpdateStatus.FORCED)
 TWO_POINT_MAX_FRAMES = 3.5  # a restart's partner frame at most this many Ts before it
 MAX_HELD_FRAMES = 3  # a restart mid-run holds at most this many frames waiting for a partner
 DROP_NOTE_EVERY_S = 1.0  # dropped waiting samples: a log line at most this often [s]
+# a measured value (pose [m, rad], IMU, wheel speed) larger than this is a corrupted one, refused
+# with NaN and Inf: nothing measured comes near, and at 1e300 an innovation overflows
+MEASUREMENT_MAX = 1e6
 
 
 @dataclass(frozen=True)
@@ -325,8 +328,8 @@ class CarEstimator:
         (a time jump, a camera timeout, a requested reset) or is inserted late."""
         c = self.counters
         zx, zy, zpsi = map(float, z.tolist() if isinstance(z, np.ndarray) else z)
-        if not (math.isfinite(t) and math.isfinite(zx) and math.isfinite(zy)
-                and math.isfinite(zpsi)):
+        if not (math.isfinite(t) and abs(zx) <= MEASUREMENT_MAX and abs(zy) <= MEASUREMENT_MAX
+                and abs(zpsi) <= MEASUREMENT_MAX):
             c.rejected_nonfinite += 1
             return PoseResult(Event.REJECTED_NONFINITE)
         frame = _Frame(t - self.config.camera_latency_s, (zx, zy, zpsi))
@@ -445,6 +448,8 @@ class CarEstimator:
                 frame.log = (f"camera yaw {est.innovation[2]:+.2f} rad off two frames running, "
                              "its position not: the tracker's fault, waited out up to "
                              f"{self.params.filter.gate_fault_max_consecutive} frames")
+        elif est.status is UpdateStatus.REJECTED_NONFINITE:  # its innovation overflowed
+            c.rejected_nonfinite += 1
         elif est.status is UpdateStatus.STEPPED:
             c.pose_steps += 1
             self._t_accepted = max(tm, self._t_accepted or tm)
@@ -523,7 +528,7 @@ class CarEstimator:
         if kind not in self.ekf.sensors or not self.ekf.initialized:
             self.counters.sensor_ignored += 1
             return None
-        if not (math.isfinite(t) and all(map(math.isfinite, z))):
+        if not (math.isfinite(t) and all(abs(v) <= MEASUREMENT_MAX for v in z)):
             status = UpdateStatus.REJECTED_NONFINITE
         elif self._is_duplicate(t, kind):
             status = UpdateStatus.REJECTED_DUPLICATE

@@ -285,3 +285,24 @@ def test_a_jump_of_metres_is_no_step(params, model, rng):
     statuses = [e.status for e in run_filter(ThesisEKF(params), Z, U)]
     assert statuses[300:306] == [UpdateStatus.GATED] * 5 + [UpdateStatus.FORCED]  # which
     # the pipeline turns into a restart, this far beyond the gate (test_pipeline)
+
+
+@pytest.mark.parametrize("rows", ["camera", "dense"])
+def test_an_innovation_that_overflows_is_the_measurements_fault_not_a_divergence(rows):
+    """A finite measurement so far off that its NIS overflows (1e200) is refused: GATED where
+    there is a gate, outside its run (no forced update can take it), REJECTED_NONFINITE where
+    there is none; x and P unchanged. A state that is not finite still reads as DIVERGED."""
+    from orca_estimator.filters.kalman import CAMERA_ROWS, Gate, kalman_update
+
+    x, P, R = np.zeros(6), np.eye(6) * 1e-4, np.eye(3) * 1e-6
+    H = CAMERA_ROWS if rows == "camera" else np.eye(6)[[0, 2, 4]]
+    e = np.array([1e200, 0.0, 0.0])
+    gate = Gate(40.0, 5)
+    for _ in range(8):  # more than max_consecutive: never forced in
+        x1, P1, nis, status = kalman_update(x, P, e, R, H, gate)
+        assert status is UpdateStatus.GATED and nis == math.inf
+        assert x1 is x and P1 is P and gate.in_a_row == 0
+    assert kalman_update(x, P, e, R, H)[3] is UpdateStatus.REJECTED_NONFINITE
+    P_bad = P.copy()
+    P_bad[1, 1] = math.nan
+    assert kalman_update(x, P_bad, e, R, H, gate)[3] is UpdateStatus.DIVERGED

@@ -296,7 +296,10 @@ class SensorParams:
         "low_speed_vx_min_mps), plus 3 noise stds) from the model's is wheelspin, a locked "
         "wheel or a dead encoder: refused, counted, not fused; 0 disables"
     )
-    gate_chi2: float = spec(0.0, 0.0, 1e9, "per-sample gate on the IMU and wheel NIS; 0 disables")
+    gate_chi2: float = spec(
+        1000.0, 0.0, 1e9, "per-sample gate on the IMU and wheel NIS: a sample beyond it is a "
+        "glitch of the sensor (a spike, a corrupted value), refused and counted; clean samples "
+        "stay below 100 on the simulator and 260 on the DART car's runs; 0 disables")
 
 
 @dataclass(frozen=True)

@@ -57,6 +57,7 @@ from orca_estimator.filters.kalman import (
     Rates,
     Update,
     kalman_update,
+    overflowed,
     positive_definite,
     shift_pose,
 )
@@ -203,7 +204,9 @@ class IMMFilter(CameraFilter):
         nis = [float(e.dot(np.linalg.solve(S, e))) for e, _, S in fused]
         best = int(np.argmin(nis))
         if not all(math.isfinite(v) for v in nis):
-            return Update(UpdateStatus.DIVERGED, math.nan)
+            worst = math.inf if math.inf in nis else math.nan
+            status = overflowed(self.x, self.P, fused[0][0], worst, self.camera_gate)[3]
+            return Update(status, math.nan if status is UpdateStatus.DIVERGED else math.inf)
         if self._adapt_tau > 0.0:  # gated frames count too: a slide is a run of them
             mean_nis, since = self._adapt
             a = min(1.0, since / self._adapt_tau)

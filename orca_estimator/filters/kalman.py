@@ -215,7 +215,8 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
 
     H: the measurement Jacobian, or a slice of state rows (then R must be diagonal).
     Returns (x+, P+, NIS, status): ACCEPTED; GATED (x, P unchanged); DIVERGED (S not positive
-    definite or the NIS not finite: the caller must reset)."""
+    definite, or the NIS not finite from a state that is not: the caller must reset). A NIS
+    that overflows from a finite state is the measurement's (overflowed())."""
     rows = H if isinstance(H, slice) else None
     if jit.COMPILED and rows == CAMERA_ROWS:
         return _camera_update_compiled(x, P, e, R, gate)
@@ -237,7 +238,7 @@ def kalman_update(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray,
     except np.linalg.LinAlgError:
         return x, P, math.nan, UpdateStatus.DIVERGED
     if not math.isfinite(nis):
-        return x, P, nis, UpdateStatus.DIVERGED
+        return overflowed(x, P, e, nis, gate)
     if gate is not None and not gate.admits(nis):
         return _refused(x, P, e, R, H, nis, gate, S)
     K = PHt.dot(Sinv)
@@ -272,7 +273,7 @@ def camera_gated(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray, gat
     """kalman_update for the camera's rows, from the compiled update (x1, P1) of innovation e
     at (x, P): what the NIS and the gate make of it."""
     if not math.isfinite(nis):
-        return x, P, nis, UpdateStatus.DIVERGED
+        return overflowed(x, P, e, nis, gate)
     if gate is not None and not gate.admits(nis):
         return _refused(x, P, e, R, CAMERA_ROWS, nis, gate)
     return x1, P1, nis, _admitted(gate)
@@ -297,10 +298,26 @@ def dense_gated(x: np.ndarray, P: np.ndarray, e: np.ndarray, R: np.ndarray, H: n
     (x, P): what the NIS and the gate make of it."""
     nis = float(nis)
     if not math.isfinite(nis):
-        return x, P, nis, UpdateStatus.DIVERGED
+        return overflowed(x, P, e, nis, gate)
     if gate is not None and not gate.admits(nis):
         return _refused(x, P, e, R, H, nis, gate)
     return x1, P1, nis, _admitted(gate)
+
+
+def overflowed(x: np.ndarray, P: np.ndarray, e: np.ndarray, nis: float, gate: Gate | None,
+               ) -> tuple[np.ndarray, np.ndarray, float, UpdateStatus]:
+    """kalman_update's answer to a NIS that is not finite. From a finite state, with the NIS
+    +inf or the innovation's square beyond float range, it is the measurement's: a value so far
+    off that its innovation overflowed. That is refused as beyond any gate (GATED, outside the
+    gate's run: no forced update can take it) or, with no gate, REJECTED_NONFINITE; never a
+    divergence, which would reset the filter for one bad value. Otherwise (a state that is not
+    finite, an S not positive definite): DIVERGED."""
+    measurement = nis == math.inf or not np.all(np.isfinite(np.square(e)))
+    if not measurement or not math.isfinite(finite_sum(x, P)):
+        return x, P, math.nan, UpdateStatus.DIVERGED
+    if gate is None or gate.chi2 <= 0.0:
+        return x, P, math.inf, UpdateStatus.REJECTED_NONFINITE
+    return x, P, math.inf, UpdateStatus.GATED
 
 
 def _admitted(gate: Gate | None) -> UpdateStatus:
