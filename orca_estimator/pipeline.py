@@ -18,7 +18,7 @@ import collections
 import dataclasses
 import enum
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -220,7 +220,7 @@ class CarEstimator:
         self._t_head: float | None = None  # time of the newest measurement applied
         self._t_cam: float | None = None  # measurement time of the newest camera frame
         self._t_accepted: float | None = None
-        self._t_shed = -math.inf  # newest frame the node shed as too late (the camera is alive)
+        self._shed_partner = False  # _last_frame is a frame the node shed
         self._t_wheel = -math.inf
         self._history: list[_Applied] = []
         self._waiting = WaitingSamples()  # IMU/wheel samples ahead of the camera's frames
@@ -270,11 +270,20 @@ class CarEstimator:
         """The input over (a, b] as (u, duration) pieces (commands.CommandBuffer.segments)."""
         return self.commands.segments(a, b)
 
-    def on_shed_frame(self, t: float) -> None:
-        """The node dropped a frame stamped t because it arrived too late to be worth fusing
-        (realtime.LagGate): the camera is alive, so the gap it leaves is no camera timeout."""
-        if math.isfinite(t):
-            self._t_shed = max(self._t_shed, t - self.config.camera_latency_s)
+    def on_shed_frame(self, t: float, z: Sequence[float] | None = None) -> None:
+        """The node dropped a frame stamped t (pose z) because it arrived too late to be worth
+        fusing (realtime.LagGate). Nothing is fused. A filter that fused nothing for longer
+        than camera_timeout_s restarts at the next frame, whether the camera was silent or a
+        starved node shed every frame: predicted blind that long, a real car's state is lost
+        (docs/node.md). The newest shed frame is that restart's partner, so the restart takes
+        its chord at once instead of holding the frame for the next."""
+        if not (math.isfinite(t) and z is not None
+                and all(abs(float(v)) <= MEASUREMENT_MAX for v in z)):
+            return
+        tm = t - self.config.camera_latency_s
+        if self._last_frame is None or tm > self._last_frame.t:
+            self._last_frame = _Frame(tm, tuple(float(v) for v in z))
+            self._shed_partner = True
 
     def request_reset(self) -> None:
         """Re-initialise from the next camera frame (the node's reset service)."""
@@ -314,7 +323,7 @@ class CarEstimator:
         else:
             self.healthy = True
         if not frame.late:
-            self._last_frame = frame
+            self._last_frame, self._shed_partner = frame, False
         if self._waiting:
             self._catch_up(frame.t, event)
         est, stamp = self._output(est, frame.t, now)
@@ -356,7 +365,9 @@ class CarEstimator:
             elif self.camera_age(tm) > self.config.camera_timeout_s:
                 c.camera_timeouts += 1
                 frame.reinit = True
-                frame.log = f"no camera frame for {self.camera_age(tm):.3f} s: re-initialised"
+                shed = " (the node shed them, behind)" if self._shed_partner else ""
+                frame.log = (f"no camera frame for {self.camera_age(tm):.3f} s{shed}: "
+                             "re-initialised")
         if self._reset_pending:
             frame.reinit, frame.late, self._reset_pending = True, False, False
             c.resets += 1
@@ -406,7 +417,7 @@ class CarEstimator:
         after MAX_HELD_FRAMES held frames without a usable chord the filter starts at rest."""
         self._held += 1
         self.counters.restarts_held += 1
-        self._last_frame = frame
+        self._last_frame, self._shed_partner = frame, False
         self._t_accepted = frame.t  # the camera is alive: the next frame is no timeout
         log = self._drop_note(frame.log or "restart: waiting for a second frame", frame.t)
         return PoseResult(Event.HELD, None, u, stale, f"{log} (held for the next frame's chord)",
@@ -731,7 +742,7 @@ class CarEstimator:
         self._nis_sum, self._nis_count = 0.0, 0
         self._history.clear()
         self._t_head = self._t_cam = None
-        self._t_wheel = self._t_shed = -math.inf
+        self._t_wheel = -math.inf
         self._rerun_from = math.inf
 
     # -- outputs for the MPC -------------------------------------------------------------------
@@ -807,10 +818,10 @@ class CarEstimator:
         return self._t_head
 
     def camera_age(self, now: float) -> float:
-        """Time since the newest accepted frame, or the newest shed one if that is later."""
+        """Time since the newest frame the filter took (fused, stepped, or held for a restart)."""
         if self._t_accepted is None:
             return math.inf
-        return now - max(self._t_accepted, self._t_shed)
+        return now - self._t_accepted
 
     def update_params(self, params: EstimatorParams, config: PipelineConfig | None = None,
                       ) -> None:

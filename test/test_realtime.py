@@ -60,27 +60,41 @@ def test_disabled_and_nonfinite_pass():
     assert LagGate(0.05).fresh(1.0, float("nan"))
 
 
-def test_shed_frames_keep_the_camera_alive(params, run):
-    """Frames shed because the node was late leave a gap; it is no camera timeout, so lateness
-    alone never resets the filter."""
-    def feed(car, shed_from, shed_to):
-        events = []
+def test_shed_frames_within_the_timeout_are_predicted_across_and_longer_restart_at_once(
+        params, run):
+    """Frames the node shed because it was late (a starved process) leave a gap. Within
+    camera_timeout_s it is predicted across: lateness alone never resets the filter. A filter
+    that fused nothing for longer is restarted, as after a silent camera (predicted blind for
+    0.8 s, the DART car's estimate was 3.6 m/s off on the first frames back, and the gate
+    then refused the frames until it restarted anyway; docs/node.md), but at once: its chord
+    is from the newest shed frame, where a silent camera's restart holds a frame for the next."""
+    truth = run.x[run.truth_index(run.cam_t)]
+
+    def feed(car, gap_from, gap_to, shed=True):
+        results = {}
         for k in range(len(run.cam_t)):
             if k:
                 car.on_command(run.cmd_t[k - 1], *run.cmd_u[k - 1])
-            if shed_from <= k < shed_to:
-                car.on_shed_frame(run.cam_t[k])
+            if gap_from <= k < gap_to:
+                if shed:
+                    car.on_shed_frame(run.cam_t[k], run.cam_z[k])
                 continue
-            events.append(car.on_pose(run.cam_t[k], run.cam_z[k]).event)
-        return events
+            results[k] = car.on_pose(run.cam_t[k], run.cam_z[k])
+        return results
+
     cfg = PipelineConfig(camera_timeout_s=0.3)
-    shed = CarEstimator(params, cfg)
-    events = feed(shed, 100, 140)  # 0.4 s of frames shed
-    assert Event.REINITIALISED not in events and shed.counters.camera_timeouts == 0
-    gap = CarEstimator(params, cfg)  # the same gap without any frame: the camera timed out
-    for k in range(len(run.cam_t)):
-        if k:
-            gap.on_command(run.cmd_t[k - 1], *run.cmd_u[k - 1])
-        if not 100 <= k < 140:
-            gap.on_pose(run.cam_t[k], run.cam_z[k])
-    assert gap.counters.camera_timeouts == 1
+    within = CarEstimator(params, cfg)
+    res = feed(within, 100, 125)  # 0.25 s of frames shed
+    assert Event.REINITIALISED not in {r.event for r in res.values()}
+    assert within.counters.camera_timeouts == 0
+    longer = CarEstimator(params, cfg)
+    res = feed(longer, 100, 140)  # 0.4 s shed
+    assert res[140].event is Event.REINITIALISED and "shed" in res[140].log
+    c = longer.counters
+    assert c.camera_timeouts == 1 and c.restarts_held == 0 and c.divergences == 0
+    x = np.array([res[k].estimate.x for k in range(140, 190)])
+    assert np.max(np.abs(x[:, [1, 3]] - truth[140:190][:, [1, 3]])) < 0.1  # [m/s]
+    silent = CarEstimator(params, cfg)  # the same gap without any frame: the camera timed out
+    res = feed(silent, 100, 140, shed=False)
+    assert res[140].event is Event.HELD and res[141].event is Event.REINITIALISED
+    assert silent.counters.camera_timeouts == 1 and silent.counters.restarts_held == 1

@@ -202,7 +202,7 @@ class Car:
         if self._pending:
             self.flush()
         if not self.pose_gate.fresh(now, t):
-            self.estimator.on_shed_frame(t)
+            self.estimator.on_shed_frame(t, z)
             return
         result = self.estimator.on_pose(t, z, now=now)
         if result.log:
