@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from orca_estimator.core.params import load_params
+from orca_estimator.core.params import default_params_path, load_params
 from orca_estimator.pipeline import CarEstimator, PipelineConfig
 from orca_estimator.sim.scenarios import make_scenario
 
@@ -47,6 +47,17 @@ def _drive(car: CarEstimator, run, glitch: tuple[str, tuple] | None = None) -> n
     return out
 
 
+_CLEAN: dict[bool, tuple[CarEstimator, np.ndarray]] = {}
+
+
+def _clean(run, imm: bool) -> tuple[CarEstimator, np.ndarray]:
+    """The run without a glitch, once per filter (the module's run)."""
+    if imm not in _CLEAN:
+        car = CarEstimator(_sensors_on(load_params(default_params_path()), imm))
+        _CLEAN[imm] = (car, _drive(car, run))
+    return _CLEAN[imm]
+
+
 def _glitches(run) -> dict[str, tuple[str, tuple]]:
     g, ax, ay = run.imu[2 * GLITCH_K]
     x, y, yaw = run.cam_z[GLITCH_K]
@@ -70,8 +81,7 @@ def test_a_single_glitch_of_any_sensor_is_refused_and_counted_never_a_reset(para
     divergence, no reset, and the estimates after it are those of the clean run. Before the
     IMU's gate was on, the spike was fused, and 1e300 read as a divergence: a reset."""
     p = _sensors_on(params, imm)
-    clean_car = CarEstimator(p)
-    clean = _drive(clean_car, run)
+    clean_car, clean = _clean(run, imm)
     assert clean_car.counters.divergences == 0 and clean_car.counters.resets == 0
     car = CarEstimator(p)
     hit = _drive(car, run, _glitches(run)[name])
