@@ -2,6 +2,7 @@
 sees them, and what the estimate is on the frames after.
 
     python bench/starved_node.py [--data ../shared/data/dart] [--gaps 0.4 0.8 1.2]
+                                 [--silent] [--camera-timeout S]
 
 Along each run (the tuning run left out, as bench/real_data.py does) a gap starts every
 --every seconds: its frames never reach the filter but the newest 10 of them, which the node
@@ -11,7 +12,9 @@ longer than camera_timeout_s restarts from the chord of the newest shed frame), 
 camera_timeout_s at 10 s, so that every gap is predicted across and the first frames back are
 fused (what the pipeline did with shed frames before). Scored against the smoothing reference
 of eval/real_data.py: per gap, the worst vx or vy error over the 0.5 s after it; the table has
-the worst and the median of those, and the restarts.
+the worst and the median of those, and the restarts. --silent: no frame of a gap reaches the
+filter (the camera lost the car; a restart then holds the first frame back for the next);
+--camera-timeout: the first pipeline's camera_timeout_s instead of the file's.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ FIRST_GAP_S = 3.0  # after the run's start
 
 
 def _replay(rec: rd.Recording, ref: np.ndarray, params, config: PipelineConfig, gap_s: float,
-            every_s: float) -> tuple[list[float], int]:
+            every_s: float, silent: bool = False) -> tuple[list[float], int]:
     """(worst speed error after each gap, restarts) of one pass with a gap every every_s."""
     t0 = rec.t[0]
     starts = np.arange(t0 + FIRST_GAP_S, rec.t[-1] - gap_s - SCORED_S, every_s)
@@ -55,7 +58,7 @@ def _replay(rec: rd.Recording, ref: np.ndarray, params, config: PipelineConfig, 
             stamp, pose = serialized.pose(m.data)
             k = index.get(stamp)
             if k is not None and in_gap[k]:
-                if shed[k]:
+                if shed[k] and not silent:
                     car.on_shed_frame(stamp, pose)
                 continue
             r = car.on_pose(stamp, pose)
@@ -79,6 +82,8 @@ def main() -> int:
     ap.add_argument("--tuning", default="car_1_2024-09-16_10_02_28")
     ap.add_argument("--gaps", type=float, nargs="+", default=[0.4, 0.8, 1.2])
     ap.add_argument("--every", type=float, default=4.0, help="seconds from one gap to the next")
+    ap.add_argument("--silent", action="store_true", help="no frame of a gap reaches the filter")
+    ap.add_argument("--camera-timeout", type=float, default=None, metavar="S")
     args = ap.parse_args()
     logs = [p for p in sorted(args.data.glob("*.csv")) if p.stem != args.tuning]
     if not logs:
@@ -87,10 +92,13 @@ def main() -> int:
     params = load_params(args.params)
     config = PipelineConfig.from_params_file(args.params)
     across = dataclasses.replace(config, camera_timeout_s=10.0)
+    if args.camera_timeout is not None:
+        config = dataclasses.replace(config, camera_timeout_s=args.camera_timeout)
     cmap = ColumnMap.load(args.columns)
-    print(f"params {args.params.name}, camera_timeout_s {config.camera_timeout_s:g} s; the "
-          f"newest {SHED_FRAMES} frames of each gap shed; worst vx or vy error [m/s] over the "
-          f"{SCORED_S:g} s after each gap")
+    gaps = "no frame of a gap delivered" if args.silent else \
+        f"the newest {SHED_FRAMES} frames of each gap shed"
+    print(f"params {args.params.name}, camera_timeout_s {config.camera_timeout_s:g} s; {gaps}; "
+          f"worst vx or vy error [m/s] over the {SCORED_S:g} s after each gap")
     print()
     print("| run | gap [s] | gaps | pipeline | restarts | worst | median of the gaps' worst |")
     print("|---|---:|---:|---|---:|---:|---:|")
@@ -103,7 +111,8 @@ def main() -> int:
             name = log.stem[6:] if log.stem.startswith("car_") else log.stem
             for gap_s in args.gaps:
                 for label, cfg in (("as configured", config), ("predicted across", across)):
-                    worst, restarts = _replay(rec, ref, params, cfg, gap_s, args.every)
+                    worst, restarts = _replay(rec, ref, params, cfg, gap_s, args.every,
+                                              args.silent)
                     print(f"| {name} | {gap_s:g} | {len(worst)} | {label} | {restarts} | "
                           f"{max(worst):.3f} | {float(np.median(worst)):.3f} |", flush=True)
     return 0

@@ -12,7 +12,7 @@
     qos_reliability: best_effort  # subscriptions: best_effort matches any publisher
     frame_id: track
     child_frame_id: base_link
-    camera_timeout_s: 0.5
+    camera_timeout_s: 0.25        # blind longer, the chord restart beats predicting (bench/starved_node.py)
     command_timeout_s: 0.3       # the car-side stream logs commands at ~10 Hz
     actuation_delay_s: 0.06  # orca_identify --fit-delay --fit-lag (0 to 0.2 s grid, with the lag)
     command_time_uncertainty_s: 0.05   # the log samples the commands at 10 Hz: each change is

@@ -67,6 +67,9 @@ DROP_NOTE_EVERY_S = 1.0  # dropped waiting samples: a log line at most this ofte
 # a measured value (pose [m, rad], IMU, wheel speed) larger than this is a corrupted one, refused
 # with NaN and Inf: nothing measured comes near, and at 1e300 an innovation overflows
 MEASUREMENT_MAX = 1e6
+# stamps on a camera's grid differ from whole periods by rounding: a gap of exactly
+# camera_timeout_s (25 frames at 100 Hz for 0.25 s) is no timeout
+STAMP_EPS_S = 1e-6
 
 
 @dataclass(frozen=True)
@@ -362,7 +365,7 @@ class CarEstimator:
                     return PoseResult(Event.REJECTED_OUT_OF_ORDER)
                 else:
                     frame.late = True
-            elif self.camera_age(tm) > self.config.camera_timeout_s:
+            elif self.camera_age(tm) > self.config.camera_timeout_s + STAMP_EPS_S:
                 c.camera_timeouts += 1
                 frame.reinit = True
                 shed = " (the node shed them, behind)" if self._shed_partner else ""
