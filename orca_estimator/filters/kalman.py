@@ -312,7 +312,8 @@ def overflowed(x: np.ndarray, P: np.ndarray, e: np.ndarray, nis: float, gate: Ga
     gate's run: no forced update can take it) or, with no gate, REJECTED_NONFINITE; never a
     divergence, which would reset the filter for one bad value. Otherwise (a state that is not
     finite, an S not positive definite): DIVERGED."""
-    measurement = nis == math.inf or not np.all(np.isfinite(np.square(e)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        measurement = nis == math.inf or not np.all(np.isfinite(np.square(e)))
     if not measurement or not math.isfinite(finite_sum(x, P)):
         return x, P, math.nan, UpdateStatus.DIVERGED
     if gate is None or gate.chi2 <= 0.0:
