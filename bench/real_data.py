@@ -35,10 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared/data/dart")
-    ap.add_argument("--params", type=Path, default=ROOT / "config/dart_jetracer.yaml")
-    ap.add_argument("--columns", type=Path, default=ROOT / "config/csv_dart.yaml")
-    ap.add_argument("--tuning", default="car_1_2024-09-16_10_02_28")
+    rd.add_log_arguments(ap, ROOT)
     ap.add_argument("--md", type=Path, default=None, help="also write the tables here")
     ap.add_argument("--baseline-r-yaw", type=float, default=None, metavar="RAD2",
                     help="also score Appendix A with this camera yaw R and no wobble (the R "

@@ -51,10 +51,7 @@ def input_history(rec: rd.Recording, taps: int) -> np.ndarray:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared/data/dart")
-    ap.add_argument("--params", type=Path, default=ROOT / "config/dart_jetracer.yaml")
-    ap.add_argument("--columns", type=Path, default=ROOT / "config/csv_dart.yaml")
-    ap.add_argument("--tuning", default="car_1_2024-09-16_10_02_28")
+    rd.add_log_arguments(ap, ROOT)
     ap.add_argument("--taps", type=int, default=20)
     args = ap.parse_args()
     params = load_params(args.params)

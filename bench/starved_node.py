@@ -76,10 +76,7 @@ def _replay(rec: rd.Recording, ref: np.ndarray, params, config: PipelineConfig, 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared/data/dart")
-    ap.add_argument("--params", type=Path, default=ROOT / "config/dart_jetracer.yaml")
-    ap.add_argument("--columns", type=Path, default=ROOT / "config/csv_dart.yaml")
-    ap.add_argument("--tuning", default="car_1_2024-09-16_10_02_28")
+    rd.add_log_arguments(ap, ROOT)
     ap.add_argument("--gaps", type=float, nargs="+", default=[0.4, 0.8, 1.2])
     ap.add_argument("--every", type=float, default=4.0, help="seconds from one gap to the next")
     ap.add_argument("--silent", action="store_true", help="no frame of a gap reaches the filter")

@@ -72,6 +72,11 @@ MEASUREMENT_MAX = 1e6
 STAMP_EPS_S = 1e-6
 
 
+def _measured(t: float, values: Sequence[float]) -> bool:
+    """A finite stamp and values within MEASUREMENT_MAX (NaN and Inf are not)."""
+    return math.isfinite(t) and all(abs(v) <= MEASUREMENT_MAX for v in values)
+
+
 @dataclass(frozen=True)
 class PipelineConfig:
     """How the pipeline treats time and bad input. The node declares each field as a ROS
@@ -280,13 +285,14 @@ class CarEstimator:
         starved node shed every frame: predicted blind that long, a real car's state is lost
         (docs/node.md). The newest shed frame is that restart's partner, so the restart takes
         its chord at once instead of holding the frame for the next."""
-        if not (math.isfinite(t) and z is not None
-                and all(abs(float(v)) <= MEASUREMENT_MAX for v in z)):
+        if z is None:
+            return
+        zz = tuple(float(v) for v in z)
+        if not _measured(t, zz):
             return
         tm = t - self.config.camera_latency_s
         if self._last_frame is None or tm > self._last_frame.t:
-            self._last_frame = _Frame(tm, tuple(float(v) for v in z))
-            self._shed_partner = True
+            self._last_frame, self._shed_partner = _Frame(tm, zz), True
 
     def request_reset(self) -> None:
         """Re-initialise from the next camera frame (the node's reset service)."""
@@ -340,8 +346,7 @@ class CarEstimator:
         (a time jump, a camera timeout, a requested reset) or is inserted late."""
         c = self.counters
         zx, zy, zpsi = map(float, z.tolist() if isinstance(z, np.ndarray) else z)
-        if not (math.isfinite(t) and abs(zx) <= MEASUREMENT_MAX and abs(zy) <= MEASUREMENT_MAX
-                and abs(zpsi) <= MEASUREMENT_MAX):
+        if not _measured(t, (zx, zy, zpsi)):
             c.rejected_nonfinite += 1
             return PoseResult(Event.REJECTED_NONFINITE)
         frame = _Frame(t - self.config.camera_latency_s, (zx, zy, zpsi))
@@ -542,7 +547,7 @@ class CarEstimator:
         if kind not in self.ekf.sensors or not self.ekf.initialized:
             self.counters.sensor_ignored += 1
             return None
-        if not (math.isfinite(t) and all(abs(v) <= MEASUREMENT_MAX for v in z)):
+        if not _measured(t, z):
             status = UpdateStatus.REJECTED_NONFINITE
         elif self._is_duplicate(t, kind):
             status = UpdateStatus.REJECTED_DUPLICATE

@@ -47,15 +47,14 @@ def _drive(car: CarEstimator, run, glitch: tuple[str, tuple] | None = None) -> n
     return out
 
 
-_CLEAN: dict[bool, tuple[CarEstimator, np.ndarray]] = {}
-
-
-def _clean(run, imm: bool) -> tuple[CarEstimator, np.ndarray]:
-    """The run without a glitch, once per filter (the module's run)."""
-    if imm not in _CLEAN:
+@pytest.fixture(scope="module")
+def clean(run) -> dict[bool, tuple[CarEstimator, np.ndarray]]:
+    """The run without a glitch, per filter (False: the EKF, True: the IMM)."""
+    out = {}
+    for imm in (False, True):
         car = CarEstimator(_sensors_on(load_params(default_params_path()), imm))
-        _CLEAN[imm] = (car, _drive(car, run))
-    return _CLEAN[imm]
+        out[imm] = (car, _drive(car, run))
+    return out
 
 
 def _glitches(run) -> dict[str, tuple[str, tuple]]:
@@ -74,14 +73,14 @@ def _glitches(run) -> dict[str, tuple[str, tuple]]:
 @pytest.mark.parametrize("imm", [False, True], ids=["ekf", "imm"])
 @pytest.mark.parametrize("name", ["gyro spike", "accelerometer knock", "IMU value 1e300",
                                   "wheel speed 1e9", "pose 1e300", "yaw 1e9"])
-def test_a_single_glitch_of_any_sensor_is_refused_and_counted_never_a_reset(params, run, imm,
-                                                                           name):
+def test_a_single_glitch_of_any_sensor_is_refused_and_counted_never_a_reset(params, run, clean,
+                                                                           imm, name):
     """One corrupted sample (a gyro spike of 20 rad/s, a knock of 80 m/s^2, a value of 1e300
     whose innovation would overflow, a pose far off the map) is refused and counted: no
     divergence, no reset, and the estimates after it are those of the clean run. Before the
     IMU's gate was on, the spike was fused, and 1e300 read as a divergence: a reset."""
     p = _sensors_on(params, imm)
-    clean_car, clean = _clean(run, imm)
+    clean_car, clean_x = clean[imm]
     assert clean_car.counters.divergences == 0 and clean_car.counters.resets == 0
     car = CarEstimator(p)
     hit = _drive(car, run, _glitches(run)[name])
@@ -93,7 +92,7 @@ def test_a_single_glitch_of_any_sensor_is_refused_and_counted_never_a_reset(para
     assert refused[_glitches(run)[name][0]] == 1
     after = slice(GLITCH_K + 1, None)
     assert np.all(np.isfinite(hit[after]))
-    assert np.max(np.abs(hit[after] - clean[after])) < 0.05  # [m/s, rad/s]
+    assert np.max(np.abs(hit[after] - clean_x[after])) < 0.05  # [m/s, rad/s]
 
 
 def _faulty_stream(run, rng: np.random.Generator):

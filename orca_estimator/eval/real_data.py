@@ -20,6 +20,7 @@ and a restart within it is counted apart from the resets (`EstimatorRun.resets_a
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +44,16 @@ WARMUP_S = 1.0
 HORIZON_STEPS = 10
 HORIZON_EVERY = 5  # frames between horizon starts
 STATES = ("vx", "vy", "yaw_rate", "slip_rear")
+TUNING_RUN = "car_1_2024-09-16_10_02_28"  # the shared run config/dart_jetracer.yaml was tuned on
+
+
+def add_log_arguments(ap: argparse.ArgumentParser, root: Path) -> None:
+    """--data, --params, --columns and --tuning, as the real-data scripts take them (root: the
+    repository, beside whose folder ../shared/data/dart holds the shared runs)."""
+    ap.add_argument("--data", type=Path, default=root.parent / "shared/data/dart")
+    ap.add_argument("--params", type=Path, default=root / "config/dart_jetracer.yaml")
+    ap.add_argument("--columns", type=Path, default=root / "config/csv_dart.yaml")
+    ap.add_argument("--tuning", default=TUNING_RUN, help="the run the params file was tuned on")
 
 
 @dataclass

@@ -205,8 +205,9 @@ class IMMFilter(CameraFilter):
         best = int(np.argmin(nis))
         if not all(math.isfinite(v) for v in nis):
             worst = math.inf if math.inf in nis else math.nan
-            status = overflowed(self.x, self.P, fused[0][0], worst, self.camera_gate)[3]
-            return Update(status, math.nan if status is UpdateStatus.DIVERGED else math.inf)
+            _, _, nis_out, status = overflowed(self.x, self.P, fused[0][0], worst,
+                                               self.camera_gate)
+            return Update(status, nis_out)
         if self._adapt_tau > 0.0:  # gated frames count too: a slide is a run of them
             mean_nis, since = self._adapt
             a = min(1.0, since / self._adapt_tau)
