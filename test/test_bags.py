@@ -284,8 +284,10 @@ def test_the_lean_writer_writes_the_bytes_mcaps_writer_writes(tmp_path):
 
 
 def test_chunks_open_as_mcaps_reader_opens_them(bag_folder, tmp_path):
-    """lean_mcap.chunk_messages against mcap's breakup_chunk, chunk by chunk; a chunk whose
-    bytes are damaged ends the read there, reported, with every message before it."""
+    """lean_mcap.chunk_messages against mcap's breakup_chunk, chunk by chunk. A chunk whose
+    bytes are damaged is skipped and reported: every message of every other chunk still
+    comes, the ones after it too, even where the damaged chunk is the one that defines the
+    channels (the summary's channels stand in)."""
     from mcap.records import Chunk, Message
     from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -307,19 +309,46 @@ def test_chunks_open_as_mcaps_reader_opens_them(bag_folder, tmp_path):
                 assert a == (b.channel_id, b.log_time, b.publish_time, b.data)
             else:
                 assert a == b
-    # damage the third chunk's compressed bytes: the first two chunks' messages still come
+    full = _ours(bag_folder)
+    per_chunk = [sum(isinstance(r, Message) for r in breakup_chunk(c)) for c in chunks]
+    for k in (0, 2):  # the first chunk holds the schemas and channels
+        data = bytearray(src.read_bytes())
+        at = data.find(bytes(chunks[k].data))
+        data[at + 20: at + 60] = bytes(40)  # its compressed bytes
+        bad = tmp_path / f"bad{k}.mcap"
+        bad.write_bytes(bytes(data))
+        reader = BagReader(bad)
+        got = [(m.topic, m.log_time_ns, m.data) for m in reader.messages()]
+        first = sum(per_chunk[:k])
+        assert got == full[:first] + full[first + per_chunk[k]:]
+        rep = reader.report
+        assert rep.damaged and not rep.truncated and rep.chunks_damaged == 1
+        assert "CRC" in rep.error or "decompress" in rep.error
+        assert "1 damaged chunk(s) were skipped" in rep.warning()
+
+
+def test_replay_of_a_bag_whose_every_chunk_is_damaged_fails_and_says_why(bag_folder,
+                                                                       tmp_path, capsys):
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from orca_estimator.cli.replay import main as replay_main
+
+    src = next(Path(bag_folder).glob("*.mcap"))
     data = bytearray(src.read_bytes())
-    third = bytes(chunks[2].data)
-    at = data.find(third)
-    data[at + 20: at + 60] = bytes(40)
-    bad = tmp_path / "bad.mcap"
+    with open(src, "rb") as f:
+        for rec in StreamReader(f, emit_chunks=True).records:
+            if isinstance(rec, Chunk):
+                at = data.find(bytes(rec.data))
+                data[at + 20: at + 60] = bytes(40)
+    bad = tmp_path / "all_bad.mcap"
     bad.write_bytes(bytes(data))
-    reader = BagReader(bad)
-    got = list(reader.messages())
-    before = sum(isinstance(r, Message) for c in chunks[:2] for r in breakup_chunk(c))
-    assert before <= len(got) < len(_ours(bag_folder))
-    assert reader.report.truncated
-    assert "CRC" in reader.report.error or "decompress" in reader.report.error
+    assert replay_main([str(src), "--quiet"]) == 0
+    capsys.readouterr()
+    assert replay_main([str(bad), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "damaged chunk(s) were skipped" in err
+    assert "no camera frame of /camera/pose could be read" in err
 
 
 def test_damaged_bytes_anywhere_end_the_read_cleanly(bag_folder, tmp_path):
@@ -338,7 +367,7 @@ def test_damaged_bytes_anywhere_end_the_read_cleanly(bag_folder, tmp_path):
         reader = BagReader(path)
         got = list(reader.messages())
         assert len(got) <= full
-        damaged += reader.report.truncated
+        damaged += reader.report.damaged
     assert damaged > 30  # most overwrites land in a chunk, and its CRC catches them
 
 

@@ -94,6 +94,40 @@ def test_a_log_that_does_not_fit_the_map_is_a_clear_error(tmp_path, rng, cmap, c
     assert "no column" in capsys.readouterr().err
 
 
+def test_bad_rows_and_poses_are_counted_and_kept_as_no_fix_and_a_bad_map_says_where(
+        tmp_path, rng, cmap, capsys):
+    t, _recv = _write_log(tmp_path / "log.csv", rng)
+    lines = (tmp_path / "log.csv").read_bytes().split(b"\n")
+    for k, col, value in ((801, -1, b"inf"), (901, -3, b"nan")):  # a yaw, an x
+        fields = lines[k].split(b",")
+        fields[col] = value
+        lines[k] = b",".join(fields)
+    lines.insert(1200, b"\xff\xfe\x00 not text")
+    (tmp_path / "bad.csv").write_bytes(b"\n".join(lines))
+    bag = tmp_path / "bad.mcap"
+    rep = import_csv(tmp_path / "bad.csv", cmap[0], bag)
+    assert rep.frames == len(t)  # no frame lost for the rows around the bad ones
+    assert "2 row(s) that do not parse as numbers" in " ".join(rep.notes)
+    assert "2 frame(s) with a pose that is not finite" in " ".join(rep.notes)
+    # the yaw that is not finite does not end the gyro's timing
+    assert rep.car_offset_s == pytest.approx(EPOCH - CAR_CLOCK, abs=0.005)
+    nan_frames = 0
+    with open(bag, "rb") as f:
+        for _s, channel, _m, ros in make_reader(
+                f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            if channel.topic == "/camera/pose":
+                p, q = ros.pose.position, ros.pose.orientation
+                nan_frames += not all(map(math.isfinite, (p.x, p.y, q.z, q.w)))
+    assert nan_frames == 2
+    s = replay(bag, load_params(default_params_path()))
+    assert s.counters["ekf"].rejected_nonfinite == 2
+    broken = tmp_path / "broken_map.yaml"
+    broken.write_text("camera:\n  time: [vicon time\n")
+    assert import_main([str(tmp_path / "bad.csv"), str(tmp_path / "x.mcap"), "--columns",
+                        str(broken)]) == 2
+    assert "not valid YAML" in capsys.readouterr().err
+
+
 def test_the_dead_man_switch_cuts_the_throttle(tmp_path, rng, cmap):
     """DART's logs keep the throttle asked for after the operator lets go of the switch; the car
     stands still. The bag's commands must say D = 0 there, or the model drives a parked car."""

@@ -303,6 +303,7 @@ def _param(name, value) -> ParameterMsg:
 def test_parameters_from_yaml_refused_values_and_the_reset_service(env, tmp_path):
     custom = yaml.safe_load((ROOT / "config" / "dnano.yaml").read_text())
     custom["/**"]["ros__parameters"]["vehicle"]["mass_kg"] = 0.05
+    custom["/**"]["ros__parameters"]["camera_timout_s"] = 0.3  # a typo: warned, not taken
     path = tmp_path / "custom.yaml"
     path.write_text(yaml.safe_dump(custom))
     e, _ = env
@@ -340,6 +341,8 @@ def test_parameters_from_yaml_refused_values_and_the_reset_service(env, tmp_path
         probe.feed("", run, 150, 200)
         assert int(probe.diag()["resets"]) == 2
         assert proc.stop()[1] == 0
+        assert ("parameters this node does not have, ignored: camera_timout_s (did you mean "
+                "camera_timeout_s?)") in proc.output()
     finally:
         probe.close()
         if proc.proc.poll() is None:

@@ -196,6 +196,9 @@ def test_fits_the_actuation_delay_and_bounds_come_from_the_prior(tmp_path, param
     assert list(lo) == [4.0, 0.0] and list(hi) == [400.0, 12.5]
     lo, hi = bounds_from_prior({"delta0": 0.01}, ["delta0"], steering_max_rad=0.5)
     assert lo[0] == pytest.approx(-0.09) and hi[0] == pytest.approx(0.11)
+    # never beyond what the params file accepts (limits.steering_offset_rad: +-0.2 rad)
+    lo, hi = bounds_from_prior({"delta0": 0.15}, ["delta0"], steering_max_rad=1.0)
+    assert lo[0] == pytest.approx(-0.05) and hi[0] == pytest.approx(0.2)
 
 
 def test_the_batch_model_integrates_as_the_filter_does(params, rng):

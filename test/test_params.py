@@ -84,6 +84,20 @@ def test_node_only_keys_are_ignored_and_node_section_wins(tmp_path):
     assert load_params(path).vehicle.mass_kg == 0.07
 
 
+def test_a_misspelt_section_and_broken_yaml_are_refused_with_where(tmp_path):
+    path = tmp_path / "p.yaml"
+    # another node's section is left alone; one within a letter or two of ours is a typo
+    path.write_text("/**:\n  ros__parameters:\n    mpc: {horizon_steps: 30}\n"
+                    "    vehicle: {mass_kg: 0.07}\n")
+    assert load_params(path).vehicle.mass_kg == 0.07
+    path.write_text("/**:\n  ros__parameters:\n    vehicel: {mass_kg: 0.07}\n")
+    with pytest.raises(ParameterError, match=r"vehicel \(did you mean vehicle\?\)"):
+        load_params(path)
+    path.write_text("/**:\n  ros__parameters:\n    vehicle: {mass_kg: [0.07}\n")
+    with pytest.raises(ParameterError, match=r"not valid YAML \(.*line 3\)"):
+        load_params(path)
+
+
 def test_numbers_ros_reads_as_doubles_load_too(tmp_path):
     """YAML 1.1 reads 1e-7 (no dot) as a string; ROS's parameter parser reads a double."""
     path = tmp_path / "p.yaml"

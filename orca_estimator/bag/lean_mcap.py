@@ -11,7 +11,8 @@ in I/O.
   mcap's byte for byte (test_bags.py compares them).
 - data_records reads a file's schemas, channels and messages, opening each chunk in one pass
   (chunk_messages, held to mcap's breakup_chunk) with its CRC checked, and skips the indexes
-  and the summary unparsed.
+  and the summary unparsed. A chunk that is whole as a record but damaged inside is skipped
+  (DamagedChunk), and the read goes on: one bad chunk costs its own messages only.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from __future__ import annotations
 import struct
 import zlib
 from collections.abc import Iterator
+from dataclasses import dataclass
 from io import BytesIO
 from typing import BinaryIO
 
@@ -103,13 +105,25 @@ class LeanWriter(Writer):
             self._Writer__finalize_chunk()
 
 
+@dataclass(frozen=True, slots=True)
+class DamagedChunk:
+    """A chunk record whose length fits the file but whose contents do not read: it does not
+    decompress, its CRC does not match, or a record inside it runs past its end."""
+
+    offset: int  # of the chunk's record in the file
+    length: int  # the record's bytes
+    error: str
+
+
 def data_records(stream: BinaryIO, size: int,
-                 ) -> Iterator[tuple[int, int, int, bytes] | Schema | Channel]:
+                 ) -> Iterator[tuple[int, int, int, bytes] | Schema | Channel | DamagedChunk]:
     """mcap's StreamReader(...).records for a reader of messages: schemas, channels and every
     message (as chunk_messages gives them), chunks opened in place with their CRCs checked;
     the other records (indexes, summary) are skipped unparsed, up to the footer and the closing
-    magic. A file that ends early or holds a record longer than what is left of it raises
-    EOFError; a damaged chunk, McapError."""
+    magic. A damaged chunk is yielded as a DamagedChunk, and the read goes on after it (its
+    record's length still frames the next record). A file that ends early or holds a record
+    longer than what is left of it raises EOFError; a malformed record outside a chunk,
+    McapError."""
     if stream.read(8) != MAGIC:
         raise McapError("not an MCAP file (no magic)")
     read, head = stream.read, _HEAD.unpack
@@ -121,7 +135,11 @@ def data_records(stream: BinaryIO, size: int,
         if length > size - stream.tell():
             raise EOFError(f"a record of {length} bytes runs past the end of the file")
         if op == OP_CHUNK:
-            yield from chunk_messages(_parsed(Chunk, read(length)), True)
+            offset, body = stream.tell() - 9, read(length)
+            try:
+                yield from chunk_messages(_parsed(Chunk, body), True)
+            except McapError as exc:
+                yield DamagedChunk(offset, 9 + length, str(exc))
         elif op == OP_MESSAGE:
             body = read(length)
             if length < _MESSAGE_FIXED:

@@ -1,5 +1,6 @@
 """Read MCAP bags (a bare .mcap, or a rosbag2 folder with metadata.yaml) record by record, so
-that a truncated file yields every message before the damage and says how much was lost."""
+that a truncated file yields every message before the damage, a damaged chunk costs only its own
+messages, and the report says how much was lost."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 from mcap.stream_reader import StreamReader
 
-from orca_estimator.bag.lean_mcap import data_records
+from orca_estimator.bag.lean_mcap import DamagedChunk, data_records
 
 
 class BagError(RuntimeError):
@@ -36,15 +37,29 @@ class ReadReport:
     messages: int = 0
     truncated: bool = False
     bytes_total: int = 0
-    bytes_lost: int = 0
-    error: str = ""
+    bytes_lost: int = 0  # at the end of a truncated file
+    error: str = ""  # the last damage met
+    chunks_damaged: int = 0  # skipped, the read went on after each
+    bytes_damaged: int = 0
+
+    @property
+    def damaged(self) -> bool:
+        return self.truncated or self.chunks_damaged > 0
 
     def warning(self) -> str | None:
-        if not self.truncated:
+        if not self.damaged:
             return None
-        share = 100.0 * self.bytes_lost / max(1, self.bytes_total)
+        total = max(1, self.bytes_total)
+        lost = []
+        if self.chunks_damaged:
+            lost.append(f"{self.chunks_damaged} damaged chunk(s) were skipped "
+                        f"({self.bytes_damaged} bytes, {100.0 * self.bytes_damaged / total:.1f} %"
+                        " of the file)")
+        if self.truncated:
+            lost.append(f"the last {self.bytes_lost} bytes "
+                        f"({100.0 * self.bytes_lost / total:.1f} % of the file) were lost")
         return (f"bag is truncated or damaged ({self.error}): read {self.messages} messages; "
-                f"the last {self.bytes_lost} bytes ({share:.1f} % of the file) were lost")
+                + " and ".join(lost))
 
 
 def mcap_files(path: str | Path) -> list[Path]:
@@ -140,9 +155,11 @@ class BagReader:
         for f in self.files:
             size = os.path.getsize(f)
             rep.bytes_total += size
-            schemas: dict[int, str] = {}
-            channels: dict[int, tuple[str, str]] = {}
             with open(f, "rb") as stream:
+                # the summary's channels, where it reads: a damaged chunk may hold the records
+                # that define the channels of the chunks after it
+                schemas, channels = _summary_channels(stream)
+                stream.seek(0)
                 good = 0
                 try:
                     for rec in data_records(stream, size):
@@ -157,8 +174,26 @@ class BagReader:
                             schemas[rec.id] = rec.name
                         elif isinstance(rec, Channel):
                             channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                        elif isinstance(rec, DamagedChunk):
+                            rep.chunks_damaged += 1
+                            rep.bytes_damaged += rec.length
+                            rep.error = f"McapError: {rec.error}"
                         good = stream.tell()
                 except (McapError, EOFError, ValueError, OSError, MemoryError) as exc:
                     rep.truncated = True
                     rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                     rep.bytes_lost += max(0, size - good)
+
+
+def _summary_channels(stream) -> tuple[dict[int, str], dict[int, tuple[str, str]]]:
+    """schema id -> name and channel id -> (topic, type) from a file's summary; empty where
+    it has none or it does not read (a truncated file)."""
+    try:
+        summary = make_reader(stream).get_summary()
+    except (McapError, EOFError, OSError, ValueError):
+        return {}, {}
+    if summary is None:
+        return {}, {}
+    schemas = {i: s.name for i, s in summary.schemas.items()}
+    return schemas, {i: (c.topic, schemas.get(c.schema_id, ""))
+                     for i, c in summary.channels.items()}

@@ -85,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
         track = TRACKS[args.track]() if args.track else None
         for p in plots(s, args.plots, track):
             print(f"wrote {p}")
+    if not s.frames:  # nothing estimated: a damaged bag or the wrong topic is not a success
+        print(f"orca_replay: no camera frame of {args.pose_topic} could be read from "
+              f"{args.bag}", file=sys.stderr)
+        return 1
     return 0
 
 

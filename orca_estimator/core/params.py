@@ -9,7 +9,9 @@ which the node turns into parameter descriptors.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +22,9 @@ from orca_estimator.core.tyres import LATERAL_FORCE_LAWS
 
 
 def spec(default: float, lo: float, hi: float, doc: str) -> Any:
-    """A numeric field with its valid range and its documentation (unit in the name or doc)."""
+    """A numeric field with its valid range and its documentation (unit in the name or doc).
+    The car's own figures range from a 1:43 model to a full-size car: the range refuses what
+    no car has (a sign, a NaN), not a car bigger than the dNano."""
     return field(default=default, metadata={"min": lo, "max": hi, "doc": doc})
 
 
@@ -31,10 +35,10 @@ class VehicleParams:
     """Kyosho dNano / ORCA car. Figures from orca_estimator/data/orca_mpcc/model.json
     (alexliniger/MPCC, Apache-2.0, (C) 2018 ETH Zurich, K. Kuchera, A. Liniger)."""
 
-    mass_kg: float = spec(0.041, 1e-3, 10.0, "vehicle mass m [kg]")
-    inertia_z_kg_m2: float = spec(27.8e-6, 1e-8, 1.0, "yaw moment of inertia Iz [kg m^2]")
-    lf_m: float = spec(0.029, 1e-3, 1.0, "CoG to front axle l1 [m]")
-    lr_m: float = spec(0.033, 1e-3, 1.0, "CoG to rear axle l2 [m]")
+    mass_kg: float = spec(0.041, 1e-3, 5000.0, "vehicle mass m [kg]")
+    inertia_z_kg_m2: float = spec(27.8e-6, 1e-8, 1e4, "yaw moment of inertia Iz [kg m^2]")
+    lf_m: float = spec(0.029, 1e-3, 5.0, "CoG to front axle l1 [m]")
+    lr_m: float = spec(0.033, 1e-3, 5.0, "CoG to rear axle l2 [m]")
 
 
 @dataclass(frozen=True)
@@ -46,10 +50,10 @@ class TyreParams:
     the least-squares linear-saturated curve over the slip angles the car sees when driving.
     """
 
-    cornering_stiffness_front_n_per_rad: float = spec(0.5071, 1e-3, 100.0, "front C_alpha [N/rad]")
-    cornering_stiffness_rear_n_per_rad: float = spec(0.6368, 1e-3, 100.0, "rear C_alpha [N/rad]")
-    saturation_force_front_n: float = spec(0.1564, 1e-3, 100.0, "front Ffy_max [N]")
-    saturation_force_rear_n: float = spec(0.1513, 1e-3, 100.0, "rear Fry_max [N]")
+    cornering_stiffness_front_n_per_rad: float = spec(0.5071, 1e-3, 1e6, "front C_alpha [N/rad]")
+    cornering_stiffness_rear_n_per_rad: float = spec(0.6368, 1e-3, 1e6, "rear C_alpha [N/rad]")
+    saturation_force_front_n: float = spec(0.1564, 1e-3, 1e5, "front Ffy_max [N]")
+    saturation_force_rear_n: float = spec(0.1513, 1e-3, 1e5, "rear Fry_max [N]")
     rear_force_degradation: bool = field(
         default=True, metadata={"doc": "friction-ellipse degradation of Fry by Frx (eq. 3.10)"}
     )
@@ -73,17 +77,17 @@ class MotorParams:
     of unknown mass; docs/parameters.md keeps it.
     """
 
-    cm0_n: float = spec(0.2052, 0.0, 100.0, "motor force per unit duty CM0 [N]")
-    c0_n: float = spec(0.0301, 0.0, 100.0, "constant driveline resistance C0 [N]")
-    c1_n_s_per_m: float = spec(0.0150, 0.0, 100.0, "speed-proportional resistance C1 [N s/m]")
+    cm0_n: float = spec(0.2052, 0.0, 1e5, "motor force per unit duty CM0 [N]")
+    c0_n: float = spec(0.0301, 0.0, 1e4, "constant driveline resistance C0 [N]")
+    c1_n_s_per_m: float = spec(0.0150, 0.0, 1e4, "speed-proportional resistance C1 [N s/m]")
     frx_max_n: float = spec(
-        0.1833, 1e-3, 100.0, "Fx_max: the drive force's saturation and the friction ellipse's "
+        0.1833, 1e-3, 1e5, "Fx_max: the drive force's saturation and the friction ellipse's "
         "limit [N]")
     c0_ramp_speed_mps: float = spec(
         0.05, 1e-4, 1.0, "C0 opposes motion: it ramps linearly to zero below this |vx| [m/s]"
     )
     cm1_n_s_per_m: float = spec(
-        0.0, 0.0, 100.0, "back-EMF: the motor force per unit duty falls by CM1 per m/s [N s/m]")
+        0.0, 0.0, 1e4, "back-EMF: the motor force per unit duty falls by CM1 per m/s [N s/m]")
     duty_deadzone: float = spec(
         0.0, 0.0, 0.9, "|D| below this drives nothing; D' = D -+ dead zone beyond it [-]")
     drive_share_front: float = spec(
@@ -385,6 +389,17 @@ RENAMED = {"filter.imm_sigma_accel_mps2":
            "filter.imm_sigma_accel_x_mps2 and filter.imm_sigma_accel_y_mps2"}
 
 
+def unknown_keys(keys: Iterable[str], known: Iterable[str]) -> list[str]:
+    """The keys not in `known`, each with the known key it most resembles, where one does: a
+    params file's typo is otherwise a value silently left at its default."""
+    known = set(known)
+    out = []
+    for key in sorted(set(keys) - known):
+        close = difflib.get_close_matches(key, known, n=1, cutoff=0.8)
+        out.append(f"{key} (did you mean {close[0]}?)" if close else key)
+    return out
+
+
 def from_flat(flat: dict[str, Any]) -> EstimatorParams:
     """Build and validate from 'section.name' keys; unknown keys are an error."""
     specs = field_specs()
@@ -467,7 +482,14 @@ def default_params_path(name: str = "dnano.yaml") -> Path:
 
 def load_section(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
     """The flattened ros__parameters of a params file ('section.name' keys)."""
-    doc = yaml.safe_load(Path(path).read_text())
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f", line {mark.line + 1}" if mark is not None else ""
+        raise ParameterError(f"{path}: not valid YAML "
+                             f"({getattr(exc, 'problem', None) or type(exc).__name__}{where})"
+                             ) from None
     return _flatten(ros_parameters_section(doc, node_name))
 
 
@@ -476,6 +498,10 @@ def load_params(path: str | Path, node_name: str | None = None) -> EstimatorPara
     cars, ...) are ignored, keys inside the estimator's sections must be known."""
     flat = load_section(path, node_name)
     sections = {s.name for s in dataclasses.fields(EstimatorParams)}
+    misspelt = [k for k in unknown_keys({k.split(".", 1)[0] for k in flat if "." in k}, sections)
+                if "did you mean" in k]
+    if misspelt:  # another node's section is left alone; one that is nearly ours is a typo
+        raise ParameterError(f"{path}: unknown section(s): {', '.join(misspelt)}")
     ours = {k: v for k, v in flat.items() if k.split(".", 1)[0] in sections}
     try:
         return from_flat(ours)

@@ -94,7 +94,10 @@ class ColumnMap:
 
     @classmethod
     def load(cls, path: str | Path) -> ColumnMap:
-        doc = yaml.safe_load(Path(path).read_text()) or {}
+        try:
+            doc = yaml.safe_load(Path(path).read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise CsvImportError(f"{path}: not valid YAML ({_yaml_where(exc)})") from None
         try:
             cam, car = doc["camera"], doc.get("car", {}) or {}
             sm = doc.get("steering_map", {}) or {}
@@ -116,6 +119,12 @@ class ColumnMap:
         except (KeyError, TypeError, ValueError) as exc:
             raise CsvImportError(f"{path}: column map needs camera.time/x/y/yaw/rate_hz and "
                                f"numbers where numbers go ({exc})") from None
+
+
+def _yaml_where(exc: yaml.YAMLError) -> str:
+    mark = getattr(exc, "problem_mark", None)
+    what = getattr(exc, "problem", None) or type(exc).__name__
+    return f"{what}, line {mark.line + 1}" if mark is not None else what
 
 
 @dataclass
@@ -141,9 +150,10 @@ class ImportReport:
 
 
 def read_columns(path: str | Path, wanted: list[str], optional: tuple[str, ...] = (),
-                 ) -> dict[str, np.ndarray]:
-    """The wanted columns as arrays; an optional one the log lacks is left out."""
-    with open(path, newline="") as f:
+                 ) -> tuple[dict[str, np.ndarray], int]:
+    """The wanted columns as arrays (an optional one the log lacks is left out), and how many
+    rows did not parse (truncated, corrupt or not text): those are left out."""
+    with open(path, newline="", encoding="utf-8", errors="replace") as f:
         reader = csv.reader(f)
         header = [h.strip() for h in next(reader, [])]
         missing = [w for w in wanted if w not in header and w not in optional]
@@ -151,16 +161,16 @@ def read_columns(path: str | Path, wanted: list[str], optional: tuple[str, ...] 
             raise CsvImportError(f"{path}: no column(s) {missing}; it has {header}")
         wanted = [w for w in wanted if w in header]
         idx = [header.index(w) for w in wanted]
-        rows = []
+        rows, bad = [], 0
         for row in reader:
             try:
                 rows.append([float(row[i]) for i in idx])
             except (ValueError, IndexError):
-                continue  # a truncated or corrupt row: skipped
+                bad += 1
     if not rows:
         raise CsvImportError(f"{path}: no complete rows")
     arr = np.array(rows)
-    return {w: arr[:, i] for i, w in enumerate(wanted)}
+    return {w: arr[:, i] for i, w in enumerate(wanted)}, bad
 
 
 def grid_stamps(t_recv: np.ndarray, period: float, xy: np.ndarray | None = None
@@ -347,8 +357,14 @@ def _car_samples(cols: dict[str, np.ndarray], cmap: ColumnMap) -> np.ndarray:
 
 
 def _pose_yaw_rate(t: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """Central-difference yaw rate of the unwrapped yaw on the camera grid."""
-    return np.gradient(np.unwrap(yaw), t)
+    """Central-difference yaw rate of the unwrapped yaw on the camera grid; NaN at frames
+    without a finite yaw (unwrapped across them: one NaN must not end the unwrapping)."""
+    ok = np.isfinite(yaw)
+    if ok.sum() < 2:
+        return np.full(len(t), np.nan)
+    rate = np.gradient(np.interp(t, t[ok], np.unwrap(yaw[ok])), t)
+    rate[~ok] = np.nan
+    return rate
 
 
 def estimate_car_offset(t_car: np.ndarray, gyro: np.ndarray, t_cam: np.ndarray,
@@ -376,8 +392,9 @@ def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
     """Write the bag; returns what was found about the clocks."""
     car_cols = [c for c in (cmap.car_time, cmap.gyro_z, cmap.accel_x, cmap.accel_y,
                             cmap.wheel_speed_mps, cmap.duty, cmap.steering, cmap.enable) if c]
-    cols = read_columns(csv_path, [cmap.camera_time, cmap.x, cmap.y, cmap.yaw, *car_cols],
-                        optional=(cmap.enable,) if cmap.enable else ())
+    cols, unparsed = read_columns(csv_path, [cmap.camera_time, cmap.x, cmap.y, cmap.yaw,
+                                             *car_cols],
+                                  optional=(cmap.enable,) if cmap.enable else ())
     period = 1.0 / cmap.frame_rate_hz
     cols, dropped = _finite_camera_times(csv_path, cols, cmap.camera_time, period)
     t_recv = cols[cmap.camera_time]
@@ -393,8 +410,16 @@ def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
     jitter = float(np.sqrt(np.mean((t_recv[rows] - t_cam) ** 2)))
     report = ImportReport(len(rows), int(slot[-1] + 1 - len(rows)), jitter, 0, math.nan,
                           math.nan, math.nan, notes)
+    if unparsed:
+        notes.append(f"{unparsed} row(s) that do not parse as numbers (truncated or corrupt): "
+                     "left out")
     if dropped:
         notes.append(f"camera: {dropped} row(s) without a finite camera time: left out")
+    blind = ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw))
+    if blind.any():  # the tracker's "no fix": kept as NaN poses, which the estimator counts
+        x, y, yaw = (np.where(blind, np.nan, v) for v in (x, y, yaw))
+        notes.append(f"camera: {int(blind.sum())} frame(s) with a pose that is not finite: "
+                     "written as NaN poses (the estimator refuses and counts them)")
     if rate_note:
         notes.append(rate_note)
     ns = ns.rstrip("/")

@@ -35,6 +35,7 @@ from orca_estimator.bag import BagReader
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import (
     EstimatorParams,
+    field_specs,
     from_flat,
     to_flat,
 )
@@ -161,7 +162,9 @@ def bounds_from_prior(prior: dict[str, float], names: list[str], steering_max_ra
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Each parameter within BOUND_FACTOR of its prior (module constants): the car's scale,
     whatever the car. An offset (the steering trim): within OFFSET_BOUND_SHARE of the steering
-    range either side of its prior."""
+    range either side of its prior. Never beyond the range the params file accepts, so that
+    a fit that runs away is a value at its bound (not identified), not a file that fails to
+    load."""
     lo, hi = [], []
     for n in names:
         v = prior[n]
@@ -174,7 +177,10 @@ def bounds_from_prior(prior: dict[str, float], names: list[str], steering_max_ra
         else:
             lo.append(0.0)
             hi.append(ZERO_PRIOR_SCALE * prior["CM0"])
-    return np.array(lo), np.array(hi)
+    specs = field_specs()
+    valid = [specs[PARAMETERS[n]].metadata for n in names]
+    return (np.array([max(a, m["min"]) for a, m in zip(lo, valid)]),
+            np.array([min(b, m["max"]) for b, m in zip(hi, valid)]))
 
 
 def estimate_states(t, z, cmds, params: EstimatorParams, config: PipelineConfig | None = None,
