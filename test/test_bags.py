@@ -186,6 +186,20 @@ def test_a_truncated_bag_replays_up_to_the_damage(bag_folder, tmp_path, params):
     assert reader.report.truncated and reader.report.bytes_lost > 0
 
 
+def test_replay_never_writes_over_the_bag_it_replays(bag_folder, tmp_path, params):
+    src = next(Path(bag_folder).glob("*.mcap"))
+    copy = tmp_path / "run.mcap"
+    copy.write_bytes(src.read_bytes())
+    before = copy.read_bytes()
+    for out in (copy, tmp_path / ".." / tmp_path.name / "run.mcap", tmp_path):
+        with pytest.raises(BagError, match="would overwrite the bag being replayed"):
+            replay(copy, params, out=out)
+    with pytest.raises(BagError, match="would overwrite"):  # a folder bag, and a file in it
+        replay(bag_folder, params, out=src)
+    assert copy.read_bytes() == before
+    assert replay(copy, params, out=tmp_path / "estimates.mcap").frames > 0
+
+
 def test_errors_name_the_problem(bag_folder, tmp_path, params):
     with pytest.raises(BagError, match=r"not in the bag; it has: .*/camera/pose"):
         replay(bag_folder, params, pose_topic="/car9/camera/pose")

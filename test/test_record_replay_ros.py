@@ -78,6 +78,12 @@ def test_sigint_at_full_rate_keeps_every_acknowledged_message(env, tmp_path):
         assert n <= sent
         xs = [_x(m.data) for m in msgs]
         assert len(set(xs)) == n  # no duplicates
+        # a second recorder on the same output refuses, and the recording is untouched
+        before = out.read_bytes()
+        again = Process(["recorder", "--ros-args", "-p", f"output:={out}"], e,
+                        tmp_path / "again.log")
+        assert again.proc.wait(20) == 2
+        assert "exists" in again.output() and out.read_bytes() == before
     finally:
         ex.shutdown()
         node.destroy_node()

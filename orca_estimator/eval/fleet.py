@@ -215,6 +215,7 @@ def run_fleet(n_cars: int, processes: int, seconds: float, out_dir: Path,
     env = host_env(base_env)
     bin_dir = Path(sys.executable).parent
     bag = out_dir / "fleet.mcap"
+    bag.unlink(missing_ok=True)  # the folder holds the last run; the recorder overwrites nothing
     with TwoHosts(**({} if tag is None else {"tag": tag})) as hosts:
         estimators = []
         for i, cars in enumerate(groups):

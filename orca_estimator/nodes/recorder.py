@@ -57,6 +57,9 @@ class Recorder(Node):
         output = Path(self.get_parameter("output").value)
         if self.get_parameter("folder").value and output.suffix == ".mcap":
             output = output.with_suffix("")
+        if output.exists():  # as rosbag2 does: a recording is never written over
+            raise SystemExit(f"recorder: {output} exists; choose another output (a recording "
+                             "is never overwritten)")
         self.writer = BagWriter(output, self.get_parameter("compression").value,
                                 chunk_size=1024 * self.get_parameter("chunk_size_kib").value)
         self.output = output

@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
 
     link = (out / "ttyORCA").resolve()
     bag = (out / "rig.mcap").resolve()
+    bag.unlink(missing_ok=True)  # the folder holds the last run; the recorder overwrites nothing
     params = str(default_params_path())
     t0 = time.monotonic()
 

@@ -299,6 +299,14 @@ class _Decoder:
 BATCH = 128  # inputs a batch
 
 
+def _overlaps(out: Path, bag: Path, files: list[Path]) -> bool:
+    """Whether writing `out` (a file, or a bag folder) would write over the bag `bag` (its
+    files `files`): the same file, the same folder, or a folder around it."""
+    out = out.resolve()
+    inputs = [f.resolve() for f in files] + [bag.resolve()]
+    return any(out == p or out in p.parents for p in inputs)
+
+
 def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
            command_topic: str = "/command", out: str | Path | None = None,
            estimators: tuple[str, ...] = ("ekf",), keep_tracks: bool | None = None,
@@ -314,6 +322,9 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
     1: all in this process; None: 2 where the bag is large enough and two cores are free to
     this process (offline.estimation). The estimates are the same either way."""
     reader = BagReader(bag_path)
+    if out is not None and _overlaps(Path(out), Path(bag_path), reader.files):
+        raise BagError(f"{out}: the output would overwrite the bag being replayed; "
+                       "choose another --out")
     available = reader.topics()
     check_topics(available, pose_topic, command_topic)
     prefix = topic_prefix(pose_topic)
