@@ -121,6 +121,11 @@ def test_bad_rows_and_poses_are_counted_and_kept_as_no_fix_and_a_bad_map_says_wh
     assert nan_frames == 2
     s = replay(bag, load_params(default_params_path()))
     assert s.counters["ekf"].rejected_nonfinite == 2
+    before = (tmp_path / "bad.csv").read_bytes()  # the bag named as the log itself: refused
+    assert import_main([str(tmp_path / "bad.csv"), str(tmp_path / "bad.csv"), "--columns",
+                        str(default_params_path().parent / "csv_dart.yaml")]) == 2
+    assert "would write over its own input" in capsys.readouterr().err
+    assert (tmp_path / "bad.csv").read_bytes() == before
     broken = tmp_path / "broken_map.yaml"
     broken.write_text("camera:\n  time: [vicon time\n")
     assert import_main([str(tmp_path / "bad.csv"), str(tmp_path / "x.mcap"), "--columns",

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,6 +127,11 @@ def test_a_too_short_bag_is_a_clear_error(tmp_path, params):
     bag = write_run(run, tmp_path / "short.mcap", truth=False)
     with pytest.raises(IdentificationError, match="camera frames"):
         fit(bag, load_params(default_params_path()))
+    from orca_estimator.cli.identify import main as identify_main
+
+    before = Path(bag).read_bytes()  # --out naming the run itself: refused, the run untouched
+    assert identify_main([str(bag), "--out", str(bag), "--report", str(tmp_path / "r")]) == 2
+    assert Path(bag).read_bytes() == before
 
 
 @pytest.mark.parametrize("trim, law", [(0.0, "linear_saturated"), (0.03, "linear_saturated"),

@@ -23,6 +23,7 @@ from pathlib import Path
 from orca_estimator.bag import BagError
 from orca_estimator.core.params import ParameterError, default_params_path, load_params
 from orca_estimator.offline.identify import IdentificationError, fit, report, write_params
+from orca_estimator.offline.paths import writes_over
 from orca_estimator.pipeline import PipelineConfig
 
 
@@ -47,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
                          "the throttle's (limits.duty_time_constant_s, 0 to 0.12 s)")
     args = ap.parse_args(argv)
     base_path = Path(args.params) if args.params else default_params_path()
+    if writes_over(args.out, args.bag):
+        print(f"orca_identify: --out {args.out} would write over a run it reads", file=sys.stderr)
+        return 2
     try:
         params = load_params(base_path)
         config = PipelineConfig.from_params_file(base_path)

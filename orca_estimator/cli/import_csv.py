@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from orca_estimator.offline.csv_import import ColumnMap, CsvImportError, import_csv
+from orca_estimator.offline.paths import writes_over
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -17,6 +18,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="column map YAML (config/csv_dart.yaml is the DART rig's)")
     ap.add_argument("--ns", default="", help="topic namespace, e.g. /car1")
     args = ap.parse_args(argv)
+    if writes_over(args.bag, [args.csv, args.columns]):
+        print(f"orca_import_csv: the bag {args.bag} would write over its own input",
+              file=sys.stderr)
+        return 2
     try:
         report = import_csv(args.csv, ColumnMap.load(args.columns), args.bag, args.ns)
     except (CsvImportError, OSError) as exc:

@@ -46,6 +46,7 @@ from orca_estimator.offline.estimation import (
     default_jobs,
     estimation,
 )
+from orca_estimator.offline.paths import writes_over
 from orca_estimator.pipeline import CarEstimator, Counters, PipelineConfig
 
 FILTERS = {"ekf": make_ekf, "baseline": AppendixAFilter}  # the thesis EKF (+ sensors, or IMM)
@@ -299,14 +300,6 @@ class _Decoder:
 BATCH = 128  # inputs a batch
 
 
-def _overlaps(out: Path, bag: Path, files: list[Path]) -> bool:
-    """Whether writing `out` (a file, or a bag folder) would write over the bag `bag` (its
-    files `files`): the same file, the same folder, or a folder around it."""
-    out = out.resolve()
-    inputs = [f.resolve() for f in files] + [bag.resolve()]
-    return any(out == p or out in p.parents for p in inputs)
-
-
 def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/camera/pose",
            command_topic: str = "/command", out: str | Path | None = None,
            estimators: tuple[str, ...] = ("ekf",), keep_tracks: bool | None = None,
@@ -322,7 +315,7 @@ def replay(bag_path: str | Path, params: EstimatorParams, pose_topic: str = "/ca
     1: all in this process; None: 2 where the bag is large enough and two cores are free to
     this process (offline.estimation). The estimates are the same either way."""
     reader = BagReader(bag_path)
-    if out is not None and _overlaps(Path(out), Path(bag_path), reader.files):
+    if out is not None and writes_over(out, [bag_path, *reader.files]):
         raise BagError(f"{out}: the output would overwrite the bag being replayed; "
                        "choose another --out")
     available = reader.topics()
