@@ -235,6 +235,8 @@ def test_a_car_that_spun_round_is_driven_back_to_the_line_and_the_mpc_takes_over
 
 
 def test_bad_parameters_stop_the_node_with_a_clear_error(env, tmp_path):
-    proc = _node(env, tmp_path, "mpc_bad", "-p", "mpc.horizon_steps:=0")
+    proc = _node(env, tmp_path, "mpc_bad", "-p", "mpc.horizon_steps:=0",
+                 "-p", "mpc.q_contuor:=1.0")  # and a typo: warned of, by the name it meant
     rc = proc.proc.wait(20)
     assert rc == 2 and "mpc.horizon_steps must be" in proc.output()
+    assert "ignored: mpc.q_contuor (did you mean mpc.q_contour?)" in proc.output()

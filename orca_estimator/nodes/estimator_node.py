@@ -42,8 +42,8 @@ from msg_adapters import command as command_adapter
 from msg_adapters import diagnostics, serialized
 from msg_adapters.joints import REAR_WHEEL_JOINTS
 from msg_adapters.pose import POSE_TYPES
-from orca_estimator.core.params import ParameterError, field_specs, from_flat, unknown_keys
-from orca_estimator.nodes.runner import clock_ns, run
+from orca_estimator.core.params import ParameterError, field_specs, from_flat
+from orca_estimator.nodes.runner import clock_ns, run, warn_ignored_parameters
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
 from orca_estimator.realtime import LagGate
 
@@ -311,11 +311,7 @@ class EstimatorNode(Node):
                    else (f.metadata["min"], f.metadata["max"]))
             self.declare_parameter(key, f.default, _descriptor(f.metadata["doc"], rng, False,
                                                                integer))
-        # rclpy ignores a params file's keys that no declared parameter has: say which
-        ignored = unknown_keys(getattr(self, "_parameter_overrides", {}), self._parameters)
-        if ignored:
-            self.get_logger().warning("parameters this node does not have, ignored: "
-                                      + ", ".join(ignored))
+        warn_ignored_parameters(self)
         try:
             params = from_flat({k: self.get_parameter(k).value for k in self._specs})
         except ParameterError as exc:

@@ -42,7 +42,7 @@ from orca_estimator.control.mpcc import Mpcc, MpccConfig, MpccDriver
 from orca_estimator.control.pacing import SolvePacer
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import ParameterError, default_params_path, load_params
-from orca_estimator.nodes.runner import clock_ns, run
+from orca_estimator.nodes.runner import clock_ns, run, warn_ignored_parameters
 from orca_estimator.track import Track
 
 NODE_PARAMS = {
@@ -76,6 +76,7 @@ class MpcNode(Node):
             self.declare_parameter(key, default)
         for f in dataclasses.fields(MpccConfig):
             self.declare_parameter(f"mpc.{f.name}", f.default)
+        warn_ignored_parameters(self)
         flat = {f"mpc.{f.name}": self.get_parameter(f"mpc.{f.name}").value
                 for f in dataclasses.fields(MpccConfig)}
         path = self.get_parameter("model_params_file").value or default_params_path()

@@ -16,6 +16,8 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
+from orca_estimator.core.params import unknown_keys
+
 SPIN_SLICE_S = 0.05  # how often the loop looks for a signal
 
 
@@ -82,6 +84,16 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def warn_ignored_parameters(node) -> None:
+    """Log, once the node has declared its parameters, each params-file key it has no
+    parameter for: rclpy ignores them, so a typo would leave a value at its default unsaid.
+    (rclpy keeps the file's values for this node in Node._parameter_overrides.)"""
+    ignored = unknown_keys(getattr(node, "_parameter_overrides", {}), node._parameters)
+    if ignored:
+        node.get_logger().warning("parameters this node does not have, ignored: "
+                                  + ", ".join(ignored))
 
 
 def clock_ns(node) -> Callable[[], int]:
