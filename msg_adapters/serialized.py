@@ -29,10 +29,13 @@ POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovari
 COMMAND_TYPES = ("sensor_msgs/msg/JointState",)
 
 
-def pose(data: bytes) -> tuple[float, np.ndarray]:
+def pose(data: bytes, receive_time_s: float | None = None) -> tuple[float, np.ndarray]:
     """(stamp [s], z = [x, y, yaw]) of a PoseStamped or PoseWithCovarianceStamped (the pose
-    comes first in both); NaN where unusable, as pose.pose_measurement."""
+    comes first in both); NaN where unusable, as pose.pose_measurement. A zero stamp (its
+    publisher never set one) takes receive_time_s where given, as estimator_node stamps it."""
     stamp, z = pose_ns(data)
+    if stamp == 0 and receive_time_s is not None:
+        return receive_time_s, z
     return stamp * 1e-9, z
 
 

@@ -200,6 +200,23 @@ def test_replay_never_writes_over_the_bag_it_replays(bag_folder, tmp_path, param
     assert replay(copy, params, out=tmp_path / "estimates.mcap").frames > 0
 
 
+def test_poses_without_a_stamp_replay_at_their_log_time(bag_folder, tmp_path, params):
+    """As estimator_node stamps them on arrival: a zero header stamp takes the log time."""
+    path = tmp_path / "unstamped.mcap"
+    reader = BagReader(bag_folder)
+    with BagWriter(path) as w:
+        for topic, msgtype in reader.topics().items():
+            w.add_topic(topic, msgtype)
+        for m in BagReader(bag_folder).messages():
+            zeroed = m.topic == "/camera/pose"
+            data = m.data[:4] + bytes(8) + m.data[12:] if zeroed else m.data
+            w.write(m.topic, data, m.log_time_ns, 0 if zeroed else m.publish_time_ns)
+    full, s = replay(bag_folder, params), replay(path, params)
+    assert s.frames == full.frames
+    assert s.counters["ekf"].accepted >= 0.95 * full.counters["ekf"].accepted
+    assert s.counters["ekf"].rejected_duplicate == 0
+
+
 def test_errors_name_the_problem(bag_folder, tmp_path, params):
     with pytest.raises(BagError, match=r"not in the bag; it has: .*/camera/pose"):
         replay(bag_folder, params, pose_topic="/car9/camera/pose")

@@ -349,6 +349,35 @@ def test_parameters_from_yaml_refused_values_and_the_reset_service(env, tmp_path
             proc.stop()
 
 
+def test_poses_without_a_stamp_are_stamped_on_arrival_and_counted(env, tmp_path):
+    """A camera driver that never sets header.stamp (0): the frames were all shed as seconds
+    late or refused as duplicates. They are stamped on arrival, as commands are, warned of
+    once and counted."""
+    proc = start_node(env, tmp_path, "unstamped", realtime=True)
+    probe = Probe()
+    try:
+        probe.wait_connected()
+        run = make_scenario("nominal", 9, duration_s=3.0).run(9)
+        t0 = time.time()
+        for k in range(200):  # 2 s at 100 Hz, paced as a camera
+            spin_for(probe.ex, max(0.0, t0 + 0.01 * k - time.time()))
+            cmd = (0.0, *run.cmd_u[k - 1]) if k else None
+            probe.send("", 0.0, run.cam_z[k], cmd)
+        spin_for(probe.ex, 0.3)
+        states = probe.states[""]
+        assert len(states) >= 180, len(states)
+        stamps = np.array([to_sec(m.header.stamp) for m in states])
+        assert np.all(np.abs(stamps - time.time()) < 5.0) and np.all(np.diff(stamps) > 0)
+        d = probe.diag()
+        assert int(d["unstamped_poses"]) == 200 and int(d["rejected_duplicate"]) == 0
+        assert proc.stop()[1] == 0
+        assert proc.output().count("camera poses carry no stamp (0)") == 1
+    finally:
+        probe.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
 def test_a_namespaced_car_has_the_documented_reset_services(env, tmp_path):
     """`-r __ns:=/car1` with one unnamed car: /car1/reset (this car) and
     /car1/estimator_node/reset (every car of the node) both exist and reset."""

@@ -138,6 +138,7 @@ class Car:
         self.poses_in_period = 0
         self.commands_in_period = 0
         self.malformed = 0
+        self.unstamped = 0  # poses with a zero stamp, stamped on arrival
         self.last_pose_wall: float | None = None
         self._pending: list[tuple] = []  # (pipeline method, args), in arrival order
 
@@ -197,6 +198,13 @@ class Car:
         except serialized.CdrError as exc:
             self._malformed("camera/pose", exc)
             return
+        if stamp_in == 0:  # its publisher never set the stamp: on arrival, as commands are
+            stamp_in = self.node.now_ns()
+            self.unstamped += 1
+            if self.unstamped == 1:
+                self.node.get_logger().warning(
+                    f"{self.label}: camera poses carry no stamp (0): stamped on arrival; set "
+                    "camera_latency_s to the camera's latency, or stamp them at capture")
         t = stamp_in * 1e-9
         now = self.node.now_sec()
         if self._pending:
@@ -278,6 +286,7 @@ class Car:
             "shed_imu": self.imu_gate.stats.shed,
             "shed_wheel": self.wheel_gate.stats.shed,
             "malformed_messages": self.malformed,
+            "unstamped_poses": self.unstamped,
             "input_lag_s": max(g.stats.worst_excess_s
                                for g in (self.pose_gate, self.imu_gate, self.wheel_gate)),
         }
@@ -360,6 +369,9 @@ class EstimatorNode(Node):
 
     def now_sec(self) -> float:
         return self._now_ns() * 1e-9
+
+    def now_ns(self) -> int:
+        return self._now_ns()
 
     def on_reset_all(self, request, response):
         for car in self.cars:

@@ -144,7 +144,7 @@ def load_run(bag: str | Path, pose_topic: str, command_topic: str) -> tuple[np.n
     for m in reader.messages({pose_topic, command_topic}):
         try:
             if m.topic == pose_topic:
-                stamp, pose = serialized.pose(m.data)
+                stamp, pose = serialized.pose(m.data, m.log_time_ns * 1e-9)
                 t.append(stamp)
                 z.append(pose)
             else:

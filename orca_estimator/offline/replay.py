@@ -269,7 +269,7 @@ class _Decoder:
         return b
 
     def _pose(self, msg: BagMessage):
-        t, z = serialized.pose(msg.data)
+        t, z = serialized.pose(msg.data, msg.log_time_ns * 1e-9)
         self.summary.frames += 1
         zx, zy, zpsi = z.tolist()
         return POSE, (t, zx, zy, zpsi, msg.log_time_ns * 1e-9)
