@@ -61,16 +61,21 @@ def command_array(data: bytes, receive_time_s: float) -> tuple[float, float, flo
     return receive_time_s, values[0], values[1]
 
 
-def imu(data: bytes) -> tuple[float, float, float, float]:
-    """(t [s], gyro z [rad/s], specific force x, y [m/s^2]) of a sensor_msgs/Imu."""
+def imu(data: bytes, receive_time_s: float | None = None) -> tuple[float, float, float, float]:
+    """(t [s], gyro z [rad/s], specific force x, y [m/s^2]) of a sensor_msgs/Imu; a zero stamp
+    takes receive_time_s where given, as pose() does."""
     stamp, gyro, accel = cdr.decode_imu(data)
-    return stamp * 1e-9, gyro[2], accel[0], accel[1]
+    t = receive_time_s if stamp == 0 and receive_time_s is not None else stamp * 1e-9
+    return t, gyro[2], accel[0], accel[1]
 
 
-def wheel(data: bytes, wanted: Sequence[str] = ()) -> tuple[float, float]:
-    """(t [s], rear wheel speed [rad/s]) of a wheel_speeds JointState (joints.wheel_speed)."""
+def wheel(data: bytes, wanted: Sequence[str] = (), receive_time_s: float | None = None,
+          ) -> tuple[float, float]:
+    """(t [s], rear wheel speed [rad/s]) of a wheel_speeds JointState (joints.wheel_speed); a
+    zero stamp takes receive_time_s where given, as pose() does."""
     stamp, names, velocity = cdr.decode_joint_state_velocity(data)
-    return stamp * 1e-9, wheel_speed(names, velocity, wanted)
+    t = receive_time_s if stamp == 0 and receive_time_s is not None else stamp * 1e-9
+    return t, wheel_speed(names, velocity, wanted)
 
 
 def state(data: bytes) -> tuple[float, np.ndarray]:

@@ -78,9 +78,13 @@ class Probe:
         assert ok, "estimator_node did not come up"
         spin_for(self.ex, 0.3)
 
-    def send(self, car, t, z, cmd=None, quat=None) -> None:
+    def send(self, car, t, z, cmd=None, quat=None, unstamped=False) -> None:
+        """A command (if given) and a pose stamped t. A stamp of 0 is ROS's "not set", which
+        the node stamps on arrival: a run's frame at t = 0 is left out unless unstamped."""
         if cmd is not None:
             self.cmd_pub[car].publish(joint_state_command(from_sec(cmd[0]), cmd[1], cmd[2]))
+        if t == 0.0 and not unstamped:
+            return
         msg = PoseStamped()
         msg.header.stamp = from_sec(t)
         msg.header.frame_id = "track"
@@ -362,16 +366,16 @@ def test_poses_without_a_stamp_are_stamped_on_arrival_and_counted(env, tmp_path)
         for k in range(200):  # 2 s at 100 Hz, paced as a camera
             spin_for(probe.ex, max(0.0, t0 + 0.01 * k - time.time()))
             cmd = (0.0, *run.cmd_u[k - 1]) if k else None
-            probe.send("", 0.0, run.cam_z[k], cmd)
+            probe.send("", 0.0, run.cam_z[k], cmd, unstamped=True)
         spin_for(probe.ex, 0.3)
         states = probe.states[""]
         assert len(states) >= 180, len(states)
         stamps = np.array([to_sec(m.header.stamp) for m in states])
         assert np.all(np.abs(stamps - time.time()) < 5.0) and np.all(np.diff(stamps) > 0)
         d = probe.diag()
-        assert int(d["unstamped_poses"]) == 200 and int(d["rejected_duplicate"]) == 0
+        assert int(d["unstamped_messages"]) == 200 and int(d["rejected_duplicate"]) == 0
         assert proc.stop()[1] == 0
-        assert proc.output().count("camera poses carry no stamp (0)") == 1
+        assert proc.output().count("camera/pose messages carry no stamp (0)") == 1
     finally:
         probe.close()
         if proc.proc.poll() is None:

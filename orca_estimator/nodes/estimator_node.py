@@ -138,7 +138,8 @@ class Car:
         self.poses_in_period = 0
         self.commands_in_period = 0
         self.malformed = 0
-        self.unstamped = 0  # poses with a zero stamp, stamped on arrival
+        self.unstamped = 0  # pose, IMU and wheel messages stamped 0, stamped on arrival
+        self._unstamped_topics: set[str] = set()
         self.last_pose_wall: float | None = None
         self._pending: list[tuple] = []  # (pipeline method, args), in arrival order
 
@@ -146,6 +147,15 @@ class Car:
         self.malformed += 1
         self.node.get_logger().warn(f"{self.label}: malformed {topic} message refused ({exc})",
                                     throttle_duration_sec=1.0)
+
+    def _unstamped(self, topic: str, advice: str = "") -> None:
+        """A message stamped 0 (its publisher never set header.stamp), stamped on arrival:
+        counted, and warned of once per topic."""
+        self.unstamped += 1
+        if topic not in self._unstamped_topics:
+            self._unstamped_topics.add(topic)
+            self.node.get_logger().warning(
+                f"{self.label}: {topic} messages carry no stamp (0): stamped on arrival{advice}")
 
     def on_command(self, data: bytes) -> None:
         self.commands_in_period += 1
@@ -173,21 +183,29 @@ class Car:
             method(*args)
 
     def on_imu(self, data: bytes) -> None:
+        now = self.node.now_sec()
         try:
             sample = serialized.imu(data)
         except serialized.CdrError as exc:
             self._malformed("imu/data_raw", exc)
             return
-        if self.imu_gate.fresh(self.node.now_sec(), sample[0]):
+        if sample[0] == 0.0:
+            sample = (now, *sample[1:])
+            self._unstamped("imu/data_raw")
+        if self.imu_gate.fresh(now, sample[0]):
             self._queue(self.estimator.on_imu, sample)
 
     def on_wheel(self, data: bytes) -> None:
+        now = self.node.now_sec()
         try:
             t, omega = serialized.wheel(data, self.node.wheel_joint_names)
         except serialized.CdrError as exc:
             self._malformed("wheel_speeds", exc)
             return
-        if self.wheel_gate.fresh(self.node.now_sec(), t):
+        if t == 0.0:
+            t = now
+            self._unstamped("wheel_speeds")
+        if self.wheel_gate.fresh(now, t):
             self._queue(self.estimator.on_wheel, (t, omega))
 
     def on_pose(self, data: bytes) -> None:
@@ -200,11 +218,8 @@ class Car:
             return
         if stamp_in == 0:  # its publisher never set the stamp: on arrival, as commands are
             stamp_in = self.node.now_ns()
-            self.unstamped += 1
-            if self.unstamped == 1:
-                self.node.get_logger().warning(
-                    f"{self.label}: camera poses carry no stamp (0): stamped on arrival; set "
-                    "camera_latency_s to the camera's latency, or stamp them at capture")
+            self._unstamped("camera/pose", "; set camera_latency_s to the camera's latency, "
+                            "or stamp them at capture")
         t = stamp_in * 1e-9
         now = self.node.now_sec()
         if self._pending:
@@ -286,7 +301,7 @@ class Car:
             "shed_imu": self.imu_gate.stats.shed,
             "shed_wheel": self.wheel_gate.stats.shed,
             "malformed_messages": self.malformed,
-            "unstamped_poses": self.unstamped,
+            "unstamped_messages": self.unstamped,
             "input_lag_s": max(g.stats.worst_excess_s
                                for g in (self.pose_gate, self.imu_gate, self.wheel_gate)),
         }

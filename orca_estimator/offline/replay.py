@@ -280,10 +280,10 @@ class _Decoder:
         return COMMAND, (t, duty, steering, 0.0, 0.0)
 
     def _imu(self, msg: BagMessage):
-        return IMU, (*serialized.imu(msg.data), 0.0)
+        return IMU, (*serialized.imu(msg.data, msg.log_time_ns * 1e-9), 0.0)
 
     def _wheel(self, msg: BagMessage):
-        t, omega = serialized.wheel(msg.data, self.wheel_joint_names)
+        t, omega = serialized.wheel(msg.data, self.wheel_joint_names, msg.log_time_ns * 1e-9)
         return WHEEL, (t, omega, 0.0, 0.0, 0.0)
 
     def _truth_state(self, msg: BagMessage):
