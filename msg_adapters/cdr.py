@@ -51,6 +51,13 @@ def _stamp_skip_frame(b: bytes) -> tuple[int, int]:
     return sec * 1_000_000_000 + nsec, _skip_string(b, 12)
 
 
+def frame_id(b: bytes) -> str:
+    """The header frame_id of any message that starts with std_msgs/Header."""
+    if len(b) < 16 or b[:2] != b"\x00\x01":
+        raise CdrError("not little-endian CDR")
+    return _string(b, 12)[0]
+
+
 def stamp_bytes(stamp_ns: int) -> bytes:
     """The encapsulation header and a Header's stamp: the first 12 bytes of any message that
     starts with std_msgs/Header."""

@@ -45,6 +45,11 @@ def pose_ns(data: bytes) -> tuple[int, np.ndarray]:
     return stamp, np.array((p[0], p[1], yaw_from_xyzw(p[3], p[4], p[5], p[6])))
 
 
+def frame_id(data: bytes) -> str:
+    """The header's frame_id of a stamped message."""
+    return cdr.frame_id(data)
+
+
 def command(data: bytes, receive_time_s: float) -> tuple[float, float, float]:
     """(t, D, delta) of a command JointState; a zero stamp takes the receive time, as the node's
     command_from_joint_state takes its clock."""

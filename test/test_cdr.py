@@ -28,6 +28,7 @@ def test_pose_stamped_round_trip(rng, frame):
         stamp, pose = cdr.decode_pose_stamped(raw)
         assert stamp == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
         np.testing.assert_array_equal(pose, v)
+        assert cdr.frame_id(raw) == frame
         assert deserialize_message(cdr.encode_pose_stamped(stamp, frame, v), PoseStamped) == m
         w = PoseWithCovarianceStamped()
         w.header, w.pose.pose = m.header, m.pose

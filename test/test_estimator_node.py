@@ -78,7 +78,7 @@ class Probe:
         assert ok, "estimator_node did not come up"
         spin_for(self.ex, 0.3)
 
-    def send(self, car, t, z, cmd=None, quat=None, unstamped=False) -> None:
+    def send(self, car, t, z, cmd=None, quat=None, unstamped=False, frame="track") -> None:
         """A command (if given) and a pose stamped t. A stamp of 0 is ROS's "not set", which
         the node stamps on arrival: a run's frame at t = 0 is left out unless unstamped."""
         if cmd is not None:
@@ -87,7 +87,7 @@ class Probe:
             return
         msg = PoseStamped()
         msg.header.stamp = from_sec(t)
-        msg.header.frame_id = "track"
+        msg.header.frame_id = frame
         msg.pose.position.x, msg.pose.position.y = float(z[0]), float(z[1])
         msg.pose.orientation = quat if quat is not None else quaternion_from_yaw(float(z[2]))
         self.sent_at[to_sec(msg.header.stamp)] = time.time()
@@ -356,7 +356,7 @@ def test_parameters_from_yaml_refused_values_and_the_reset_service(env, tmp_path
 def test_poses_without_a_stamp_are_stamped_on_arrival_and_counted(env, tmp_path):
     """A camera driver that never sets header.stamp (0): the frames were all shed as seconds
     late or refused as duplicates. They are stamped on arrival, as commands are, warned of
-    once and counted."""
+    once and counted. Its frame is not the node's frame_id: estimated, and said once."""
     proc = start_node(env, tmp_path, "unstamped", realtime=True)
     probe = Probe()
     try:
@@ -366,7 +366,7 @@ def test_poses_without_a_stamp_are_stamped_on_arrival_and_counted(env, tmp_path)
         for k in range(200):  # 2 s at 100 Hz, paced as a camera
             spin_for(probe.ex, max(0.0, t0 + 0.01 * k - time.time()))
             cmd = (0.0, *run.cmd_u[k - 1]) if k else None
-            probe.send("", 0.0, run.cam_z[k], cmd, unstamped=True)
+            probe.send("", 0.0, run.cam_z[k], cmd, unstamped=True, frame="world")
         spin_for(probe.ex, 0.3)
         states = probe.states[""]
         assert len(states) >= 180, len(states)
@@ -375,7 +375,10 @@ def test_poses_without_a_stamp_are_stamped_on_arrival_and_counted(env, tmp_path)
         d = probe.diag()
         assert int(d["unstamped_messages"]) == 200 and int(d["rejected_duplicate"]) == 0
         assert proc.stop()[1] == 0
-        assert proc.output().count("camera/pose messages carry no stamp (0)") == 1
+        out = proc.output()
+        assert out.count("camera/pose messages carry no stamp (0)") == 1
+        assert out.count("camera poses are in frame 'world', but state is published in "
+                         "frame_id 'track'") == 1
     finally:
         probe.close()
         if proc.proc.poll() is None:

@@ -68,6 +68,7 @@ NODE_PARAMS = {
     "wheel_joint_names": (list(REAR_WHEEL_JOINTS),
                           "wheel_speeds joints averaged into the rear wheel speed", None, True),
 }
+FRAME_CHECK_EVERY = 100  # poses: one in this many has its frame_id read (a string decode)
 # Commands, IMU and wheel samples queued for the pipeline at most: past this many, they are
 # handed over without waiting for the next frame (the camera lost, or a slow one).
 PENDING_MAX = 16
@@ -140,6 +141,8 @@ class Car:
         self.malformed = 0
         self.unstamped = 0  # pose, IMU and wheel messages stamped 0, stamped on arrival
         self._unstamped_topics: set[str] = set()
+        self.poses_seen = 0
+        self._frames_warned: set[str] = set()
         self.last_pose_wall: float | None = None
         self._pending: list[tuple] = []  # (pipeline method, args), in arrival order
 
@@ -147,6 +150,17 @@ class Car:
         self.malformed += 1
         self.node.get_logger().warn(f"{self.label}: malformed {topic} message refused ({exc})",
                                     throttle_duration_sec=1.0)
+
+    def _check_frame(self, data: bytes) -> None:
+        """The state is published in frame_id: poses in another frame are estimated as they
+        come (the node transforms nothing), and said once, so that a tf consumer is not left
+        with a state in a frame nobody publishes."""
+        frame = serialized.frame_id(data)
+        if frame and frame != self.node.frame_id and frame not in self._frames_warned:
+            self._frames_warned.add(frame)
+            self.node.get_logger().warning(
+                f"{self.label}: camera poses are in frame '{frame}', but state is published in "
+                f"frame_id '{self.node.frame_id}': set frame_id to '{frame}'")
 
     def _unstamped(self, topic: str, advice: str = "") -> None:
         """A message stamped 0 (its publisher never set header.stamp), stamped on arrival:
@@ -216,6 +230,9 @@ class Car:
         except serialized.CdrError as exc:
             self._malformed("camera/pose", exc)
             return
+        if self.poses_seen % FRAME_CHECK_EVERY == 0:
+            self._check_frame(data)
+        self.poses_seen += 1
         if stamp_in == 0:  # its publisher never set the stamp: on arrival, as commands are
             stamp_in = self.node.now_ns()
             self._unstamped("camera/pose", "; set camera_latency_s to the camera's latency, "
