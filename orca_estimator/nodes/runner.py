@@ -52,6 +52,7 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
     signal.signal(signal.SIGTERM, on_signal)
     try:
         node = make_node()
+        warn_ignored_parameters(node)
     except SystemExit as exc:
         print(exc, file=sys.stderr)
         rclpy.try_shutdown()
@@ -89,7 +90,12 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
 def warn_ignored_parameters(node) -> None:
     """Log, once the node has declared its parameters, each params-file key it has no
     parameter for: rclpy ignores them, so a typo would leave a value at its default unsaid.
-    (rclpy keeps the file's values for this node in Node._parameter_overrides.)"""
+    (rclpy keeps the file's values for this node in Node._parameter_overrides.) run() calls it
+    for every node; a node that validates its parameters calls it first, so that a typo is
+    said even when a bad value stops the node."""
+    if getattr(node, "_ignored_parameters_said", False):
+        return
+    node._ignored_parameters_said = True
     ignored = unknown_keys(getattr(node, "_parameter_overrides", {}), node._parameters)
     if ignored:
         node.get_logger().warning("parameters this node does not have, ignored: "
