@@ -385,6 +385,20 @@ def test_poses_without_a_stamp_are_stamped_on_arrival_and_counted(env, tmp_path)
             proc.stop()
 
 
+def test_bad_start_settings_stop_the_node_with_one_clear_line(env, tmp_path):
+    e, _ = env
+    cases = {"cars:=[bad name!]": "Invalid topic name", "cars:=[a, a]": "must be unique",
+             "pose_type:=Odometry": "pose_type must be one of",
+             "horizon_steps:=-1": "horizon_steps out of range",
+             "vehicle.mass_kg:=-1.0": "vehicle.mass_kg out of range"}
+    procs = {arg: Process(["estimator_node", "--ros-args", "-p", arg], e,
+                          tmp_path / f"start{i}.log") for i, arg in enumerate(cases)}
+    for arg, why in cases.items():
+        assert procs[arg].proc.wait(30) == 2, arg
+        out = procs[arg].output()
+        assert why in out and "Traceback" not in out, out
+
+
 def test_a_namespaced_car_has_the_documented_reset_services(env, tmp_path):
     """`-r __ns:=/car1` with one unnamed car: /car1/reset (this car) and
     /car1/estimator_node/reset (every car of the node) both exist and reset."""

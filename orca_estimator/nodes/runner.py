@@ -57,7 +57,8 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         print(exc, file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    except (rclpy.exceptions.ParameterException, OSError, ValueError) as exc:
+    except (rclpy.exceptions.ParameterException, rclpy.exceptions.NameValidationException,
+            OSError, ValueError) as exc:  # a name that is no topic name: a car called "a b"
         print(f"{name}: cannot start: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
