@@ -369,11 +369,13 @@ def test_poses_without_a_stamp_are_stamped_on_arrival_and_counted(env, tmp_path)
             probe.send("", 0.0, run.cam_z[k], cmd, unstamped=True, frame="world")
         spin_for(probe.ex, 0.3)
         states = probe.states[""]
-        assert len(states) >= 180, len(states)
+        assert len(states) >= 150, len(states)  # the old code answered 1 of 200
         stamps = np.array([to_sec(m.header.stamp) for m in states])
         assert np.all(np.abs(stamps - time.time()) < 5.0) and np.all(np.diff(stamps) > 0)
         d = probe.diag()
-        assert int(d["unstamped_messages"]) == 200 and int(d["rejected_duplicate"]) == 0
+        # best effort: a frame DDS lost never reached the node; each state is from one that did
+        assert len(states) <= int(d["unstamped_messages"]) <= 200
+        assert int(d["rejected_duplicate"]) == 0
         assert proc.stop()[1] == 0
         out = proc.output()
         assert out.count("camera/pose messages carry no stamp (0)") == 1
