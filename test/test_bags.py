@@ -217,6 +217,24 @@ def test_poses_without_a_stamp_replay_at_their_log_time(bag_folder, tmp_path, pa
     assert s.counters["ekf"].rejected_duplicate == 0
 
 
+def test_replay_names_the_params_files_keys_it_ignores(bag_folder, tmp_path, capsys):
+    """As estimator_node warns of them: a typo is said, not silently a default."""
+    import yaml
+
+    from orca_estimator.cli.replay import main as replay_main
+    from orca_estimator.core.params import default_params_path
+
+    doc = yaml.safe_load(default_params_path().read_text())
+    doc["/**"]["ros__parameters"]["camera_timout_s"] = 0.3
+    path = tmp_path / "typo.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    assert replay_main([str(bag_folder), "--quiet", "--params", str(path)]) == 0
+    err = capsys.readouterr().err
+    assert "ignored: camera_timout_s (did you mean camera_timeout_s?)" in err
+    assert replay_main([str(bag_folder), "--quiet"]) == 0  # the shipped file: nothing to say
+    assert "ignored" not in capsys.readouterr().err
+
+
 def test_errors_name_the_problem(bag_folder, tmp_path, params):
     with pytest.raises(BagError, match=r"not in the bag; it has: .*/camera/pose"):
         replay(bag_folder, params, pose_topic="/car9/camera/pose")

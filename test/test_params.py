@@ -31,8 +31,7 @@ def test_thesis_yaml_differs_from_the_defaults_only_in_its_noise_model():
 
 def test_node_defaults_are_the_yaml_node_keys():
     """The node without a params file runs config/dnano.yaml's pipeline and node settings."""
-    pytest.importorskip("rclpy")
-    from orca_estimator.nodes.estimator_node import NODE_PARAMS
+    from orca_estimator.nodes.estimator_params import NODE_PARAMS
     from orca_estimator.pipeline import PipelineConfig
 
     doc = yaml.safe_load(default_params_path("dnano.yaml").read_text())["/**"]["ros__parameters"]

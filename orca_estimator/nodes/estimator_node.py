@@ -40,34 +40,13 @@ from std_srvs.srv import Trigger
 
 from msg_adapters import command as command_adapter
 from msg_adapters import diagnostics, serialized
-from msg_adapters.joints import REAR_WHEEL_JOINTS
 from msg_adapters.pose import POSE_TYPES
 from orca_estimator.core.params import ParameterError, field_specs, from_flat
+from orca_estimator.nodes.estimator_params import NODE_PARAMS
 from orca_estimator.nodes.runner import clock_ns, run, warn_ignored_parameters
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
 from orca_estimator.realtime import LagGate
 
-# Parameters of the node itself: name -> (default, description, (min, max) or None, read_only).
-# The pipeline's (PipelineConfig) and the filter's (EstimatorParams) come from their dataclasses.
-NODE_PARAMS = {
-    "cars": ([""], "car names; each gets its own filter and topics under <name>/", None, True),
-    "pose_type": ("PoseStamped", "PoseStamped or PoseWithCovarianceStamped", None, True),
-    "command_type": ("JointState", "JointState or Float64MultiArray", None, True),
-    "qos_reliability": ("best_effort", "input subscriptions: best_effort (matches any "
-                        "publisher) or reliable", None, True),
-    "frame_id": ("track", "frame of the camera poses and of state's pose", None, False),
-    "child_frame_id": ("base_link", "car frame of state's twist", None, False),
-    "diagnostics_period_s": (1.0, "period of /diagnostics [s]", (0.05, 60.0), True),
-    "max_input_lag_s": (0.05, "a pose, IMU or wheel message that waited longer than this in "
-                        "the node's queues is shed (counted), so a node that fell behind answers "
-                        "the newest data; 0: never shed [s]", (0.0, 10.0), True),
-    "input_queue_depth": (10, "subscription depth of poses and wheel speeds (IMU: twice this, "
-                          "commands: five times)", (1, 1000), True),
-    "horizon_steps": (10, "steps of Ts in horizon/*, last command held; 0: not published",
-                      (0, 1000), True),
-    "wheel_joint_names": (list(REAR_WHEEL_JOINTS),
-                          "wheel_speeds joints averaged into the rear wheel speed", None, True),
-}
 FRAME_CHECK_EVERY = 100  # poses: one in this many has its frame_id read (a string decode)
 # Commands, IMU and wheel samples queued for the pipeline at most: past this many, they are
 # handed over without waiting for the next frame (the camera lost, or a slow one).
