@@ -374,6 +374,21 @@ def test_chunks_open_as_mcaps_reader_opens_them(bag_folder, tmp_path):
         assert rep.damaged and not rep.truncated and rep.chunks_damaged == 1
         assert "CRC" in rep.error or "decompress" in rep.error
         assert "1 damaged chunk(s) were skipped" in rep.warning()
+    # the third chunk's record header (its length) hit: its framing is lost, and the read
+    # goes on at the next chunk the summary's index knows
+    from mcap.reader import make_reader
+
+    with open(src, "rb") as f:
+        starts = sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+    data = bytearray(src.read_bytes())
+    data[starts[2] + 1: starts[2] + 9] = (2**62).to_bytes(8, "little")
+    bad = tmp_path / "bad_header.mcap"
+    bad.write_bytes(bytes(data))
+    reader = BagReader(bad)
+    got = [(m.topic, m.log_time_ns, m.data) for m in reader.messages()]
+    first = sum(per_chunk[:2])
+    assert got == full[:first] + full[first + per_chunk[2]:]
+    assert reader.report.chunks_damaged == 1 and not reader.report.truncated
 
 
 def test_replay_of_a_bag_whose_every_chunk_is_damaged_fails_and_says_why(bag_folder,

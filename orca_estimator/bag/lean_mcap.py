@@ -115,7 +115,7 @@ class DamagedChunk:
     error: str
 
 
-def data_records(stream: BinaryIO, size: int,
+def data_records(stream: BinaryIO, size: int, start: int | None = None,
                  ) -> Iterator[tuple[int, int, int, bytes] | Schema | Channel | DamagedChunk]:
     """mcap's StreamReader(...).records for a reader of messages: schemas, channels and every
     message (as chunk_messages gives them), chunks opened in place with their CRCs checked;
@@ -123,8 +123,11 @@ def data_records(stream: BinaryIO, size: int,
     magic. A damaged chunk is yielded as a DamagedChunk, and the read goes on after it (its
     record's length still frames the next record). A file that ends early or holds a record
     longer than what is left of it raises EOFError; a malformed record outside a chunk,
-    McapError."""
-    if stream.read(8) != MAGIC:
+    McapError. start: the offset of a record to begin at (a chunk's, from the summary's index),
+    instead of the file's magic."""
+    if start is not None:
+        stream.seek(start)
+    elif stream.read(8) != MAGIC:
         raise McapError("not an MCAP file (no magic)")
     read, head = stream.read, _HEAD.unpack
     while True:

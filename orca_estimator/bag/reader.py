@@ -150,50 +150,71 @@ class BagReader:
 
     def messages(self, topics: set[str] | None = None) -> Iterator[BagMessage]:
         """Messages in file order (the order they were recorded). After the iteration,
-        self.report says how many were read and whether the end of a file was lost."""
+        self.report says how many were read and what was lost."""
         rep = self.report = ReadReport(files=len(self.files))
         for f in self.files:
             size = os.path.getsize(f)
             rep.bytes_total += size
             with open(f, "rb") as stream:
-                # the summary's channels, where it reads: a damaged chunk may hold the records
-                # that define the channels of the chunks after it
-                schemas, channels = _summary_channels(stream)
-                stream.seek(0)
-                good = 0
-                try:
-                    for rec in data_records(stream, size):
-                        if type(rec) is tuple:  # a message (lean_mcap: a tuple)
-                            ch = channels.get(rec[0])
-                            if ch is None:
-                                continue
-                            if topics is None or ch[0] in topics:
-                                rep.messages += 1
-                                yield BagMessage(ch[0], ch[1], rec[1], rec[2], rec[3])
-                        elif isinstance(rec, Schema):
-                            schemas[rec.id] = rec.name
-                        elif isinstance(rec, Channel):
-                            channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
-                        elif isinstance(rec, DamagedChunk):
-                            rep.chunks_damaged += 1
-                            rep.bytes_damaged += rec.length
-                            rep.error = f"McapError: {rec.error}"
-                        good = stream.tell()
-                except (McapError, EOFError, ValueError, OSError, MemoryError) as exc:
-                    rep.truncated = True
-                    rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-                    rep.bytes_lost += max(0, size - good)
+                yield from _file_messages(stream, size, topics, rep)
 
 
-def _summary_channels(stream) -> tuple[dict[int, str], dict[int, tuple[str, str]]]:
-    """schema id -> name and channel id -> (topic, type) from a file's summary; empty where
-    it has none or it does not read (a truncated file)."""
+def _file_messages(stream, size: int, topics: set[str] | None, rep: ReadReport,
+                   ) -> Iterator[BagMessage]:
+    """One file's messages. A damaged chunk is skipped (lean_mcap.DamagedChunk); where a
+    record's framing is lost, the read goes on at the next chunk of the summary's index, and
+    without one (a truncated file) the rest is lost."""
+    # the summary's channels, where it reads: a damaged chunk may hold the records that
+    # define the channels of the chunks after it
+    schemas, channels, chunk_starts = _summary_channels(stream)
+    stream.seek(0)
+    good, start, lost_from = 0, None, None  # lost_from: where a stretch being skipped began
+    while True:
+        try:
+            for rec in data_records(stream, size, start):
+                if lost_from is not None:  # reading again after a lost stretch
+                    rep.chunks_damaged += 1
+                    rep.bytes_damaged += start - lost_from
+                    lost_from = None
+                if type(rec) is tuple:  # a message (lean_mcap: a tuple)
+                    ch = channels.get(rec[0])
+                    if ch is not None and (topics is None or ch[0] in topics):
+                        rep.messages += 1
+                        yield BagMessage(ch[0], ch[1], rec[1], rec[2], rec[3])
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                elif isinstance(rec, DamagedChunk):
+                    rep.chunks_damaged += 1
+                    rep.bytes_damaged += rec.length
+                    rep.error = f"McapError: {rec.error}"
+                good = stream.tell()
+            if lost_from is not None:
+                rep.chunks_damaged += 1
+                rep.bytes_damaged += start - lost_from
+            return
+        except (McapError, EOFError, ValueError, OSError, MemoryError) as exc:
+            rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            lost_from = good if lost_from is None else lost_from
+            start = next((o for o in chunk_starts if o > good and (start is None or o > start)),
+                         None)
+            if start is None:
+                rep.truncated = True
+                rep.bytes_lost += max(0, size - lost_from)
+                return
+
+
+def _summary_channels(stream) -> tuple[dict[int, str], dict[int, tuple[str, str]], list[int]]:
+    """schema id -> name, channel id -> (topic, type) and the chunks' offsets, in order, from a
+    file's summary; empty where it has none or it does not read (a truncated file)."""
     try:
         summary = make_reader(stream).get_summary()
     except (McapError, EOFError, OSError, ValueError):
-        return {}, {}
+        return {}, {}, []
     if summary is None:
-        return {}, {}
+        return {}, {}, []
     schemas = {i: s.name for i, s in summary.schemas.items()}
-    return schemas, {i: (c.topic, schemas.get(c.schema_id, ""))
-                     for i, c in summary.channels.items()}
+    return (schemas, {i: (c.topic, schemas.get(c.schema_id, ""))
+                      for i, c in summary.channels.items()},
+            sorted(c.chunk_start_offset for c in summary.chunk_indexes))
