@@ -27,7 +27,7 @@ SHIPPING = {
     "nodes.player": {"bag", "msg_adapters", "nodes"},
     "nodes.bridge_node": {"bridge", "msg_adapters", "nodes"},
     "nodes.estimator_params": {"core", "pipeline", "msg_adapters"},
-    "nodes.runner": {"core"},  # core.params.unknown_keys: every node names what it ignores
+    "nodes.runner": {"core"},  # core.names: every node names the parameters it ignores
     "control": {"core", "track", "control"},
     "nodes.mpc_node": {"core", "control", "track", "msg_adapters", "nodes"},
     "nodes.viz_node": {"core", "track", "msg_adapters", "nodes"},

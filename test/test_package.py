@@ -30,6 +30,16 @@ def test_importing_the_core_does_not_import_rclpy():
     assert out.stdout.strip() == "False"
 
 
+def test_the_recorder_loads_no_numerics():
+    """What every node shares (nodes.runner) stays light: a recorder that pulled in numba and
+    its compiler would start slower and hold a hundred MB for nothing."""
+    code = ("import sys, orca_estimator.nodes.runner, orca_estimator.nodes.recorder; "
+            "print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, check=True)
+    assert out.stdout.strip() == "False"
+
+
 def test_every_executable_has_a_ros2_run_wrapper():
     for name, entry in _executables().items():
         wrapper = ROOT / "scripts" / name

@@ -9,15 +9,14 @@ which the node turns into parameter descriptors.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from orca_estimator.core.names import unknown_keys
 from orca_estimator.core.tyres import LATERAL_FORCE_LAWS
 
 
@@ -387,17 +386,6 @@ def to_flat(p: EstimatorParams) -> dict[str, Any]:
 # Keys that were renamed: loading an old file names the new keys.
 RENAMED = {"filter.imm_sigma_accel_mps2":
            "filter.imm_sigma_accel_x_mps2 and filter.imm_sigma_accel_y_mps2"}
-
-
-def unknown_keys(keys: Iterable[str], known: Iterable[str]) -> list[str]:
-    """The keys not in `known`, each with the known key it most resembles, where one does: a
-    params file's typo is otherwise a value silently left at its default."""
-    known = set(known)
-    out = []
-    for key in sorted(set(keys) - known):
-        close = difflib.get_close_matches(key, known, n=1, cutoff=0.8)
-        out.append(f"{key} (did you mean {close[0]}?)" if close else key)
-    return out
 
 
 def from_flat(flat: dict[str, Any]) -> EstimatorParams:

@@ -7,7 +7,8 @@ import dataclasses
 from pathlib import Path
 
 from msg_adapters.joints import REAR_WHEEL_JOINTS
-from orca_estimator.core.params import field_specs, load_section, unknown_keys
+from orca_estimator.core.names import unknown_keys
+from orca_estimator.core.params import field_specs, load_section
 from orca_estimator.pipeline import PipelineConfig
 
 # Parameters of the node itself: name -> (default, description, (min, max) or None, read_only).
@@ -37,7 +38,7 @@ ROS_PARAMS = ("use_sim_time", "start_type_description_service")
 
 def ignored_keys(path: str | Path, node_name: str = "estimator_node") -> list[str]:
     """The keys of a params file that no parameter of estimator_node has, each with the name
-    it most resembles (core.params.unknown_keys)."""
+    it most resembles (core.names.unknown_keys)."""
     known = {*NODE_PARAMS, *(f.name for f in dataclasses.fields(PipelineConfig)),
              *field_specs(), *ROS_PARAMS}
     return unknown_keys(load_section(path, node_name), known)

@@ -16,7 +16,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from orca_estimator.core.params import unknown_keys
+from orca_estimator.core.names import unknown_keys
 
 SPIN_SLICE_S = 0.05  # how often the loop looks for a signal
 
