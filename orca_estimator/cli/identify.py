@@ -22,7 +22,7 @@ from pathlib import Path
 
 from orca_estimator.bag import BagError
 from orca_estimator.core.params import ParameterError, default_params_path, load_params
-from orca_estimator.nodes.estimator_params import ignored_keys
+from orca_estimator.nodes.estimator_params import ignored_warning
 from orca_estimator.offline.identify import IdentificationError, fit, report, write_params
 from orca_estimator.offline.paths import writes_over
 from orca_estimator.pipeline import PipelineConfig
@@ -55,10 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         params = load_params(base_path)
         config = PipelineConfig.from_params_file(base_path)
-        ignored = ignored_keys(base_path)
-        if ignored:  # as estimator_node warns of them
-            print(f"warning: {base_path}: keys no parameter of the estimator has, ignored: "
-                  f"{', '.join(ignored)}", file=sys.stderr)
+        ignored = ignored_warning(base_path)
+        if ignored:
+            print(ignored, file=sys.stderr)
         f = fit(args.bag, params, args.pose_topic, args.command_topic, args.window,
                 fit_inertia=args.fit_inertia, fit_ellipse=args.fit_ellipse, config=config,
                 fit_delay=args.fit_delay, fit_trim=args.fit_trim, fit_lag=args.fit_lag)

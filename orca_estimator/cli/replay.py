@@ -23,7 +23,7 @@ from orca_estimator.core.params import (
     load_section,
 )
 from orca_estimator.core.stability import integration
-from orca_estimator.nodes.estimator_params import ignored_keys
+from orca_estimator.nodes.estimator_params import ignored_warning
 from orca_estimator.offline.replay import replay
 from orca_estimator.offline.report import plots, summary_lines, write_csv
 from orca_estimator.pipeline import PipelineConfig
@@ -61,13 +61,12 @@ def main(argv: list[str] | None = None) -> int:
                      else {"actuation_delay_s": args.actuation_delay})
         config = PipelineConfig.from_params_file(path, **overrides)
         joints = load_section(path, "estimator_node").get("wheel_joint_names")
-        ignored = ignored_keys(path)
+        ignored = ignored_warning(path)
     except (ParameterError, ValueError) as exc:
         print(f"orca_replay: {exc}", file=sys.stderr)
         return 2
-    if ignored:  # as estimator_node warns of them
-        print(f"warning: {path}: keys no parameter of the estimator has, ignored: "
-              f"{', '.join(ignored)}", file=sys.stderr)
+    if ignored:
+        print(ignored, file=sys.stderr)
     names = ("ekf", "baseline") if args.estimator == "both" else (args.estimator,)
     print(integration(params).line(params.filter.ts_s))
     try:

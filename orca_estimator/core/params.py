@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-from orca_estimator.core.names import unknown_keys
+from orca_estimator.core.names import closest
 from orca_estimator.core.tyres import LATERAL_FORCE_LAWS
 
 
@@ -468,16 +468,19 @@ def default_params_path(name: str = "dnano.yaml") -> Path:
     raise FileNotFoundError(f"no config/{name} in the source tree or installed")
 
 
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """What a YAML parser found wrong, and on which line where it says."""
+    mark = getattr(exc, "problem_mark", None)
+    what = getattr(exc, "problem", None) or type(exc).__name__
+    return f"{what}, line {mark.line + 1}" if mark is not None else what
+
+
 def load_section(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
     """The flattened ros__parameters of a params file ('section.name' keys)."""
     try:
         doc = yaml.safe_load(Path(path).read_text())
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f", line {mark.line + 1}" if mark is not None else ""
-        raise ParameterError(f"{path}: not valid YAML "
-                             f"({getattr(exc, 'problem', None) or type(exc).__name__}{where})"
-                             ) from None
+        raise ParameterError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
     return _flatten(ros_parameters_section(doc, node_name))
 
 
@@ -486,8 +489,9 @@ def load_params(path: str | Path, node_name: str | None = None) -> EstimatorPara
     cars, ...) are ignored, keys inside the estimator's sections must be known."""
     flat = load_section(path, node_name)
     sections = {s.name for s in dataclasses.fields(EstimatorParams)}
-    misspelt = [k for k in unknown_keys({k.split(".", 1)[0] for k in flat if "." in k}, sections)
-                if "did you mean" in k]
+    theirs = {k.split(".", 1)[0] for k in flat if "." in k} - sections
+    misspelt = [f"{k} (did you mean {near}?)" for k in sorted(theirs)
+                if (near := closest(k, sections))]
     if misspelt:  # another node's section is left alone; one that is nearly ours is a typo
         raise ParameterError(f"{path}: unknown section(s): {', '.join(misspelt)}")
     ours = {k: v for k, v in flat.items() if k.split(".", 1)[0] in sections}

@@ -42,3 +42,10 @@ def ignored_keys(path: str | Path, node_name: str = "estimator_node") -> list[st
     known = {*NODE_PARAMS, *(f.name for f in dataclasses.fields(PipelineConfig)),
              *field_specs(), *ROS_PARAMS}
     return unknown_keys(load_section(path, node_name), known)
+
+
+def ignored_warning(path: str | Path) -> str | None:
+    """The line the offline tools print for ignored_keys(path), as estimator_node logs it."""
+    ignored = ignored_keys(path)
+    return (f"warning: {path}: keys no parameter of the estimator has, ignored: "
+            f"{', '.join(ignored)}") if ignored else None

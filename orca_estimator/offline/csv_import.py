@@ -38,6 +38,7 @@ from msg_adapters import cdr
 from msg_adapters.geometry import xyzw_from_yaw
 from msg_adapters.joints import REAR_WHEEL_JOINTS, STEERING, THROTTLE
 from orca_estimator.bag import BagWriter
+from orca_estimator.core.params import yaml_problem
 
 GRAVITY_MPS2 = 9.80665  # sensor_msgs/Imu carries gravity (REP-145): added back where removed
 OFFSET_SEARCH_S = 0.5  # the car clock's offset is searched this far around the arrival offset
@@ -97,7 +98,7 @@ class ColumnMap:
         try:
             doc = yaml.safe_load(Path(path).read_text()) or {}
         except yaml.YAMLError as exc:
-            raise CsvImportError(f"{path}: not valid YAML ({_yaml_where(exc)})") from None
+            raise CsvImportError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
         try:
             cam, car = doc["camera"], doc.get("car", {}) or {}
             sm = doc.get("steering_map", {}) or {}
@@ -119,12 +120,6 @@ class ColumnMap:
         except (KeyError, TypeError, ValueError) as exc:
             raise CsvImportError(f"{path}: column map needs camera.time/x/y/yaw/rate_hz and "
                                f"numbers where numbers go ({exc})") from None
-
-
-def _yaml_where(exc: yaml.YAMLError) -> str:
-    mark = getattr(exc, "problem_mark", None)
-    what = getattr(exc, "problem", None) or type(exc).__name__
-    return f"{what}, line {mark.line + 1}" if mark is not None else what
 
 
 @dataclass
