@@ -3,14 +3,15 @@
     python bench/real_data.py [--data ../shared/data/dart] [--params config/dart_jetracer.yaml]
                               [--tuning car_1_2024-09-16_10_02_28] [--md out/real_data.md]
 
-Each CSV log is imported (config/csv_dart.yaml), then every run except the tuning run (on
+Each CSV log is imported with the column map that fits it (config/csv_dart.yaml or
+config/csv_dart_2025.yaml, csv_import.fitting_map), then every run except the tuning run (on
 which the params file's noise was chosen) is scored against the smoothing-derivative reference
 (orca_estimator/eval/real_data.py): RMSE of vx, vy, yaw rate and rear slip for the EKF as the
 params file configures it (camera only), the EKF with the IMU (and the encoder), the Appendix A
 filter and causal differencing, and the 100 ms horizon against constant turn rate. Prints
 markdown tables, the last one the goals' ratios per run (docs/real_data.md, "Against the
 goals"): the EKF's RMSE over causal differencing's, over the better Appendix A's, the horizon
-over CTRV's, and whether each goal is met. Any folder of logs in this layout can be scored
+over CTRV's, and whether each goal is met. Any folder of logs in these layouts can be scored
 (--data, --tuning none to score every run).
 """
 
@@ -26,7 +27,7 @@ import numpy as np
 
 from orca_estimator.core.params import load_params
 from orca_estimator.eval import real_data as rd
-from orca_estimator.offline.csv_import import ColumnMap, CsvImportError, import_csv
+from orca_estimator.offline.csv_import import CsvImportError, import_fitting, load_maps
 from orca_estimator.offline.pose_smoothing import WINDOW_S
 from orca_estimator.pipeline import PipelineConfig
 
@@ -47,7 +48,7 @@ def main() -> int:
         return 2
     params = load_params(args.params)
     config = PipelineConfig.from_params_file(args.params)
-    cmap = ColumnMap.load(args.columns)
+    maps = load_maps(args.columns)
     lines = [f"params {args.params.name}; tuning run {args.tuning} (not scored); "
              f"reference: Savitzky-Golay, {rd.REFERENCE_WINDOW} frames at 100 Hz "
              f"({1e3 * WINDOW_S:.0f} ms), cubic", "",
@@ -66,7 +67,7 @@ def main() -> int:
             bag = Path(tmp) / f"{log.stem}.mcap"
             run_name = log.stem[6:] if log.stem.startswith("car_") else log.stem  # "car_1_"
             try:
-                import_csv(log, cmap, bag)
+                import_fitting(log, maps, bag)
             except CsvImportError as exc:  # a broken log is reported, the others scored
                 print(f"skipped: {exc}", file=sys.stderr)
                 continue

@@ -25,7 +25,7 @@ import numpy as np
 from msg_adapters import serialized
 from orca_estimator.core.params import load_params
 from orca_estimator.eval import real_data as rd
-from orca_estimator.offline.csv_import import ColumnMap, import_csv
+from orca_estimator.offline.csv_import import import_fitting, load_maps
 from orca_estimator.offline.pose_smoothing import smooth
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,12 +55,12 @@ def main() -> int:
     ap.add_argument("--taps", type=int, default=20)
     args = ap.parse_args()
     params = load_params(args.params)
-    cmap = ColumnMap.load(args.columns)
+    maps = load_maps(args.columns)
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:
         for log in sorted(args.data.glob("*.csv")):
             bag = Path(tmp) / f"{log.stem}.mcap"
-            import_csv(log, cmap, bag)
+            import_fitting(log, maps, bag)
             rec = rd.load(bag, params.marker)
             runs[log.stem] = (rec, rd.reference(rec, params), rd.causal_difference(rec, params))
     if args.tuning not in runs:

@@ -30,7 +30,7 @@ import numpy as np
 from msg_adapters import serialized
 from orca_estimator.core.params import load_params
 from orca_estimator.eval import real_data as rd
-from orca_estimator.offline.csv_import import ColumnMap, import_csv
+from orca_estimator.offline.csv_import import import_fitting, load_maps
 from orca_estimator.pipeline import CarEstimator, PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,7 +91,7 @@ def main() -> int:
     across = dataclasses.replace(config, camera_timeout_s=10.0)
     if args.camera_timeout is not None:
         config = dataclasses.replace(config, camera_timeout_s=args.camera_timeout)
-    cmap = ColumnMap.load(args.columns)
+    maps = load_maps(args.columns)
     gaps = "no frame of a gap delivered" if args.silent else \
         f"the newest {SHED_FRAMES} frames of each gap shed"
     print(f"params {args.params.name}, camera_timeout_s {config.camera_timeout_s:g} s; {gaps}; "
@@ -102,7 +102,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for log in logs:
             bag = Path(tmp) / f"{log.stem}.mcap"
-            import_csv(log, cmap, bag)
+            import_fitting(log, maps, bag)
             rec = rd.load(bag, params.marker)
             ref = rd.reference(rec, params)
             name = log.stem[6:] if log.stem.startswith("car_") else log.stem

@@ -12,7 +12,14 @@ from mcap_ros2.decoder import DecoderFactory
 
 from orca_estimator.cli.import_csv import main as import_main
 from orca_estimator.core.params import default_params_path, load_params
-from orca_estimator.offline.csv_import import ColumnMap, CsvImportError, import_csv
+from orca_estimator.offline.csv_import import (
+    ColumnMap,
+    CsvImportError,
+    fitting_map,
+    import_csv,
+    load_maps,
+    shipped_maps,
+)
 from orca_estimator.offline.replay import replay
 
 EPOCH = 1726473600.0
@@ -92,6 +99,44 @@ def test_a_log_that_does_not_fit_the_map_is_a_clear_error(tmp_path, rng, cmap, c
     cols = default_params_path().parent / "csv_dart.yaml"
     assert import_main([str(path), str(tmp_path / "x.mcap"), "--columns", str(cols)]) == 2
     assert "no column" in capsys.readouterr().err
+
+
+def _topics(bag):
+    with open(bag, "rb") as f:
+        return {c.topic for _s, c, _m in make_reader(f).iter_messages()}
+
+
+def test_each_log_is_read_with_the_map_that_fits_it(tmp_path, rng, capsys):
+    """A folder of the rig's logs in its two layouts: with no --columns, each is read with the
+    shipped map that reads most of its columns. The 2025 map fits a 2024 log too (its columns
+    are a subset) but would lose its car side; a log that neither fits is refused, saying what
+    each map misses."""
+    _write_log(tmp_path / "y2024.csv", rng, seconds=6.0)
+    n = 200
+    with open(tmp_path / "y2025.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["vicon time", "vicon x", "vicon y", "vicon yaw", "throttle", "steering",
+                    "safety_value", "vx body"])
+        w.writerows(zip(np.arange(n) * 0.01, 0.01 * np.arange(n), np.zeros(n), np.zeros(n),
+                        np.full(n, 0.3), np.zeros(n), np.ones(n), np.ones(n)))
+    maps = load_maps(shipped_maps())
+    for order in (maps, maps[::-1]):  # whichever order the maps come in
+        assert fitting_map(tmp_path / "y2024.csv", order)[0].name == "csv_dart.yaml"
+        assert fitting_map(tmp_path / "y2025.csv", order)[0].name == "csv_dart_2025.yaml"
+    for log, used, topics in (
+            ("y2024", "csv_dart.yaml", {"/camera/pose", "/command", "/imu/data_raw",
+                                        "/wheel_speeds"}),
+            ("y2025", "csv_dart_2025.yaml", {"/camera/pose", "/command"})):
+        bag = tmp_path / f"{log}.mcap"
+        assert import_main([str(tmp_path / f"{log}.csv"), str(bag)]) == 0
+        assert f"column map: {shipped_maps()[0].parent / used}" in capsys.readouterr().out
+        assert _topics(bag) == topics
+    (tmp_path / "other.csv").write_text("time,x,y,yaw\n0.0,1.0,2.0,0.1\n")
+    assert import_main([str(tmp_path / "other.csv"), str(tmp_path / "o.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "no column map fits it" in err
+    assert "csv_dart.yaml needs" in err and "csv_dart_2025.yaml needs ['vicon time'" in err
+    assert not (tmp_path / "o.mcap").exists()
 
 
 def test_bad_rows_and_poses_are_counted_and_kept_as_no_fix_and_a_bad_map_says_where(

@@ -20,7 +20,7 @@ import numpy as np
 
 from orca_estimator.core.params import load_params, to_flat
 from orca_estimator.eval import real_data as rd
-from orca_estimator.offline.csv_import import ColumnMap, import_csv
+from orca_estimator.offline.csv_import import SHIPPED_MAPS, import_fitting, load_maps
 from orca_estimator.pipeline import PipelineConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +34,8 @@ KEYS = ("noise.q_vy_m2_s2", "noise.q_yaw_rate_rad2_s2", "noise.r_yaw_rad2", "noi
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", type=Path, default=ROOT / "config/dart_jetracer.yaml")
-    ap.add_argument("--columns", type=Path, default=ROOT / "config/csv_dart.yaml")
+    ap.add_argument("--columns", type=Path, nargs="+", metavar="MAP",
+                    default=[ROOT / "config" / name for name in SHIPPED_MAPS])
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared/data/dart")
     ap.add_argument("--run", default="car_1_2024-09-16_10_02_28")
     ap.add_argument("--seconds", type=float, default=150.0)
@@ -45,7 +46,7 @@ def main() -> None:
     config = PipelineConfig.from_params_file(args.params)
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "tuning.mcap"
-        import_csv(args.data / f"{args.run}.csv", ColumnMap.load(args.columns), bag)
+        import_fitting(args.data / f"{args.run}.csv", load_maps(args.columns), bag)
         rec = rd.load(bag, params.marker)
     keep = rec.t - rec.t[0] <= args.seconds
     end_ns = int((rec.t[0] + args.seconds + 1.0) * 1e9)

@@ -34,6 +34,7 @@ from orca_estimator.filters.appendix_a import AppendixAFilter
 from orca_estimator.filters.camera import cog_pose
 from orca_estimator.filters.factory import make_ekf
 from orca_estimator.filters.horizon import ctrv_pose
+from orca_estimator.offline.csv_import import SHIPPED_MAPS
 from orca_estimator.offline.pose_smoothing import WINDOW_FRAMES, smooth
 from orca_estimator.offline.replay import in_stamp_order
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
@@ -52,7 +53,10 @@ def add_log_arguments(ap: argparse.ArgumentParser, root: Path) -> None:
     repository, beside whose folder ../shared/data/dart holds the shared runs)."""
     ap.add_argument("--data", type=Path, default=root.parent / "shared/data/dart")
     ap.add_argument("--params", type=Path, default=root / "config/dart_jetracer.yaml")
-    ap.add_argument("--columns", type=Path, default=root / "config/csv_dart.yaml")
+    ap.add_argument("--columns", type=Path, nargs="+", metavar="MAP",
+                    default=[root / "config" / name for name in SHIPPED_MAPS],
+                    help="column maps; each log is read with the one that fits it "
+                         "(csv_import.fitting_map; default: the DART rig's two layouts)")
     ap.add_argument("--tuning", default=TUNING_RUN, help="the run the params file was tuned on")
 
 

@@ -3,7 +3,9 @@
 A log has one row per motion-capture frame. Some columns are the camera's (receive time, marker
 x, y, yaw); the others come from the car (its clock, IMU, encoder, the commands it applied) and
 are held between the car's own, slower updates. A column map in YAML names the columns
-(config/csv_dart.yaml is the DART rig's). The bag has the topics of the lab's rig:
+(config/csv_dart.yaml is the DART rig's; config/csv_dart_2025.yaml its 2025 logs'). Given
+several maps, each log is read with the one that fits it (`fitting_map`). The bag has the
+topics of the lab's rig:
 
   camera/pose   geometry_msgs/PoseStamped  the marker's pose as recorded (the params file's
                                            marker section takes it to the CoG)
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,13 +41,14 @@ from msg_adapters import cdr
 from msg_adapters.geometry import xyzw_from_yaw
 from msg_adapters.joints import REAR_WHEEL_JOINTS, STEERING, THROTTLE
 from orca_estimator.bag import BagWriter
-from orca_estimator.core.params import yaml_problem
+from orca_estimator.core.params import default_params_path, yaml_problem
 
 GRAVITY_MPS2 = 9.80665  # sensor_msgs/Imu carries gravity (REP-145): added back where removed
 OFFSET_SEARCH_S = 0.5  # the car clock's offset is searched this far around the arrival offset
 OFFSET_STEP_S = 0.002
 MIN_MOVING_YAW_RATE = 0.2  # rad/s: rows that say something about the gyro's timing
 EPOCH_NS = 1_700_000_000 * 1_000_000_000  # a log whose times start near 0 is moved here
+SHIPPED_MAPS = ("csv_dart.yaml", "csv_dart_2025.yaml")  # the DART rig's two layouts (config/)
 
 
 class CsvImportError(ValueError):
@@ -121,6 +125,20 @@ class ColumnMap:
             raise CsvImportError(f"{path}: column map needs camera.time/x/y/yaw/rate_hz and "
                                f"numbers where numbers go ({exc})") from None
 
+    def columns(self) -> list[str]:
+        """Every column the map reads, the camera's first."""
+        car = (self.car_time, self.gyro_z, self.accel_x, self.accel_y, self.wheel_speed_mps,
+               self.duty, self.steering, self.enable)
+        return [self.camera_time, self.x, self.y, self.yaw, *(c for c in car if c)]
+
+    def optional(self) -> tuple[str, ...]:
+        """The columns a log may lack (the dead-man switch: without it the motor is never cut)."""
+        return (self.enable,) if self.enable else ()
+
+    def missing(self, header: Sequence[str]) -> list[str]:
+        """The columns the map needs that a log with this header lacks."""
+        return [c for c in self.columns() if c not in header and c not in self.optional()]
+
 
 @dataclass
 class ImportReport:
@@ -142,6 +160,43 @@ class ImportReport:
                        f"(arrival {self.arrival_offset_s:.4f} s), gyro vs pose yaw rate "
                        f"{self.gyro_agreement_rms:.3f} rad/s RMS")
         return out + self.notes
+
+
+def shipped_maps() -> list[Path]:
+    """The column maps this package ships, where the params files are (source or installed)."""
+    return [default_params_path(name) for name in SHIPPED_MAPS]
+
+
+def load_maps(paths: Sequence[str | Path]) -> list[tuple[Path, ColumnMap]]:
+    """Each column map file with its path (CsvImportError where one does not load)."""
+    return [(Path(p), ColumnMap.load(p)) for p in paths]
+
+
+def csv_header(path: str | Path) -> list[str]:
+    """A log's column names (its first line)."""
+    with open(path, newline="", encoding="utf-8", errors="replace") as f:
+        return [h.strip() for h in next(csv.reader(f), [])]
+
+
+def fitting_map(path: str | Path, maps: Sequence[tuple[Path, ColumnMap]],
+                ) -> tuple[Path, ColumnMap]:
+    """Of the maps whose columns the log has, the one that reads the most of them (the first
+    of equals): a rig's logs of several layouts, each read with its own map. A map that fits a
+    log whose columns another reads more of is a poorer reading of it: DART's 2025 map, with
+    no car side, fits the 2024 logs too. CsvImportError names what each map misses."""
+    header = csv_header(path)
+    fits = [(p, m) for p, m in maps if not m.missing(header)]
+    if not fits:
+        what = "; ".join(f"{p.name} needs {m.missing(header)}" for p, m in maps)
+        raise CsvImportError(f"{path}: no column map fits it ({what}); it has {header}")
+    return max(fits, key=lambda pm: len([c for c in pm[1].columns() if c in header]))
+
+
+def import_fitting(csv_path: str | Path, maps: Sequence[tuple[Path, ColumnMap]],
+                   out: str | Path, ns: str = "") -> tuple[Path, ImportReport]:
+    """import_csv with the map that fits the log (fitting_map); returns that map's path too."""
+    path, cmap = fitting_map(csv_path, maps)
+    return path, import_csv(csv_path, cmap, out, ns)
 
 
 def read_columns(path: str | Path, wanted: list[str], optional: tuple[str, ...] = (),
@@ -385,11 +440,7 @@ def estimate_car_offset(t_car: np.ndarray, gyro: np.ndarray, t_cam: np.ndarray,
 def import_csv(csv_path: str | Path, cmap: ColumnMap, out: str | Path,
                ns: str = "") -> ImportReport:
     """Write the bag; returns what was found about the clocks."""
-    car_cols = [c for c in (cmap.car_time, cmap.gyro_z, cmap.accel_x, cmap.accel_y,
-                            cmap.wheel_speed_mps, cmap.duty, cmap.steering, cmap.enable) if c]
-    cols, unparsed = read_columns(csv_path, [cmap.camera_time, cmap.x, cmap.y, cmap.yaw,
-                                             *car_cols],
-                                  optional=(cmap.enable,) if cmap.enable else ())
+    cols, unparsed = read_columns(csv_path, cmap.columns(), optional=cmap.optional())
     period = 1.0 / cmap.frame_rate_hz
     cols, dropped = _finite_camera_times(csv_path, cols, cmap.camera_time, period)
     t_recv = cols[cmap.camera_time]
