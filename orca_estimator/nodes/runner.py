@@ -1,9 +1,10 @@
 """What every node's main() shares: rclpy without its own signal handlers, a spin loop that
 stops on the first SIGINT or SIGTERM (a blocked rclpy.spin() can miss the first SIGINT), a
-clean shutdown that lets the node flush what it writes, and a cheap clock."""
+clean shutdown that lets the node flush what it writes, bounded in time, and a cheap clock."""
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import os
 import signal
@@ -19,6 +20,10 @@ from rclpy.task import Future
 from orca_estimator.core.names import unknown_keys
 
 SPIN_SLICE_S = 0.05  # how often the loop looks for a signal
+# From the signal on, the node has this long to close and shut down. rclpy's and the
+# middleware's teardown can deadlock (ros2/rclpy#944 and its kin); past this, the process
+# prints every thread's stack and exits with status 1 rather than hang its supervisor.
+SHUTDOWN_LIMIT_S = 10.0
 
 
 def make_executor():
@@ -44,6 +49,8 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
     current = [Future()]  # the spin slice in progress
 
     def on_signal(*_) -> None:
+        if not stop:  # faulthandler's watchdog is a C thread: it fires even with the GIL held
+            faulthandler.dump_traceback_later(SHUTDOWN_LIMIT_S, exit=True)
         stop.append(1)
         if not current[0].done():  # the slice returns now: under a flood of messages the
             current[0].set_result(None)  # executor can overrun its timeout by a second
@@ -85,6 +92,7 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         executor.shutdown(timeout_sec=0.5)
         node.destroy_node()
         rclpy.try_shutdown()
+        faulthandler.cancel_dump_traceback_later()
     return 0
 
 

@@ -1,0 +1,62 @@
+"""nodes.runner: every node's main loop stops on a signal, and its shutdown is bounded in time:
+a teardown that never ends (rclpy's and the middleware's can deadlock) ends the process with
+status 1 and every thread's stack, instead of hanging whoever supervises it."""
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from ros_helpers import ROOT, ros_env
+
+pytest.importorskip("rclpy")
+pytestmark = pytest.mark.ros
+
+SCRIPT = """
+import sys, time
+from rclpy.node import Node
+from orca_estimator.nodes import runner
+runner.SHUTDOWN_LIMIT_S = 1.0
+
+def make():
+    node = Node("shutdown_probe")
+    print("up", flush=True)
+    return node
+
+def close(node):
+    print("closing", flush=True)
+    while {stuck}:
+        time.sleep(0.1)  # a teardown that never returns
+
+rc = runner.run(make, None, close, "shutdown_probe")
+time.sleep(1.5)  # the watchdog, once cancelled, must not fire after a clean shutdown
+print("returned", rc, flush=True)
+sys.exit(rc)
+"""
+
+
+def _run(tmp_path, stuck: bool) -> tuple[int, float, str, str]:
+    proc = subprocess.Popen([sys.executable, "-c", SCRIPT.format(stuck=stuck)],
+                            env=ros_env(tmp_path), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "up"
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=20.0)
+    return proc.returncode, time.monotonic() - t0, out, err
+
+
+def test_a_teardown_that_hangs_ends_within_the_limit_with_its_stack(tmp_path):
+    rc, took, out, err = _run(tmp_path, stuck=True)
+    assert rc == 1, (out, err)
+    assert 0.9 < took < 6.0, took
+    assert "closing" in out and "returned" not in out
+    assert "Timeout" in err and "in close" in err, err  # where it hung
+
+
+def test_a_clean_shutdown_returns_zero_and_the_watchdog_stays_quiet(tmp_path):
+    rc, took, out, err = _run(tmp_path, stuck=False)
+    assert rc == 0, (out, err)
+    assert "returned 0" in out and "Timeout" not in err
+    assert took < 1.5 + 5.0, took  # its own 1.5 s wait after run() returned, and the stop
