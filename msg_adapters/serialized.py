@@ -123,7 +123,7 @@ def odometry_cdr_rows(x: np.ndarray, P: np.ndarray, stamps_ns: Sequence[int], fr
 
 
 def tyres_cdr_rows(values: np.ndarray, stamps_ns: Sequence[int], frame_id: str) -> list[bytes]:
-    """tyres_cdr_of for n rows of values [n, 7] (ESTIMATE_TYRE_NAMES order)."""
+    """tyres_cdr_of for n rows of values [n, len(ESTIMATE_TYRE_NAMES)], in that order."""
     head, tail = _tyres_layout(frame_id)
     raw, size = np.ascontiguousarray(values, "<f8").tobytes(), 8 * len(ESTIMATE_TYRE_NAMES)
     return [cdr.stamp_bytes(ns) + head + raw[i * size:(i + 1) * size] + tail
@@ -145,7 +145,7 @@ def estimate_tyre_values(est: Estimate) -> tuple[float, ...]:
     """An estimate's values in ESTIMATE_TYRE_NAMES order (what tyres_cdr writes)."""
     t = est.tyres
     return (t.slip_angle_front, t.slip_angle_rear, t.Ffy, t.Fry, t.Frx, est.slip_ratio_rear,
-            est.slip_ratio_rear_wheel)
+            est.slip_ratio_rear_wheel, t.Ffx)
 
 
 _TYRES = struct.Struct(f"<{len(ESTIMATE_TYRE_NAMES)}d")

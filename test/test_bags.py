@@ -172,6 +172,27 @@ def test_replay_writes_inputs_and_estimates_and_matches_the_pipeline(bag_folder,
     assert np.max(np.abs(got[:, 3] - np.array(ref)[:, 3])) < 1e-3
 
 
+def test_tyres_carry_the_front_drive_force_of_a_four_wheel_drive_car(bag_folder, tmp_path,
+                                                                     params):
+    """The estimator's tyres end with Ffx, the drive's front share along the front wheel:
+    k / (1 - k) of Frx for a car whose drive is split k to the front, 0 for rear-wheel drive.
+    The entries before it keep their places (read back by mcap's own ROS 2 decoder)."""
+    from msg_adapters import TYRE_NAMES
+
+    for share in (0.0, 0.4):
+        out = tmp_path / f"share_{share}.mcap"
+        replay(bag_folder, params.replace(**{"motor.drive_share_front": share}), out=out)
+        with open(out, "rb") as f:
+            got = [(list(ros.name), np.array(ros.position)) for _s, _c, _m, ros in make_reader(
+                f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/tyres"])]
+        names = got[0][0]
+        assert names[:5] == list(TYRE_NAMES) and names[-1] == "Ffx", names
+        frx = np.array([p[names.index("Frx")] for _, p in got])
+        ffx = np.array([p[-1] for _, p in got])
+        assert len(got) > 300 and np.abs(frx).max() > 0.05
+        np.testing.assert_allclose(ffx, share / (1.0 - share) * frx, rtol=1e-9, atol=1e-12)
+
+
 def test_a_truncated_bag_replays_up_to_the_damage(bag_folder, tmp_path, params):
     src = next(Path(bag_folder).glob("*.mcap"))
     data = src.read_bytes()

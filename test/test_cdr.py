@@ -166,7 +166,7 @@ def test_the_nodes_cached_output_layouts_are_the_encoders_bytes(rng, frames):
     t = est.tyres
     assert serialized.tyres_cdr(est, stamp, frames[1]) == cdr.encode_joint_state(
         stamp, frames[1], ESTIMATE_TYRE_NAMES, (t.slip_angle_front, t.slip_angle_rear, t.Ffy,
-                                                t.Fry, t.Frx, 0.1, 0.2))
+                                                t.Fry, t.Frx, 0.1, 0.2, t.Ffx))
 
 
 def test_the_rig_nodes_cdr_is_the_message_they_built_before(rng):
@@ -275,13 +275,13 @@ def test_joint_states_decode_right_whichever_names_came_before():
 
 def test_outputs_encoded_together_are_the_bytes_of_each_alone(rng):
     # the replay encodes a batch of estimates at once: the same bytes as one at a time
-    from msg_adapters import serialized
+    from msg_adapters import ESTIMATE_TYRE_NAMES, serialized
 
     n = 40
     x = rng.normal(size=(n, 6))
     x[:, 4] *= 20.0  # continuous yaw, several turns either way
     P = rng.normal(size=(n, 36))
-    tyres = rng.normal(size=(n, 7))
+    tyres = rng.normal(size=(n, len(ESTIMATE_TYRE_NAMES)))
     stamps = [int(v) for v in rng.integers(0, 2 * 10**18, size=n)]
     states = serialized.odometry_cdr_rows(x, P, stamps, "track", "base_link")
     tyre_msgs = serialized.tyres_cdr_rows(tyres, stamps, "base_link")

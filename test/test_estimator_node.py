@@ -614,7 +614,7 @@ def test_node_fuses_imu_and_wheel_and_publishes_the_horizon(env, tmp_path):
         assert int(d["wheel_fused"]) >= 0.9 * len(run.wheel_t)
         assert abs(float(d["gyro_bias_z_rad_s"]) - run.imu_bias[-1, 0]) < 0.01
         names = probe.tyres[""][-1].name
-        assert names[-2:] == ["slip_ratio_rear", "slip_ratio_rear_wheel"]
+        assert names[-3:] == ["slip_ratio_rear", "slip_ratio_rear_wheel", "Ffx"]
 
         by_stamp = {to_sec(m.header.stamp): m for m in probe.states[""]}
         errs = []

@@ -61,7 +61,7 @@ def test_the_markers_show_the_estimate(env, tmp_path):
                 stamp, "track", "base_link", (x[0], x[2], 0.0, *xyzw_from_yaw(yaw)), (0.0,) * 36,
                 (x[1], x[3], 0.0, 0.0, 0.0, x[5]), (0.0,) * 36))
             tyres.publish(cdr.encode_joint_state(stamp, "base_link", ESTIMATE_TYRE_NAMES,
-                                                 (0.05, 0.1, 0.2, 0.1, 0.05, 0.0, 0.0)))
+                                                 (0.05, 0.1, 0.2, 0.1, 0.05, 0.0, 0.0, 0.0)))
             command.publish(cdr.encode_joint_state(stamp, "", ["throttle", "steering"],
                                                    [0.3, 0.0]))
             p = Path()

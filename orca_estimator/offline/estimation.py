@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from msg_adapters import ESTIMATE_TYRE_NAMES
 from msg_adapters.serialized import estimate_tyre_values
 from orca_estimator.core.estimate import Estimate
 from orca_estimator.pipeline import CarEstimator, Counters
@@ -28,8 +29,8 @@ from orca_estimator.pipeline import CarEstimator, Counters
 POSE, COMMAND, IMU, WHEEL = 0, 1, 2, 3
 # a row: POSE (t, x, y, yaw, now), COMMAND (t, D, delta), IMU (t, gyro z, ax, ay), WHEEL (t, omega)
 N_ROW = 5
-OUT_X, OUT_P, OUT_TYRES = slice(0, 6), slice(6, 42), slice(42, 49)  # ESTIMATE_TYRE_NAMES order
-N_OUT = 49
+N_OUT = 42 + len(ESTIMATE_TYRE_NAMES)
+OUT_X, OUT_P, OUT_TYRES = slice(0, 6), slice(6, 42), slice(42, N_OUT)  # ESTIMATE_TYRE_NAMES order
 DEPTH = 3  # batches in flight to the worker: enough to keep both processes busy
 MIN_WORKER_MESSAGES = 5000  # below this, forking costs more than the second core gives
 
