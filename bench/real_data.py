@@ -115,19 +115,24 @@ def _goals_row(run: str, scores: dict[str, dict[str, float]], horizon_ratio: flo
     """The goals for one run (docs/real_data.md): rear slip, vy and yaw rate at most 0.5x
     differencing's; slip and vy at most 0.8x Appendix A's and the yaw rate at most its (the
     better of its rows); no reset and no speed more than 1 m/s off; the horizon at most 0.7x
-    CTRV's."""
+    CTRV's. A goal the run has nothing to score on (no frame above MOVING_MPS for the slip, a
+    log too short for any) is "-" and left out of the count, not counted as missed."""
     e, d = scores["EKF (params file)"], scores["causal differencing"]
     base = {q: min(v[q] for k, v in scores.items() if k.startswith("Appendix A"))
             for q in ("slip_rear", "vy", "yaw_rate")}
     ratios = [e[q] / d[q] for q in ("slip_rear", "vy", "yaw_rate")]
     ratios += [e[q] / base[q] for q in ("slip_rear", "vy", "yaw_rate")]
-    limits = (0.5, 0.5, 0.5, 0.8, 0.8, 1.0)
+    ratios.append(horizon_ratio)
+    limits = (0.5, 0.5, 0.5, 0.8, 0.8, 1.0, 0.7)
     resets = _restarts(ekf)[0]
-    met = [r <= lim for r, lim in zip(ratios, limits)]
-    met += [horizon_ratio <= 0.7, resets == 0 and e["max_speed_err"] <= 1.0]
-    cells = " | ".join(f"{r:.2f}" for r in ratios)
-    return (f"| {run} | {cells} | {horizon_ratio:.2f} | {resets} | {e['max_speed_err']:.3f} | "
-            f"{sum(met)} of {len(met)} |")
+    met = [r <= lim for r, lim in zip(ratios, limits) if math.isfinite(r)]
+    if math.isfinite(e["max_speed_err"]):
+        met.append(resets == 0 and e["max_speed_err"] <= 1.0)
+    unscored = len(limits) + 1 - len(met)
+    cells = " | ".join(f"{r:.2f}" if math.isfinite(r) else "-" for r in ratios)
+    return (f"| {run} | {cells} | {resets} | {e['max_speed_err']:.3f} | "
+            f"{sum(met)} of {len(met)}" + (f" ({unscored} not scored)" if unscored else "")
+            + " |")
 
 
 def _restarts(run: rd.EstimatorRun) -> tuple[int, int, int]:
