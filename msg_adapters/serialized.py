@@ -90,11 +90,12 @@ def state(data: bytes) -> tuple[float, np.ndarray]:
     return stamp * 1e-9, np.array((p[0], tw[0], p[1], tw[1], yaw, tw[5]))
 
 
-def tyres(data: bytes) -> tuple[float, tuple[float, ...]]:
-    """(stamp [s], values in TYRE_NAMES order, NaN where missing) of a tyres JointState."""
+def tyres(data: bytes, wanted: Sequence[str] = TYRE_NAMES) -> tuple[float, tuple[float, ...]]:
+    """(stamp [s], values in the order of wanted (TYRE_NAMES), NaN where missing) of a tyres
+    JointState."""
     stamp, names, position = cdr.decode_joint_state(data)
     vals = dict(zip(names, position))
-    return stamp * 1e-9, tuple(vals.get(k, math.nan) for k in TYRE_NAMES)
+    return stamp * 1e-9, tuple(vals.get(k, math.nan) for k in wanted)
 
 
 def odometry_cdr(est: Estimate, stamp_ns: int, frame_id: str, child_frame_id: str) -> bytes:

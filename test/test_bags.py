@@ -176,12 +176,19 @@ def test_tyres_carry_the_front_drive_force_of_a_four_wheel_drive_car(bag_folder,
                                                                      params):
     """The estimator's tyres end with Ffx, the drive's front share along the front wheel:
     k / (1 - k) of Frx for a car whose drive is split k to the front, 0 for rear-wheel drive.
-    The entries before it keep their places (read back by mcap's own ROS 2 decoder)."""
+    The entries before it keep their places (read back by mcap's own ROS 2 decoder); the
+    replay's CSV has the same values."""
+    import csv
+
     from msg_adapters import TYRE_NAMES
+    from orca_estimator.offline.report import write_csv
 
     for share in (0.0, 0.4):
         out = tmp_path / f"share_{share}.mcap"
-        replay(bag_folder, params.replace(**{"motor.drive_share_front": share}), out=out)
+        s = replay(bag_folder, params.replace(**{"motor.drive_share_front": share}), out=out,
+                   keep_tracks=True)
+        with open(write_csv(s, tmp_path / f"share_{share}.csv"), newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r["estimator"] == "ekf"]
         with open(out, "rb") as f:
             got = [(list(ros.name), np.array(ros.position)) for _s, _c, _m, ros in make_reader(
                 f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/tyres"])]
@@ -191,6 +198,10 @@ def test_tyres_carry_the_front_drive_force_of_a_four_wheel_drive_car(bag_folder,
         ffx = np.array([p[-1] for _, p in got])
         assert len(got) > 300 and np.abs(frx).max() > 0.05
         np.testing.assert_allclose(ffx, share / (1.0 - share) * frx, rtol=1e-9, atol=1e-12)
+        assert len(rows) == len(got)
+        for name in ("Frx", "slip_ratio_rear", "Ffx"):
+            np.testing.assert_allclose([float(r[name]) for r in rows],
+                                       [p[names.index(name)] for _, p in got], rtol=1e-8)
 
 
 def test_a_truncated_bag_replays_up_to_the_damage(bag_folder, tmp_path, params):

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from msg_adapters import cdr, serialized
+from msg_adapters import ESTIMATE_TYRE_NAMES, TYRE_NAMES, cdr, serialized
 from msg_adapters.joints import REAR_WHEEL_JOINTS
 from orca_estimator.bag import BagError, BagReader, BagWriter
 from orca_estimator.bag.reader import BagMessage
@@ -61,6 +61,8 @@ class EstimateTrack:
     t: list[float] = field(default_factory=list)
     x: list[np.ndarray] = field(default_factory=list)
     tyres: list[tuple[float, ...]] = field(default_factory=list)  # TYRE_NAMES order
+    # the rest of an estimator's tyres (ESTIMATE_TYRE_NAMES after TYRE_NAMES: slip ratios, Ffx)
+    extras: list[tuple[float, ...]] = field(default_factory=list)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return (np.array(self.t), np.array(self.x).reshape(-1, 6),
@@ -160,7 +162,9 @@ class _Outputs:
                 track = self.summary.tracks[name]
                 track.t.extend(batch.rows[rows, 0].tolist())
                 track.x.extend(values[:, OUT_X].copy())
-                track.tyres.extend(map(tuple, values[:, OUT_TYRES][:, :5].tolist()))
+                ty = values[:, OUT_TYRES]
+                track.tyres.extend(map(tuple, ty[:, :len(TYRE_NAMES)].tolist()))
+                track.extras.extend(map(tuple, ty[:, len(TYRE_NAMES):].tolist()))
             if bag is None:
                 continue
             states = serialized.odometry_cdr_rows(values[:, OUT_X], values[:, OUT_P], stamps,
@@ -424,11 +428,13 @@ def recorded_track(bag: str | Path, state_topic: str, tyres_topic: str) -> Estim
                 track.t.append(t)
                 track.x.append(x)
             else:
-                t, vals = serialized.tyres(m.data)
+                t, vals = serialized.tyres(m.data, ESTIMATE_TYRE_NAMES)
                 tyres[round(t, 6)] = vals
         except cdr.CdrError:
             continue
-    track.tyres = [tyres.get(round(t, 6), (math.nan,) * 5) for t in track.t]
+    n = len(TYRE_NAMES)
+    got = [tyres.get(round(t, 6), (math.nan,) * len(ESTIMATE_TYRE_NAMES)) for t in track.t]
+    track.tyres, track.extras = [v[:n] for v in got], [v[n:] for v in got]
     return track
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from msg_adapters import TYRE_NAMES
+from msg_adapters import ESTIMATE_TYRE_NAMES, TYRE_NAMES
 from orca_estimator.offline import plots as figs
 from orca_estimator.offline.replay import LABELS, ReplaySummary, accuracy, truth_arrays
 from orca_estimator.track import Track
@@ -20,12 +20,14 @@ def write_csv(summary: ReplaySummary, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
+        extra = ESTIMATE_TYRE_NAMES[len(TYRE_NAMES):]
         w.writerow(["estimator", "t_s", "Px_m", "vx_mps", "Py_m", "vy_mps", "psi_rad",
-                    "psi_dot_rad_s", *TYRE_NAMES])
+                    "psi_dot_rad_s", *TYRE_NAMES, *extra])
         for name, tr in summary.tracks.items():
-            for t, x, ty in zip(tr.t, tr.x, tr.tyres):
+            extras = tr.extras or [(math.nan,) * len(extra)] * len(tr.t)
+            for t, x, ty, ex in zip(tr.t, tr.x, tr.tyres, extras):
                 w.writerow([name, f"{t:.9f}", *(f"{v:.9g}" for v in x),
-                            *(f"{v:.9g}" for v in ty)])
+                            *(f"{v:.9g}" for v in (*ty, *ex))])
     return path
 
 
