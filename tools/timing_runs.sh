@@ -11,7 +11,8 @@ make .venv/.installed > build.log 2>&1 || { echo "build failed: $WORK/build.log"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_LOG_DIR="$WORK/out/ros_log"
 export AMENT_PREFIX_PATH="$WORK/.venv"
 TESTS="test/test_rig.py test/test_bridge_ros.py test/test_estimator_node.py
-       test/test_record_replay_ros.py test/test_fleet_two_hosts.py test/test_mpc_node.py"
+       test/test_record_replay_ros.py test/test_fleet_two_hosts.py test/test_mpc_node.py
+       test/test_runner.py"
 python3 -c 'while True: pass' & HOG=$!
 trap 'kill $HOG' EXIT
 echo "$(git log --oneline -1), $RUNS runs beside one busy process"
