@@ -17,7 +17,7 @@ SCRIPT = """
 import sys, time
 from rclpy.node import Node
 from orca_estimator.nodes import runner
-runner.SHUTDOWN_LIMIT_S = 1.0
+runner.SHUTDOWN_LIMIT_S = {limit}
 
 def make():
     node = Node("shutdown_probe")
@@ -30,14 +30,14 @@ def close(node):
         time.sleep(0.1)  # a teardown that never returns
 
 rc = runner.run(make, None, close, "shutdown_probe")
-time.sleep(1.5)  # the watchdog, once cancelled, must not fire after a clean shutdown
+time.sleep({limit} + 0.2)  # the watchdog, cancelled, must not fire after a clean shutdown
 print("returned", rc, flush=True)
 sys.exit(rc)
 """
 
 
-def _run(tmp_path, stuck: bool) -> tuple[int, float, str, str]:
-    proc = subprocess.Popen([sys.executable, "-c", SCRIPT.format(stuck=stuck)],
+def _run(tmp_path, stuck: bool, limit: float) -> tuple[int, float, str, str]:
+    proc = subprocess.Popen([sys.executable, "-c", SCRIPT.format(stuck=stuck, limit=limit)],
                             env=ros_env(tmp_path), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "up"
@@ -48,7 +48,7 @@ def _run(tmp_path, stuck: bool) -> tuple[int, float, str, str]:
 
 
 def test_a_teardown_that_hangs_ends_within_the_limit_with_its_stack(tmp_path):
-    rc, took, out, err = _run(tmp_path, stuck=True)
+    rc, took, out, err = _run(tmp_path, stuck=True, limit=1.0)
     assert rc == 1, (out, err)
     assert 0.9 < took < 6.0, took
     assert "closing" in out and "returned" not in out
@@ -56,7 +56,8 @@ def test_a_teardown_that_hangs_ends_within_the_limit_with_its_stack(tmp_path):
 
 
 def test_a_clean_shutdown_returns_zero_and_the_watchdog_stays_quiet(tmp_path):
-    rc, took, out, err = _run(tmp_path, stuck=False)
+    # a limit that a clean teardown keeps to on a busy machine, then a wait past it
+    rc, took, out, err = _run(tmp_path, stuck=False, limit=3.0)
     assert rc == 0, (out, err)
     assert "returned 0" in out and "Timeout" not in err
-    assert took < 1.5 + 5.0, took  # its own 1.5 s wait after run() returned, and the stop
+    assert took < 3.2 + 5.0, took  # its own wait after run() returned, and the stop
