@@ -421,6 +421,15 @@ def test_chunks_open_as_mcaps_reader_opens_them(bag_folder, tmp_path):
     first = sum(per_chunk[:2])
     assert got == full[:first] + full[first + per_chunk[2]:]
     assert reader.report.chunks_damaged == 1 and not reader.report.truncated
+    # the same hit in a recording cut short (no summary): the next chunk is found by its shape
+    cut = tmp_path / "bad_header_truncated.mcap"
+    cut.write_bytes(bytes(data[:starts[-1] + 100]))  # into the last chunk
+    reader = BagReader(cut)
+    got = [(m.topic, m.log_time_ns, m.data) for m in reader.messages()]
+    last = sum(per_chunk[:-1])
+    assert got == full[:first] + full[first + per_chunk[2]:last]
+    rep = reader.report
+    assert rep.truncated and rep.chunks_damaged == 1, rep
 
 
 def test_replay_of_a_bag_whose_every_chunk_is_damaged_fails_and_says_why(bag_folder,

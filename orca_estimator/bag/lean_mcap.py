@@ -13,6 +13,8 @@ in I/O.
   (chunk_messages, held to mcap's breakup_chunk) with its CRC checked, and skips the indexes
   and the summary unparsed. A chunk that is whole as a record but damaged inside is skipped
   (DamagedChunk), and the read goes on: one bad chunk costs its own messages only.
+- next_chunk_start finds the next chunk record by its shape, where a record's length was hit
+  and the file has no summary to say where the next chunk begins (a truncated recording).
 """
 
 from __future__ import annotations
@@ -158,6 +160,49 @@ def data_records(stream: BinaryIO, size: int, start: int | None = None,
             return
         else:
             stream.seek(length, 1)
+
+
+# a chunk record's head: opcode, length, start and end time, uncompressed size and CRC, and the
+# compression's name length; then the name, and the records' length
+_CHUNK_HEAD = struct.Struct("<BQQQQII")
+_COMPRESSIONS = (b"", b"lz4", b"zstd")  # what mcap writes
+_SCAN_BLOCK = 1 << 20
+
+
+def next_chunk_start(stream: BinaryIO, size: int, after: int) -> int | None:
+    """The offset of the first record after `after` that has a chunk record's shape: its opcode,
+    a length that fits the file, start time <= end time, a compression mcap writes, and a
+    records length that fills the record exactly. Compressed bytes pass all five by chance
+    about once in 2^60 candidates; data_records then checks the chunk's CRC. None if there is
+    none. Leaves the stream's position where it was."""
+    here, pos = stream.tell(), after + 1
+    try:
+        while pos < size:
+            stream.seek(pos)
+            block = stream.read(_SCAN_BLOCK + _CHUNK_HEAD.size + 12)
+            i = block.find(b"\x06")
+            while 0 <= i < min(len(block), _SCAN_BLOCK):
+                if _is_chunk_head(block, i, size - pos - i):
+                    return pos + i
+                i = block.find(b"\x06", i + 1)
+            pos += _SCAN_BLOCK
+        return None
+    finally:
+        stream.seek(here)
+
+
+def _is_chunk_head(b: bytes, i: int, left: int) -> bool:
+    """Whether b[i:] starts a plausible chunk record in a file with `left` bytes from i."""
+    if i + _CHUNK_HEAD.size + 12 > len(b):
+        return False
+    _, length, t0, t1, _, _, n = _CHUNK_HEAD.unpack_from(b, i)
+    if length > left - 9 or t0 > t1 or n > 4:
+        return False
+    j = i + _CHUNK_HEAD.size
+    if b[j:j + n] not in _COMPRESSIONS:
+        return False
+    (records,) = struct.unpack_from("<Q", b, j + n)
+    return records == length - (_CHUNK_HEAD.size - 9 + n + 8)
 
 
 def chunk_messages(chunk: Chunk, validate_crc: bool = False,

@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 from mcap.stream_reader import StreamReader
 
-from orca_estimator.bag.lean_mcap import DamagedChunk, data_records
+from orca_estimator.bag.lean_mcap import DamagedChunk, data_records, next_chunk_start
 
 
 class BagError(RuntimeError):
@@ -163,7 +163,8 @@ def _file_messages(stream, size: int, topics: set[str] | None, rep: ReadReport,
                    ) -> Iterator[BagMessage]:
     """One file's messages. A damaged chunk is skipped (lean_mcap.DamagedChunk); where a
     record's framing is lost, the read goes on at the next chunk of the summary's index, and
-    without one (a truncated file) the rest is lost."""
+    without one (a truncated file) at the next record shaped as a chunk
+    (lean_mcap.next_chunk_start)."""
     # the summary's channels, where it reads: a damaged chunk may hold the records that
     # define the channels of the chunks after it
     schemas, channels, chunk_starts = _summary_channels(stream)
@@ -197,8 +198,11 @@ def _file_messages(stream, size: int, topics: set[str] | None, rep: ReadReport,
         except (McapError, EOFError, ValueError, OSError, MemoryError) as exc:
             rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
             lost_from = good if lost_from is None else lost_from
-            start = next((o for o in chunk_starts if o > good and (start is None or o > start)),
-                         None)
+            after = good if start is None else max(good, start)
+            if chunk_starts:
+                start = next((o for o in chunk_starts if o > after), None)
+            else:
+                start = next_chunk_start(stream, size, after)
             if start is None:
                 rep.truncated = True
                 rep.bytes_lost += max(0, size - lost_from)
