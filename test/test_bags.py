@@ -459,21 +459,38 @@ def test_replay_of_a_bag_whose_every_chunk_is_damaged_fails_and_says_why(bag_fol
 def test_damaged_bytes_anywhere_end_the_read_cleanly(bag_folder, tmp_path):
     """Bytes overwritten anywhere in a file (a record's header, a chunk, a schema, the
     summary): the reader yields what it can and reports the damage, and never raises."""
+    from mcap.reader import make_reader
+
     src = next(Path(bag_folder).glob("*.mcap")).read_bytes()
-    full = len(_ours(bag_folder))
+    full = _ours(bag_folder)
+    genuine = set(full)
     rng = np.random.default_rng(8)
     damaged = 0
-    for k in range(60):
-        data = bytearray(src)
+    for k in range(120):  # the file whole, then cut short (a recording without its summary)
+        data = bytearray(src if k < 60 else src[:int(rng.integers(len(src) // 3, len(src)))])
         at, n = int(rng.integers(0, len(data) - 16)), int(rng.integers(1, 16))
         data[at:at + n] = rng.bytes(n)
         path = tmp_path / f"d{k}.mcap"
         path.write_bytes(bytes(data))
         reader = BagReader(path)
-        got = list(reader.messages())
-        assert len(got) <= full
+        got = [(m.topic, m.log_time_ns, m.data) for m in reader.messages()]
+        assert set(got) <= genuine  # what comes is what was written, never garbage
         damaged += reader.report.damaged
-    assert damaged > 30  # most overwrites land in a chunk, and its CRC catches them
+    assert damaged > 60  # most overwrites land in a chunk, and its CRC catches them
+    # a chunk's size fields hit (uncompressed size, records length: 2^64 - 1) are a damaged
+    # chunk, not an OverflowError out of zstandard or mcap's parser
+    with open(next(Path(bag_folder).glob("*.mcap")), "rb") as f:
+        starts = sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+    assert src[starts[1] + 41:starts[1] + 45] == b"zstd"
+    for field in (25, 45):
+        data = bytearray(src)
+        data[starts[1] + field:starts[1] + field + 8] = bytes([255] * 8)
+        path = tmp_path / f"size{field}.mcap"
+        path.write_bytes(bytes(data))
+        reader = BagReader(path)
+        got = [(m.topic, m.log_time_ns, m.data) for m in reader.messages()]
+        assert set(got) <= genuine and len(got) > len(full) // 2
+        assert reader.report.chunks_damaged == 1, reader.report
 
 
 def _with_corrupt_messages(sim_run, tmp_path) -> Path:

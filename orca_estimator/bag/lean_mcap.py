@@ -41,7 +41,9 @@ try:
 except ImportError:  # pragma: no cover
     lz4 = None
 
-_DECOMPRESS_ERRORS = (RuntimeError, ValueError) + ((zstandard.ZstdError,) if zstandard else ())
+# what a damaged chunk raises in the decompressors (a hit size field: Overflow- or MemoryError)
+_DECOMPRESS_ERRORS = (RuntimeError, ValueError, OverflowError, MemoryError) + (
+    (zstandard.ZstdError,) if zstandard else ())
 MAGIC = b"\x89MCAP0\r\n"
 OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE = 0x02, 0x03, 0x04, 0x05
 OP_CHUNK, OP_MESSAGE_INDEX = 0x06, 0x07
@@ -246,5 +248,5 @@ def _parsed(record: type[Chunk] | type[Schema] | type[Channel], body: bytes):
     """mcap's own parse of a record's body; a malformed one raises McapError."""
     try:
         return record.read(ReadDataStream(BytesIO(body)))
-    except (struct.error, EOFError, ValueError) as exc:
+    except (struct.error, EOFError, ValueError, OverflowError) as exc:  # a length hit
         raise McapError(f"malformed {record.__name__} record ({exc})") from None
