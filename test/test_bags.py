@@ -477,6 +477,15 @@ def test_damaged_bytes_anywhere_end_the_read_cleanly(bag_folder, tmp_path):
         assert set(got) <= genuine  # what comes is what was written, never garbage
         damaged += reader.report.damaged
     assert damaged > 60  # most overwrites land in a chunk, and its CRC catches them
+    for k in range(40):  # the summary hit: every message still comes, from the data section
+        data = bytearray(src)
+        at, n = int(rng.integers(len(data) - 3000, len(data) - 16)), int(rng.integers(1, 9))
+        data[at:at + n] = rng.bytes(n)
+        path = tmp_path / f"s{k}.mcap"
+        path.write_bytes(bytes(data))
+        reader = BagReader(path)
+        assert [(m.topic, m.log_time_ns, m.data) for m in reader.messages()] == full
+        assert isinstance(reader.topics(), dict)  # from the summary, or a scan: never raises
     # a chunk's size fields hit (uncompressed size, records length: 2^64 - 1) are a damaged
     # chunk, not an OverflowError out of zstandard or mcap's parser
     with open(next(Path(bag_folder).glob("*.mcap")), "rb") as f:

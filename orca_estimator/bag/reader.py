@@ -5,6 +5,7 @@ messages, and the report says how much was lost."""
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,10 @@ from mcap.records import Channel, Schema
 from mcap.stream_reader import StreamReader
 
 from orca_estimator.bag.lean_mcap import DamagedChunk, data_records, next_chunk_start
+
+# what a damaged or cut-short file raises in mcap's parsers and ours: each is a part that does
+# not read, never the tool's crash (struct.error and OverflowError: a length or count hit)
+UNREADABLE = (McapError, EOFError, OSError, ValueError, struct.error, OverflowError, MemoryError)
 
 
 class BagError(RuntimeError):
@@ -97,7 +102,7 @@ class BagReader:
                 summary = None
                 try:
                     summary = make_reader(stream).get_summary()
-                except (McapError, EOFError, OSError, ValueError):
+                except UNREADABLE:
                     pass
                 if summary is not None:
                     for ch in summary.channels.values():
@@ -112,7 +117,7 @@ class BagReader:
                             schemas[rec.id] = rec.name
                         elif isinstance(rec, Channel):
                             out[rec.topic] = schemas.get(rec.schema_id, "")
-                except (McapError, EOFError, OSError, ValueError) as exc:
+                except UNREADABLE as exc:
                     if not out:
                         why = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                         raise BagError(f"{f}: not a readable MCAP file ({why}), or damaged "
@@ -127,7 +132,7 @@ class BagReader:
             with open(f, "rb") as stream:
                 try:
                     summary = make_reader(stream).get_summary()
-                except (McapError, EOFError, OSError, ValueError):
+                except UNREADABLE:
                     continue
                 for ch in (summary.channels.values() if summary else ()):
                     if "offered_qos_profiles" in ch.metadata:
@@ -141,7 +146,7 @@ class BagReader:
             with open(f, "rb") as stream:
                 try:
                     summary = make_reader(stream).get_summary()
-                except (McapError, EOFError, OSError, ValueError):
+                except UNREADABLE:
                     return None
                 if summary is None or summary.statistics is None:
                     return None
@@ -195,7 +200,7 @@ def _file_messages(stream, size: int, topics: set[str] | None, rep: ReadReport,
                 rep.chunks_damaged += 1
                 rep.bytes_damaged += start - lost_from
             return
-        except (McapError, EOFError, ValueError, OSError, MemoryError) as exc:
+        except UNREADABLE as exc:
             rep.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
             lost_from = good if lost_from is None else lost_from
             after = good if start is None else max(good, start)
@@ -214,7 +219,7 @@ def _summary_channels(stream) -> tuple[dict[int, str], dict[int, tuple[str, str]
     file's summary; empty where it has none or it does not read (a truncated file)."""
     try:
         summary = make_reader(stream).get_summary()
-    except (McapError, EOFError, OSError, ValueError):
+    except UNREADABLE:
         return {}, {}, []
     if summary is None:
         return {}, {}, []
