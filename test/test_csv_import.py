@@ -178,6 +178,33 @@ def test_bad_rows_and_poses_are_counted_and_kept_as_no_fix_and_a_bad_map_says_wh
     assert "not valid YAML" in capsys.readouterr().err
 
 
+def test_a_corrupt_car_clock_value_is_left_out_not_a_crash(tmp_path, rng, cmap):
+    """A car-side row whose clock reads 1e30, inf or 30 years on (a corrupt field) would
+    stamp its sample anywhere; stamped, it overflowed the message's time and the import
+    failed. Such samples are left out and counted; the others import as before."""
+    _write_log(tmp_path / "log.csv", rng, seconds=8.0, corrupt_row=False)
+    clean = import_csv(tmp_path / "log.csv", cmap[0], tmp_path / "clean.mcap")
+    with open(tmp_path / "log.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    col = rows[0].index("elapsed time sensors")
+    for k, v in ((200, "1e30"), (400, "inf"), (600, "1e9")):
+        rows[k][col] = v  # a value unlike its neighbours': a new car sample there
+    with open(tmp_path / "bad.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    rep = import_csv(tmp_path / "bad.csv", cmap[0], tmp_path / "bad.mcap")
+    assert any("3 sample(s) whose clock" in n for n in rep.notes), rep.notes
+    assert rep.car_offset_s == pytest.approx(clean.car_offset_s, abs=0.002)
+    cams, imus = [], []
+    with open(tmp_path / "bad.mcap", "rb") as f:
+        for _s, channel, _m, ros in make_reader(
+                f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            stamp = ros.header.stamp.sec + ros.header.stamp.nanosec * 1e-9
+            (cams if channel.topic == "/camera/pose" else imus).append((channel.topic, stamp))
+    imu = [t for topic, t in imus if topic == "/imu/data_raw"]
+    assert len(imu) >= clean.car_samples - 3 * 2  # a corrupt value may start two samples
+    assert min(imu) >= cams[0][1] - 1.0 and max(imu) <= cams[-1][1] + 1.0
+
+
 def test_the_dead_man_switch_cuts_the_throttle(tmp_path, rng, cmap):
     """DART's logs keep the throttle asked for after the operator lets go of the switch; the car
     stands still. The bag's commands must say D = 0 there, or the model drives a parked car."""

@@ -47,6 +47,7 @@ GRAVITY_MPS2 = 9.80665  # sensor_msgs/Imu carries gravity (REP-145): added back 
 OFFSET_SEARCH_S = 0.5  # the car clock's offset is searched this far around the arrival offset
 OFFSET_STEP_S = 0.002
 MIN_MOVING_YAW_RATE = 0.2  # rad/s: rows that say something about the gyro's timing
+CAR_CLOCK_SPREAD_S = 10.0  # a car sample whose clock-to-log lag is this far off the median's
 EPOCH_NS = 1_700_000_000 * 1_000_000_000  # a log whose times start near 0 is moved here
 SHIPPED_MAPS = ("csv_dart.yaml", "csv_dart_2025.yaml")  # the DART rig's two layouts (config/)
 
@@ -528,6 +529,17 @@ def _car_events(cols, cmap: ColumnMap, t_recv, t_cam, yaw, shift, ns, events, to
     if len(idx) == 0:
         report.notes.append("car: the car clock never starts; no IMU, encoder or commands")
         return
+    lag = t_recv[idx] - cols[cmap.car_time][idx]  # from the car's clock to the log's
+    ok = np.isfinite(lag)
+    if ok.any():  # a corrupt clock value lies far off the others' lag; a stall, seconds
+        ok[ok] = np.abs(lag[ok] - np.median(lag[ok])) <= CAR_CLOCK_SPREAD_S
+    if not ok.all():
+        report.notes.append(f"car: {int((~ok).sum())} sample(s) whose clock is not finite or "
+                            f"lies more than {CAR_CLOCK_SPREAD_S:g} s off the others' "
+                            "(corrupt rows): left out")
+        idx = idx[ok]
+        if len(idx) == 0:
+            return
     t_car = cols[cmap.car_time][idx]
     arrival = float(np.median(t_recv[idx] - t_car))
     offset, agreement = arrival, math.nan
