@@ -57,6 +57,8 @@ class Process:
             try:
                 rc = self.proc.wait(2.0)
             except subprocess.TimeoutExpired:
+                self.proc.send_signal(signal.SIGUSR1)  # the node's stack into its log (runner)
+                time.sleep(0.5)
                 self.proc.kill()
                 rc = self.proc.wait()
             took = math.inf

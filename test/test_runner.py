@@ -61,3 +61,20 @@ def test_a_clean_shutdown_returns_zero_and_the_watchdog_stays_quiet(tmp_path):
     assert rc == 0, (out, err)
     assert "returned 0" in out and "Timeout" not in err
     assert took < 3.2 + 5.0, took  # its own wait after run() returned, and the stop
+
+
+def test_a_supervisor_gets_the_stack_of_a_node_that_does_not_stop(tmp_path):
+    """What the rig, the fleet and the tests send just before they kill a node that ignored
+    their SIGINTs: the node prints every thread's stack, where it hangs, and carries on."""
+    proc = subprocess.Popen([sys.executable, "-c", SCRIPT.format(stuck=True, limit=30.0)],
+                            env=ros_env(tmp_path), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "up"
+    proc.send_signal(signal.SIGINT)
+    assert proc.stdout.readline().strip() == "closing"
+    proc.send_signal(signal.SIGUSR1)
+    time.sleep(1.0)
+    assert proc.poll() is None  # it printed and went on
+    proc.kill()
+    _, err = proc.communicate(timeout=10.0)
+    assert "in close" in err and "Timeout" not in err, err

@@ -22,6 +22,7 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -258,8 +259,9 @@ def run_fleet(n_cars: int, processes: int, seconds: float, out_dir: Path,
 
 
 def _stop(proc: subprocess.Popen) -> int:
-    """SIGINT, then SIGINT again, then SIGKILL (see test/ros_helpers.Process.stop)."""
-    for sig, wait in ((2, 5.0), (2, 2.0), (9, 2.0)):
+    """SIGINT, then SIGINT again, then SIGKILL (see test/ros_helpers.Process.stop), with the
+    node's stack into its log just before the kill (SIGUSR1: runner.STACK_SIGNAL)."""
+    for sig, wait in ((2, 5.0), (2, 2.0), (signal.SIGUSR1, 0.5), (9, 2.0)):
         if proc.poll() is not None:
             break
         proc.send_signal(sig)

@@ -95,6 +95,8 @@ class Proc:
                 try:
                     self.p.wait(2.0)
                 except subprocess.TimeoutExpired:
+                    self.p.send_signal(signal.SIGUSR1)  # its stack into its log (runner)
+                    time.sleep(0.5)
                     self.p.kill()
                     self.p.wait()
         self.t.join(timeout=1.0)

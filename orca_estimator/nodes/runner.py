@@ -24,6 +24,9 @@ SPIN_SLICE_S = 0.05  # how often the loop looks for a signal
 # middleware's teardown can deadlock (ros2/rclpy#944 and its kin); past this, the process
 # prints every thread's stack and exits with status 1 rather than hang its supervisor.
 SHUTDOWN_LIMIT_S = 10.0
+# A supervisor about to kill a node that does not stop sends this first: the node prints every
+# thread's stack (faulthandler, as above) and goes on, so the log shows where it hung.
+STACK_SIGNAL = signal.SIGUSR1
 
 
 def make_executor():
@@ -57,6 +60,7 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    faulthandler.register(STACK_SIGNAL, all_threads=True)
     try:
         node = make_node()
         warn_ignored_parameters(node)
