@@ -21,8 +21,9 @@ from orca_estimator.core.names import unknown_keys
 
 SPIN_SLICE_S = 0.05  # how often the loop looks for a signal
 # From the signal on, the node has this long to close and shut down. rclpy's and the
-# middleware's teardown can deadlock (ros2/rclpy#944 and its kin); past this, the process
-# prints every thread's stack and exits with status 1 rather than hang its supervisor.
+# middleware's teardown can deadlock (rclpy's shutdown from a callback, among others); past
+# this, the process prints every thread's stack and exits with status 1 rather than hang its
+# supervisor.
 SHUTDOWN_LIMIT_S = 10.0
 # A supervisor about to kill a node that does not stop sends this first: the node prints every
 # thread's stack (faulthandler, as above) and goes on, so the log shows where it hung.

@@ -540,8 +540,9 @@ def _car_events(cols, cmap: ColumnMap, t_recv, t_cam, yaw, shift, ns, events, to
         idx = idx[ok]
         if len(idx) == 0:
             return
+        lag = lag[ok]
     t_car = cols[cmap.car_time][idx]
-    arrival = float(np.median(t_recv[idx] - t_car))
+    arrival = float(np.median(lag))
     offset, agreement = arrival, math.nan
     if cmap.gyro_z:
         offset, agreement = estimate_car_offset(t_car, cols[cmap.gyro_z][idx], t_cam, yaw,

@@ -20,11 +20,11 @@ def write_csv(summary: ReplaySummary, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        extra = ESTIMATE_TYRE_NAMES[len(TYRE_NAMES):]
         w.writerow(["estimator", "t_s", "Px_m", "vx_mps", "Py_m", "vy_mps", "psi_rad",
-                    "psi_dot_rad_s", *TYRE_NAMES, *extra])
+                    "psi_dot_rad_s", *ESTIMATE_TYRE_NAMES])  # TYRE_NAMES, then the rest
+        n_extra = len(ESTIMATE_TYRE_NAMES) - len(TYRE_NAMES)
         for name, tr in summary.tracks.items():
-            extras = tr.extras or [(math.nan,) * len(extra)] * len(tr.t)
+            extras = tr.extras or [(math.nan,) * n_extra] * len(tr.t)
             for t, x, ty, ex in zip(tr.t, tr.x, tr.tyres, extras):
                 w.writerow([name, f"{t:.9f}", *(f"{v:.9g}" for v in x),
                             *(f"{v:.9g}" for v in (*ty, *ex))])
