@@ -56,6 +56,7 @@ class Car:
         self.x = [x0, 0.5, y0, 0.0, h0, 0.0]
         self.u = (0.0, 0.0)
         self.plant = OrcaPlant()
+        self.vx: list[float] = []  # the car's speed every 10 ms driven
 
     def _on_command(self, msg: JointState) -> None:
         """The node's send time is the command's stamp: the gaps between commands are the
@@ -83,6 +84,7 @@ class Car:
         while time.monotonic() < end:
             for _ in range(10):
                 self.x = self.plant.step(self.x, self.u, 0.001)
+            self.vx.append(self.x[1])
             if publish:
                 self.publish()
             t_next += 0.01
@@ -129,6 +131,14 @@ def _assert_along_the_track(car: Car) -> None:
     assert p.s > 2.0  # along the track (beside a busy process, 4 s can take it only 2.8 m)
 
 
+def _assert_driving(car: Car, peak_mps: float, last_s: float | None = None) -> None:
+    """Up to speed over the drive (or its last seconds), and still moving at its end. Not a
+    speed at the end: that can fall where the MPC brakes for a corner (1.9 m/s at 4 s and
+    1.3 at 4.25 s from the start line here, 0.8 at 4 s in one CI run)."""
+    vx = car.vx if last_s is None else car.vx[-int(last_s / 0.01):]
+    assert max(vx) > peak_mps and car.x[1] > 0.3, (max(vx), car.x)
+
+
 def _gaps(commands, since: float) -> float:
     t = [c[0] for c in commands if c[0] >= since]
     return float(np.max(np.diff(t))) if len(t) > 2 else math.inf
@@ -138,7 +148,7 @@ def test_the_node_drives_the_car_and_handles_stale_nan_and_restarted_states(env,
     with _node_and_car(env, tmp_path, "mpc") as (proc, car):
         t0 = time.time()
         car.drive(4.0)
-        assert car.x[1] > 1.0, car.x  # it drives
+        _assert_driving(car, 1.5)
         _assert_along_the_track(car)
         assert _gaps(car.commands, t0 + 0.5) < 0.1  # a command every period
         assert car.paths and len(car.paths[-1].poses) == 31
@@ -201,7 +211,7 @@ def test_a_node_behind_solves_less_often_and_plays_its_plan_between_solves(env, 
                        "-p", "mpc.solve_budget_share:=0.05") as (proc, car):
         t0 = time.time()
         car.drive(4.0)
-        assert car.x[1] > 0.8, car.x
+        _assert_driving(car, 1.0)
         _assert_along_the_track(car)
         assert _gaps(car.commands, t0 + 0.5) < 0.1  # a command every period still
         d = [d for d in car.diags if d["armed"] == "True"][-1]  # while it drove
@@ -227,7 +237,7 @@ def test_a_car_that_spun_round_is_driven_back_to_the_line_and_the_mpc_takes_over
         p = TRACK.project(car.x[0], car.x[2])
         assert abs(p.lateral) < TRACK.half_width[p.index], "left the track"
         assert abs(math.remainder(p.heading - car.x[4], math.tau)) < 0.6, car.x  # turned round
-        assert car.x[1] > 0.5, car.x
+        _assert_driving(car, 0.5, last_s=2.0)
         _, rc = proc.stop()
         assert rc == 0, proc.output()
         out = proc.output()
