@@ -18,6 +18,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 
+from msg_adapters import cdr
 from orca_estimator.bag import BagError, BagReader, BagWriter
 from orca_estimator.bag.msgdef import full_definition
 from orca_estimator.nodes.recorder import message_class
@@ -216,6 +217,27 @@ def test_a_truncated_bag_replays_up_to_the_damage(bag_folder, tmp_path, params):
     reader = BagReader(cut)
     list(reader.messages())
     assert reader.report.truncated and reader.report.bytes_lost > 0
+
+
+def test_a_chunk_is_written_once_its_oldest_message_is_old_enough(tmp_path):
+    """What an open writer has on the disk (as a killed recorder leaves it): every message
+    older than chunk_max_age_s, however few bytes they are; with no age bound, none of them
+    (one 1 MiB chunk held in memory)."""
+    def on_disk(max_age_s: float) -> list[int]:
+        path = tmp_path / f"open_{max_age_s}.mcap"
+        w = BagWriter(path, chunk_max_age_s=max_age_s)
+        w.add_topic("/x", "std_msgs/msg/Float64MultiArray")
+        for k in range(500):  # 5 s at 100 Hz, log times 10 ms apart
+            w.write("/x", cdr.encode_float64_multi_array((), [float(k)]), 10_000_000 * k)
+        reader = BagReader(path)
+        got = [int(cdr.decode_float64_multi_array(m.data)[0]) for m in reader.messages()]
+        assert reader.report.truncated or not got  # never closed: no summary
+        w.close()
+        return got
+
+    got = on_disk(1.0)
+    assert got == list(range(len(got))) and len(got) >= 500 - 101, len(got)
+    assert on_disk(0.0) == []
 
 
 def test_replay_never_writes_over_the_bag_it_replays(bag_folder, tmp_path, params):

@@ -128,6 +128,45 @@ def test_ten_topics_at_100_hz_are_recorded_without_loss(env, tmp_path):
         node.destroy_node()
 
 
+def test_a_killed_recorder_loses_at_most_its_last_second(env, tmp_path):
+    """SIGKILL gives the recorder no chance to close its file: what is on the disk is what it
+    had written. Poses alone at 100 Hz fill a 256 KiB chunk in 23 s: with chunks written
+    only when full, all 4 s would be lost. Every pose older than chunk_max_age_s (1 s) before
+    the kill is in the file, read back as a truncated bag."""
+    e, _ = env
+    out = tmp_path / "killed.mcap"
+    rec = Process(["recorder", "--ros-args", "-p", f"output:={out}",
+                   "-p", "topics:=[/killed/pose]"], e, tmp_path / "killed.log")
+    node = rclpy.create_node("killed_pub")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    pub = node.create_publisher(PoseStamped, "/killed/pose", RELIABLE)
+    try:
+        _wait_subscribed(ex, [pub])
+        sent: list[float] = []  # each pose's send time (monotonic)
+        t_next = time.monotonic()
+        while len(sent) < 400:  # 4 s at 100 Hz
+            msg = PoseStamped()
+            msg.header.stamp = from_sec(1000.0 + 0.01 * len(sent))
+            msg.pose.position.x = float(len(sent))
+            pub.publish(msg)
+            sent.append(time.monotonic())
+            t_next += 0.01
+            spin_for(ex, max(0.0, t_next - time.monotonic()))
+        rec.proc.kill()
+        t_kill = time.monotonic()
+        assert rec.proc.wait(10.0) == -9
+        reader = BagReader(out)
+        xs = [_x(m.data) for m in reader.messages()]
+        assert reader.report.truncated  # no summary: the file was never closed
+        older = sum(t < t_kill - 1.5 for t in sent)  # the age bound, and the flush timer's 0.5 s
+        assert xs == [float(k) for k in range(len(xs))], "in order, none twice, none missing"
+        assert len(xs) >= older > 200, (len(xs), older)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
 # Fast DDS resends a reliable sample lost in transit at its writer's next heartbeat (every 3 s by
 # default), and holds that topic's later samples until then while the other topics go on. The
 # node then sees frames seconds behind its newest IMU sample: the IMU's samples wait for them,

@@ -108,6 +108,12 @@ class LeanWriter(Writer):
         if buf.tell() > self._Writer__chunk_size:
             self._Writer__finalize_chunk()
 
+    def open_chunk_start(self) -> int | None:
+        """The earliest log time [ns] in the chunk being built, None where it is empty (or
+        the file is unchunked, or another mcap's Writer)."""
+        cb = self._Writer__chunk_builder if self._lean else None
+        return cb.message_start_time if cb is not None and cb.num_messages else None
+
 
 @dataclass(frozen=True, slots=True)
 class DamagedChunk:

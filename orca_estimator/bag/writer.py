@@ -21,10 +21,15 @@ COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
 
 class BagWriter:
     """`path` ending in .mcap: a bare file; anything else: a bag folder with metadata.yaml
-    and <folder>_0.mcap inside."""
+    and <folder>_0.mcap inside.
+
+    chunk_max_age_s > 0: a chunk is also written, and the file flushed to the OS, once its
+    oldest message is that old (at the next write, or at flush_old_chunk()): a process that is
+    killed, or a file that is cut, then loses at most that much of the recording, however
+    slowly the messages come. Not an fsync: a power cut may lose what the OS still holds."""
 
     def __init__(self, path: str | Path, compression: str = "zstd",
-                 chunk_size: int = 1 << 20) -> None:
+                 chunk_size: int = 1 << 20, chunk_max_age_s: float = 0.0) -> None:
         path = Path(path)
         self.folder = None if path.suffix == ".mcap" else path
         if self.folder is not None:
@@ -37,6 +42,7 @@ class BagWriter:
         self._writer = LeanWriter(self._stream, chunk_size=chunk_size,
                                   compression=COMPRESSION[compression])
         self._writer.start(profile="ros2", library="orca_estimator")
+        self._max_age_ns = int(chunk_max_age_s * 1e9)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}
         self._qos: dict[str, str] = {}
@@ -74,10 +80,21 @@ class BagWriter:
                                  publish_time=log_time_ns if publish_time_ns is None
                                  else publish_time_ns)
         self.counts[topic] += 1
+        if self._max_age_ns > 0:
+            self.flush_old_chunk(log_time_ns)
         if self.first_ns is None or log_time_ns < self.first_ns:
             self.first_ns = log_time_ns
         if self.last_ns is None or log_time_ns > self.last_ns:
             self.last_ns = log_time_ns
+
+    def flush_old_chunk(self, now_ns: int) -> bool:
+        """Write the chunk being built, and flush the file, if its oldest message is
+        chunk_max_age_s older than now_ns (the writer's log-time clock). Whether it did."""
+        start = self._writer.open_chunk_start()
+        if start is None or self._max_age_ns <= 0 or now_ns - start < self._max_age_ns:
+            return False
+        self._writer.flush()  # mcap's: finishes the chunk, writes it, flushes the stream
+        return True
 
     @property
     def message_count(self) -> int:

@@ -52,6 +52,10 @@ class Recorder(Node):
         self.declare_parameter("chunk_size_kib", 256, ParameterDescriptor(
             description="MCAP chunk size: a truncated file loses at most its last chunk",
             read_only=True))
+        self.declare_parameter("chunk_max_age_s", 1.0, ParameterDescriptor(
+            description="a chunk is written, and the file flushed, once its oldest message is "
+                        "this old [s]: a recorder that is killed loses at most this much (0: "
+                        "only when a chunk is full)", read_only=True))
         self.declare_parameter("discovery_period_s", 0.2, ParameterDescriptor(
             description="how often new topics are looked for [s]", read_only=True))
         output = Path(self.get_parameter("output").value)
@@ -60,8 +64,12 @@ class Recorder(Node):
         if output.exists():  # as rosbag2 does: a recording is never written over
             raise SystemExit(f"recorder: {output} exists; choose another output (a recording "
                              "is never overwritten)")
+        max_age = float(self.get_parameter("chunk_max_age_s").value)
+        if not max_age >= 0.0:
+            raise SystemExit(f"recorder: chunk_max_age_s must be >= 0 s, not {max_age}")
         self.writer = BagWriter(output, self.get_parameter("compression").value,
-                                chunk_size=1024 * self.get_parameter("chunk_size_kib").value)
+                                chunk_size=1024 * self.get_parameter("chunk_size_kib").value,
+                                chunk_max_age_s=max_age)
         self.output = output
         self.wanted = [self.resolve_topic_name(t) for t in self.get_parameter("topics").value]
         self.subs: dict[str, object] = {}
@@ -70,6 +78,9 @@ class Recorder(Node):
         self._discovery = self.create_timer(self.get_parameter("discovery_period_s").value,
                                             self.discover)
         self.discover()
+        if max_age > 0.0:  # a stream that stops still gets its last chunk onto the disk
+            self.create_timer(max(0.05, 0.5 * max_age),
+                              lambda: self.writer.flush_old_chunk(self.now_ns()))
         self.get_logger().info(f"recording {', '.join(self.wanted)} to {output}")
 
     def discover(self) -> None:
