@@ -21,7 +21,13 @@ runner.SHUTDOWN_LIMIT_S = {limit}
 
 def make():
     node = Node("shutdown_probe")
-    print("up", flush=True)
+    said = []
+
+    def up():  # once it spins: a signal before that stops the start instead
+        if not said:
+            said.append(print("up", flush=True))
+
+    node.create_timer(0.01, up)
     return node
 
 def close(node):
@@ -78,3 +84,34 @@ def test_a_supervisor_gets_the_stack_of_a_node_that_does_not_stop(tmp_path):
     proc.kill()
     _, err = proc.communicate(timeout=10.0)
     assert "in close" in err and "Timeout" not in err, err
+
+
+SLOW_START = """
+import sys, time
+from rclpy.node import Node
+from orca_estimator.nodes import runner
+runner.SLOW_START_S = 0.5
+
+def make():
+    print("building", flush=True)
+    time.sleep(60.0)  # as a first start compiles the filters' kernels
+    return Node("never_built")
+
+rc = runner.run(make, None, None, "slow_probe")
+print("returned", rc, flush=True)
+sys.exit(rc)
+"""
+
+
+def test_a_slow_start_says_why_and_a_signal_stops_it_at_once(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_START], env=ros_env(tmp_path),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    assert proc.stdout.readline().strip() == "building"
+    assert "still starting after 0.5 s" in proc.stderr.readline()
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=20.0)
+    assert proc.returncode == 0 and "returned 0" in out, (out, err)
+    assert time.monotonic() - t0 < 3.0  # not the 60 s build, nor the 10 s watchdog
+    assert "stopped while starting" in err and "Traceback" not in err, err

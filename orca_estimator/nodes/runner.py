@@ -9,6 +9,7 @@ import gc
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 
@@ -28,6 +29,9 @@ SHUTDOWN_LIMIT_S = 10.0
 # A supervisor about to kill a node that does not stop sends this first: the node prints every
 # thread's stack (faulthandler, as above) and goes on, so the log shows where it hung.
 STACK_SIGNAL = signal.SIGUSR1
+# A node still being built after this long says why it may take a while: the first start after
+# an install compiles the filters' kernels (numba) before the node can subscribe.
+SLOW_START_S = 3.0
 
 
 def make_executor():
@@ -51,20 +55,35 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []
     current = [Future()]  # the spin slice in progress
+    starting = [True]
 
     def on_signal(*_) -> None:
         if not stop:  # faulthandler's watchdog is a C thread: it fires even with the GIL held
             faulthandler.dump_traceback_later(SHUTDOWN_LIMIT_S, exit=True)
         stop.append(1)
+        if starting[0]:  # nothing to close yet: stop the build where it is (a compile, say)
+            raise KeyboardInterrupt
         if not current[0].done():  # the slice returns now: under a flood of messages the
             current[0].set_result(None)  # executor can overrun its timeout by a second
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     faulthandler.register(STACK_SIGNAL, all_threads=True)
+    notice = threading.Timer(SLOW_START_S, print, (
+        f"{name}: still starting after {SLOW_START_S:g} s: the first start after an install "
+        "compiles the filters' kernels (numba, 10 to 30 s, once; `python3 -m "
+        "orca_estimator.filters.compiled` does it ahead)",), {"file": sys.stderr, "flush": True})
+    notice.daemon = True
+    notice.start()
     try:
         node = make_node()
         warn_ignored_parameters(node)
+        starting[0] = False
+    except KeyboardInterrupt:  # a signal while it was being built: the watchdog stays armed,
+        # since a thread the half-built node started may hold the exit
+        print(f"{name}: stopped while starting", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 0
     except SystemExit as exc:
         print(exc, file=sys.stderr)
         rclpy.try_shutdown()
@@ -74,6 +93,8 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         print(f"{name}: cannot start: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    finally:
+        notice.cancel()
     # Everything imported and built so far lives as long as the node: out of the collector's
     # reach, a full collection scans only what came later (with rclpy, numpy and the
     # estimator loaded, one took 60 ms here, longer than a control period)
