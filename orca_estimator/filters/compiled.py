@@ -17,7 +17,8 @@ returns to Python in about 1 us, three times np.empty's cost, and a camera frame
 The kernels they call (the `_` ones) return theirs, which inside numba costs nothing.
 
 Compiled once per machine into numba's cache beside this file (`make` does it when it installs;
-otherwise the first process to use a kernel takes a few seconds)."""
+otherwise the first process to use the kernels compiles those it uses: an estimator_node's
+first start took 42 to 45 s on this project's 2-core VM, the next ones a second)."""
 
 from __future__ import annotations
 

@@ -69,10 +69,7 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     faulthandler.register(STACK_SIGNAL, all_threads=True)
-    notice = threading.Timer(SLOW_START_S, print, (
-        f"{name}: still starting after {SLOW_START_S:g} s: the first start after an install "
-        "compiles the filters' kernels (numba, 10 to 30 s, once; `python3 -m "
-        "orca_estimator.filters.compiled` does it ahead)",), {"file": sys.stderr, "flush": True})
+    notice = threading.Timer(SLOW_START_S, _say_slow_start, (name,))
     notice.daemon = True
     notice.start()
     try:
@@ -120,6 +117,13 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         rclpy.try_shutdown()
         faulthandler.cancel_dump_traceback_later()
     return 0
+
+
+def _say_slow_start(name: str) -> None:
+    why = (": the first start after an install compiles the filters' kernels (numba, up to a "
+           "minute, once; `python3 -m orca_estimator.filters.compiled` does it ahead)"
+           if "numba" in sys.modules else "")
+    print(f"{name}: still starting after {SLOW_START_S:g} s{why}", file=sys.stderr, flush=True)
 
 
 def warn_ignored_parameters(node) -> None:
