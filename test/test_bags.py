@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -238,6 +240,20 @@ def test_a_chunk_is_written_once_its_oldest_message_is_old_enough(tmp_path):
     got = on_disk(1.0)
     assert got == list(range(len(got))) and len(got) >= 500 - 101, len(got)
     assert on_disk(0.0) == []
+
+
+def test_an_output_that_cannot_be_written_is_one_clear_line(bag_folder, tmp_path):
+    """orca_replay whose output may grow to half its input bag only (RLIMIT_FSIZE: writes
+    past it fail as on a full disk): status 1 and what failed, not a traceback."""
+    src = next(Path(bag_folder).glob("*.mcap"))
+    blocks = max(1, src.stat().st_size // 2048)  # ulimit -f counts KiB
+    exe = Path(sys.executable).parent / "orca_replay"
+    proc = subprocess.run(["/bin/bash", "-c", f"ulimit -f {blocks}; exec {exe} {src} "
+                           f"--out {tmp_path / 'out.mcap'} --quiet"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert "orca_replay: cannot write its outputs: [Errno 27] File too large" in proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
 
 
 def test_replay_never_writes_over_the_bag_it_replays(bag_folder, tmp_path, params):

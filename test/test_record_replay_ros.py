@@ -16,9 +16,10 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from ros_helpers import ROOT, Process, rclpy_session, spin_for, spin_until  # noqa: E402
+from ros_helpers import BIN, ROOT, Process, rclpy_session, spin_for, spin_until  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
+from msg_adapters import cdr  # noqa: E402
 from msg_adapters.outputs import state_from_odometry  # noqa: E402
 from msg_adapters.time import from_sec, to_sec  # noqa: E402
 from orca_estimator.bag import BagReader  # noqa: E402
@@ -90,8 +91,6 @@ def test_sigint_at_full_rate_keeps_every_acknowledged_message(env, tmp_path):
 
 
 def _x(data: bytes) -> float:
-    from msg_adapters import cdr
-
     return cdr.decode_pose_stamped(data)[1][0]
 
 
@@ -162,6 +161,39 @@ def test_a_killed_recorder_loses_at_most_its_last_second(env, tmp_path):
         older = sum(t < t_kill - 1.5 for t in sent)  # the age bound, and the flush timer's 0.5 s
         assert xs == [float(k) for k in range(len(xs))], "in order, none twice, none missing"
         assert len(xs) >= older > 200, (len(xs), older)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
+def test_a_full_disk_stops_the_recorder_with_one_line_and_a_readable_bag(env, tmp_path):
+    """The file may grow to 1 MiB only (RLIMIT_FSIZE: writes past it fail as on a full disk).
+    The recorder stops by itself with status 1 and one line saying why, not a traceback; what
+    it wrote whole before reads back, in order."""
+    e, _ = env
+    out = tmp_path / "full.mcap"
+    rec = Process(["/bin/bash", "-c", f"ulimit -f 1024; exec {BIN / 'recorder'} --ros-args "
+                   f"-p output:={out} -p 'topics:=[/full/data]'"], e, tmp_path / "full.log")
+    node = rclpy.create_node("full_pub")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    pub = node.create_publisher(Float64MultiArray, "/full/data", RELIABLE)
+    rng = np.random.default_rng(3)
+    try:
+        _wait_subscribed(ex, [pub])
+        for k in range(300):  # 8 KiB each that zstd cannot shrink: 2.4 MB in 3 s
+            pub.publish(Float64MultiArray(data=[float(k), *rng.random(1000)]))
+            spin_for(ex, 0.01)
+            if rec.proc.poll() is not None:
+                break
+        assert rec.proc.wait(10.0) == 1
+        log = rec.output()
+        assert "recorder: cannot write" in log and "File too large" in log, log
+        assert "Traceback" not in log and "Exception in" not in log, log
+        reader = BagReader(out)
+        ks = [cdr.decode_float64_multi_array(m.data)[0] for m in reader.messages()]
+        assert reader.report.truncated and len(ks) > 50, (len(ks), reader.report)
+        assert ks == [float(k) for k in range(len(ks))]
     finally:
         ex.shutdown()
         node.destroy_node()

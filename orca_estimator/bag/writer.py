@@ -100,6 +100,17 @@ class BagWriter:
     def message_count(self) -> int:
         return sum(self.counts.values())
 
+    def abandon(self) -> None:
+        """Close the file as it is, without the summary (after a failed write: the disk is
+        full). It reads as a bag cut short after the last chunk written whole."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self._stream.close()
+        except OSError:  # what it still buffered cannot be written either
+            pass
+
     def close(self) -> None:
         if self.closed:
             return

@@ -21,9 +21,20 @@ import sys
 from pathlib import Path
 
 from orca_estimator.bag import BagError
-from orca_estimator.core.params import ParameterError, default_params_path, load_params
+from orca_estimator.core.params import (
+    EstimatorParams,
+    ParameterError,
+    default_params_path,
+    load_params,
+)
 from orca_estimator.nodes.estimator_params import ignored_warning
-from orca_estimator.offline.identify import IdentificationError, fit, report, write_params
+from orca_estimator.offline.identify import (
+    Fit,
+    IdentificationError,
+    fit,
+    report,
+    write_params,
+)
 from orca_estimator.offline.paths import writes_over
 from orca_estimator.pipeline import PipelineConfig
 
@@ -64,6 +75,16 @@ def main(argv: list[str] | None = None) -> int:
     except (BagError, IdentificationError, ParameterError, ValueError) as exc:
         print(f"orca_identify: {exc}", file=sys.stderr)
         return 2
+    try:
+        return _outputs(f, args, base_path, params)
+    except OSError as exc:  # a report or params file that cannot be written
+        where = "" if exc.filename else "cannot write its outputs: "
+        print(f"orca_identify: {where}{exc}", file=sys.stderr)
+        return 1
+
+
+def _outputs(f: Fit, args: argparse.Namespace, base_path: Path,
+             params: EstimatorParams) -> int:
     rep = report(f, Path(args.report))
     print(rep.read_text())
     for n, why in f.not_identified.items():

@@ -17,6 +17,7 @@ import sys
 
 from orca_estimator.bag import BagError
 from orca_estimator.core.params import (
+    EstimatorParams,
     ParameterError,
     default_params_path,
     load_params,
@@ -69,6 +70,16 @@ def main(argv: list[str] | None = None) -> int:
         print(ignored, file=sys.stderr)
     names = ("ekf", "baseline") if args.estimator == "both" else (args.estimator,)
     print(integration(params).line(params.filter.ts_s))
+    try:
+        return _run(args, params, config, names, joints)
+    except OSError as exc:  # an output that cannot be written: the disk is full, say
+        where = "" if exc.filename else "cannot write its outputs: "
+        print(f"orca_replay: {where}{exc}", file=sys.stderr)
+        return 1
+
+
+def _run(args: argparse.Namespace, params: EstimatorParams, config: PipelineConfig,
+         names: tuple[str, ...], joints: list[str] | None) -> int:
     try:
         s = replay(args.bag, params, args.pose_topic, args.command_topic, args.out, names,
                    keep_tracks=True if (args.csv or args.plots) else None,

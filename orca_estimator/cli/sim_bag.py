@@ -7,6 +7,7 @@ simulator's ground truth (orca_estimator.sim.sim_bag lists the topics).
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 
@@ -24,7 +25,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-truth", action="store_true", help="leave out the truth topics")
     args = ap.parse_args(argv)
     run = make_scenario(args.scenario, args.seed, duration_s=args.duration).run(args.seed)
-    path = write_run(run, args.out, args.ns, truth=not args.no_truth)
+    try:
+        path = write_run(run, args.out, args.ns, truth=not args.no_truth)
+    except OSError as exc:  # the disk is full, say
+        where = "" if exc.filename else f"cannot write {args.out}: "
+        print(f"orca_sim_bag: {where}{exc}", file=sys.stderr)
+        return 1
     n_frames = int(np.sum(run.cam_valid))
     print(f"wrote {path}: {args.scenario} seed {args.seed}, {args.duration:g} s, "
           f"{n_frames} camera frames, {len(run.cmd_t)} commands")

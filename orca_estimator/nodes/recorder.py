@@ -14,6 +14,7 @@ statistics, metadata.yaml) and prints how many messages were written.
 from __future__ import annotations
 
 import importlib
+import sys
 import time
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from msg_adapters import cdr
 from msg_adapters.qos import offered_qos
 from orca_estimator.bag import BagWriter
-from orca_estimator.nodes.runner import clock_ns, run
+from orca_estimator.nodes.runner import clock_ns, fail, run
 
 DEFAULT_TOPICS = ["camera/pose", "command", "state", "tyres", "imu/data_raw", "wheel_speeds",
                   "/diagnostics"]
@@ -78,9 +79,9 @@ class Recorder(Node):
         self._discovery = self.create_timer(self.get_parameter("discovery_period_s").value,
                                             self.discover)
         self.discover()
+        self.failed: OSError | None = None
         if max_age > 0.0:  # a stream that stops still gets its last chunk onto the disk
-            self.create_timer(max(0.05, 0.5 * max_age),
-                              lambda: self.writer.flush_old_chunk(self.now_ns()))
+            self.create_timer(max(0.05, 0.5 * max_age), self.flush_old_chunk)
         self.get_logger().info(f"recording {', '.join(self.wanted)} to {output}")
 
     def discover(self) -> None:
@@ -117,20 +118,57 @@ class Recorder(Node):
                 stamp = cdr.stamp_ns(data)
             except cdr.CdrError:
                 stamp = None
-        self.writer.write(topic, data, now, stamp)
+        if self.failed is not None:
+            return
+        try:
+            self.writer.write(topic, data, now, stamp)
+        except OSError as exc:
+            self._fail(exc)
+
+    def flush_old_chunk(self) -> None:
+        if self.failed is not None:
+            return
+        try:
+            self.writer.flush_old_chunk(self.now_ns())
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """A write failed (the disk is full, the drive gone): nothing more can be written
+        after it, so the recorder stops, and says so, rather than crash or record a hole."""
+        if self.failed is not None:  # messages already queued before the loop stops
+            return
+        self.failed = exc
+        fail(f"cannot write {self.output}: {exc.strerror or exc}; stopped after "
+             f"{self.writer.message_count} messages (the file reads as a bag cut short after "
+             "the last chunk written whole)")
 
     def close(self) -> None:
-        self.writer.close()
+        if self.failed is None:
+            try:
+                self.writer.close()
+                return
+            except OSError as exc:  # the summary did not fit: the chunks before it stand
+                self.failed = exc
+                print(f"recorder: cannot finish {self.output}: {exc.strerror or exc}",
+                      file=sys.stderr, flush=True)
+        self.writer.abandon()
 
 
 def main(args: list[str] | None = None) -> int:
+    failed: list[OSError] = []
+
     def close(node: Recorder) -> None:
         node.close()
+        if node.failed is not None:
+            failed.append(node.failed)
+            return
         counts = ", ".join(f"{t}: {n}" for t, n in node.writer.counts.items())
         print(f"recorder: wrote {node.writer.message_count} messages to {node.output} "
               f"({counts})", flush=True)
 
-    return run(Recorder, args, close, "recorder")
+    rc = run(Recorder, args, close, "recorder")
+    return 1 if failed and rc == 0 else rc
 
 
 if __name__ == "__main__":

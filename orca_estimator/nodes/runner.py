@@ -34,6 +34,20 @@ STACK_SIGNAL = signal.SIGUSR1
 SLOW_START_S = 3.0
 
 
+# run()'s way to stop its loop from a callback (fail()); one node runs per process
+_stop_with: list[Callable[[str], None]] = []
+
+
+def fail(reason: str) -> None:
+    """For a node that cannot go on (a recorder whose disk is full), from a callback: run()
+    prints the reason in one line, closes the node and returns 1. Not an exception: the
+    executor would log its stack first."""
+    if _stop_with:
+        _stop_with[-1](reason)
+    else:  # not under run(): a test's node, say
+        raise RuntimeError(reason)
+
+
 def make_executor():
     """rclpy's EventsExecutor (C++, event driven) where this rclpy has it: it costs a fraction
     of the CPU of the Python SingleThreadedExecutor per message (bench/bench_node_latency.py).
@@ -51,7 +65,8 @@ def make_executor():
 def run(make_node: Callable[[], object], args: list[str] | None = None,
         close: Callable[[object], None] | None = None, name: str = "node") -> int:
     """Build the node, spin until a signal, then close(node) and shut down. A node that cannot
-    start (SystemExit, a parameter out of range) returns 2 with its reason on stderr."""
+    start (SystemExit, a parameter out of range) returns 2 with its reason on stderr, one that
+    cannot go on (fail() from a callback) 1."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []
     current = [Future()]  # the spin slice in progress
@@ -66,6 +81,15 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         if not current[0].done():  # the slice returns now: under a flood of messages the
             current[0].set_result(None)  # executor can overrun its timeout by a second
 
+    failed: list[str] = []
+
+    def on_failure(reason: str) -> None:
+        if not failed:
+            print(f"{name}: {reason}", file=sys.stderr, flush=True)
+        failed.append(reason)
+        on_signal()
+
+    _stop_with[:] = [on_failure]
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     faulthandler.register(STACK_SIGNAL, all_threads=True)
@@ -116,7 +140,8 @@ def run(make_node: Callable[[], object], args: list[str] | None = None,
         node.destroy_node()
         rclpy.try_shutdown()
         faulthandler.cancel_dump_traceback_later()
-    return 0
+        _stop_with.clear()
+    return 1 if failed else 0
 
 
 def _say_slow_start(name: str) -> None:
