@@ -43,6 +43,14 @@ def _written(output: str) -> int:
     return int(m.group(1))
 
 
+def _publisher(name: str):
+    """A node of this test process to publish from, and its executor."""
+    node = rclpy.create_node(name)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    return node, ex
+
+
 def _wait_subscribed(ex, pubs, timeout=15.0):
     assert spin_until(ex, lambda: all(p.get_subscription_count() > 0 for p in pubs), timeout)
     spin_for(ex, 0.3)
@@ -53,9 +61,7 @@ def test_sigint_at_full_rate_keeps_every_acknowledged_message(env, tmp_path):
     out = tmp_path / "fast.mcap"
     rec = Process(["recorder", "--ros-args", "-p", f"output:={out}",
                    "-p", "topics:=[/fast_a, /fast_b]"], e, tmp_path / "rec.log")
-    node = rclpy.create_node("fast_pub")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = _publisher("fast_pub")
     pubs = [node.create_publisher(PoseStamped, t, RELIABLE) for t in ("/fast_a", "/fast_b")]
     try:
         _wait_subscribed(ex, pubs)
@@ -100,9 +106,7 @@ def test_ten_topics_at_100_hz_are_recorded_without_loss(env, tmp_path):
     topics = [f"/load/t{i}" for i in range(10)]
     rec = Process(["recorder", "--ros-args", "-p", f"output:={out}", "-p", "folder:=true",
                    "-p", f"topics:=[{', '.join(topics)}]"], e, tmp_path / "load.log")
-    node = rclpy.create_node("load_pub")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = _publisher("load_pub")
     pubs = [node.create_publisher(Float64MultiArray, t, RELIABLE) for t in topics]
     try:
         _wait_subscribed(ex, pubs)
@@ -136,9 +140,7 @@ def test_a_killed_recorder_loses_at_most_its_last_second(env, tmp_path):
     out = tmp_path / "killed.mcap"
     rec = Process(["recorder", "--ros-args", "-p", f"output:={out}",
                    "-p", "topics:=[/killed/pose]"], e, tmp_path / "killed.log")
-    node = rclpy.create_node("killed_pub")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = _publisher("killed_pub")
     pub = node.create_publisher(PoseStamped, "/killed/pose", RELIABLE)
     try:
         _wait_subscribed(ex, [pub])
@@ -174,9 +176,7 @@ def test_a_full_disk_stops_the_recorder_with_one_line_and_a_readable_bag(env, tm
     out = tmp_path / "full.mcap"
     rec = Process(["/bin/bash", "-c", f"ulimit -f 1024; exec {BIN / 'recorder'} --ros-args "
                    f"-p output:={out} -p 'topics:=[/full/data]'"], e, tmp_path / "full.log")
-    node = rclpy.create_node("full_pub")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    node, ex = _publisher("full_pub")
     pub = node.create_publisher(Float64MultiArray, "/full/data", RELIABLE)
     rng = np.random.default_rng(3)
     try:
