@@ -308,18 +308,21 @@ def test_parameters_from_yaml_refused_values_and_the_reset_service(env, tmp_path
     custom = yaml.safe_load((ROOT / "config" / "dnano.yaml").read_text())
     custom["/**"]["ros__parameters"]["vehicle"]["mass_kg"] = 0.05
     custom["/**"]["ros__parameters"]["camera_timout_s"] = 0.3  # a typo: warned, not taken
+    custom["/**"]["ros__parameters"]["filter"]["gate_chi2"] = 41  # a whole number: a float
     path = tmp_path / "custom.yaml"
     path.write_text(yaml.safe_dump(custom))
     e, _ = env
     proc = Process(["estimator_node", "--ros-args", "--params-file", str(path),
                     "-p", "diagnostics_period_s:=0.2", "-p", "max_input_lag_s:=0.0",
-                    "-p", "input_queue_depth:=100"], e, tmp_path / "params.log")
+                    "-p", "input_queue_depth:=100", "-p", "actuation_delay_s:=0"], e,
+                   tmp_path / "params.log")
     probe = Probe()
     try:
         probe.wait_connected()
-        got = probe.call(GetParameters, "/estimator_node/get_parameters",
-                         GetParameters.Request(names=["vehicle.mass_kg", "filter.gate_chi2"]))
-        assert [v.double_value for v in got.values] == [0.05, 40.0]
+        got = probe.call(GetParameters, "/estimator_node/get_parameters", GetParameters.Request(
+            names=["vehicle.mass_kg", "filter.gate_chi2", "actuation_delay_s"]))
+        assert [v.double_value for v in got.values] == [0.05, 41.0, 0.0]
+        assert {v.type for v in got.values} == {ParameterType.PARAMETER_DOUBLE}
         res = probe.call(SetParameters, "/estimator_node/set_parameters", SetParameters.Request(
             parameters=[_param("vehicle.mass_kg", -1.0), _param("filter.substeps", 2),
                         _param("limits.duty_min", 0.0), _param("tyres.rear_force_degradation",

@@ -25,7 +25,6 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, JointState
 
@@ -34,6 +33,7 @@ from msg_adapters.joints import STEERING, THROTTLE
 from orca_estimator.bridge.clock_sync import ClockSync
 from orca_estimator.bridge.links import CanLink, LinkError, SerialLink
 from orca_estimator.bridge.protocol import VERSION, Command, FirmwareStatus, ImuSample, WheelSample
+from orca_estimator.nodes.base import OrcaNode
 from orca_estimator.nodes.runner import clock_ns, run
 
 PARAMS = {
@@ -56,7 +56,7 @@ PARAMS = {
 }
 
 
-class BridgeNode(Node):
+class BridgeNode(OrcaNode):
     def __init__(self) -> None:
         super().__init__("bridge_node")
         for k, (default, doc) in PARAMS.items():

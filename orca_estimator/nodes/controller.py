@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from msg_adapters.command import joint_state_command
@@ -18,11 +17,12 @@ from msg_adapters.outputs import state_from_odometry, tyres_from_msg
 from msg_adapters.time import to_sec
 from orca_estimator.control.track_driver import TrackDriver
 from orca_estimator.eval.closed_loop import CONTROLLER, controller_config
+from orca_estimator.nodes.base import OrcaNode
 from orca_estimator.nodes.runner import run
 from orca_estimator.track import Track
 
 
-class Controller(Node):
+class Controller(OrcaNode):
     def __init__(self) -> None:
         super().__init__("controller")
         self.declare_parameter("a_lat_mps2", 5.0)

@@ -31,7 +31,6 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, JointState
@@ -42,6 +41,7 @@ from msg_adapters import command as command_adapter
 from msg_adapters import diagnostics, serialized
 from msg_adapters.pose import POSE_TYPES
 from orca_estimator.core.params import ParameterError, field_specs, from_flat
+from orca_estimator.nodes.base import OrcaNode
 from orca_estimator.nodes.estimator_params import NODE_PARAMS
 from orca_estimator.nodes.runner import clock_ns, run, warn_ignored_parameters
 from orca_estimator.pipeline import CarEstimator, Event, PipelineConfig
@@ -317,7 +317,7 @@ class Car:
                                   c, values)
 
 
-class EstimatorNode(Node):
+class EstimatorNode(OrcaNode):
     def __init__(self) -> None:
         super().__init__("estimator_node")
         self._now_ns = clock_ns(self)

@@ -32,7 +32,6 @@ import math
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from msg_adapters import cdr, diagnostics, serialized
@@ -42,6 +41,7 @@ from orca_estimator.control.mpcc import Mpcc, MpccConfig, MpccDriver
 from orca_estimator.control.pacing import SolvePacer
 from orca_estimator.core.model import SingleTrackModel
 from orca_estimator.core.params import ParameterError, default_params_path, load_params
+from orca_estimator.nodes.base import OrcaNode
 from orca_estimator.nodes.runner import clock_ns, run, warn_ignored_parameters
 from orca_estimator.track import Track
 
@@ -68,7 +68,7 @@ class MpcCounters:
     recovery_commands: int = 0  # periods driven by the track driver while it was lost
 
 
-class MpcNode(Node):
+class MpcNode(OrcaNode):
     def __init__(self) -> None:
         super().__init__("mpc_node")
         self._now_ns = clock_ns(self)

@@ -19,12 +19,12 @@ import time
 from pathlib import Path
 
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from msg_adapters import cdr
 from msg_adapters.qos import offered_qos
 from orca_estimator.bag import BagWriter
+from orca_estimator.nodes.base import OrcaNode
 from orca_estimator.nodes.runner import clock_ns, fail, run
 
 DEFAULT_TOPICS = ["camera/pose", "command", "state", "tyres", "imu/data_raw", "wheel_speeds",
@@ -37,7 +37,7 @@ def message_class(msgtype: str):
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
-class Recorder(Node):
+class Recorder(OrcaNode):
     def __init__(self) -> None:
         super().__init__("recorder")
         stamp = time.strftime("%Y%m%d_%H%M%S")

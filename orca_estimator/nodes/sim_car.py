@@ -20,16 +20,16 @@ from pathlib import Path
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from msg_adapters import TYRE_NAMES, cdr, serialized
+from orca_estimator.nodes.base import OrcaNode
 from orca_estimator.nodes.runner import clock_ns, run
 from orca_estimator.sim.firmware_sim import Firmware, PtyPort, parser
 from orca_estimator.track import Track
 
 
-class SimCar(Node):
+class SimCar(OrcaNode):
     """The messages are built as CDR bytes and published from a thread of their own that
     sleeps until each frame is due: no timer wakes the executor, which only serves the
     node's parameters (the rig's CPU, docs/benchmarks.md)."""

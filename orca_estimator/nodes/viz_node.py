@@ -20,18 +20,18 @@ from __future__ import annotations
 import math
 
 from nav_msgs.msg import Odometry, Path
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters import TYRE_NAMES, cdr, markers, serialized
 from orca_estimator.core.params import ParameterError, default_params_path, load_params
+from orca_estimator.nodes.base import OrcaNode
 from orca_estimator.nodes.runner import run
 from orca_estimator.track import Track
 
 
-class VizNode(Node):
+class VizNode(OrcaNode):
     def __init__(self) -> None:
         super().__init__("viz_node")
         self.declare_parameter("frame_id", "track")
