@@ -14,7 +14,6 @@ statistics, metadata.yaml) and prints how many messages were written.
 from __future__ import annotations
 
 import importlib
-import sys
 import time
 from pathlib import Path
 
@@ -136,8 +135,6 @@ class Recorder(OrcaNode):
     def _fail(self, exc: OSError) -> None:
         """A write failed (the disk is full, the drive gone): nothing more can be written
         after it, so the recorder stops, and says so, rather than crash or record a hole."""
-        if self.failed is not None:  # messages already queued before the loop stops
-            return
         self.failed = exc
         fail(f"cannot write {self.output}: {exc.strerror or exc}; stopped after "
              f"{self.writer.message_count} messages (the file reads as a bag cut short after "
@@ -150,25 +147,20 @@ class Recorder(OrcaNode):
                 return
             except OSError as exc:  # the summary did not fit: the chunks before it stand
                 self.failed = exc
-                print(f"recorder: cannot finish {self.output}: {exc.strerror or exc}",
-                      file=sys.stderr, flush=True)
+                fail(f"cannot finish {self.output}: {exc.strerror or exc}")
         self.writer.abandon()
 
 
 def main(args: list[str] | None = None) -> int:
-    failed: list[OSError] = []
-
     def close(node: Recorder) -> None:
         node.close()
-        if node.failed is not None:
-            failed.append(node.failed)
+        if node.failed is not None:  # run() has said why, and returns 1
             return
         counts = ", ".join(f"{t}: {n}" for t, n in node.writer.counts.items())
         print(f"recorder: wrote {node.writer.message_count} messages to {node.output} "
               f"({counts})", flush=True)
 
-    rc = run(Recorder, args, close, "recorder")
-    return 1 if failed and rc == 0 else rc
+    return run(Recorder, args, close, "recorder")
 
 
 if __name__ == "__main__":

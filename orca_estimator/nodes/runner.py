@@ -39,9 +39,9 @@ _stop_with: list[Callable[[str], None]] = []
 
 
 def fail(reason: str) -> None:
-    """For a node that cannot go on (a recorder whose disk is full), from a callback: run()
-    prints the reason in one line, closes the node and returns 1. Not an exception: the
-    executor would log its stack first."""
+    """For a node that cannot go on (a recorder whose disk is full), from a callback or its
+    close: run() prints the reason in one line, closes the node and returns 1. Not an
+    exception: the executor would log its stack first."""
     if _stop_with:
         _stop_with[-1](reason)
     else:  # not under run(): a test's node, say
