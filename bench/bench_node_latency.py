@@ -58,6 +58,7 @@ def _env(tmp: str) -> dict[str, str]:
 
 
 BUSY_LOOP = "while True: pass"
+T0_S = 1000.0  # the stamp of the simulated run's start [s]
 
 
 def floor_node(cars: list[str], horizon_steps: int, imu: bool) -> None:
@@ -107,11 +108,17 @@ def floor_node(cars: list[str], horizon_steps: int, imu: bool) -> None:
     raise SystemExit(run(make, None, None, "floor"))
 
 
+def _ns(t: float) -> int:
+    """A simulated time as a stamp: offset by T0_S, since the node takes a stamp of 0 for one
+    its publisher never set (and stamps it on arrival, then sees time jump back)."""
+    return int(round((t + T0_S) * 1e9))
+
+
 def _imu_message(run, i: int) -> bytes:
     from msg_adapters import cdr
 
     g, ax, ay = (float(v) for v in run.imu[i, :3])
-    return cdr.encode_imu(int(round(run.imu_t[i] * 1e9)), "base_link", (0.0, 0.0, g),
+    return cdr.encode_imu(_ns(run.imu_t[i]), "base_link", (0.0, 0.0, g),
                           (ax, ay, 9.81))
 
 
@@ -195,18 +202,18 @@ def measure(n_cars: int, duration: float, env: dict[str, str], tmp: str, horizon
                    and run.imu_t[imu_i] < run.cam_t[k + 1] - 1e-4):
                 timed.append((run.imu_t[imu_i] - run.cam_t[k], imu_pubs, _imu_message(run, imu_i)))
                 imu_i += 1
-        stamp = int(round(run.cam_t[k] * 1e9))
+        stamp = _ns(run.cam_t[k])
         z = run.cam_z[k]
         pose = cdr.encode_pose_stamped(stamp, "track", (float(z[0]), float(z[1]), 0.0,
                                                         *xyzw_from_yaw(float(z[2]))))
         if command_phase_s > 0.0:  # this frame's command, sent after the pose (an MPC's reply)
             command = None
             timed.append((command_phase_s, cmd_pubs,
-                          cdr.encode_joint_state(int(round(run.cmd_t[k] * 1e9)), "",
+                          cdr.encode_joint_state(_ns(run.cmd_t[k]), "",
                                                  ["throttle", "steering"],
                                                  [float(v) for v in run.cmd_u[k]])))
         else:
-            command = (cdr.encode_joint_state(int(round(run.cmd_t[k - 1] * 1e9)), "",
+            command = (cdr.encode_joint_state(_ns(run.cmd_t[k - 1]), "",
                                               ["throttle", "steering"],
                                               [float(v) for v in run.cmd_u[k - 1]])
                        if k else None)
