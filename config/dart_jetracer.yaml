@@ -14,7 +14,8 @@
     child_frame_id: base_link
     camera_timeout_s: 0.25        # blind longer, the chord restart beats predicting (bench/starved_node.py)
     command_timeout_s: 0.3       # the car-side stream logs commands at ~10 Hz
-    actuation_delay_s: 0.06  # orca_identify --fit-delay --fit-lag (0 to 0.2 s grid, with the lag)
+    actuation_delay_s: 0.045  # the EKF's best on the tuning run; orca_identify's fit: 0.06
+                              # (docs/real_data.md, "The servo's lag")
     command_time_uncertainty_s: 0.05   # the log samples the commands at 10 Hz: each change is
                                        # known to +-50 ms (docs/real_data.md)
     time_jump_back_s: 1.0

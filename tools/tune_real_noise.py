@@ -8,11 +8,17 @@ EKF's RMSE over causal differencing's for vx, vy, yaw rate and rear slip (every 
 bench/real_data.py scores: a search that leaves one out trades it away), against the smoothing
 reference of the first --seconds of the run (eval/real_data.py). A trial that resets is never
 taken. Prints every trial and the chosen values; bench/real_data.py then scores the other runs.
+
+--delays D [D ...] scores the pipeline's actuation_delay_s on that grid instead (the same
+objective, and the 100 ms horizon over constant turn rate's beside it): orca_identify fits the
+delay that best predicts the poses open loop, and a filter that corrects every frame may do best
+at another (docs/real_data.md, "The servo's lag").
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 from pathlib import Path
 
@@ -41,6 +47,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=150.0)
     ap.add_argument("--keys", nargs="+", default=list(KEYS), metavar="SECTION.NAME",
                     help="search only these (default: all of the list above)")
+    ap.add_argument("--delays", type=float, nargs="+", metavar="S",
+                    help="score these actuation delays [s] instead of searching the noise")
     args = ap.parse_args()
     params = load_params(args.params)
     config = PipelineConfig.from_params_file(args.params)
@@ -62,6 +70,19 @@ def main() -> None:
         print(f"  {values}: ratios {np.round(ratios, 3)}, resets {run.resets}", flush=True)
         return float(np.mean(ratios)), run.resets + run.divergences
 
+    if args.delays:
+        print("| actuation_delay_s [s] | mean ratio to differencing | yaw rate over differencing "
+              "| horizon over CTRV | resets |")
+        print("|---:|---:|---:|---:|---:|")
+        for delay in args.delays:
+            cfg = dataclasses.replace(config, actuation_delay_s=delay)
+            run = rd.run_estimator(rec, params, cfg, horizon=True)
+            e = rd.rmse(run.states, ref, rec.t)
+            ratios = [e[k] / diff[k] for k in ("vx", "vy", "yaw_rate", "slip_rear")]
+            h = float(np.sqrt(np.mean(run.horizon_err**2) / np.mean(run.ctrv_err**2)))
+            print(f"| {delay:g} | {np.mean(ratios):.4f} | {ratios[2]:.3f} | {h:.3f} | "
+                  f"{run.resets} |", flush=True)
+        return
     flat = to_flat(params)
     cur = {k: float(flat[k]) for k in args.keys if float(flat[k]) > 0.0}
     best, _ = score(cur)
