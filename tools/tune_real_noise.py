@@ -63,10 +63,13 @@ def main() -> None:
     ref = rd.reference(rec, params)
     diff = rd.rmse(rd.causal_difference(rec, params), ref, rec.t)
 
+    def ratios_of(run: rd.EstimatorRun) -> list[float]:
+        e = rd.rmse(run.states, ref, rec.t)
+        return [e[k] / diff[k] for k in ("vx", "vy", "yaw_rate", "slip_rear")]
+
     def score(values: dict) -> tuple[float, int]:
         run = rd.run_estimator(rec, params.replace(**values), config)
-        e = rd.rmse(run.states, ref, rec.t)
-        ratios = [e[k] / diff[k] for k in ("vx", "vy", "yaw_rate", "slip_rear")]
+        ratios = ratios_of(run)
         print(f"  {values}: ratios {np.round(ratios, 3)}, resets {run.resets}", flush=True)
         return float(np.mean(ratios)), run.resets + run.divergences
 
@@ -77,8 +80,7 @@ def main() -> None:
         for delay in args.delays:
             cfg = dataclasses.replace(config, actuation_delay_s=delay)
             run = rd.run_estimator(rec, params, cfg, horizon=True)
-            e = rd.rmse(run.states, ref, rec.t)
-            ratios = [e[k] / diff[k] for k in ("vx", "vy", "yaw_rate", "slip_rear")]
+            ratios = ratios_of(run)
             h = float(np.sqrt(np.mean(run.horizon_err**2) / np.mean(run.ctrv_err**2)))
             print(f"| {delay:g} | {np.mean(ratios):.4f} | {ratios[2]:.3f} | {h:.3f} | "
                   f"{run.resets} |", flush=True)

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from orca_estimator.bag import BagError
+from orca_estimator.cli import write_failed
 from orca_estimator.core.params import (
     EstimatorParams,
     ParameterError,
@@ -78,9 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _outputs(f, args, base_path, params)
     except OSError as exc:  # a report or params file that cannot be written
-        where = "" if exc.filename else "cannot write its outputs: "
-        print(f"orca_identify: {where}{exc}", file=sys.stderr)
-        return 1
+        return write_failed("orca_identify", exc)
 
 
 def _outputs(f: Fit, args: argparse.Namespace, base_path: Path,

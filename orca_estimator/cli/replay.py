@@ -16,6 +16,7 @@ import argparse
 import sys
 
 from orca_estimator.bag import BagError
+from orca_estimator.cli import write_failed
 from orca_estimator.core.params import (
     EstimatorParams,
     ParameterError,
@@ -73,9 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _run(args, params, config, names, joints)
     except OSError as exc:  # an output that cannot be written: the disk is full, say
-        where = "" if exc.filename else "cannot write its outputs: "
-        print(f"orca_replay: {where}{exc}", file=sys.stderr)
-        return 1
+        return write_failed("orca_replay", exc)
 
 
 def _run(args: argparse.Namespace, params: EstimatorParams, config: PipelineConfig,

@@ -7,10 +7,10 @@ simulator's ground truth (orca_estimator.sim.sim_bag lists the topics).
 from __future__ import annotations
 
 import argparse
-import sys
 
 import numpy as np
 
+from orca_estimator.cli import write_failed
 from orca_estimator.sim.scenarios import EXTRA, SCENARIOS, make_scenario
 from orca_estimator.sim.sim_bag import write_run
 
@@ -28,9 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         path = write_run(run, args.out, args.ns, truth=not args.no_truth)
     except OSError as exc:  # the disk is full, say
-        where = "" if exc.filename else f"cannot write {args.out}: "
-        print(f"orca_sim_bag: {where}{exc}", file=sys.stderr)
-        return 1
+        return write_failed("orca_sim_bag", exc, args.out)
     n_frames = int(np.sum(run.cam_valid))
     print(f"wrote {path}: {args.scenario} seed {args.seed}, {args.duration:g} s, "
           f"{n_frames} camera frames, {len(run.cmd_t)} commands")
